@@ -1,0 +1,391 @@
+/*
+ * Native kernel of the planar quadrotor simulator: N drones, one control step.
+ *
+ * This is the only implementation of the simulator's step: the single
+ * environment runs it with N = 1, the vector environments with N > 1.
+ * Physics (paper, eq. "simulation model"), per physics step h = dt / substeps,
+ * classical RK4 with the applied throttle held over the step:
+ *
+ *   T    = (m1 + m2) dF/m + 2 F_min/m       (m_i: throttle reaching the rotor)
+ *   vx'  = -T sin(theta) - beta vx
+ *   vz'  =  T cos(theta) - g - beta vz
+ *   q'   =  L dF / I_xx (m2 - m1)
+ *   m_i' = (a_i - m_i) / tau_motor         (only with motor lag; else m_i = a_i)
+ *
+ * a_i is the command issued `delay` physics steps earlier (a ring buffer per
+ * drone).  Arrays are structure-of-arrays so the loop over drones vectorises.
+ * Python owns every array; this file only reads and writes them.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define BLOCK 256
+
+enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
+enum { C_THR, C_BASE, C_ROT, C_DRAG, C_G, NC };             /* coefficient rows */
+enum { F_ARRIVED = 1, F_FAILED = 2 };
+
+typedef struct {
+    double dt, h;
+    int nsub, delay, lag;
+    double inv_tau, umin, umax;
+    double w_time, w_power, fail_penalty, shaping;
+    double arrive_r2, arrive_v2, box_x, box_z, max_pitch;
+} Task;
+
+typedef struct {
+    PyObject_HEAD
+    Task task;
+    Py_ssize_t n, head;
+    Py_buffer views[7];
+    double *state, *coef, *ring, *target, *reward;
+    float *obs;
+    uint8_t *flags;
+    double *cmd; /* scratch: clipped commands, 2 x n */
+    int nviews;
+} Kernel;
+
+static inline void accel(double th, double vx, double vz, double m1, double m2,
+                         double thr, double base, double rot, double drag, double g,
+                         double *ax, double *az, double *qd)
+{
+    double T = (m1 + m2) * thr + base;
+    *ax = -T * sin(th) - drag * vx;
+    *az = T * cos(th) - g - drag * vz;
+    *qd = rot * (m2 - m1);
+}
+
+/* One RK4 step of one drone, in place; `lag` is a compile-time constant at each call site. */
+static inline void rk4(double *px, double *pz, double *pvx, double *pvz, double *pth, double *pq,
+                       double *pm1, double *pm2, double a1, double a2, double thr, double base, double rot,
+                       double drag, double g, double h, double inv_tau, int lag)
+{
+    const double x = *px, z = *pz, vx = *pvx, vz = *pvz, th = *pth, q = *pq;
+    const double m1 = lag ? *pm1 : a1, m2 = lag ? *pm2 : a2;
+    const double hh = 0.5 * h;
+    double ax1, az1, qd1, ax2, az2, qd2, ax3, az3, qd3, ax4, az4, qd4;
+
+    /* stage 1 */
+    double km1 = lag ? (a1 - m1) * inv_tau : 0.0, km2 = lag ? (a2 - m2) * inv_tau : 0.0;
+    accel(th, vx, vz, m1, m2, thr, base, rot, drag, g, &ax1, &az1, &qd1);
+    /* stage 2 */
+    double vx2 = vx + hh * ax1, vz2 = vz + hh * az1, th2 = th + hh * q, q2 = q + hh * qd1;
+    double m12 = m1 + hh * km1, m22 = m2 + hh * km2;
+    double km12 = lag ? (a1 - m12) * inv_tau : 0.0, km22 = lag ? (a2 - m22) * inv_tau : 0.0;
+    accel(th2, vx2, vz2, m12, m22, thr, base, rot, drag, g, &ax2, &az2, &qd2);
+    /* stage 3 */
+    double vx3 = vx + hh * ax2, vz3 = vz + hh * az2, th3 = th + hh * q2, q3 = q + hh * qd2;
+    double m13 = m1 + hh * km12, m23 = m2 + hh * km22;
+    double km13 = lag ? (a1 - m13) * inv_tau : 0.0, km23 = lag ? (a2 - m23) * inv_tau : 0.0;
+    accel(th3, vx3, vz3, m13, m23, thr, base, rot, drag, g, &ax3, &az3, &qd3);
+    /* stage 4 */
+    double vx4 = vx + h * ax3, vz4 = vz + h * az3, th4 = th + h * q3, q4 = q + h * qd3;
+    double m14 = m1 + h * km13, m24 = m2 + h * km23;
+    double km14 = lag ? (a1 - m14) * inv_tau : 0.0, km24 = lag ? (a2 - m24) * inv_tau : 0.0;
+    accel(th4, vx4, vz4, m14, m24, thr, base, rot, drag, g, &ax4, &az4, &qd4);
+
+    const double h6 = h / 6.0;
+    *px = x + h6 * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4);
+    *pz = z + h6 * (vz + 2.0 * vz2 + 2.0 * vz3 + vz4);
+    *pvx = vx + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4);
+    *pvz = vz + h6 * (az1 + 2.0 * az2 + 2.0 * az3 + az4);
+    *pth = th + h6 * (q + 2.0 * q2 + 2.0 * q3 + q4);
+    *pq = q + h6 * (qd1 + 2.0 * qd2 + 2.0 * qd3 + qd4);
+    *pm1 = lag ? m1 + h6 * (km1 + 2.0 * km12 + 2.0 * km13 + km14) : a1;
+    *pm2 = lag ? m2 + h6 * (km2 + 2.0 * km22 + 2.0 * km23 + km24) : a2;
+}
+
+/* RK4 over drones [i0, i0 + m) of the structure-of-arrays state S (rows of length n). */
+static inline void rk4_rows(double *restrict S, const double *restrict C, Py_ssize_t n, Py_ssize_t i0, int m,
+                            const double *restrict a1, const double *restrict a2, double h, double inv_tau, int lag)
+{
+    /* Row pointers keep every access unit-stride so the loop vectorises (glibc libmvec sin/cos). */
+    double *restrict x = S + S_X * n + i0, *restrict z = S + S_Z * n + i0;
+    double *restrict vx = S + S_VX * n + i0, *restrict vz = S + S_VZ * n + i0;
+    double *restrict th = S + S_TH * n + i0, *restrict q = S + S_Q * n + i0;
+    double *restrict m1 = S + S_M1 * n + i0, *restrict m2 = S + S_M2 * n + i0;
+    const double *restrict thr = C + C_THR * n + i0, *restrict base = C + C_BASE * n + i0;
+    const double *restrict rot = C + C_ROT * n + i0, *restrict drag = C + C_DRAG * n + i0;
+    const double *restrict g = C + C_G * n + i0;
+#pragma omp simd
+    for (int j = 0; j < m; ++j) {
+        double sx = x[j], sz = z[j], svx = vx[j], svz = vz[j], sth = th[j], sq = q[j], sm1 = m1[j], sm2 = m2[j];
+        rk4(&sx, &sz, &svx, &svz, &sth, &sq, &sm1, &sm2, a1[j], a2[j], thr[j], base[j], rot[j], drag[j], g[j],
+            h, inv_tau, lag);
+        x[j] = sx; z[j] = sz; vx[j] = svx; vz[j] = svz; th[j] = sth; q[j] = sq; m1[j] = sm1; m2[j] = sm2;
+    }
+}
+
+static inline int is_finite_bits(double v)
+{
+    /* Immune to -ffast-math, which may fold isfinite() to 1. */
+    uint64_t b;
+    memcpy(&b, &v, sizeof b);
+    return ((b >> 52) & 0x7ff) != 0x7ff;
+}
+
+/* Observation relative to the target, written for drones [i0, i1). */
+static void observe_range(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
+{
+    const Py_ssize_t n = k->n;
+    const double *S = k->state, *tg = k->target;
+    for (Py_ssize_t i = i0; i < i1; ++i) {
+        float *o = k->obs + 6 * i;
+        o[0] = (float)(S[S_X * n + i] - tg[i]);
+        o[1] = (float)(S[S_Z * n + i] - tg[n + i]);
+        o[2] = (float)S[S_VX * n + i];
+        o[3] = (float)S[S_VZ * n + i];
+        o[4] = (float)S[S_TH * n + i];
+        o[5] = (float)S[S_Q * n + i];
+    }
+}
+
+static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
+{
+    const Task *T = &k->task;
+    const Py_ssize_t n = k->n, m = i1 - i0;
+    double *restrict S = k->state;
+    const double *restrict C = k->coef;
+    const double *tg = k->target;
+    const double h = T->h, inv_tau = T->inv_tau;
+    const int lag = T->lag;
+    double a1[BLOCK], a2[BLOCK], energy[BLOCK], dist0[BLOCK];
+
+    for (Py_ssize_t j = 0; j < m; ++j) {
+        const Py_ssize_t i = i0 + j;
+        const double ex = S[S_X * n + i] - tg[i], ez = S[S_Z * n + i] - tg[n + i];
+        dist0[j] = sqrt(ex * ex + ez * ez);
+        energy[j] = 0.0;
+    }
+    for (int s = 0; s < T->nsub; ++s) {
+        /* The delay line: take the command issued `delay` physics steps ago, store today's. */
+        if (T->delay > 0) {
+            double *slot = k->ring + (size_t)((k->head + s) % T->delay) * 2 * n;
+            for (Py_ssize_t j = 0; j < m; ++j) {
+                const Py_ssize_t i = i0 + j;
+                a1[j] = slot[i];
+                a2[j] = slot[n + i];
+                slot[i] = k->cmd[i];
+                slot[n + i] = k->cmd[n + i];
+            }
+        } else {
+            memcpy(a1, k->cmd + i0, m * sizeof(double));
+            memcpy(a2, k->cmd + n + i0, m * sizeof(double));
+        }
+        if (lag)
+            rk4_rows(S, C, n, i0, (int)m, a1, a2, h, inv_tau, 1);
+        else
+            rk4_rows(S, C, n, i0, (int)m, a1, a2, h, 0.0, 0);
+        for (Py_ssize_t j = 0; j < m; ++j)
+            energy[j] += (a1[j] * a1[j] + a2[j] * a2[j]) * h;
+    }
+    for (Py_ssize_t j = 0; j < m; ++j) {
+        const Py_ssize_t i = i0 + j;
+        const double ex = S[S_X * n + i] - tg[i], ez = S[S_Z * n + i] - tg[n + i];
+        const double vx = S[S_VX * n + i], vz = S[S_VZ * n + i], th = S[S_TH * n + i];
+        const double d2 = ex * ex + ez * ez, v2 = vx * vx + vz * vz;
+        const int arrived = d2 <= T->arrive_r2 && v2 <= T->arrive_v2;
+        int failed = fabs(ex) > T->box_x || fabs(ez) > T->box_z || fabs(th) > T->max_pitch;
+        for (int r = 0; r < NS; ++r)
+            failed |= !is_finite_bits(S[r * n + i]);
+        k->reward[i] = -T->w_time * T->dt * (arrived ? 0.0 : 1.0) - T->w_power * energy[j]
+                       - (failed ? T->fail_penalty : 0.0) + T->shaping * (dist0[j] - sqrt(d2));
+        k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0));
+    }
+    observe_range(k, i0, i1);
+}
+
+/* ---- Python glue ------------------------------------------------------- */
+
+static void Kernel_dealloc(Kernel *self)
+{
+    for (int v = 0; v < self->nviews; ++v)
+        PyBuffer_Release(&self->views[v]);
+    free(self->cmd);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int take_view(Kernel *self, PyObject *obj, const char *name, char fmt, Py_ssize_t count, void **out)
+{
+    Py_buffer *b = &self->views[self->nviews];
+    if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return -1;
+    self->nviews++;
+    const char *f = b->format ? b->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    if (f[0] != fmt || f[1] != '\0' || b->len != count * b->itemsize) {
+        PyErr_Format(PyExc_ValueError, "Kernel: array '%s' must be C-contiguous '%c' with %zd items", name, fmt, count);
+        return -1;
+    }
+    *out = b->buf;
+    return 0;
+}
+
+static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
+{
+    static char *kwlist[] = {"task", "state", "coef", "ring", "target", "obs", "reward", "flags", NULL};
+    PyObject *task, *st, *co, *ri, *tg, *ob, *rw, *fl;
+    if (self->nviews) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is already initialised");
+        return -1;
+    }
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOO", kwlist, &PyDict_Type, &task,
+                                     &st, &co, &ri, &tg, &ob, &rw, &fl))
+        return -1;
+    Task *T = &self->task;
+#define GETF(key, dst)                                                                      \
+    do {                                                                                    \
+        PyObject *v_ = PyDict_GetItemString(task, key);                                     \
+        if (!v_) { PyErr_Format(PyExc_KeyError, "Kernel task is missing '%s'", key); return -1; } \
+        dst = PyFloat_AsDouble(v_);                                                         \
+        if (PyErr_Occurred()) return -1;                                                    \
+    } while (0)
+    double n_d, nsub_d, delay_d, lag_d;
+    GETF("n", n_d); GETF("substeps", nsub_d); GETF("delay_steps", delay_d); GETF("lag", lag_d);
+    GETF("dt", T->dt); GETF("inv_tau", T->inv_tau); GETF("umin", T->umin); GETF("umax", T->umax);
+    GETF("w_time", T->w_time); GETF("w_power", T->w_power); GETF("fail_penalty", T->fail_penalty);
+    GETF("shaping", T->shaping); GETF("arrive_r2", T->arrive_r2); GETF("arrive_v2", T->arrive_v2);
+    GETF("box_x", T->box_x); GETF("box_z", T->box_z); GETF("max_pitch", T->max_pitch);
+#undef GETF
+    self->n = (Py_ssize_t)n_d;
+    T->nsub = (int)nsub_d;
+    T->delay = (int)delay_d;
+    T->lag = lag_d != 0.0;
+    T->h = T->dt / T->nsub;
+    if (self->n < 1 || T->nsub < 1 || T->delay < 0) {
+        PyErr_SetString(PyExc_ValueError, "Kernel: need n >= 1, substeps >= 1, delay_steps >= 0");
+        return -1;
+    }
+    const Py_ssize_t n = self->n, d = T->delay > 0 ? T->delay : 1;
+    if (take_view(self, st, "state", 'd', NS * n, (void **)&self->state) < 0 ||
+        take_view(self, co, "coef", 'd', NC * n, (void **)&self->coef) < 0 ||
+        take_view(self, ri, "ring", 'd', d * 2 * n, (void **)&self->ring) < 0 ||
+        take_view(self, tg, "target", 'd', 2 * n, (void **)&self->target) < 0 ||
+        take_view(self, ob, "obs", 'f', 6 * n, (void **)&self->obs) < 0 ||
+        take_view(self, rw, "reward", 'd', n, (void **)&self->reward) < 0 ||
+        take_view(self, fl, "flags", 'B', n, (void **)&self->flags) < 0)
+        return -1;
+    self->cmd = malloc(2 * n * sizeof(double));
+    if (!self->cmd) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *Kernel_step(Kernel *self, PyObject *action)
+{
+    const Py_ssize_t n = self->n;
+    const Task *T = &self->task;
+    Py_buffer b;
+    if (!self->cmd) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(action, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        /* TypeError for anything but a contiguous buffer: the caller converts and retries. */
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "action must be a C-contiguous float32/float64 buffer");
+        return NULL;
+    }
+    const char *f = b.format ? b.format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    const int is32 = f[0] == 'f' && f[1] == '\0', is64 = f[0] == 'd' && f[1] == '\0';
+    if (!(is32 || is64) || b.len != 2 * n * b.itemsize) {
+        PyBuffer_Release(&b);
+        PyErr_Format(PyExc_TypeError, "action must be a float32/float64 array of %zd values", 2 * n);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; ++i) {
+        for (int c = 0; c < 2; ++c) {
+            double v = is32 ? (double)((const float *)b.buf)[2 * i + c] : ((const double *)b.buf)[2 * i + c];
+            if (!is_finite_bits(v)) {
+                char msg[160];
+                PyBuffer_Release(&b);
+                snprintf(msg, sizeof msg, "action contains a non-finite value (u%d = %g) for drone %zd; "
+                         "the state was left unchanged", c + 1, v, i);
+                PyErr_SetString(PyExc_ValueError, msg);
+                return NULL;
+            }
+            self->cmd[c * n + i] = v < T->umin ? T->umin : (v > T->umax ? T->umax : v);
+        }
+    }
+    PyBuffer_Release(&b);
+
+    const Py_ssize_t nblocks = (n + BLOCK - 1) / BLOCK;
+    Py_BEGIN_ALLOW_THREADS
+#pragma omp parallel for schedule(static) if (n >= 4 * BLOCK)
+    for (Py_ssize_t blk = 0; blk < nblocks; ++blk) {
+        const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
+        step_block(self, i0, i1);
+    }
+    Py_END_ALLOW_THREADS
+    if (T->delay > 0)
+        self->head = (self->head + T->nsub) % T->delay;
+    /* Drone 0's outcome, so the single environment needs no array indexing. */
+    return Py_BuildValue("(di)", self->reward[0], (int)self->flags[0]);
+}
+
+static PyObject *Kernel_observe(Kernel *self, PyObject *Py_UNUSED(ignored))
+{
+    if (!self->cmd) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised");
+        return NULL;
+    }
+    observe_range(self, 0, self->n);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Kernel_get_head(Kernel *self, void *Py_UNUSED(closure))
+{
+    return PyLong_FromSsize_t(self->head);
+}
+
+static PyMethodDef Kernel_methods[] = {
+    {"step", (PyCFunction)Kernel_step, METH_O,
+     "step(action): advance every drone by one control period.\n\n"
+     "action: C-contiguous float32/float64 array of shape (n, 2). Non-finite values raise\n"
+     "ValueError before anything changes; finite values are clipped to the throttle limits.\n"
+     "Returns (reward, flags) of drone 0."},
+    {"observe", (PyCFunction)Kernel_observe, METH_NOARGS, "Recompute obs from state (after a reset)."},
+    {NULL, NULL, 0, NULL}};
+
+static PyGetSetDef Kernel_getset[] = {
+    {"head", (getter)Kernel_get_head, NULL, "Read position of the delay ring buffer.", NULL},
+    {NULL, NULL, NULL, NULL, NULL}};
+
+static PyTypeObject KernelType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "quad2d_env._sim.Kernel",
+    .tp_doc = "Steps N planar quadrotors over arrays owned by quad2d_env.simulator.Simulator.",
+    .tp_basicsize = sizeof(Kernel),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Kernel_init,
+    .tp_dealloc = (destructor)Kernel_dealloc,
+    .tp_methods = Kernel_methods,
+    .tp_getset = Kernel_getset,
+};
+
+static struct PyModuleDef simmodule = {PyModuleDef_HEAD_INIT, "_sim", "Native planar-quadrotor kernel.", -1, NULL, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__sim(void)
+{
+    if (PyType_Ready(&KernelType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&simmodule);
+    if (!m)
+        return NULL;
+    Py_INCREF(&KernelType);
+    if (PyModule_AddObject(m, "Kernel", (PyObject *)&KernelType) < 0) {
+        Py_DECREF(&KernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    PyModule_AddIntConstant(m, "BLOCK", BLOCK);
+    return m;
+}

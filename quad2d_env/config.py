@@ -1,0 +1,261 @@
+"""The single source of truth for every physical and task parameter.
+
+:class:`QuadParams` holds the planar quadrotor of Li et al., section II.A;
+:class:`Quad2DConfig` holds everything else the environment needs (control
+period, integrator, delay, throttle limits, task geometry, reward weights).
+The simulator, the CasADi model, the expert and the policies all read these
+objects; no other module restates a physical constant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["QuadParams", "Quad2DConfig", "PAPER_INITIAL_BOX", "make_config"]
+
+
+def _check_finite(owner: str, name: str, value: Any) -> None:
+    values = np.asarray(value, dtype=float).ravel()
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+
+
+def _check_positive(owner: str, name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{owner}.{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class QuadParams:
+    """Physical parameters of the planar quadrotor (paper, eq. "simulation model").
+
+    Per-side thrust is ``F_i = thrust_min + u_i * (thrust_max - thrust_min)``
+    for throttle ``u_i`` in [0, 1]; ``u1`` is the left and ``u2`` the right rotor pair.
+    """
+
+    mass: float = 0.389
+    """m, kg."""
+    inertia: float = 0.001242
+    """I_xx, moment of inertia about the body x axis, kg m^2."""
+    arm_length: float = 0.08
+    """L, m."""
+    thrust_min: float = 1.76
+    """Per-side thrust at zero throttle, N (the paper's underline F)."""
+    thrust_max: float = 2.35
+    """Per-side thrust at full throttle, N (the paper's overline F)."""
+    drag: float = 0.5
+    """beta, linear drag coefficient, 1/s."""
+    gravity: float = 9.81
+    """g_0, m/s^2."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check_finite("QuadParams", f.name, getattr(self, f.name))
+        for name in ("mass", "inertia", "arm_length", "gravity"):
+            _check_positive("QuadParams", name, getattr(self, name))
+        if self.thrust_min < 0:
+            raise ValueError(f"QuadParams.thrust_min must be >= 0, got {self.thrust_min!r}")
+        if not self.thrust_min < self.thrust_max:
+            raise ValueError(
+                "QuadParams.thrust_min must be < QuadParams.thrust_max, got "
+                f"thrust_min={self.thrust_min!r}, thrust_max={self.thrust_max!r}"
+            )
+        if self.drag < 0:
+            raise ValueError(f"QuadParams.drag must be >= 0, got {self.drag!r}")
+
+    @property
+    def thrust_range(self) -> float:
+        """Delta F = thrust_max - thrust_min, N."""
+        return self.thrust_max - self.thrust_min
+
+    @property
+    def hover_throttle(self) -> float:
+        """Throttle on both sides that balances gravity: (m g / 2 - F_min) / Delta F."""
+        return (0.5 * self.mass * self.gravity - self.thrust_min) / self.thrust_range
+
+    def scaled(self, **factors: float) -> "QuadParams":
+        """A copy with named parameters multiplied by the given factors."""
+        unknown = set(factors) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown QuadParams field(s): {sorted(unknown)}")
+        return dataclasses.replace(self, **{k: getattr(self, k) * v for k, v in factors.items()})
+
+
+# The paper's sampling box for initial states relative to the target (section II.B).
+PAPER_INITIAL_BOX: tuple[tuple[float, float], ...] = (
+    (-10.0, 10.0),  # x - x_t, m
+    (-10.0, 10.0),  # z - z_t, m
+    (-5.0, 5.0),  # v_x, m/s
+    (-5.0, 5.0),  # v_z, m/s
+    (-math.pi / 3, math.pi / 3),  # theta, rad
+    (-0.01, 0.01),  # q, rad/s
+)
+
+
+@dataclass(frozen=True)
+class Quad2DConfig:
+    """Everything ``Quad2DTarget-v0`` needs; the defaults are the paper's set-up.
+
+    Any field (and any :class:`QuadParams` field, e.g. ``drag=0.3``) can be
+    passed as a keyword to ``gymnasium.make("Quad2DTarget-v0", ...)``.
+    """
+
+    params: QuadParams = field(default_factory=QuadParams)
+    """The drone's physical parameters."""
+
+    # --- time stepping -------------------------------------------------
+    dt: float = 0.01
+    """Control period, s: one ``env.step`` advances the simulation by ``dt``."""
+    substeps: int = 5
+    """Classical RK4 steps per control period; the physics step is ``dt / substeps``."""
+    delay: float = 0.0
+    """Actuation delay tau, s: a command acts ``delay`` after it is issued.
+    Must be a whole number of physics steps (the paper's 18 and 36 ms are, at the default 2 ms)."""
+    motor_time_constant: float = 0.0
+    """First-order motor lag, s; 0 means the throttle acts instantly."""
+    throttle_limits: tuple[float, float] = (0.0, 1.0)
+    """Commands are clipped to this sub-range of [0, 1] before they enter the delay line."""
+    initial_throttle: float | None = None
+    """Throttle assumed in the delay line (and motors) at reset; None means hover."""
+
+    # --- task ------------------------------------------------------------
+    target: tuple[float, float] = (0.0, 0.0)
+    """Default absolute target position (x_t, z_t), m."""
+    initial_box: tuple[tuple[float, float], ...] = PAPER_INITIAL_BOX
+    """Bounds of the uniform initial relative state [x-x_t, z-z_t, v_x, v_z, theta, q]."""
+    arrival_radius: float = 0.1
+    """Arrived when the distance to the target is at most this, m ..."""
+    arrival_speed: float = 0.1
+    """... and the speed is at most this, m/s."""
+    terminate_on_arrival: bool = True
+    """End the episode on arrival; if False the drone must keep hovering until truncation."""
+    flight_box: tuple[float, float] = (30.0, 30.0)
+    """Failure when |x - x_t| or |z - z_t| exceeds these half-widths, m."""
+    max_pitch: float = math.pi / 2
+    """Failure when |theta| exceeds this, rad."""
+    max_episode_time: float = 20.0
+    """Truncation after this much simulated time, s."""
+
+    # --- reward ----------------------------------------------------------
+    power_weight: float = 0.0
+    """epsilon of the paper's cost (1 - eps) t_f + eps * int(u1^2 + u2^2) dt."""
+    failure_penalty: float = 20.0
+    """Subtracted once when the drone fails (by default: the cost of a whole episode)."""
+    shaping: float = 0.0
+    """Weight of potential-based shaping on the distance to the target (0: off)."""
+
+    # --- domain randomisation ---------------------------------------------
+    param_noise: Mapping[str, float] = field(default_factory=dict)
+    """Per-episode randomisation: {QuadParams field: relative half-width}, e.g. {"mass": 0.1}
+    draws mass uniformly in [0.9 m, 1.1 m] at each reset."""
+
+    def __post_init__(self) -> None:
+        owner = "Quad2DConfig"
+        if not isinstance(self.params, QuadParams):
+            raise ValueError(f"{owner}.params must be a QuadParams, got {type(self.params).__name__}")
+        for name in ("dt", "delay", "motor_time_constant", "arrival_radius", "arrival_speed",
+                     "max_pitch", "max_episode_time", "power_weight", "failure_penalty",
+                     "shaping", "throttle_limits", "target", "initial_box", "flight_box"):
+            _check_finite(owner, name, getattr(self, name))
+        _check_positive(owner, "dt", self.dt)
+        if not isinstance(self.substeps, (int, np.integer)) or isinstance(self.substeps, bool) or self.substeps < 1:
+            raise ValueError(f"{owner}.substeps must be an integer >= 1, got {self.substeps!r}")
+        if self.delay < 0:
+            raise ValueError(f"{owner}.delay must be >= 0 s, got {self.delay!r}")
+        ratio = self.delay / self.physics_dt
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"{owner}.delay={self.delay!r} s is not a whole number of physics steps "
+                f"(dt / substeps = {self.physics_dt!r} s); change delay or substeps"
+            )
+        if self.motor_time_constant < 0:
+            raise ValueError(f"{owner}.motor_time_constant must be >= 0 s, got {self.motor_time_constant!r}")
+        if len(self.throttle_limits) != 2:
+            raise ValueError(f"{owner}.throttle_limits must be a pair (low, high), got {self.throttle_limits!r}")
+        lo, hi = self.throttle_limits
+        if not (0.0 <= lo < hi <= 1.0):
+            raise ValueError(f"{owner}.throttle_limits must satisfy 0 <= low < high <= 1, got {self.throttle_limits!r}")
+        if self.initial_throttle is not None:
+            _check_finite(owner, "initial_throttle", self.initial_throttle)
+            if not 0.0 <= self.initial_throttle <= 1.0:
+                raise ValueError(f"{owner}.initial_throttle must lie in [0, 1], got {self.initial_throttle!r}")
+        if len(self.target) != 2:
+            raise ValueError(f"{owner}.target must be (x_t, z_t), got {self.target!r}")
+        box = np.asarray(self.initial_box, dtype=float)
+        if box.shape != (6, 2) or np.any(box[:, 0] > box[:, 1]):
+            raise ValueError(f"{owner}.initial_box must be 6 (low, high) pairs with low <= high, got {self.initial_box!r}")
+        for name in ("arrival_radius", "arrival_speed", "max_pitch", "max_episode_time"):
+            _check_positive(owner, name, getattr(self, name))
+        if len(self.flight_box) != 2 or min(self.flight_box) <= 0:
+            raise ValueError(f"{owner}.flight_box must be two positive half-widths, got {self.flight_box!r}")
+        if np.any(np.abs(box[:2]).max(axis=1) > np.asarray(self.flight_box)):
+            raise ValueError(f"{owner}.initial_box reaches outside flight_box={self.flight_box!r}")
+        if not 0.0 <= self.power_weight <= 1.0:
+            raise ValueError(f"{owner}.power_weight (epsilon) must lie in [0, 1], got {self.power_weight!r}")
+        if self.failure_penalty < 0 or self.shaping < 0:
+            raise ValueError(f"{owner}.failure_penalty and shaping must be >= 0")
+        names = {f.name for f in dataclasses.fields(QuadParams)}
+        for key, width in dict(self.param_noise).items():
+            if key not in names:
+                raise ValueError(f"{owner}.param_noise has unknown QuadParams field {key!r}; known: {sorted(names)}")
+            _check_finite(owner, f"param_noise[{key!r}]", width)
+            if not 0.0 <= width < 1.0:
+                raise ValueError(f"{owner}.param_noise[{key!r}] must lie in [0, 1), got {width!r}")
+        # Store immutable copies so a frozen config cannot change under the simulator.
+        object.__setattr__(self, "throttle_limits", (float(lo), float(hi)))
+        object.__setattr__(self, "target", tuple(float(v) for v in self.target))
+        object.__setattr__(self, "initial_box", tuple((float(a), float(b)) for a, b in box))
+        object.__setattr__(self, "flight_box", tuple(float(v) for v in self.flight_box))
+        object.__setattr__(self, "param_noise", dict(self.param_noise))
+
+    @property
+    def physics_dt(self) -> float:
+        """The RK4 step, s."""
+        return self.dt / self.substeps
+
+    @property
+    def delay_steps(self) -> int:
+        """The delay in physics steps."""
+        return int(round(self.delay / self.physics_dt))
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(math.ceil(self.max_episode_time / self.dt - 1e-9))
+
+    @property
+    def hover_throttle(self) -> float:
+        return self.params.hover_throttle
+
+    @property
+    def reset_throttle(self) -> float:
+        """The throttle the delay line and motors hold at reset."""
+        return self.hover_throttle if self.initial_throttle is None else float(self.initial_throttle)
+
+
+def make_config(config: Quad2DConfig | None = None, **overrides: Any) -> Quad2DConfig:
+    """Build a config from an optional base and keyword overrides.
+
+    Keywords may name a :class:`Quad2DConfig` field or a :class:`QuadParams`
+    field (``mass``, ``drag``, ...); anything else raises ``ValueError``.
+    """
+    base = config if config is not None else Quad2DConfig()
+    if not isinstance(base, Quad2DConfig):
+        raise ValueError(f"config must be a Quad2DConfig, got {type(base).__name__}")
+    cfg_names = {f.name for f in dataclasses.fields(Quad2DConfig)}
+    par_names = {f.name for f in dataclasses.fields(QuadParams)}
+    cfg_kw = {k: v for k, v in overrides.items() if k in cfg_names}
+    par_kw = {k: v for k, v in overrides.items() if k in par_names}
+    unknown = set(overrides) - cfg_names - par_names
+    if unknown:
+        raise ValueError(
+            f"unknown Quad2DTarget-v0 option(s) {sorted(unknown)}; valid: "
+            f"{sorted(cfg_names | par_names)}"
+        )
+    if par_kw:
+        cfg_kw["params"] = dataclasses.replace(cfg_kw.get("params", base.params), **par_kw)
+    return dataclasses.replace(base, **cfg_kw) if cfg_kw else base

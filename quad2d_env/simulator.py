@@ -1,0 +1,149 @@
+"""N planar quadrotors stepped together by the native kernel.
+
+:class:`Simulator` owns the arrays (structure-of-arrays, so the C loop over
+drones vectorises) and hands them to ``_sim.Kernel``, which implements the
+step.  The single environment uses ``num_envs=1``; the vector environments
+use the same object with more drones, so both run exactly the same code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _sim
+from .config import Quad2DConfig, QuadParams
+
+__all__ = ["Simulator", "ARRIVED", "FAILED"]
+
+ARRIVED = 1
+"""Bit of :attr:`Simulator.flags`: within arrival radius and speed tolerance."""
+FAILED = 2
+"""Bit of :attr:`Simulator.flags`: left the flight box, exceeded max pitch, or diverged."""
+
+_COEF_ROWS = 5  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
+
+
+def coefficients(params: QuadParams) -> tuple[float, float, float, float, float]:
+    """The kernel's per-drone coefficients, derived from the physical parameters."""
+    dF = params.thrust_range
+    return (
+        dF / params.mass,
+        2.0 * params.thrust_min / params.mass,
+        params.arm_length * dF / params.inertia,
+        params.drag,
+        params.gravity,
+    )
+
+
+class Simulator:
+    """Batched physics, delay line, reward and termination flags of ``Quad2DTarget-v0``.
+
+    Args:
+        config: the environment configuration (physics, delay, task, reward).
+        num_envs: number of drones stepped together.
+
+    After :meth:`step`, :attr:`obs` (float32, ``(n, 6)``: state relative to the
+    target), :attr:`reward` and :attr:`flags` (bit :data:`ARRIVED`, bit
+    :data:`FAILED`) hold the outcome for every drone.
+    """
+
+    def __init__(self, config: Quad2DConfig, num_envs: int = 1) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.config = config
+        self.num_envs = n = int(num_envs)
+        self._state = np.zeros((8, n))  # x z vx vz theta q motor1 motor2
+        self._coef = np.zeros((_COEF_ROWS, n))
+        self._ring = np.zeros((max(config.delay_steps, 1), 2, n))
+        self._target = np.zeros((2, n))
+        self.obs = np.zeros((n, 6), dtype=np.float32)
+        self.reward = np.zeros(n)
+        self.flags = np.zeros(n, dtype=np.uint8)
+        self.params: list[QuadParams] = [config.params] * n
+        self._coef[:] = np.asarray(coefficients(config.params))[:, None]
+        lo, hi = config.throttle_limits
+        eps = config.power_weight
+        task = {
+            "n": n,
+            "substeps": config.substeps,
+            "delay_steps": config.delay_steps,
+            "lag": float(config.motor_time_constant > 0),
+            "dt": config.dt,
+            "inv_tau": 1.0 / config.motor_time_constant if config.motor_time_constant > 0 else 0.0,
+            "umin": lo,
+            "umax": hi,
+            "w_time": 1.0 - eps,
+            "w_power": eps,
+            "fail_penalty": config.failure_penalty,
+            "shaping": config.shaping,
+            "arrive_r2": config.arrival_radius**2,
+            "arrive_v2": config.arrival_speed**2,
+            "box_x": config.flight_box[0],
+            "box_z": config.flight_box[1],
+            "max_pitch": config.max_pitch,
+        }
+        self._kernel = _sim.Kernel(task, self._state, self._coef, self._ring, self._target,
+                                   self.obs, self.reward, self.flags)
+        # Views the single environment reads every step without indexing cost.
+        self.state0 = self._state[:6, 0]
+        self.obs0 = self.obs[0]
+
+    # -- state access ----------------------------------------------------
+    @property
+    def states(self) -> np.ndarray:
+        """Absolute states, ``(n, 6)`` copy."""
+        return self._state[:6].T.copy()
+
+    @property
+    def targets(self) -> np.ndarray:
+        """Target positions, ``(n, 2)`` copy."""
+        return self._target.T.copy()
+
+    @property
+    def motor_throttles(self) -> np.ndarray:
+        """Throttle reaching the rotors now (after delay and motor lag), ``(n, 2)`` copy."""
+        return self._state[6:].T.copy()
+
+    def reset(self, index, states: np.ndarray, targets: np.ndarray,
+              params: list[QuadParams] | None = None) -> None:
+        """Place drones ``index`` (int, slice, mask or index array) at absolute ``states``.
+
+        The delay line and the motors are filled with the config's reset
+        throttle (hover by default); ``params`` optionally replaces the
+        drones' physical parameters (domain randomisation).
+        """
+        idx = np.arange(self.num_envs)[index]
+        idx = np.atleast_1d(idx)
+        states = np.asarray(states, dtype=float).reshape(len(idx), 6)
+        targets = np.asarray(targets, dtype=float).reshape(len(idx), 2)
+        if not (np.all(np.isfinite(states)) and np.all(np.isfinite(targets))):
+            raise ValueError("reset states and targets must be finite")
+        self._state[:6, idx] = states.T
+        self._state[6:, idx] = self.config.reset_throttle
+        self._target[:, idx] = targets.T
+        self._ring[:, :, idx] = self.config.reset_throttle
+        if params is not None:
+            if len(params) != len(idx):
+                raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")
+            for i, p in zip(idx, params):
+                self.params[i] = p
+                self._coef[:, i] = coefficients(p)
+        self._kernel.observe()
+
+    def step(self, action) -> tuple[float, int]:
+        """Advance every drone by one control period ``dt``.
+
+        ``action`` has shape ``(n, 2)`` (or ``(2,)`` when n = 1). Non-finite
+        values raise ``ValueError`` and leave the state untouched; finite
+        values are clipped to ``config.throttle_limits``.
+        Returns the reward and flags of drone 0 (what the single env needs).
+        """
+        try:
+            return self._kernel.step(action)
+        except TypeError:
+            arr = np.ascontiguousarray(action, dtype=np.float64)
+            if arr.size != 2 * self.num_envs:
+                raise ValueError(
+                    f"action must have shape ({self.num_envs}, 2), got {np.shape(action)}"
+                ) from None
+            return self._kernel.step(arr)

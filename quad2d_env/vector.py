@@ -1,0 +1,258 @@
+"""Batched ``Quad2DTarget-v0``: a Gymnasium ``VectorEnv`` and a Stable-Baselines3 ``VecEnv``.
+
+Both are thin shells over :class:`BatchedTask`, which runs N drones in one
+:class:`~quad2d_env.simulator.Simulator` (the same native step as the single
+environment) and resets finished drones in the same step ("same-step"
+autoreset, as SB3 does): the observation returned for a finished drone is
+already that of its next episode, and the last observation of the finished
+episode is in the info.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .config import Quad2DConfig, make_config
+from .simulator import ARRIVED, FAILED, Simulator
+
+__all__ = ["BatchedTask", "Quad2DTargetVectorEnv", "Quad2DTargetSB3VecEnv"]
+
+GYMNASIUM_1 = int(gym.__version__.split(".")[0]) >= 1
+if GYMNASIUM_1:
+    from gymnasium.vector import VectorEnv as _GymVectorEnv
+    from gymnasium.vector.utils import batch_space
+else:  # gymnasium 0.29: make_vec builds gymnasium.experimental.vector environments
+    from gymnasium.experimental.vector import VectorEnv as _GymVectorEnv
+    from gymnasium.vector.utils import batch_space
+
+_FINAL_OBS_KEY = "final_obs" if GYMNASIUM_1 else "final_observation"
+
+
+def _config_with_limit(config: Quad2DConfig | None, max_episode_steps: int | None, overrides: dict) -> Quad2DConfig:
+    cfg = make_config(config, **overrides)
+    if max_episode_steps is not None:
+        cfg = make_config(cfg, max_episode_time=max_episode_steps * cfg.dt)
+    return cfg
+
+
+class BatchedTask:
+    """N episodes of the task, stepped together, with same-step autoreset.
+
+    The episode logic (initial-state sampling, parameter randomisation, arrival,
+    failure, truncation) is the single environment's, vectorised.
+    """
+
+    def __init__(self, config: Quad2DConfig, num_envs: int) -> None:
+        self.config = config
+        self.sim = Simulator(config, num_envs)
+        self.num_envs = num_envs
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.arrival_time = np.full(num_envs, np.nan)
+        self.rng = np.random.default_rng()
+        self._box = np.asarray(config.initial_box)
+        self._target = np.asarray(config.target, dtype=float)
+
+    def seed(self, seed: int | None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, idx: np.ndarray, states: np.ndarray | None = None, targets: np.ndarray | None = None) -> None:
+        """Start new episodes for drones ``idx`` (random states unless given)."""
+        k = len(idx)
+        if k == 0:
+            return
+        targets = np.broadcast_to(self._target, (k, 2)) if targets is None else np.asarray(targets, float)
+        if states is None:
+            states = self.rng.uniform(self._box[:, 0], self._box[:, 1], size=(k, 6))
+            states[:, :2] += targets
+        params = None
+        if self.config.param_noise:
+            params = []
+            for _ in range(k):
+                factors = {n: self.rng.uniform(1.0 - w, 1.0 + w) for n, w in sorted(self.config.param_noise.items())}
+                params.append(self.config.params.scaled(**factors))
+        self.sim.reset(idx, states, targets, params)
+        self.steps[idx] = 0
+        self.arrival_time[idx] = np.nan
+
+    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """One control period for every drone.
+
+        Returns (obs, reward, terminated, truncated, final_obs, info) where
+        ``final_obs`` holds the last observation of the episodes that ended
+        (rows of the other drones are zero) and ``info`` per-drone arrays of the
+        step just taken (before any reset).
+        """
+        self.sim.step(actions)
+        self.steps += 1
+        flags = self.sim.flags
+        arrived = (flags & ARRIVED).astype(bool)
+        failed = (flags & FAILED).astype(bool)
+        t = self.steps * self.config.dt
+        new_arrival = arrived & np.isnan(self.arrival_time)
+        self.arrival_time[new_arrival] = t[new_arrival]
+        terminated = failed | arrived if self.config.terminate_on_arrival else failed.copy()
+        truncated = ~terminated & (self.steps >= self.config.max_episode_steps)
+        done = terminated | truncated
+        info = {"t": t, "arrived": arrived, "failed": failed, "arrival_time": self.arrival_time.copy()}
+        obs = self.sim.obs.copy()
+        reward = self.sim.reward.copy()
+        final_obs = np.zeros_like(obs)
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_obs[idx] = obs[idx]
+            info["state"] = self.sim.states  # absolute states at the end of the step
+            self.reset(idx)
+            obs[idx] = self.sim.obs[idx]
+        return obs, reward, terminated, truncated, final_obs, info
+
+
+class Quad2DTargetVectorEnv(_GymVectorEnv):
+    """``gymnasium.make_vec("Quad2DTarget-v0", num_envs=N)``: N drones in one native batch.
+
+    Accepts the same ``config`` and keyword overrides as the single environment.
+    Autoreset is same-step: finished drones start a new episode in the step that
+    ended the old one, whose last observation is in ``info["final_obs"]``
+    (``info["final_observation"]`` on gymnasium 0.29) with mask ``"_final_obs"``.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": None}
+
+    def __init__(self, num_envs: int = 1, config: Quad2DConfig | None = None,
+                 max_episode_steps: int | None = None, render_mode: str | None = None, **overrides: Any) -> None:
+        if render_mode is not None:
+            raise ValueError("the batched Quad2DTarget-v0 does not render; use the single environment")
+        self.config = _config_with_limit(config, max_episode_steps, overrides)
+        self.task = BatchedTask(self.config, num_envs)
+        self.num_envs = num_envs
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32)
+        self.single_action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.render_mode = None
+        self.closed = False
+        if GYMNASIUM_1:
+            from gymnasium.vector import AutoresetMode
+
+            self.metadata = dict(self.metadata, autoreset_mode=AutoresetMode.SAME_STEP)
+        else:
+            self.is_vector_env = True
+
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            seed = int(np.random.SeedSequence(list(seed)).generate_state(1)[0])
+        if seed is not None:
+            self.task.seed(seed)
+            self._np_random = self.task.rng
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"state", "target"}
+        if unknown:
+            raise ValueError(f"reset options may hold 'state' and 'target' (arrays of shape (num_envs, 6) and (num_envs, 2)), got {sorted(unknown)}")
+        states = options.get("state")
+        targets = options.get("target")
+        n = self.num_envs
+        if states is not None:
+            states = np.asarray(states, dtype=float)
+            if states.shape != (n, 6):
+                raise ValueError(f"reset option 'state' must have shape ({n}, 6), got {states.shape}")
+        if targets is not None:
+            targets = np.broadcast_to(np.asarray(targets, dtype=float), (n, 2))
+            if states is None:
+                raise ValueError("reset option 'target' needs 'state' too in the vector environment")
+        self.task.reset(np.arange(n), states, targets)
+        return self.task.sim.obs.copy(), {"t": np.zeros(n)}
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, final_obs, info = self.task.step(actions)
+        done = terminated | truncated
+        if done.any():
+            info[_FINAL_OBS_KEY] = final_obs
+            info["_" + _FINAL_OBS_KEY] = done
+        for key in list(info):
+            if not key.startswith("_") and "_" + key not in info:
+                info["_" + key] = np.ones(self.num_envs, dtype=bool)
+        return obs, reward, terminated, truncated, info
+
+    def close_extras(self, **kwargs: Any) -> None:
+        pass
+
+
+def _sb3_vecenv_base():
+    from stable_baselines3.common.vec_env import VecEnv
+
+    return VecEnv
+
+
+class Quad2DTargetSB3VecEnv(_sb3_vecenv_base()):
+    """N drones as a Stable-Baselines3 ``VecEnv`` (no subprocesses, no per-env Python objects).
+
+    ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``
+    follow SB3's conventions, so ``PPO("MlpPolicy", Quad2DTargetSB3VecEnv(64))``
+    works as with any ``VecEnv``.
+    """
+
+    def __init__(self, num_envs: int = 1, config: Quad2DConfig | None = None, seed: int | None = None,
+                 **overrides: Any) -> None:
+        self.config = make_config(config, **overrides)
+        self.task = BatchedTask(self.config, num_envs)
+        obs_space = spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32)
+        act_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        super().__init__(num_envs, obs_space, act_space)
+        self._actions: np.ndarray | None = None
+        self._seed = seed
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [seed] * self.num_envs
+
+    def reset(self):
+        if self._seed is not None:
+            self.task.seed(self._seed)
+            self._seed = None
+        self.task.reset(np.arange(self.num_envs))
+        return self.task.sim.obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        obs, reward, terminated, truncated, final_obs, info = self.task.step(self._actions)
+        done = terminated | truncated
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        for i in np.flatnonzero(done):
+            infos[i] = {
+                "terminal_observation": final_obs[i],
+                "TimeLimit.truncated": bool(truncated[i]),
+                "arrived": bool(info["arrived"][i]),
+                "failed": bool(info["failed"][i]),
+                "t": float(info["t"][i]),
+            }
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        return [getattr(self, attr_name)] * len(self._indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
+        raise AttributeError(f"Quad2DTargetSB3VecEnv has no per-drone environment objects to call {method_name!r} on")
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def get_images(self):
+        raise NotImplementedError("the batched environment does not render; use the single environment")

@@ -1,0 +1,21 @@
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame's "human" window without a screen
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import quad2d_env  # noqa: E402,F401  (registers the environment)
+from quad2d_env import Quad2DConfig  # noqa: E402
+
+
+@pytest.fixture
+def config() -> Quad2DConfig:
+    return Quad2DConfig()
+
+
+@pytest.fixture
+def hover(config) -> np.ndarray:
+    u = config.hover_throttle
+    return np.array([u, u], dtype=np.float32)
