@@ -128,10 +128,12 @@ class Quad2DTargetEnv(gym.Env):
 
     @property
     def target(self) -> np.ndarray:
-        return self._sim.targets[0]
+        """Absolute target position (copy)."""
+        return self._sim.target0.copy()
 
     @property
     def t(self) -> float:
+        """Simulated time since reset, s."""
         return self._steps * self.config.dt
 
     def _sample_params(self) -> QuadParams:
@@ -187,7 +189,7 @@ class Quad2DTargetEnv(gym.Env):
     def _info(self, arrived: bool, failed: bool) -> dict:
         return {
             "state": self._sim.state0.copy(),
-            "target": self._sim._target[:, 0].copy(),
+            "target": self._sim.target0.copy(),
             "t": self._steps * self.config.dt,
             "arrived": arrived,
             "failed": failed,
@@ -206,7 +208,7 @@ class Quad2DTargetEnv(gym.Env):
         if self._renderer is None:
             self._renderer = FrameRenderer(self.config, human=self.render_mode == "human",
                                            fps=self.metadata["render_fps"])
-        return self._renderer.draw(self._sim.state0, self._sim._target[:, 0], self._sim.motor_throttles[0],
+        return self._renderer.draw(self._sim.state0, self._sim.target0, self._sim.motor_throttles[0],
                                    self._trail, self.t)
 
     def close(self):

@@ -86,6 +86,7 @@ class Simulator:
                                    self.obs, self.reward, self.flags)
         # Views the single environment reads every step without indexing cost.
         self.state0 = self._state[:6, 0]
+        self.target0 = self._target[:, 0]
         self.obs0 = self.obs[0]
 
     # -- state access ----------------------------------------------------

@@ -200,6 +200,7 @@ class Quad2DTargetSB3VecEnv(_sb3_vecenv_base()):
         self.task = BatchedTask(self.config, num_envs)
         obs_space = spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32)
         act_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        self.render_mode = None  # read by VecEnv.__init__ through get_attr
         super().__init__(num_envs, obs_space, act_space)
         self._actions: np.ndarray | None = None
         self._seed = seed
