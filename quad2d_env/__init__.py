@@ -11,7 +11,14 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
+import os
+
+# The native kernel splits large batches over OpenMP threads. Idle OpenMP threads spin by
+# default, which steals a core from the caller (the learner, the solver) between steps;
+# passive waiting costs little here. Set OMP_WAIT_POLICY yourself to override.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import gymnasium as gym  # noqa: E402
 
 from .config import PAPER_INITIAL_BOX, Quad2DConfig, QuadParams, make_config
 from .dynamics import CONTROL_NAMES, STATE_NAMES, casadi_dynamics, dynamics, hover_state

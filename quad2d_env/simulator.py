@@ -95,6 +95,10 @@ class Simulator:
         """Absolute states, ``(n, 6)`` copy."""
         return self._state[:6].T.copy()
 
+    def states_of(self, index) -> np.ndarray:
+        """Absolute states of drones ``index``, ``(k, 6)`` copy."""
+        return self._state[:6, index].T.copy()
+
     @property
     def targets(self) -> np.ndarray:
         """Target positions, ``(n, 2)`` copy."""

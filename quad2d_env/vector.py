@@ -84,13 +84,14 @@ class BatchedTask:
         Returns (obs, reward, terminated, truncated, final_obs, info) where
         ``final_obs`` holds the last observation of the episodes that ended
         (rows of the other drones are zero) and ``info`` per-drone arrays of the
-        step just taken (before any reset).
+        step just taken (before any reset), with ``final_state`` (absolute) when
+        an episode ended.
         """
         self.sim.step(actions)
         self.steps += 1
         flags = self.sim.flags
-        arrived = (flags & ARRIVED).astype(bool)
-        failed = (flags & FAILED).astype(bool)
+        arrived = (flags & ARRIVED) != 0
+        failed = (flags & FAILED) != 0
         t = self.steps * self.config.dt
         new_arrival = arrived & np.isnan(self.arrival_time)
         self.arrival_time[new_arrival] = t[new_arrival]
@@ -101,10 +102,12 @@ class BatchedTask:
         obs = self.sim.obs.copy()
         reward = self.sim.reward.copy()
         final_obs = np.zeros_like(obs)
-        if done.any():
-            idx = np.flatnonzero(done)
+        idx = np.flatnonzero(done)
+        if len(idx):
             final_obs[idx] = obs[idx]
-            info["state"] = self.sim.states  # absolute states at the end of the step
+            final_state = np.zeros((self.num_envs, 6))
+            final_state[idx] = self.sim.states_of(idx)  # absolute, before the reset
+            info["final_state"] = final_state
             self.reset(idx)
             obs[idx] = self.sim.obs[idx]
         return obs, reward, terminated, truncated, final_obs, info

@@ -1,0 +1,145 @@
+"""Environment speed: single Quad2DTarget-v0 against CartPole-v1, and the native batch.
+
+    python benchmarks/bench_env.py [--rounds 5] [--write]
+
+Every figure is the median over ``--rounds`` interleaved rounds measured in
+this one process, so the ratios compare like with like on a noisy machine.
+``--write`` replaces the environment section of BENCHMARKS.md with the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import re
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+import quad2d_env
+from quad2d_env.simulator import Simulator
+from quad2d_env.vector import BatchedTask, Quad2DTargetVectorEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- bench_env:begin -->", "<!-- bench_env:end -->"
+
+
+def single_env_rate(env_id: str, steps: int, seed: int = 0) -> float:
+    """Env steps per second of ``gymnasium.make(env_id)`` (with its default wrappers)."""
+    env = gym.make(env_id)
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(1024)]
+    env.reset(seed=seed)
+    start = time.perf_counter()
+    for k in range(steps):
+        _, _, terminated, truncated, _ = env.step(actions[k & 1023])
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0) -> float:
+    """Env steps per second (drones x steps) of the batched simulator at N = n."""
+    cfg = quad2d_env.Quad2DConfig()
+    rng = np.random.default_rng(seed)
+    reps = max(20, min_env_steps // n)
+    # Throttles around hover keep drones flying (not failing) for the whole run.
+    actions = (cfg.hover_throttle + rng.uniform(-0.05, 0.05, (16, n, 2))).astype(np.float32)
+    if kind == "kernel":
+        sim = Simulator(cfg, n)
+        box = np.asarray(cfg.initial_box)
+        sim.reset(slice(None), rng.uniform(box[:, 0], box[:, 1], (n, 6)), np.zeros((n, 2)))
+        step = sim.step
+    elif kind == "task":
+        task = BatchedTask(cfg, n)
+        task.seed(seed)
+        task.reset(np.arange(n))
+        step = task.step
+    else:
+        venv = Quad2DTargetVectorEnv(num_envs=n)
+        venv.reset(seed=seed)
+        step = venv.step
+    step(actions[0])  # warm-up (thread pool start)
+    start = time.perf_counter()
+    for k in range(reps):
+        step(actions[k & 15])
+    return n * reps / (time.perf_counter() - start)
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, gymnasium {gym.__version__}, numpy {np.__version__}"
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--single-steps", type=int, default=100_000)
+    parser.add_argument("--batch-env-steps", type=int, default=20_000_000)
+    parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    args = parser.parse_args(argv)
+
+    samples: dict[str, list[float]] = {}
+    for _ in range(args.rounds):
+        for env_id in ("Quad2DTarget-v0", "CartPole-v1"):
+            samples.setdefault(f"single|gymnasium.make('{env_id}')|1", []).append(
+                single_env_rate(env_id, args.single_steps))
+        for kind, label in (("kernel", "Simulator.step"), ("task", "BatchedTask.step (autoreset)"),
+                            ("vector", "make_vec VectorEnv.step")):
+            for n in (1, 64, 4096):
+                budget = args.batch_env_steps if n > 1 else args.single_steps * 4
+                samples.setdefault(f"batch|{label}|{n}", []).append(batch_rate(kind, n, budget))
+    rows = []
+    for key, values in samples.items():
+        group, what, n = key.split("|")
+        rows.append({"group": group, "what": what, "N": int(n), "median steps/s": float(np.median(values)),
+                     "min": float(np.min(values)), "max": float(np.max(values)), "rounds": len(values)})
+    table = pd.DataFrame(rows)
+    quad = table.loc[table.what == "gymnasium.make('Quad2DTarget-v0')", "median steps/s"].item()
+    cart = table.loc[table.what == "gymnasium.make('CartPole-v1')", "median steps/s"].item()
+    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    out_dir = ROOT / "benchmarks" / "results"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out_dir / "env_speed.csv", index=False)
+
+    fmt = table.copy()
+    for col in ("median steps/s", "min", "max"):
+        fmt[col] = fmt[col].map(lambda v: f"{v / 1e6:.2f} M" if v >= 1e6 else f"{v / 1e3:.0f} k")
+    md = "\n".join([
+        BEGIN,
+        f"Measured {stamp} on {machine()}, with `python benchmarks/bench_env.py --rounds {args.rounds}`"
+        " (results also in `benchmarks/results/env_speed.csv`).",
+        "",
+        fmt.to_markdown(index=False),
+        "",
+        f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 1).  ",
+        f"Batched at N = 4096: **{table.loc[(table.what == 'Simulator.step') & (table.N == 4096), 'median steps/s'].item() / 1e6:.1f} M** "
+        "env-steps/s for the kernel (target: >= 20 M).",
+        END,
+    ])
+    print(md)
+    if args.write:
+        path = ROOT / "BENCHMARKS.md"
+        text = path.read_text() if path.exists() else "# Benchmarks\n"
+        if BEGIN in text:
+            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: md, text, flags=re.S)
+        else:
+            text = text.rstrip() + "\n\n## Environment speed\n\n" + md + "\n"
+        path.write_text(text)
+    return table
+
+
+if __name__ == "__main__":
+    main()
