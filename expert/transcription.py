@@ -161,7 +161,8 @@ def _bounds(spec: Bounds | None, n: int, name: str) -> tuple[np.ndarray, np.ndar
 class HermiteSimpson:
     """The NLP of an :class:`OCP` on ``K`` Hermite-Simpson nodes, built once.
 
-    Decision vector ``w = [tf, X (K x nx), U (K x nu), Xm ((K-1) x nx), Um ((K-1) x nu)]``
+    Decision vector ``w = [tf, X (K x nx), U (K x nu), Um ((K-1) x nu)]`` (row-major
+    blocks), plus ``Xm ((K-1) x nx)`` in the separated form
     (row-major blocks); the NLP parameter is ``p``. Initial and final states are
     imposed as equal lower and upper bounds on the first and last node, which
     IPOPT removes from the problem.
@@ -175,7 +176,8 @@ class HermiteSimpson:
     """
 
     def __init__(self, ocp: OCP, K: int = 81, solver: str = "ipopt",
-                 options: dict[str, Any] | None = None, accept_acceptable: bool = False) -> None:
+                 options: dict[str, Any] | None = None, accept_acceptable: bool = False,
+                 compressed: bool = True) -> None:
         if not isinstance(K, (int, np.integer)) or K < 2:
             raise ValueError(f"K must be an integer >= 2, got {K!r}")
         self.ocp = ocp
@@ -183,6 +185,7 @@ class HermiteSimpson:
         nx, nu, n_p = ocp.nx, ocp.nu, ocp.n_params
         self.nx, self.nu, self.n_params = nx, nu, n_p
         self.accept_acceptable = accept_acceptable
+        self.compressed = compressed
         f = ocp.dynamics
         with_p = f.n_in() >= 3
 
@@ -194,28 +197,34 @@ class HermiteSimpson:
         def rhs(x, u):
             return f(x, u, ps) if with_p else f(x, u)
 
-        fa, fb, fm = rhs(xa, ua), rhs(xb, ub), rhs(xm, um)
-        mid_defect = xm - (xa + xb) / 2 - hs / 8 * (fa - fb)
+        fa, fb = rhs(xa, ua), rhs(xb, ub)
+        xm_hermite = (xa + xb) / 2 + hs / 8 * (fa - fb)
+        if compressed:
+            xm = xm_hermite
+        fm = rhs(xm, um)
         simpson_defect = xb - xa - hs / 6 * (fa + 4 * fm + fb)
+        defect = simpson_defect if compressed else ca.vertcat(xm - xm_hermite, simpson_defect)
         if ocp.lagrange is not None:
             L = lambda x, u: ocp.lagrange(x, u, ps)  # noqa: E731
             quad = hs / 6 * (L(xa, ua) + 4 * L(xm, um) + L(xb, ub))
         else:
             quad = ca.SX(0)
-        seg = ca.Function("hs_segment", [xa, xb, xm, ua, ub, um, hs, ps],
-                          [ca.vertcat(mid_defect, simpson_defect), quad])
+        seg_in = [xa, xb, ua, ub, um, hs, ps] + ([] if compressed else [xm])
+        seg = ca.Function("hs_segment", seg_in, [defect, quad, xm])
+        self._segment = seg
         segs = seg.map(K - 1)
 
-        w = ca.SX.sym("w", 1 + K * nx + K * nu + (K - 1) * (nx + nu))
+        n_mid = 0 if compressed else (K - 1) * nx
+        w = ca.SX.sym("w", 1 + K * nx + K * nu + (K - 1) * nu + n_mid)
         p = ca.SX.sym("p", n_p)
         tf = w[0]
         o = 1
         X = ca.reshape(w[o:o + K * nx], nx, K); o += K * nx
         U = ca.reshape(w[o:o + K * nu], nu, K); o += K * nu
-        Xm = ca.reshape(w[o:o + (K - 1) * nx], nx, K - 1); o += (K - 1) * nx
-        Um = ca.reshape(w[o:o + (K - 1) * nu], nu, K - 1)
+        Um = ca.reshape(w[o:o + (K - 1) * nu], nu, K - 1); o += (K - 1) * nu
+        extra = [] if compressed else [ca.reshape(w[o:o + n_mid], nx, K - 1)]
         h = tf / (K - 1)
-        defects, quads = segs(X[:, :-1], X[:, 1:], Xm, U[:, :-1], U[:, 1:], Um, h, p)
+        defects, quads, _ = segs(X[:, :-1], X[:, 1:], U[:, :-1], U[:, 1:], Um, h, p, *extra)
         # Interleave per segment (mid then Simpson) so the constraint Jacobian is banded.
         g = ca.vec(defects)
         J = ca.sum2(quads)
@@ -233,18 +242,29 @@ class HermiteSimpson:
         self.tf_bounds = tuple(float(v) for v in ocp.tf_bounds)
 
     # -- packing ---------------------------------------------------------
-    def pack(self, tf: float, x: np.ndarray, u: np.ndarray, x_mid: np.ndarray, u_mid: np.ndarray) -> np.ndarray:
-        """Decision vector from blocks (the inverse of :meth:`unpack`)."""
-        return np.concatenate([[tf], np.ravel(x), np.ravel(u), np.ravel(x_mid), np.ravel(u_mid)])
+    def pack(self, tf: float, x: np.ndarray, u: np.ndarray, u_mid: np.ndarray,
+             x_mid: np.ndarray | None = None) -> np.ndarray:
+        """Decision vector ``[tf, X, U, Um(, Xm)]`` from blocks (inverse of :meth:`unpack`)."""
+        parts = [[tf], np.ravel(x), np.ravel(u), np.ravel(u_mid)]
+        if not self.compressed:
+            parts.append(np.ravel(x_mid))
+        return np.concatenate(parts)
 
-    def unpack(self, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def unpack(self, w: np.ndarray, p: np.ndarray | None = None
+               ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(tf, x, u, x_mid, u_mid)`` from a decision vector (midpoint states via Hermite if compressed)."""
         K, nx, nu = self.K, self.nx, self.nu
         w = np.asarray(w, dtype=float).ravel()
         o = 1
         x = w[o:o + K * nx].reshape(K, nx); o += K * nx
         u = w[o:o + K * nu].reshape(K, nu); o += K * nu
-        xm = w[o:o + (K - 1) * nx].reshape(K - 1, nx); o += (K - 1) * nx
-        um = w[o:o + (K - 1) * nu].reshape(K - 1, nu)
+        um = w[o:o + (K - 1) * nu].reshape(K - 1, nu); o += (K - 1) * nu
+        if self.compressed:
+            pp = np.zeros(self.n_params) if p is None else p
+            h = w[0] / (K - 1)
+            xm = np.array(self._segment.map(K - 1)(x[:-1].T, x[1:].T, u[:-1].T, u[1:].T, um.T, h, pp)[2]).T
+        else:
+            xm = w[o:o + (K - 1) * nx].reshape(K - 1, nx)
         return float(w[0]), x, u, xm, um
 
     def linear_guess(self, x0: np.ndarray, xf: np.ndarray, tf: float, u: np.ndarray) -> Guess:
@@ -259,7 +279,7 @@ class HermiteSimpson:
         u = np.asarray(guess.u, float).reshape(self.K, self.nu)
         xm = (x[:-1] + x[1:]) / 2 if guess.x_mid is None else np.asarray(guess.x_mid, float)
         um = (u[:-1] + u[1:]) / 2 if guess.u_mid is None else np.asarray(guess.u_mid, float)
-        return self.pack(guess.tf, x, u, xm, um)
+        return self.pack(guess.tf, x, u, um, xm)
 
     # -- solving ---------------------------------------------------------
     def solve(self, x0: Sequence[float], xf: Sequence[float], p: Sequence[float] = (),
@@ -288,8 +308,8 @@ class HermiteSimpson:
         Xlo = np.tile(xlo, (K, 1)); Xhi = np.tile(xhi, (K, 1))
         Xlo[0] = Xhi[0] = x0
         Xlo[-1] = Xhi[-1] = xf
-        lbw = self.pack(tf_lo, Xlo, np.tile(ulo, (K, 1)), np.tile(xlo, (K - 1, 1)), np.tile(ulo, (K - 1, 1)))
-        ubw = self.pack(tf_hi, Xhi, np.tile(uhi, (K, 1)), np.tile(xhi, (K - 1, 1)), np.tile(uhi, (K - 1, 1)))
+        lbw = self.pack(tf_lo, Xlo, np.tile(ulo, (K, 1)), np.tile(ulo, (K - 1, 1)), np.tile(xlo, (K - 1, 1)))
+        ubw = self.pack(tf_hi, Xhi, np.tile(uhi, (K, 1)), np.tile(uhi, (K - 1, 1)), np.tile(xhi, (K - 1, 1)))
         if guess is None:
             umid = np.where(np.isfinite(ulo + uhi), (ulo + uhi) / 2, 0.0)
             guess = self.linear_guess(x0, xf, np.sqrt(tf_lo * tf_hi), umid)
@@ -306,7 +326,7 @@ class HermiteSimpson:
         if status == "Solved_To_Acceptable_Level":
             ok = self.accept_acceptable
         wopt = np.asarray(out["x"]).ravel()
-        tf, x, u, xm, um = self.unpack(wopt)
+        tf, x, u, xm, um = self.unpack(wopt, p)
         g = np.asarray(out["g"]).ravel()
         finite = bool(np.all(np.isfinite(wopt)))
         iters = stats.get("iter_count")
