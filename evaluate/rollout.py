@@ -22,6 +22,8 @@ def fly(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed: int | No
     ``failed`` / ``terminated`` / ``truncated`` after it.
     """
     obs, info = env.reset(seed=seed, options=options)
+    if hasattr(policy, "reset"):
+        policy.reset()
     rows = []
     while True:
         action = np.asarray(policy(obs), dtype=np.float32)

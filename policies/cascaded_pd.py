@@ -8,17 +8,26 @@ only errors come from saturation and the gains.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from quad2d_env.config import QuadParams
 
-__all__ = ["CascadedPD"]
+from .base import Policy, allocate_throttles
+
+__all__ = ["CascadedPD", "force_to_attitude"]
 
 
-@dataclass(frozen=True)
-class CascadedPD:
+def force_to_attitude(fx: np.ndarray, fz: np.ndarray, max_tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Collective specific thrust and pitch that produce the specific force (fx, fz).
+
+    From the model, ``-T sin(theta) = fx`` and ``T cos(theta) = fz``; the pitch is
+    limited to ``max_tilt`` and upward thrust is kept positive.
+    """
+    theta = np.clip(np.arctan2(-fx, np.maximum(fz, 1e-3)), -max_tilt, max_tilt)
+    return np.hypot(fx, fz), theta
+
+
+class CascadedPD(Policy):
     """``u = CascadedPD()(obs)`` for one observation ``(6,)`` or a batch ``(n, 6)``.
 
     Args:
@@ -28,30 +37,19 @@ class CascadedPD:
         max_tilt: largest commanded pitch, rad.
     """
 
-    params: QuadParams = QuadParams()
-    kp: float = 1.2
-    kd: float = 1.8
-    k_theta: float = 120.0
-    k_q: float = 22.0
-    max_tilt: float = np.pi / 3
-
     name = "cascaded-pd"
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def __init__(self, params: QuadParams = QuadParams(), kp: float = 1.2, kd: float = 1.8,
+                 k_theta: float = 120.0, k_q: float = 22.0, max_tilt: float = np.pi / 3) -> None:
+        self.params, self.kp, self.kd = params, kp, kd
+        self.k_theta, self.k_q, self.max_tilt = k_theta, k_q, max_tilt
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
         p = self.params
-        obs = np.asarray(obs, dtype=float)
-        ex, ez, vx, vz, theta, q = np.moveaxis(obs, -1, 0)
-        # Desired specific force: PD on position plus gravity and drag compensation.
+        ex, ez, vx, vz, theta, q = np.moveaxis(np.asarray(obs, dtype=float), -1, 0)
+        # Desired specific force: PD on position plus drag and gravity compensation.
         fx = -self.kp * ex - self.kd * vx + p.drag * vx
         fz = -self.kp * ez - self.kd * vz + p.drag * vz + p.gravity
-        theta_des = np.clip(np.arctan2(-fx, np.maximum(fz, 1e-3)), -self.max_tilt, self.max_tilt)
-        thrust = np.hypot(fx, fz)  # per unit mass
-        u_sum = (thrust - 2.0 * p.thrust_min / p.mass) * p.mass / p.thrust_range
-        qdot_des = self.k_theta * (theta_des - theta) - self.k_q * q
-        u_diff = qdot_des * p.inertia / (p.arm_length * p.thrust_range)  # u2 - u1
-        u_sum = np.clip(u_sum, 0.0, 2.0)
-        # Attitude first: keep the differential, let the collective saturate.
-        u_diff = np.clip(u_diff, -1.0, 1.0)
-        u_sum = np.clip(u_sum, np.abs(u_diff), 2.0 - np.abs(u_diff))
-        u = np.stack([(u_sum - u_diff) / 2.0, (u_sum + u_diff) / 2.0], axis=-1)
-        return np.clip(u, 0.0, 1.0).astype(np.float32)
+        thrust, theta_des = force_to_attitude(fx, fz, self.max_tilt)
+        qdot = self.k_theta * (theta_des - theta) - self.k_q * q
+        return allocate_throttles(thrust, qdot, p)
