@@ -1,0 +1,169 @@
+"""The G&CNet: an MLP from the relative state to the optimal throttles (paper, section II.C).
+
+Default architecture as in the paper: 3 hidden layers of 100 units, softplus
+activations, sigmoid outputs so that u1, u2 lie in [0, 1]. The input
+normalisation (mean and scale of the training states) is part of the model and
+saved with it.
+
+Files: ``NAME.safetensors`` holds the tensors, ``NAME.json`` the architecture
+and provenance. Loading reads only tensors and JSON, never a pickle.
+:class:`GCNetPolicy` runs the same network in NumPy for fast single-state
+control (no torch call per step).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .base import Policy
+
+__all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "ACTIVATIONS"]
+
+ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
+FORMAT_VERSION = 1
+
+
+def _np_activation(name: str):
+    return {
+        "softplus": lambda x: np.logaddexp(0.0, x),
+        "relu": lambda x: np.maximum(x, 0.0),
+        "tanh": np.tanh,
+        "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
+        "silu": lambda x: x / (1.0 + np.exp(-x)),
+    }[name]
+
+
+@dataclass(frozen=True)
+class GCNetConfig:
+    """Architecture of a G&CNet (the paper's by default)."""
+
+    hidden: tuple[int, ...] = (100, 100, 100)
+    activation: str = "softplus"
+    inputs: int = 6
+    outputs: int = 2
+    metadata: dict[str, Any] = field(default_factory=dict)
+    """Provenance: eps, dataset, command, seed, metrics. Saved in the JSON file."""
+
+    def __post_init__(self) -> None:
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"GCNetConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"GCNetConfig.hidden must be positive layer widths, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+
+class GCNet(nn.Module):
+    """``u = sigmoid(MLP((obs - mean) / scale))``."""
+
+    def __init__(self, config: GCNetConfig = GCNetConfig()) -> None:
+        super().__init__()
+        self.config = config
+        widths = (config.inputs, *config.hidden)
+        layers: list[nn.Module] = []
+        for a, b in zip(widths[:-1], widths[1:]):
+            layers += [nn.Linear(a, b), ACTIVATIONS[config.activation]()]
+        layers.append(nn.Linear(widths[-1], config.outputs))
+        self.mlp = nn.Sequential(*layers)
+        self.register_buffer("input_mean", torch.zeros(config.inputs, dtype=torch.float64))
+        self.register_buffer("input_scale", torch.ones(config.inputs, dtype=torch.float64))
+
+    def set_normalisation(self, states: np.ndarray) -> None:
+        """Standardise inputs with the mean and standard deviation of training states."""
+        states = np.asarray(states, dtype=np.float64)
+        scale = states.std(axis=0)
+        self.input_mean.copy_(torch.from_numpy(states.mean(axis=0)))
+        self.input_scale.copy_(torch.from_numpy(np.where(scale > 1e-12, scale, 1.0)))
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        z = (obs.to(torch.float64) - self.input_mean) / self.input_scale
+        return self.mlp(z.to(self.mlp[0].weight.dtype))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(obs))
+
+
+def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
+    """Write ``path.safetensors`` and ``path.json``; returns both paths."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    weights, meta = path.with_suffix(".safetensors"), path.with_suffix(".json")
+    save_file(tensors, str(weights))
+    cfg = asdict(model.config)
+    cfg["hidden"] = list(cfg["hidden"])
+    meta.write_text(json.dumps({"format": "quad2d-gcnet", "version": FORMAT_VERSION, "config": cfg}, indent=2))
+    return weights, meta
+
+
+def load_gcnet(path: str | Path) -> GCNet:
+    """Load a G&CNet saved by :func:`save_gcnet` (``path`` with or without suffix).
+
+    Raises ``FileNotFoundError`` naming the missing file and ``ValueError`` for a
+    corrupt or mismatched one.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if path.suffix in (".json", ".safetensors"):
+        path = path.with_suffix("")
+    weights, meta = path.with_suffix(".safetensors"), path.with_suffix(".json")
+    for f in (meta, weights):
+        if not f.is_file():
+            raise FileNotFoundError(f"G&CNet file missing: {f} (a model is a .json and a .safetensors file)")
+    try:
+        header = json.loads(meta.read_text())
+        if header.get("format") != "quad2d-gcnet":
+            raise ValueError("not a quad2d G&CNet description")
+        cfg = dict(header["config"])
+        cfg["hidden"] = tuple(cfg["hidden"])
+        config = GCNetConfig(**cfg)
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"corrupt G&CNet description {meta}: {exc}") from exc
+    try:
+        tensors = load_file(str(weights))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ValueError(f"corrupt G&CNet weights file {weights}: {exc}") from exc
+    model = GCNet(config)
+    try:
+        model.load_state_dict(tensors, strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"G&CNet weights {weights} do not match the architecture in {meta}: {exc}") from exc
+    model.eval()
+    return model
+
+
+class GCNetPolicy(Policy):
+    """A G&CNet as a policy, evaluated in NumPy (float64) for single states and batches."""
+
+    def __init__(self, model: GCNet, name: str | None = None) -> None:
+        self.model = model
+        eps = model.config.metadata.get("eps")
+        self.name = name or (f"G&CNet(eps={eps:g})" if eps is not None else "G&CNet")
+        sd = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
+        self._mean, self._scale = sd["input_mean"], sd["input_scale"]
+        linear = [m for m in model.mlp if isinstance(m, nn.Linear)]
+        self._layers = [(lin.weight.detach().double().numpy().T.copy(), lin.bias.detach().double().numpy().copy())
+                        for lin in linear]
+        self._act = _np_activation(model.config.activation)
+
+    @classmethod
+    def load(cls, path: str | Path, name: str | None = None) -> "GCNetPolicy":
+        return cls(load_gcnet(path), name)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        h = (np.asarray(obs, dtype=np.float64) - self._mean) / self._scale
+        for W, b in self._layers[:-1]:
+            h = self._act(h @ W + b)
+        W, b = self._layers[-1]
+        z = h @ W + b
+        return (0.5 * (1.0 + np.tanh(0.5 * z))).astype(np.float32)  # sigmoid, overflow-free

@@ -1,0 +1,87 @@
+"""The G&CNet model: paper architecture, safe files, NumPy path equal to torch."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policies.gcnet import GCNet, GCNetConfig, GCNetPolicy, load_gcnet, save_gcnet
+
+
+def _model(seed=0, **kw):
+    torch.manual_seed(seed)
+    model = GCNet(GCNetConfig(**kw))
+    model.set_normalisation(np.random.default_rng(seed).normal(size=(500, 6)) * [10, 10, 5, 5, 1, 0.01])
+    return model
+
+
+def test_default_architecture_is_the_papers():
+    model = GCNet()
+    linear = [m for m in model.mlp if isinstance(m, torch.nn.Linear)]
+    assert [(l.in_features, l.out_features) for l in linear] == [(6, 100), (100, 100), (100, 100), (100, 2)]
+    assert all(isinstance(m, torch.nn.Softplus) for m in model.mlp if not isinstance(m, torch.nn.Linear))
+    out = model(torch.randn(1000, 6) * 100)
+    assert out.min() >= 0 and out.max() <= 1  # sigmoid outputs
+
+
+@pytest.mark.parametrize("activation", ["softplus", "relu", "tanh", "elu", "silu"])
+def test_numpy_inference_equals_torch(activation):
+    model = _model(activation=activation, hidden=(32, 16))
+    obs = np.random.default_rng(1).normal(size=(256, 6)) * [10, 10, 5, 5, 1, 0.01]
+    with torch.no_grad():
+        ref = model(torch.from_numpy(obs)).numpy()
+    policy = GCNetPolicy(model)
+    np.testing.assert_allclose(policy.act(obs), ref, atol=1e-6)
+    np.testing.assert_allclose(policy.act(obs[0]), ref[0], atol=1e-6)
+
+
+def test_saved_model_reloads_to_identical_outputs(tmp_path):
+    model = _model(metadata={"eps": 0.2, "seed": 0})
+    save_gcnet(model, tmp_path / "net")
+    loaded = load_gcnet(tmp_path / "net")
+    obs = torch.randn(64, 6, dtype=torch.float64)
+    with torch.no_grad():
+        assert torch.equal(model(obs), loaded(obs))
+    assert loaded.config.metadata == {"eps": 0.2, "seed": 0}
+    assert GCNetPolicy(loaded).name == "G&CNet(eps=0.2)"
+
+
+def test_missing_weights_file_gives_a_clear_error(tmp_path):
+    save_gcnet(_model(), tmp_path / "net")
+    (tmp_path / "net.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="net.safetensors"):
+        load_gcnet(tmp_path / "net")
+
+
+def test_corrupt_weights_file_gives_a_clear_error(tmp_path):
+    save_gcnet(_model(), tmp_path / "net")
+    (tmp_path / "net.safetensors").write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(ValueError, match="corrupt G&CNet weights"):
+        load_gcnet(tmp_path / "net.json")
+
+
+def test_weights_that_do_not_fit_the_architecture_are_refused(tmp_path):
+    save_gcnet(_model(), tmp_path / "net")
+    meta = json.loads((tmp_path / "net.json").read_text())
+    meta["config"]["hidden"] = [50, 50, 50]
+    (tmp_path / "net.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="do not match"):
+        load_gcnet(tmp_path / "net")
+
+
+def test_loading_never_unpickles(tmp_path):
+    """A pickle under the weights' name is rejected, not executed."""
+    import pickle
+
+    save_gcnet(_model(), tmp_path / "net")
+    (tmp_path / "net.safetensors").write_bytes(pickle.dumps({"mlp.0.weight": "boom"}))
+    with pytest.raises(ValueError, match="corrupt"):
+        load_gcnet(tmp_path / "net")
+
+
+def test_bad_architecture_is_refused():
+    with pytest.raises(ValueError, match="activation"):
+        GCNetConfig(activation="swish42")
+    with pytest.raises(ValueError, match="hidden"):
+        GCNetConfig(hidden=(100, 0))
