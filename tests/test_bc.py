@@ -1,0 +1,72 @@
+"""Behaviour cloning learns a controller from state-control pairs."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from policies.cascaded_pd import CascadedPD
+from policies.gcnet import GCNetPolicy, load_gcnet, save_gcnet
+from quad2d_env import PAPER_INITIAL_BOX
+from quad2d_env.dynamics import STATE_NAMES
+from train.bc import BCConfig, mae_by_split, train_bc
+
+
+def _pairs(n, seed):
+    """A generated dataset: states from the paper's box labelled by a smooth controller."""
+    rng = np.random.default_rng(seed)
+    box = np.asarray(PAPER_INITIAL_BOX)
+    x = rng.uniform(box[:, 0], box[:, 1], (n, 6)) * 0.3
+    u = CascadedPD(kp=0.3, kd=0.8, k_theta=5.0, k_q=2.0)(x)
+    frame = pd.DataFrame(x, columns=list(STATE_NAMES))
+    frame["u1"], frame["u2"] = u[:, 0], u[:, 1]
+    return frame
+
+
+@pytest.fixture(scope="module")
+def splits():
+    return {"train": _pairs(4000, 0), "val": _pairs(500, 1), "test": _pairs(500, 2)}
+
+
+def test_training_reduces_the_loss(splits):
+    model, history, report = train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0), progress=False)
+    assert history.epoch.iloc[0] == 0  # the untrained network
+    assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
+    assert history.train_mse.iloc[-1] < 0.2 * history.train_mse.iloc[0]
+    assert list(report.split) == ["train", "val", "test"]
+    assert (report[["mae_u1", "mae_u2"]] < 0.1).all().all()
+
+
+def test_training_is_deterministic_for_a_seed(splits):
+    a = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
+    b = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
+    for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(va, vb), ka
+
+
+def test_trained_model_reloads_to_identical_outputs(splits, tmp_path):
+    model, _, report = train_bc(splits, BCConfig(epochs=1, hidden=(16, 16)), metadata={"eps": 0.2}, progress=False)
+    save_gcnet(model, tmp_path / "bc")
+    loaded = load_gcnet(tmp_path / "bc")
+    obs = splits["test"][list(STATE_NAMES)].to_numpy()
+    np.testing.assert_array_equal(GCNetPolicy(loaded).act(obs), GCNetPolicy(model).act(obs))
+    pd.testing.assert_frame_equal(mae_by_split(loaded, splits), report)
+
+
+def test_early_stopping_keeps_the_best_epoch(splits):
+    model, history, report = train_bc(splits, BCConfig(epochs=40, patience=1, lr=0.05, hidden=(16,)), progress=False)
+    assert len(history) < 41
+    val_mae = report.set_index("split").loc["val", ["mae_u1", "mae_u2"]].to_numpy()
+    best = history.loc[history.val_mse.idxmin(), ["val_mae_u1", "val_mae_u2"]].to_numpy(float)
+    np.testing.assert_allclose(val_mae, best, rtol=1e-5)
+
+
+def test_bad_training_input_is_refused(splits):
+    with pytest.raises(ValueError, match="schedule"):
+        BCConfig(schedule="warp")
+    with pytest.raises(ValueError, match="missing columns"):
+        train_bc({"train": splits["train"].drop(columns="u2"), "val": splits["val"]}, progress=False)
+    bad = splits["train"].copy()
+    bad.loc[3, "theta"] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        train_bc({"train": bad, "val": splits["val"]}, progress=False)

@@ -1,0 +1,203 @@
+"""Behaviour cloning of the G&CNet on expert state-control pairs (paper, section II.C).
+
+Defaults are the paper's: MSE loss, Adam, minibatch 256, learning rate 1e-3.
+Optional: a learning-rate schedule, early stopping on the validation split.
+The report gives the MAE of u1 and u2 on the train, validation and test
+splits, as in the paper's table (eps = 0.2: 0.0105 / 0.0107 train,
+0.0108 / 0.0109 test).
+
+    python -m train.bc --data data/eps0.2 --out policies/models/gcnet_eps0.2 --epochs 30 --seed 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm.auto import tqdm
+
+from policies.gcnet import GCNet, GCNetConfig, save_gcnet
+from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
+
+__all__ = ["BCConfig", "train_bc", "mae_by_split"]
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Training hyper-parameters (the paper's defaults)."""
+
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 1e-3
+    schedule: str = "none"
+    """"none", "cosine" (to lr/100 over the epochs) or "plateau" (halve after 2 flat epochs)."""
+    patience: int = 0
+    """Stop after this many epochs without validation improvement (0: never); the best epoch is kept."""
+    seed: int = 0
+    device: str = "cpu"
+    """"cpu", "cuda" or "auto"."""
+    hidden: tuple[int, ...] = (100, 100, 100)
+    activation: str = "softplus"
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("BCConfig: epochs and batch_size must be >= 1 and lr > 0")
+        if self.schedule not in ("none", "cosine", "plateau"):
+            raise ValueError(f"BCConfig.schedule must be none, cosine or plateau, got {self.schedule!r}")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise ValueError(f"BCConfig.device must be cpu, cuda or auto, got {self.device!r}")
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("BCConfig.device='cuda' but torch sees no CUDA device")
+    return torch.device(name)
+
+
+def _arrays(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    missing = [c for c in (*STATE_NAMES, *CONTROL_NAMES) if c not in frame.columns]
+    if missing:
+        raise ValueError(f"dataset is missing columns {missing}")
+    x = np.array(frame[list(STATE_NAMES)].to_numpy(np.float64))  # a writable copy for torch
+    u = np.array(frame[list(CONTROL_NAMES)].to_numpy(np.float32))
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
+        raise ValueError("dataset holds non-finite states or controls")
+    return x, u
+
+
+@torch.no_grad()
+def _predict(model: GCNet, x: np.ndarray, device: torch.device, chunk: int = 65536) -> np.ndarray:
+    out = [model(torch.from_numpy(x[i:i + chunk]).to(device)).cpu().numpy() for i in range(0, len(x), chunk)]
+    return np.concatenate(out) if out else np.zeros((0, 2), np.float32)
+
+
+def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str = "cpu") -> pd.DataFrame:
+    """MAE of u1 and u2 on each split, a row per split."""
+    dev = _device(device)
+    model = model.to(dev).eval()
+    rows = []
+    for name, frame in splits.items():
+        x, u = _arrays(frame)
+        err = np.abs(_predict(model, x, dev) - u)
+        rows.append({"split": name, "pairs": len(u), "mae_u1": float(err[:, 0].mean()), "mae_u2": float(err[:, 1].mean())})
+    return pd.DataFrame(rows)
+
+
+def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
+             metadata: dict | None = None, progress: bool = True) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
+    """Train a G&CNet on ``splits["train"]``, validating on ``splits["val"]``.
+
+    Returns the model (best validation epoch), the per-epoch history and the
+    MAE table over every split given.
+    """
+    if "train" not in splits or "val" not in splits:
+        raise ValueError("train_bc needs 'train' and 'val' splits")
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    device = _device(config.device)
+    x_train, u_train = _arrays(splits["train"])
+    x_val, u_val = _arrays(splits["val"])
+    if len(x_train) == 0:
+        raise ValueError("the training split is empty")
+    model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation, metadata=dict(metadata or {})))
+    model.set_normalisation(x_train)
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    if config.schedule == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, config.epochs, eta_min=config.lr / 100)
+    elif config.schedule == "plateau":
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
+    else:
+        sched = None
+    xt = torch.from_numpy(x_train).to(device)
+    ut = torch.from_numpy(u_train).to(device)
+    def mse(x: np.ndarray, u: np.ndarray) -> float:
+        return float(np.mean((_predict(model, x, device) - u) ** 2)) if len(u) else math.nan
+
+    model.eval()
+    # Epoch 0: the untrained network, the baseline the loss curve starts from.
+    history = [{"epoch": 0, "train_mse": mse(x_train, u_train), "val_mse": mse(x_val, u_val), "lr": config.lr}]
+    best, best_state, stale = math.inf, None, 0
+    steps_per_epoch = math.ceil(len(xt) / config.batch_size)
+    bar = tqdm(range(config.epochs), desc="behaviour cloning", unit="epoch", disable=not progress)
+    for epoch in bar:
+        model.train()
+        start = time.perf_counter()
+        perm = torch.from_numpy(rng.permutation(len(xt))).to(device)
+        total = 0.0
+        for k in range(steps_per_epoch):
+            idx = perm[k * config.batch_size:(k + 1) * config.batch_size]
+            loss = torch.mean((model(xt[idx]) - ut[idx]) ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        model.eval()
+        val_pred = _predict(model, x_val, device)
+        val_mse = float(np.mean((val_pred - u_val) ** 2)) if len(u_val) else math.nan
+        val_mae = np.abs(val_pred - u_val).mean(axis=0) if len(u_val) else np.array([math.nan] * 2)
+        history.append({"epoch": epoch + 1, "train_mse": total / len(xt), "val_mse": val_mse,
+                        "val_mae_u1": float(val_mae[0]), "val_mae_u2": float(val_mae[1]),
+                        "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start})
+        bar.set_postfix(train_mse=f"{total / len(xt):.2e}", val_mae=f"{val_mae.mean():.4f}")
+        if val_mse < best:
+            best, stale = val_mse, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            stale += 1
+        if sched is not None:
+            sched.step(val_mse) if config.schedule == "plateau" else sched.step()
+        if config.patience and stale >= config.patience:
+            break
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    report = mae_by_split(model, splits, config.device)
+    return model.cpu(), pd.DataFrame(history), report
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    from expert.dataset import load_splits
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, required=True, help="dataset folder written by python -m expert.dataset")
+    parser.add_argument("--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)")
+    parser.add_argument("--epochs", type=int, default=BCConfig.epochs)
+    parser.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
+    parser.add_argument("--lr", type=float, default=BCConfig.lr)
+    parser.add_argument("--schedule", default=BCConfig.schedule, choices=["none", "cosine", "plateau"])
+    parser.add_argument("--patience", type=int, default=BCConfig.patience)
+    parser.add_argument("--seed", type=int, default=BCConfig.seed)
+    parser.add_argument("--device", default=BCConfig.device, choices=["cpu", "cuda", "auto"])
+    parser.add_argument("--hidden", type=int, nargs="+", default=list(BCConfig.hidden))
+    parser.add_argument("--activation", default=BCConfig.activation)
+    args = parser.parse_args(argv)
+    config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule,
+                      patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
+                      activation=args.activation)
+    splits, manifest = load_splits(args.data)
+    command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    metadata = {"eps": manifest.get("eps"), "dataset": str(args.data), "trajectories": manifest.get("counts"),
+                "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
+    model, history, report = train_bc(splits, config, metadata)
+    model.config.metadata["mae"] = report.to_dict(orient="records")
+    save_gcnet(model, args.out)
+    history.to_csv(args.out.with_suffix(".history.csv"), index=False)
+    report.to_csv(args.out.with_suffix(".mae.csv"), index=False)
+    print(report.to_string(index=False, float_format=lambda v: f"{v:.5f}"))
+    print(json.dumps({"model": str(args.out.with_suffix(".safetensors"))}))
+    return report
+
+
+if __name__ == "__main__":
+    main()
