@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from quad2d_env.config import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
+from quad2d_env.simulator import ARRIVED, FAILED, Simulator
 
-__all__ = ["fly"]
+__all__ = ["fly", "fly_batch", "Flights"]
 
 
 def fly(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed: int | None = None,
@@ -38,3 +41,74 @@ def fly(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed: int | No
     frame = pd.DataFrame(rows)
     frame.attrs["target"] = tuple(float(v) for v in info["target"])
     return frame
+
+
+@dataclass
+class Flights:
+    """Closed-loop flights of n drones recorded on the control grid.
+
+    ``states[i, k]`` is drone i's absolute state at ``t[k]``; ``controls[i, k]``
+    the throttles it was sent over ``[t[k], t[k+1])``; ``end[i]`` the index of
+    the sample where its episode ended (arrival, failure or the time limit).
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    targets: np.ndarray
+    arrived: np.ndarray
+    failed: np.ndarray
+    end: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    def flight(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, states, controls) of drone i up to the end of its episode."""
+        k = int(self.end[i])
+        return self.t[: k + 1], self.states[i, : k + 1], self.controls[i, :k]
+
+
+def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndarray,
+              params: list | None = None) -> Flights:
+    """Fly ``policy`` from every (state, target) pair at once in the native batch.
+
+    The policy sees the batch of observations (``policy.act((n, 6))``) and is
+    reset first. All drones step together until each has arrived, failed or
+    hit ``config.max_episode_time``; a finished drone's later samples are not
+    part of its flight. ``params`` optionally gives each drone its own
+    :class:`QuadParams` (model mismatch).
+    """
+    states = np.atleast_2d(np.asarray(states, dtype=float))
+    n = len(states)
+    targets = np.broadcast_to(np.asarray(targets, dtype=float), (n, 2)).copy()
+    sim = Simulator(config, n)
+    sim.reset(slice(None), states, targets, params)
+    if hasattr(policy, "reset"):
+        policy.reset()
+    steps = config.max_episode_steps
+    rec_states = np.empty((n, steps + 1, 6))
+    rec_controls = np.zeros((n, steps, 2), dtype=np.float32)
+    rec_states[:, 0] = sim.states
+    end = np.full(n, steps)
+    arrived = np.zeros(n, dtype=bool)
+    failed = np.zeros(n, dtype=bool)
+    live = np.ones(n, dtype=bool)
+    for k in range(steps):
+        action = np.asarray(policy.act(sim.obs.copy()), dtype=np.float32).reshape(n, 2)
+        rec_controls[:, k] = action
+        sim.step(action)
+        rec_states[:, k + 1] = sim.states
+        flags = sim.flags
+        now_arrived = live & ((flags & ARRIVED) != 0)
+        now_failed = live & ((flags & FAILED) != 0)
+        finished = now_failed | (now_arrived if config.terminate_on_arrival else False)
+        arrived |= now_arrived & ~now_failed if config.terminate_on_arrival else now_arrived
+        failed |= now_failed
+        end[finished] = k + 1
+        live &= ~finished
+        if not live.any():
+            rec_states, rec_controls = rec_states[:, : k + 2], rec_controls[:, : k + 1]
+            break
+    t = np.arange(rec_states.shape[1]) * config.dt
+    return Flights(t, rec_states, rec_controls, targets, arrived, failed, end)

@@ -121,31 +121,35 @@ def initial_derivatives(obs: np.ndarray, config: Quad2DConfig) -> np.ndarray:
     return np.array([[ex, ez], [vx, vz], [ax, az], [jx, jz]])
 
 
-def flat_controls(plan: MinSnapPlan, t: np.ndarray, config: Quad2DConfig) -> dict[str, np.ndarray]:
-    """Differential flatness along the plan: thrust, pitch and its rates, and the throttles.
-
-    Returns arrays over ``t``: ``thrust`` (collective, m/s^2), ``theta``, ``q``,
-    ``qdot``, ``u`` (unclipped throttles, (len(t), 2)) and ``f`` (specific force).
-    """
+def _flatness(d1: np.ndarray, d2: np.ndarray, d3: np.ndarray, d4: np.ndarray,
+              config: Quad2DConfig) -> dict[str, np.ndarray]:
+    """Thrust, pitch, pitch rate and acceleration, throttles from the flat outputs' derivatives (..., 2)."""
     p = config.params
-    d1, d2, d3, d4 = (plan.derivatives(t, k) for k in (1, 2, 3, 4))
     f = d2 + p.drag * d1 + np.array([0.0, p.gravity])
     df = d3 + p.drag * d2
     ddf = d4 + p.drag * d3
-    fx, fz = f[:, 0], f[:, 1]
+    fx, fz = f[..., 0], f[..., 1]
     D = fx**2 + fz**2
-    N = fx * df[:, 1] - fz * df[:, 0]  # D * theta'
-    dN = fx * ddf[:, 1] - fz * ddf[:, 0]
-    dD = 2.0 * (fx * df[:, 0] + fz * df[:, 1])
+    N = fx * df[..., 1] - fz * df[..., 0]  # D * theta'
+    dN = fx * ddf[..., 1] - fz * ddf[..., 0]
+    dD = 2.0 * (fx * df[..., 0] + fz * df[..., 1])
     thrust = np.sqrt(D)
-    theta = np.arctan2(-fx, fz)
     q = N / D
     qdot = (dN * D - N * dD) / D**2
     dF = p.thrust_range
     u_sum = (thrust - 2.0 * p.thrust_min / p.mass) * p.mass / dF
     u_diff = qdot * p.inertia / (p.arm_length * dF)
     u = np.stack([(u_sum - u_diff) / 2.0, (u_sum + u_diff) / 2.0], axis=-1)
-    return {"thrust": thrust, "theta": theta, "q": q, "qdot": qdot, "u": u, "f": f}
+    return {"thrust": thrust, "theta": np.arctan2(-fx, fz), "q": q, "qdot": qdot, "u": u, "f": f}
+
+
+def flat_controls(plan: MinSnapPlan, t: np.ndarray, config: Quad2DConfig) -> dict[str, np.ndarray]:
+    """Differential flatness along the plan: thrust, pitch and its rates, and the throttles.
+
+    Returns arrays over ``t``: ``thrust`` (collective, m/s^2), ``theta``, ``q``,
+    ``qdot``, ``u`` (unclipped throttles, (len(t), 2)) and ``f`` (specific force).
+    """
+    return _flatness(*(plan.derivatives(t, k) for k in (1, 2, 3, 4)), config)
 
 
 def _violation(start: np.ndarray, tf: float, config: Quad2DConfig, samples: int) -> float:
@@ -259,16 +263,23 @@ class DiffGC(Policy):
         single = obs.ndim == 1
         batch = obs[None] if single else obs
         self._ensure(batch)
-        p = self.config.params
-        u = np.empty((len(batch), 2), dtype=np.float32)
-        for i, row in enumerate(batch):
-            ref = self.reference(i, self._t[i])
-            pos_err = ref["position"][0] - row[:2]
-            vel_err = ref["velocity"][0] - row[2:4]
-            self._integral[i] += pos_err * self.config.dt
-            f = ref["f"][0] + self.kp * pos_err + self.kd * vel_err + self.ki * self._integral[i]
-            thrust, theta_des = force_to_attitude(f[0], f[1], self.max_tilt)
-            qdot = ref["qdot"][0] + self.k_theta * (theta_des - row[4]) + self.k_q * (ref["q"][0] - row[5])
-            u[i] = allocate_throttles(thrust, qdot, p)
-            self._t[i] += self.config.dt
+        # Every row's reference at its own time since planning, all rows at once.
+        coef = np.stack([plan.coef for plan in self.plans])  # (n, 2, 8)
+        tf = np.array([plan.tf for plan in self.plans])
+        s = np.clip(self._t / tf, 0.0, 1.0)
+        d = [np.einsum("nk,nak->na", _basis(s, k), coef) / tf[:, None] ** k for k in range(5)]
+        ref = _flatness(d[1], d[2], d[3], d[4], self.config)
+        after = self._t >= tf  # at rest at the target, hovering
+        vel_ref = np.where(after[:, None], 0.0, d[1])
+        f_ref = np.where(after[:, None], [0.0, self.config.params.gravity], ref["f"])
+        q_ref = np.where(after, 0.0, ref["q"])
+        qdot_ref = np.where(after, 0.0, ref["qdot"])
+        pos_err = d[0] - batch[:, :2]
+        vel_err = vel_ref - batch[:, 2:4]
+        self._integral += pos_err * self.config.dt
+        f = f_ref + self.kp * pos_err + self.kd * vel_err + self.ki * self._integral
+        thrust, theta_des = force_to_attitude(f[:, 0], f[:, 1], self.max_tilt)
+        qdot = qdot_ref + self.k_theta * (theta_des - batch[:, 4]) + self.k_q * (q_ref - batch[:, 5])
+        u = allocate_throttles(thrust, qdot, self.config.params)
+        self._t += self.config.dt
         return u[0] if single else u
