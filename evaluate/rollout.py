@@ -73,7 +73,7 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
               params: list | None = None) -> Flights:
     """Fly ``policy`` from every (state, target) pair at once in the native batch.
 
-    The policy sees the batch of observations (``policy.act((n, 6))``) and is
+    The policy is called on the batch of observations (``policy((n, 6))``) and is
     reset first. All drones step together until each has arrived, failed or
     hit ``config.max_episode_time``; a finished drone's later samples are not
     part of its flight. ``params`` optionally gives each drone its own
@@ -95,7 +95,7 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
     failed = np.zeros(n, dtype=bool)
     live = np.ones(n, dtype=bool)
     for k in range(steps):
-        action = np.asarray(policy.act(sim.obs.copy()), dtype=np.float32).reshape(n, 2)
+        action = np.asarray(policy(sim.obs.copy()), dtype=np.float32).reshape(n, 2)
         rec_controls[:, k] = action
         sim.step(action)
         rec_states[:, k + 1] = sim.states
