@@ -47,7 +47,7 @@ class FunctionPolicy(Policy):
         self.name = name
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(self.fn(obs), dtype=np.float32)
+        return np.asarray(self.fn(obs), dtype=np.float64)
 
 
 class SB3Policy(Policy):
@@ -68,7 +68,7 @@ class SB3Policy(Policy):
     def act(self, obs: np.ndarray) -> np.ndarray:
         action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
         u = (np.asarray(action, dtype=np.float64) - self.low) / (self.high - self.low)
-        return np.clip(u, 0.0, 1.0).astype(np.float32)
+        return np.clip(u, 0.0, 1.0)
 
 
 def allocate_throttles(thrust: np.ndarray, qdot: np.ndarray, params: QuadParams) -> np.ndarray:
@@ -77,11 +77,11 @@ def allocate_throttles(thrust: np.ndarray, qdot: np.ndarray, params: QuadParams)
     Inverts the model: ``thrust = (u1 + u2) dF/m + 2 F_min/m`` (m/s^2) and
     ``qdot = L dF / I_xx (u2 - u1)`` (rad/s^2). When both cannot be met the
     differential (attitude) is kept and the collective saturates, because losing
-    attitude control loses everything. Returns ``(..., 2)`` float32 in [0, 1].
+    attitude control loses everything. Returns ``(..., 2)`` in [0, 1] (float64).
     """
     dF = params.thrust_range
     u_sum = (np.asarray(thrust, dtype=float) - 2.0 * params.thrust_min / params.mass) * params.mass / dF
     u_diff = np.clip(np.asarray(qdot, dtype=float) * params.inertia / (params.arm_length * dF), -1.0, 1.0)
     u_sum = np.clip(u_sum, np.abs(u_diff), 2.0 - np.abs(u_diff))
     u = np.stack([(u_sum - u_diff) / 2.0, (u_sum + u_diff) / 2.0], axis=-1)
-    return np.clip(u, 0.0, 1.0).astype(np.float32)
+    return np.clip(u, 0.0, 1.0)

@@ -166,4 +166,4 @@ class GCNetPolicy(Policy):
             h = self._act(h @ W + b)
         W, b = self._layers[-1]
         z = h @ W + b
-        return (0.5 * (1.0 + np.tanh(0.5 * z))).astype(np.float32)  # sigmoid, overflow-free
+        return 0.5 * (1.0 + np.tanh(0.5 * z))  # sigmoid, overflow-free (float64)

@@ -1,0 +1,47 @@
+"""The delay margin from the linearised closed loop."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from evaluate.stability import delay_margin_linear, hover_equilibrium, policy_delay_margin
+from policies.cascaded_pd import CascadedPD
+from quad2d_env import Quad2DConfig, dynamics
+
+
+def test_integrator_with_delayed_proportional_feedback_has_margin_pi_over_2k():
+    for k in (0.5, 2.0, 10.0):
+        assert delay_margin_linear([[0.0]], [[1.0]], [[-k]]) == pytest.approx(np.pi / (2 * k), rel=1e-6)
+
+
+def test_unstable_loop_without_delay_is_refused():
+    with pytest.raises(ValueError, match="unstable without delay"):
+        delay_margin_linear([[1.0]], [[1.0]], [[-0.5]])
+
+
+def test_hover_equilibrium_is_a_rest_point_of_the_closed_loop():
+    policy = CascadedPD()
+    x = hover_equilibrium(policy)
+    np.testing.assert_allclose(dynamics(x, policy(x)), 0.0, atol=1e-9)
+
+
+def _perturbation_growth(delay):
+    cfg = Quad2DConfig(dt=0.002, substeps=1, delay=delay, max_episode_time=30.0, terminate_on_arrival=False,
+                       flight_box=(1e3, 1e3), max_pitch=10.0)
+    env = gym.make("Quad2DTarget-v0", config=cfg)
+    policy = CascadedPD()
+    obs, _ = env.reset(options={"state": [0.0, 0.0, 0.0, 0.0, 0.02, 0.0], "target": (0.0, 0.0)})
+    peaks = []
+    for k in range(3000):  # 6 s
+        obs, *_ = env.step(policy(obs))
+        peaks.append(abs(obs[4]))
+    return max(peaks[-500:]) / 0.02
+
+
+def test_margin_separates_decaying_from_growing_oscillations_in_the_simulator():
+    tau = policy_delay_margin(CascadedPD())
+    assert 0.005 < tau < 0.2
+    below = round(0.7 * tau / 0.002) * 0.002
+    above = round(1.4 * tau / 0.002) * 0.002
+    assert _perturbation_growth(below) < 0.5
+    assert _perturbation_growth(above) > 2.0
