@@ -148,6 +148,8 @@ class GCNetPolicy(Policy):
     def __init__(self, model: GCNet, name: str | None = None) -> None:
         self.model = model
         eps = model.config.metadata.get("eps")
+        self.eps: float | None = eps
+        """The cost weight of the expert it imitates (from the model's metadata)."""
         self.name = name or (f"G&CNet(eps={eps:g})" if eps is not None else "G&CNet")
         sd = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
         self._mean, self._scale = sd["input_mean"], sd["input_scale"]

@@ -1,0 +1,250 @@
+"""Leaderboard: chosen policies over chosen suites, with fixed seeds, ranked.
+
+    python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay]
+                                   [--box-n 200] [--delay-n 100] [--grid 10 6] [--seed 0]
+                                   [--out outputs/leaderboard] [--write]
+
+Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
+suite, and plots into ``--out``; ``--write`` also replaces LEADERBOARD.md at the
+top of the repository with the table, the command and the date.
+
+Ranking: success rate on the paper's box (higher first), then the median
+arrival time there (lower first); with the box suite off, the mean flight-test
+arrival time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+import pandas as pd
+
+from quad2d_env.config import Quad2DConfig
+
+from . import suites as S
+from .registry import make_factories
+from .stability import policy_delay_margin
+
+__all__ = ["run_leaderboard", "rank", "SUITES"]
+
+ROOT = Path(__file__).resolve().parents[1]
+SUITES = ("flight-test", "sigma-grid", "box", "delay")
+
+
+def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | None = None) -> pd.DataFrame:
+    """One row per policy from the suite tables, ranked."""
+    per: dict[str, dict] = {}
+
+    def row(name):
+        return per.setdefault(name, {"policy": name})
+
+    if "box" in results:
+        for name, g in results["box"].groupby("policy", sort=False):
+            r = row(name)
+            r["box success %"] = 100.0 * g.success.mean()
+            r["box median t [s]"] = g.arrival_time.median()
+            gaps = g.gap.dropna()
+            r["box median gap %"] = 100.0 * gaps.median() if len(gaps) else np.nan
+            r["box p95 gap %"] = 100.0 * gaps.quantile(0.95) if len(gaps) else np.nan
+    if "flight-test" in results:
+        for name, g in results["flight-test"].groupby("policy", sort=False):
+            r = row(name)
+            r["flight-test success %"] = 100.0 * g.success.mean()
+            r["flight-test mean t [s]"] = g.arrival_time.mean()
+            r["flight-test tracking error [m]"] = g.tracking_error.mean()
+    if "sigma-grid" in results:
+        for name, g in results["sigma-grid"].groupby("policy", sort=False):
+            r = row(name)
+            r["grid success %"] = 100.0 * g.success.mean()
+            r["grid mean sigma %"] = 100.0 * g.sigma.mean()
+            r["grid min sigma %"] = 100.0 * g.sigma.min()
+    if "delay" in results:
+        d = results["delay"]
+        for (name, tau), g in d[d.suite == "box"].groupby(["policy", "delay_ms"], sort=False):
+            row(name)[f"box success % @{tau} ms"] = 100.0 * g.success.mean()
+    for name, tau in (margins or {}).items():
+        row(name)["delay margin [ms]"] = 1000.0 * tau
+    table = pd.DataFrame(list(per.values()))
+    if "box success %" in table:
+        table = table.sort_values(["box success %", "box median t [s]"], ascending=[False, True])
+    elif "flight-test mean t [s]" in table:
+        table = table.sort_values("flight-test mean t [s]")
+    table.insert(0, "rank", np.arange(1, len(table) + 1))
+    return table.reset_index(drop=True)
+
+
+def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
+                    config: Quad2DConfig = Quad2DConfig(), box_n: int = 200, delay_n: int = 100,
+                    grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None,
+                    optimal_tf: Mapping[str, np.ndarray] | None = None, log=print) -> tuple[pd.DataFrame, dict]:
+    """Run the suites and return (ranked table, {suite: per-case table})."""
+    unknown = set(suites) - set(SUITES)
+    if unknown:
+        raise ValueError(f"unknown suites {sorted(unknown)}; available: {list(SUITES)}")
+    results: dict[str, pd.DataFrame] = {}
+    for suite in suites:
+        start = time.perf_counter()
+        if suite == "flight-test":
+            results[suite] = S.flight_test(policies, config, reference)
+        elif suite == "sigma-grid":
+            pol = dict(policies)
+            if "DiffG&C" not in pol:
+                pol["DiffG&C"] = make_factories(["DiffG&C"])["DiffG&C"]
+            results[suite] = S.sigma_grid(pol, config, *grid)
+        elif suite == "box":
+            tf = optimal_tf(box_n, seed) if callable(optimal_tf) else optimal_tf
+            results[suite] = S.paper_box(policies, config, box_n, seed, tf)
+        elif suite == "delay":
+            results[suite] = S.delays(policies, config, n=delay_n, seed=seed, reference=reference)
+        log(f"  {suite}: {time.perf_counter() - start:.1f} s")
+    margins = {}
+    if "delay" in suites:
+        for name, make in policies.items():
+            try:
+                margins[name] = policy_delay_margin(make(config), config.params)
+            except ValueError:
+                margins[name] = np.nan  # unstable at hover without delay, or no smooth Jacobian
+    return rank(results, margins), results
+
+
+def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Callable], config: Quad2DConfig,
+                 out: Path) -> list[Path]:
+    """Figures: sigma heatmaps, flight-test paths, box arrival-time CDFs, success against delay."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .rollout import fly_batch
+
+    written = []
+    if "sigma-grid" in results:
+        grid = results["sigma-grid"]
+        names = [n for n in grid.policy.unique() if n != "DiffG&C"]
+        if names:
+            fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 3.8), squeeze=False,
+                                     constrained_layout=True)
+            for ax, name in zip(axes[0], names):
+                g = grid[grid.policy == name].pivot(index="z_f", columns="x_f", values="sigma") * 100
+                im = ax.imshow(g.to_numpy(), origin="lower", cmap="RdBu", vmin=-60, vmax=60, aspect="auto",
+                               extent=(g.columns.min() - 0.5, g.columns.max() + 0.5, g.index.min() - 0.5,
+                                       g.index.max() + 0.5))
+                for (zi, xi), v in np.ndenumerate(g.to_numpy()):
+                    ax.text(g.columns[xi], g.index[zi], "x" if np.isnan(v) else f"{v:.0f}", ha="center",
+                            va="center", fontsize=7)
+                ax.set(title=f"sigma [%] of {name} vs DiffG&C", xlabel="x_f [m]", ylabel="z_f [m]")
+            fig.colorbar(im, ax=axes[0].tolist(), label="sigma [%] (> 0: faster than DiffG&C)")
+            written.append(out / "sigma_grid.png")
+            fig.savefig(written[-1], dpi=120)
+            plt.close(fig)
+    if "flight-test" in results:
+        starts = np.tile(S.FLIGHT_TEST_START, (3, 1))
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4), constrained_layout=True)
+        for name, make in policies.items():
+            flights = fly_batch(make(config), config, starts, S.FLIGHT_TEST_TARGETS)
+            for i, ax in enumerate(axes):
+                _, states, _ = flights.flight(i)
+                ax.plot(states[:, 0], states[:, 1], label=name)
+        for ax, tg in zip(axes, S.FLIGHT_TEST_TARGETS):
+            ax.plot(*tg, "g+", ms=14, mew=2)
+            ax.set(title=f"flight test to ({tg[0]:g}, {tg[1]:g})", xlabel="x [m]", ylabel="z [m]", aspect="equal")
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        written.append(out / "flight_test.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    if "box" in results:
+        box = results["box"]
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+        for name, g in box.groupby("policy", sort=False):
+            t = np.sort(g.arrival_time.fillna(np.inf).to_numpy())
+            axes[0].step(t, np.arange(1, len(t) + 1) / len(t), where="post", label=name)
+            gaps = np.sort(g.gap.dropna().to_numpy()) * 100
+            if len(gaps):
+                axes[1].step(gaps, np.arange(1, len(gaps) + 1) / len(gaps), where="post", label=name)
+        axes[0].set(xlabel="arrival time [s]", ylabel="fraction of starts arrived", title="paper's box")
+        axes[1].set(xlabel="optimality gap [%]", ylabel="fraction of starts", title="gap to the expert's t_f")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+        written.append(out / "box.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    if "delay" in results:
+        d = results["delay"]
+        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        for name, g in d[d.suite == "box"].groupby("policy", sort=False):
+            s = g.groupby("delay_ms").success.mean() * 100
+            ax.plot(s.index, s.to_numpy(), "o-", label=name)
+        ax.set(xlabel="actuation delay [ms]", ylabel="box success [%]", title="robustness to delay")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        written.append(out / "delay.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    return written
+
+
+def _markdown(table: pd.DataFrame) -> str:
+    return table.to_markdown(index=False, floatfmt=".3g")
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--policies", nargs="+", default=None, help="default: every shipped controller")
+    parser.add_argument("--suites", nargs="+", default=list(SUITES), choices=list(SUITES))
+    parser.add_argument("--box-n", type=int, default=200)
+    parser.add_argument("--delay-n", type=int, default=100)
+    parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("outputs/leaderboard"))
+    parser.add_argument("--no-expert", action="store_true", help="skip the expert's references and optimal times")
+    parser.add_argument("--write", action="store_true", help="replace LEADERBOARD.md with this run")
+    args = parser.parse_args(argv)
+    if args.box_n < 1 or args.delay_n < 1 or min(args.grid) < 1:
+        parser.error("--box-n, --delay-n and --grid must be positive")
+    policies = make_factories(args.policies)
+    reference = optimal_tf = None
+    if not args.no_expert:
+        from .references import optimal_tf_for_box, reference_trajectory
+
+        reference, optimal_tf = reference_trajectory, lambda n, seed: optimal_tf_for_box(policies, n, seed)
+    print(f"leaderboard: {list(policies)} on {args.suites}")
+    table, results = run_leaderboard(policies, tuple(args.suites), box_n=args.box_n, delay_n=args.delay_n,
+                                     grid=tuple(args.grid), seed=args.seed, reference=reference,
+                                     optimal_tf=optimal_tf)
+    args.out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(args.out / "leaderboard.csv", index=False)
+    (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")
+    for suite, frame in results.items():
+        frame.to_csv(args.out / f"{suite}.csv", index=False)
+    plots = plot_results(results, policies, Quad2DConfig(), args.out)
+    with pd.option_context("display.width", 200, "display.max_columns", 30):
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print(f"\ntables and plots in {args.out}/: " + ", ".join(p.name for p in plots))
+    if args.write:
+        stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
+        text = "\n".join([
+            "# Leaderboard", "",
+            f"Produced {stamp} on this project's 2-core CI machine by `{command.strip()}`"
+            f" (seed {args.seed}; per-case tables and plots in `{args.out}/`). Do not edit by hand.", "",
+            "Arrival: within 0.1 m of the target at most 0.1 m/s (the environment defaults), the same for every"
+            " policy. Success: arrived without leaving the flight box or exceeding the pitch limit within 20 s."
+            " Gap: arrival time over the expert's optimal t_f minus one. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
+            " the paper's grid. Ranked by box success, then box median arrival time.", "",
+            _markdown(table), "",
+        ])
+        (ROOT / "LEADERBOARD.md").write_text(text)
+    return table
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,83 @@
+"""Reference trajectories and optimal final times from the policies' own teachers.
+
+* DiffG&C's reference is its minimum-snap polynomial from the same start.
+* A G&CNet's reference is the expert's optimal trajectory from the same start
+  under the cost it was trained on (its eps), as in the paper's tracking error.
+* The optimality gap of a policy with an eps compares against the expert's t_f.
+
+Expert solves are cached under ``outputs/cache`` (CSV), keyed by the start,
+eps and K, so reruns of the leaderboard do not solve again.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+import pandas as pd
+
+from policies.diffgc import DiffGC, plan_min_snap
+from quad2d_env.config import Quad2DConfig
+
+from .suites import box_starts
+
+__all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf"]
+
+CACHE = Path(__file__).resolve().parents[1] / "outputs" / "cache"
+
+
+def _relative(start: np.ndarray, target: np.ndarray) -> np.ndarray:
+    rel = np.array(start, dtype=float)
+    rel[:2] -= target
+    return rel
+
+
+def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarray):
+    """(t_ref, positions_ref) of ``policy`` from ``start`` to ``target``, or None if it has no reference."""
+    target = np.asarray(target, dtype=float)
+    if isinstance(policy, DiffGC):
+        plan = plan_min_snap(_relative(start, target), policy.config)
+        t = np.linspace(0.0, plan.tf, 400)
+        return t, plan.position(t) + target
+    eps = getattr(policy, "eps", None)
+    if eps is None:
+        return None
+    from expert.quadrotor_ocp import solve_one
+
+    result = solve_one(_relative(start, target), float(eps))
+    if not result.success:
+        return None
+    return result.t, result.x[:, :2] + target
+
+
+def expert_tf(starts: np.ndarray, eps: float, cache: Path | None = CACHE, progress: bool = True) -> np.ndarray:
+    """The expert's optimal t_f from each relative start (nan where it failed), cached on disk."""
+    from tqdm.auto import tqdm
+
+    from expert.quadrotor_ocp import solve_one
+
+    starts = np.asarray(starts, dtype=float)
+    key = pd.util.hash_array(np.round(starts, 12).ravel()).sum() % (2**61)
+    path = None if cache is None else cache / f"expert_tf_eps{eps:g}_n{len(starts)}_{key:x}.csv"
+    if path is not None and path.is_file():
+        return pd.read_csv(path).tf.to_numpy()
+    tf = np.array([(r.tf if r.success else np.nan)
+                   for r in (solve_one(x0, eps) for x0 in tqdm(starts, desc=f"expert t_f (eps={eps:g})",
+                                                                 disable=not progress, unit="solve"))])
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame({"tf": tf}).to_csv(path, index=False)
+    return tf
+
+
+def optimal_tf_for_box(policies: Mapping[str, Callable], n: int, seed: int,
+                       config: Quad2DConfig = Quad2DConfig()) -> dict[str, np.ndarray]:
+    """For each policy with an eps: the expert's t_f over the box suite's starts."""
+    starts = box_starts(config, n, seed)
+    out = {}
+    for name, make in policies.items():
+        eps = getattr(make(config), "eps", None)
+        if eps is not None:
+            out[name] = expert_tf(starts, float(eps))
+    return out

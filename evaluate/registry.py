@@ -1,0 +1,44 @@
+"""Named controllers for the leaderboard: name -> factory(config) -> policy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+from policies.cascaded_pd import CascadedPD
+from policies.diffgc import DiffGC
+from policies.gcnet import GCNetPolicy
+from quad2d_env.config import Quad2DConfig
+
+__all__ = ["MODELS", "shipped_gcnet", "available_policies", "make_factories"]
+
+MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
+"""Where the shipped G&CNets live (``gcnet_eps0.2``, ``gcnet_eps0.5``)."""
+
+
+def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
+    """Path prefix of the shipped G&CNet trained at ``eps``."""
+    return models / f"gcnet_eps{eps:g}"
+
+
+def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
+    """Every controller the project ships, by leaderboard name."""
+    out: dict[str, Callable[[Quad2DConfig], object]] = {}
+    for eps in (0.2, 0.5):
+        path = shipped_gcnet(eps, models)
+        if path.with_suffix(".safetensors").is_file():
+            out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
+    out["DiffG&C"] = lambda cfg: DiffGC(cfg)
+    out["cascaded-PD"] = lambda cfg: CascadedPD(cfg.params)
+    return out
+
+
+def make_factories(names: list[str] | None, models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
+    """The factories for ``names`` (all available when None); unknown names raise ValueError."""
+    available = available_policies(models)
+    if names is None:
+        return available
+    unknown = [n for n in names if n not in available]
+    if unknown:
+        raise ValueError(f"unknown policies {unknown}; available: {sorted(available)}")
+    return {n: available[n] for n in names}

@@ -1,0 +1,159 @@
+"""The paper's evaluation suites, for any policies, as pandas tables.
+
+Every suite takes ``policies``: a mapping from a name to a factory
+``make(config) -> policy`` (a fresh controller for the configuration flown),
+and returns one row per (policy, case). Arrival uses the configuration's
+``arrival_radius`` and ``arrival_speed`` (0.1 m and 0.1 m/s by default) for
+every policy alike; see :mod:`evaluate.metrics`.
+
+* :func:`sigma_grid`: start at rest at [0, 2.5], targets x_f in [1, 10], z_f in
+  [0, 5]; sigma against DiffG&C (paper, Fig. "OPT vs OOC").
+* :func:`flight_test`: start [0, -1.5], targets [5, 2.5], [5, 1.5], [5, 0.5];
+  arrival time and tracking error (paper, Tables I and II).
+* :func:`paper_box`: random initial states from the paper's box; success and
+  the optimality gap against the expert's t_f.
+* :func:`delays`: the box and the flight test again at 0, 18 and 36 ms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Mapping
+
+import numpy as np
+import pandas as pd
+
+from quad2d_env.config import Quad2DConfig
+
+from .metrics import arrival_time, control_effort, optimality_gap, sigma, tracking_error
+from .rollout import Flights, fly_batch
+
+__all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays",
+           "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics"]
+
+PolicyFactory = Callable[[Quad2DConfig], Callable]
+ReferenceFn = Callable[[str, object, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
+"""reference(name, policy, start, target) -> (t_ref, positions_ref) or None when the policy has none."""
+
+FLIGHT_TEST_START = np.array([0.0, -1.5, 0.0, 0.0, 0.0, 0.0])
+FLIGHT_TEST_TARGETS = np.array([[5.0, 2.5], [5.0, 1.5], [5.0, 0.5]])
+SIGMA_START = np.array([0.0, 2.5, 0.0, 0.0, 0.0, 0.0])
+
+
+def flight_metrics(flights: Flights, config: Quad2DConfig) -> pd.DataFrame:
+    """Per-flight success, arrival time and control effort (up to arrival)."""
+    rows = []
+    for i in range(len(flights)):
+        t, states, controls = flights.flight(i)
+        t_arr = arrival_time(t, states, flights.targets[i], config.arrival_radius, config.arrival_speed)
+        success = bool(flights.arrived[i] and not flights.failed[i])
+        rows.append({"success": success, "arrival_time": t_arr if success else np.nan,
+                     "effort": control_effort(t, controls, until=t_arr) if success else np.nan,
+                     "failed": bool(flights.failed[i])})
+    return pd.DataFrame(rows)
+
+
+def _fly(make: PolicyFactory, config: Quad2DConfig, starts, targets, policy_config: Quad2DConfig | None = None):
+    policy = make(policy_config or config)
+    return policy, fly_batch(policy, config, starts, targets)
+
+
+def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+               nx: int = 10, nz: int = 6, baseline: str = "DiffG&C") -> pd.DataFrame:
+    """Arrival times over the paper's target grid and sigma against ``baseline`` (which must be in ``policies``)."""
+    if baseline not in policies:
+        raise ValueError(f"sigma needs the baseline {baseline!r} among the policies, got {sorted(policies)}")
+    xs, zs = np.meshgrid(np.linspace(1.0, 10.0, nx), np.linspace(0.0, 5.0, nz))
+    targets = np.stack([xs.ravel(), zs.ravel()], axis=1)
+    starts = np.tile(SIGMA_START, (len(targets), 1))
+    frames = []
+    for name, make in policies.items():
+        _, flights = _fly(make, config, starts, targets)
+        m = flight_metrics(flights, config)
+        m.insert(0, "policy", name)
+        m.insert(1, "x_f", targets[:, 0])
+        m.insert(2, "z_f", targets[:, 1])
+        frames.append(m)
+    table = pd.concat(frames, ignore_index=True)
+    base = table[table.policy == baseline].set_index(["x_f", "z_f"]).arrival_time
+    table["sigma"] = sigma(base.reindex(pd.MultiIndex.from_frame(table[["x_f", "z_f"]])).to_numpy(),
+                           table.arrival_time.to_numpy())
+    return table
+
+
+def flight_test(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+                reference: ReferenceFn | None = None, repeats: int = 1) -> pd.DataFrame:
+    """The paper's real-flight scenario in simulation: arrival time and tracking error per target.
+
+    ``reference`` supplies each policy's reference trajectory (the expert's
+    optimal trajectory for a G&CNet, the polynomial for DiffG&C).
+    """
+    starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS) * repeats, 1))
+    targets = np.tile(FLIGHT_TEST_TARGETS, (repeats, 1))
+    frames = []
+    for name, make in policies.items():
+        policy, flights = _fly(make, config, starts, targets)
+        m = flight_metrics(flights, config)
+        errors = []
+        for i in range(len(flights)):
+            ref = reference(name, policy, starts[i], targets[i]) if reference is not None else None
+            if ref is None or not m.success[i]:
+                errors.append(np.nan)
+                continue
+            t, states, _ = flights.flight(i)
+            errors.append(tracking_error(t, states[:, :2], ref[0], ref[1], targets[i], until=m.arrival_time[i]))
+        m["tracking_error"] = errors
+        m.insert(0, "policy", name)
+        m.insert(1, "target", [f"({x:g}, {z:g})" for x, z in targets])
+        frames.append(m)
+    return pd.concat(frames, ignore_index=True)
+
+
+def box_starts(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
+    """``n`` relative initial states drawn uniformly from ``config.initial_box`` (target at the origin)."""
+    box = np.asarray(config.initial_box)
+    return np.random.default_rng(seed).uniform(box[:, 0], box[:, 1], (n, 6))
+
+
+def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
+              seed: int = 0, optimal_tf: Mapping[str, np.ndarray] | None = None) -> pd.DataFrame:
+    """Random starts from the paper's box: success, arrival time, optimality gap.
+
+    ``optimal_tf[name]`` is the expert's t_f for each start under the cost the
+    policy imitates (for a G&CNet: its eps); policies without one get no gap.
+    """
+    starts = box_starts(config, n, seed)
+    targets = np.zeros((n, 2))
+    frames = []
+    for name, make in policies.items():
+        _, flights = _fly(make, config, starts, targets)
+        m = flight_metrics(flights, config)
+        tf = None if optimal_tf is None else optimal_tf.get(name)
+        m["optimal_tf"] = np.nan if tf is None else np.asarray(tf, dtype=float)
+        m["gap"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_tf.to_numpy())
+        m.insert(0, "policy", name)
+        m.insert(1, "start", np.arange(n))
+        frames.append(m)
+    return pd.concat(frames, ignore_index=True)
+
+
+def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+           taus: tuple[float, ...] = (0.0, 0.018, 0.036), n: int = 100, seed: int = 0,
+           reference: ReferenceFn | None = None) -> pd.DataFrame:
+    """The box and the flight test with the actuation delayed by each tau.
+
+    The policies are built for the nominal (undelayed) configuration: they do
+    not know about the delay, as on the real drone.
+    """
+    frames = []
+    for tau in taus:
+        delayed = dataclasses.replace(config, delay=tau)
+        nominal = {name: (lambda cfg, make=make: make(config)) for name, make in policies.items()}
+        box = paper_box(nominal, delayed, n=n, seed=seed)
+        box.insert(1, "suite", "box")
+        ft = flight_test(nominal, delayed, reference)
+        ft.insert(1, "suite", "flight-test")
+        for frame in (box, ft):
+            frame.insert(1, "delay_ms", round(tau * 1000))
+            frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
