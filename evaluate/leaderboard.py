@@ -205,12 +205,13 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("outputs/leaderboard"))
+    parser.add_argument("--models", type=Path, default=None, help="folder of G&CNet files (default: the shipped ones)")
     parser.add_argument("--no-expert", action="store_true", help="skip the expert's references and optimal times")
     parser.add_argument("--write", action="store_true", help="replace LEADERBOARD.md with this run")
     args = parser.parse_args(argv)
     if args.box_n < 1 or args.delay_n < 1 or min(args.grid) < 1:
         parser.error("--box-n, --delay-n and --grid must be positive")
-    policies = make_factories(args.policies)
+    policies = make_factories(args.policies) if args.models is None else make_factories(args.policies, args.models)
     reference = optimal_tf = None
     if not args.no_expert:
         from .references import optimal_tf_for_box, reference_trajectory

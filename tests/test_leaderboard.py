@@ -1,0 +1,52 @@
+"""The leaderboard command runs end to end on a tiny suite and ranks what it measured."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from evaluate import suites
+from evaluate.leaderboard import main, rank
+from evaluate.registry import make_factories, shipped_gcnet
+from policies.gcnet import GCNet, GCNetConfig, save_gcnet
+from quad2d_env import Quad2DConfig
+
+
+def test_leaderboard_command_runs_on_a_tiny_suite(tmp_path):
+    table = main(["--no-expert", "--box-n", "6", "--delay-n", "3", "--grid", "2", "2",
+                  "--policies", "DiffG&C", "cascaded-PD", "--out", str(tmp_path)])
+    assert list(table["rank"]) == [1, 2]
+    assert set(table.policy) == {"DiffG&C", "cascaded-PD"}
+    success = table["box success %"].to_numpy()
+    assert success[0] >= success[1]
+    for name in ("leaderboard.csv", "leaderboard.md", "box.csv", "sigma-grid.csv", "flight-test.csv",
+                 "delay.csv", "sigma_grid.png", "flight_test.png", "box.png", "delay.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    saved = pd.read_csv(tmp_path / "leaderboard.csv")
+    assert saved.policy.tolist() == table.policy.tolist()
+
+
+def test_unknown_policy_or_suite_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="unknown policies"):
+        make_factories(["G&CNet(eps=0.9)"], tmp_path)
+    with pytest.raises(SystemExit):
+        main(["--suites", "moon", "--out", str(tmp_path)])
+
+
+def test_a_gcnet_file_in_the_models_folder_joins_the_board(tmp_path):
+    torch.manual_seed(0)
+    model = GCNet(GCNetConfig(hidden=(8,), metadata={"eps": 0.2}))
+    save_gcnet(model, shipped_gcnet(0.2, tmp_path))
+    factories = make_factories(None, tmp_path)
+    assert "G&CNet(eps=0.2)" in factories
+    policy = factories["G&CNet(eps=0.2)"](Quad2DConfig())
+    assert policy.eps == 0.2 and policy(np.zeros(6)).shape == (2,)
+
+
+def test_sigma_is_zero_for_the_baseline_and_ranks_follow_box_success():
+    table = suites.sigma_grid(make_factories(["DiffG&C", "cascaded-PD"]), nx=2, nz=1)
+    base = table[table.policy == "DiffG&C"]
+    np.testing.assert_allclose(base.sigma, 0.0)
+    fake = {"box": pd.DataFrame({"policy": ["a", "a", "b", "b"], "success": [True, False, True, True],
+                                 "arrival_time": [1.0, np.nan, 3.0, 4.0], "gap": [np.nan] * 4})}
+    assert rank(fake).policy.tolist() == ["b", "a"]
