@@ -7,7 +7,7 @@ from typing import Callable
 
 from policies.cascaded_pd import CascadedPD
 from policies.diffgc import DiffGC
-from policies.gcnet import GCNetPolicy
+from policies.gcnet import GCNetPolicy, model_files
 from quad2d_env.config import Quad2DConfig
 
 __all__ = ["MODELS", "shipped_gcnet", "available_policies", "make_factories"]
@@ -26,7 +26,7 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
     out: dict[str, Callable[[Quad2DConfig], object]] = {}
     for eps in (0.2, 0.5):
         path = shipped_gcnet(eps, models)
-        if path.with_suffix(".safetensors").is_file():
+        if model_files(path)[0].is_file():
             out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
     out["DiffG&C"] = lambda cfg: DiffGC(cfg)
     out["cascaded-PD"] = lambda cfg: CascadedPD(cfg.params)

@@ -24,7 +24,7 @@ from torch import nn
 
 from .base import Policy
 
-__all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "ACTIVATIONS"]
+__all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS"]
 
 ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 FORMAT_VERSION = 1
@@ -89,14 +89,24 @@ class GCNet(nn.Module):
         return torch.sigmoid(self.logits(obs))
 
 
+def model_files(path: str | Path) -> tuple[Path, Path]:
+    """(weights, description) of the model at prefix ``path``, e.g. ``models/gcnet_eps0.2``.
+
+    Suffixes are appended, never substituted, so prefixes may contain dots.
+    """
+    path = Path(path)
+    if path.name.endswith((".json", ".safetensors")):
+        path = path.with_name(path.name.rsplit(".", 1)[0])
+    return path.with_name(path.name + ".safetensors"), path.with_name(path.name + ".json")
+
+
 def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
     """Write ``path.safetensors`` and ``path.json``; returns both paths."""
     from safetensors.torch import save_file
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    weights, meta = model_files(path)
+    weights.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    weights, meta = path.with_suffix(".safetensors"), path.with_suffix(".json")
     save_file(tensors, str(weights))
     cfg = asdict(model.config)
     cfg["hidden"] = list(cfg["hidden"])
@@ -113,10 +123,7 @@ def load_gcnet(path: str | Path) -> GCNet:
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    path = Path(path)
-    if path.suffix in (".json", ".safetensors"):
-        path = path.with_suffix("")
-    weights, meta = path.with_suffix(".safetensors"), path.with_suffix(".json")
+    weights, meta = model_files(path)
     for f in (meta, weights):
         if not f.is_file():
             raise FileNotFoundError(f"G&CNet file missing: {f} (a model is a .json and a .safetensors file)")

@@ -85,3 +85,13 @@ def test_bad_architecture_is_refused():
         GCNetConfig(activation="swish42")
     with pytest.raises(ValueError, match="hidden"):
         GCNetConfig(hidden=(100, 0))
+
+
+def test_model_prefixes_with_dots_keep_their_names(tmp_path):
+    a, b = _model(0, metadata={"eps": 0.2}), _model(1, metadata={"eps": 0.5})
+    save_gcnet(a, tmp_path / "gcnet_eps0.2")
+    save_gcnet(b, tmp_path / "gcnet_eps0.5")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "gcnet_eps0.2.json", "gcnet_eps0.2.safetensors", "gcnet_eps0.5.json", "gcnet_eps0.5.safetensors"]
+    assert load_gcnet(tmp_path / "gcnet_eps0.5").config.metadata["eps"] == 0.5
+    assert load_gcnet(tmp_path / "gcnet_eps0.2.safetensors").config.metadata["eps"] == 0.2

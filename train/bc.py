@@ -27,7 +27,7 @@ from tqdm.auto import tqdm
 from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-__all__ = ["BCConfig", "train_bc", "mae_by_split"]
+__all__ = ["BCConfig", "train_bc", "mae_by_split", "load_splits"]
 
 
 @dataclass(frozen=True)
@@ -166,9 +166,23 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     return model.cpu(), pd.DataFrame(history), report
 
 
-def main(argv: list[str] | None = None) -> pd.DataFrame:
-    from expert.dataset import load_splits
+def load_splits(path: str | Path, seed: int = 0) -> tuple[dict[str, pd.DataFrame], dict]:
+    """The expert dataset at ``path`` as the paper's 80/10/10 split by trajectory, and its manifest."""
+    from expert.dataset import load_dataset, load_manifest, split_ids
 
+    path = Path(path)
+    if not (path / "manifest.json").is_file():
+        raise FileNotFoundError(f"no expert dataset at {path} (expected {path / 'manifest.json'}); "
+                                "make one with python -m expert.dataset")
+    frame = load_dataset(path)
+    if frame.empty:
+        raise ValueError(f"the expert dataset at {path} holds no solved trajectory")
+    ids = split_ids(frame["traj_id"].unique(), seed=seed)
+    splits = {name: frame[frame["traj_id"].isin(part)].reset_index(drop=True) for name, part in ids.items()}
+    return splits, load_manifest(path)
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, required=True, help="dataset folder written by python -m expert.dataset")
     parser.add_argument("--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)")
@@ -191,11 +205,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                 "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
     model, history, report = train_bc(splits, config, metadata)
     model.config.metadata["mae"] = report.to_dict(orient="records")
-    save_gcnet(model, args.out)
-    history.to_csv(args.out.with_suffix(".history.csv"), index=False)
-    report.to_csv(args.out.with_suffix(".mae.csv"), index=False)
+    weights, _ = save_gcnet(model, args.out)
+    history.to_csv(args.out.with_name(args.out.name + ".history.csv"), index=False)
+    report.to_csv(args.out.with_name(args.out.name + ".mae.csv"), index=False)
     print(report.to_string(index=False, float_format=lambda v: f"{v:.5f}"))
-    print(json.dumps({"model": str(args.out.with_suffix(".safetensors"))}))
+    print(json.dumps({"model": str(weights)}))
     return report
 
 
