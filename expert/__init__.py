@@ -1,1 +1,19 @@
-"""Planned: see the project issues."""
+"""The optimal-control expert of Li et al. (section II.B) and its dataset.
+
+* :mod:`expert.transcription`: a generic Hermite-Simpson transcription (any CasADi model).
+* :mod:`expert.quadrotor_ocp`: the paper's problem; :func:`solve_one` solves one and verifies it.
+* :mod:`expert.retry`: the retry ladder tried before a problem counts as failed.
+* :mod:`expert.warmstart`: warm starts from solved trajectories (Bellman tails).
+* :mod:`expert.policy`: :class:`ExpertPolicy`, the expert flying the environment.
+* :mod:`expert.dataset`: ``python -m expert.dataset``, the paper-scale dataset (Parquet shards).
+"""
+
+from .policy import ExpertPolicy
+from .quadrotor_ocp import ExpertResult, QuadrotorOCP, Tolerance, Verification, get_ocp, solve_one, verify
+from .transcription import OCP, Guess, HermiteSimpson, HSSolution
+from .warmstart import SolutionLibrary, Trajectory, tail_guess
+
+__all__ = [
+    "ExpertPolicy", "ExpertResult", "QuadrotorOCP", "Tolerance", "Verification", "get_ocp", "solve_one",
+    "verify", "OCP", "Guess", "HermiteSimpson", "HSSolution", "SolutionLibrary", "Trajectory", "tail_guess",
+]

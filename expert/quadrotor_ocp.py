@@ -1,0 +1,384 @@
+"""The paper's optimal-control problem (section II.B) on the generic transcription.
+
+    minimise   (1 - eps) tf + eps * integral_0^tf (u1^2 + u2^2) dt
+    subject to x' = f(x, u)  (quad2d_env.dynamics, parameters from QuadParams)
+               0 <= u1, u2 <= 1,   x(0) = x0,   x(tf) = 0
+
+The state is relative to the target, so the target is the origin.
+:func:`solve_one` is the public entry point: it solves one problem through
+the retry ladder of :mod:`expert.retry` and returns an :class:`ExpertResult`.
+
+A solution counts only if IPOPT reports success **and** :func:`verify`
+passes: the transcription's piecewise-linear controls, sampled at the middle
+of each control period, are flown open loop through the environment's own
+:class:`~quad2d_env.simulator.Simulator` (RK4, ``config.substeps`` substeps,
+control period ``h / m <= config.dt`` with ``h`` the segment length, so the
+periods tile the segments) and the final state must lie within
+:class:`Tolerance` of the target: by default the environment's arrival
+criterion (``arrival_radius``, ``arrival_speed``) and 0.05 rad, 0.1 rad/s.
+Open loop the drone is unstable, so this is a strict check: controls that
+do not match the dynamics miss by metres; the benchmark reports the misses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from quad2d_env.config import Quad2DConfig, QuadParams
+from quad2d_env.dynamics import casadi_dynamics
+from quad2d_env.simulator import Simulator
+
+from .transcription import OCP, Guess, HermiteSimpson, HSSolution
+
+__all__ = [
+    "Tolerance", "Verification", "verify", "QuadrotorOCP", "ExpertResult", "solve_one", "get_ocp",
+    "WARM_OPTIONS", "DEFAULT_TF_BOUNDS",
+]
+
+DEFAULT_TF_BOUNDS = (0.01, 30.0)
+"""Final-time bounds, s: the paper's box needs ~1.4 to ~12 s."""
+
+COLD_OPTIONS: dict[str, Any] = {"ipopt.tol": 1e-7, "ipopt.max_iter": 400}
+"""IPOPT options for a guess without multipliers (merged over ``IPOPT_DEFAULTS``)."""
+
+WARM_OPTIONS: dict[str, Any] = {
+    "ipopt.tol": 1e-7,
+    "ipopt.max_iter": 400,
+    # A primal-dual warm start near the solution: start at a small barrier parameter
+    # and keep the given point instead of pushing it away from the bounds.
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.mu_init": 1e-4,
+}
+"""IPOPT options for a guess with multipliers (a warm start from a solved neighbour)."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How close re-integration must land to the target (absolute values).
+
+    ``None`` takes the environment's own arrival criterion from the config
+    (``arrival_radius``, ``arrival_speed``: 0.1 m and 0.1 m/s by default).
+    """
+
+    position: float | None = None
+    """Distance to the target, m."""
+    speed: float | None = None
+    """Speed, m/s."""
+    angle: float = 0.05
+    """|theta|, rad."""
+    rate: float = 0.1
+    """|q|, rad/s."""
+
+    def resolve(self, config: Quad2DConfig) -> "Tolerance":
+        """This tolerance with the config's arrival criterion filled in."""
+        return Tolerance(config.arrival_radius if self.position is None else float(self.position),
+                         config.arrival_speed if self.speed is None else float(self.speed),
+                         float(self.angle), float(self.rate))
+
+
+@dataclass(frozen=True)
+class Verification:
+    """The outcome of :func:`verify`."""
+
+    ok: bool
+    miss_position: float
+    miss_speed: float
+    miss_angle: float
+    miss_rate: float
+    dt: float
+    """The control period used, s."""
+
+    def describe(self) -> str:
+        return (f"re-integration missed the target by {self.miss_position:.3g} m, "
+                f"{self.miss_speed:.3g} m/s, {self.miss_angle:.3g} rad, {self.miss_rate:.3g} rad/s")
+
+
+_DEFAULT_CONFIG = Quad2DConfig()
+_IDEAL: list = [None, None]  # (config, its ideal version): verify() is called with the same config
+
+
+def _check_config(config: Quad2DConfig) -> Quad2DConfig:
+    # Re-integration must use ideal actuation: the optimal control problem has no delay or lag.
+    if _IDEAL[0] is config:
+        return _IDEAL[1]
+    big = 1e6
+    ideal = dataclasses.replace(config, delay=0.0, motor_time_constant=0.0, throttle_limits=(0.0, 1.0),
+                               flight_box=(big, big), max_pitch=big, max_episode_time=big,
+                               param_noise={}, target=(0.0, 0.0))
+    _IDEAL[:] = [config, ideal]
+    return ideal
+
+
+def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Tolerance | None = None,
+           max_dt: float | None = None) -> Verification:
+    """Fly the solution's controls open loop through the environment's simulator.
+
+    Each segment of length ``h`` is split into ``m = ceil(h / max_dt)`` control
+    periods (``max_dt`` defaults to ``config.dt``); in each the simulator
+    holds the transcription's control at the period's midpoint, and integrates
+    with ``config.substeps`` RK4 steps. Delay, motor lag and randomisation are
+    switched off: the optimal-control problem has none.
+    """
+    cfg = _check_config(_DEFAULT_CONFIG if config is None else config)
+    tolerance = (Tolerance() if tolerance is None else tolerance).resolve(cfg)
+    max_dt = cfg.dt if max_dt is None else float(max_dt)
+    if not np.all(np.isfinite(sol.x)) or not np.isfinite(sol.tf) or sol.tf <= 0:
+        return Verification(False, math.inf, math.inf, math.inf, math.inf, math.nan)
+    h = sol.tf / (sol.K - 1)
+    m = max(1, math.ceil(h / max_dt - 1e-9))
+    dt = h / m
+    sim = Simulator(dataclasses.replace(cfg, dt=dt), 1)
+    sim.reset(0, sol.x[0], (0.0, 0.0))
+    controls = np.ascontiguousarray(sol.control_at((np.arange((sol.K - 1) * m) + 0.5) * dt))
+    for u in controls:
+        sim.step(u)
+    e = sim.states[0]
+    if not np.all(np.isfinite(e)):
+        return Verification(False, math.inf, math.inf, math.inf, math.inf, dt)
+    miss = (float(np.hypot(e[0], e[1])), float(np.hypot(e[2], e[3])), abs(float(e[4])), abs(float(e[5])))
+    ok = (miss[0] <= tolerance.position and miss[1] <= tolerance.speed
+          and miss[2] <= tolerance.angle and miss[3] <= tolerance.rate)
+    return Verification(ok, *miss, dt=dt)
+
+
+class QuadrotorOCP:
+    """The paper's problem transcribed once for given physics and ``K``.
+
+    Two NLP solvers share the transcription: one tuned for a guess without
+    multipliers (cold), one for a primal-dual warm start (see :data:`WARM_OPTIONS`).
+
+    Args:
+        params: physical parameters (default: the paper's, from ``QuadParams``).
+        K: Hermite-Simpson nodes (the paper: 81).
+        tf_bounds: default final-time bounds, s.
+        options: extra IPOPT options for both solvers.
+    """
+
+    def __init__(self, params: QuadParams | None = None, K: int = 81,
+                 tf_bounds: tuple[float, float] = DEFAULT_TF_BOUNDS,
+                 options: dict[str, Any] | None = None) -> None:
+        self.params = QuadParams() if params is None else params
+        if not isinstance(self.params, QuadParams):
+            raise ValueError(f"params must be a QuadParams, got {type(self.params).__name__}")
+        self.K = K
+        ocp = OCP(
+            dynamics=casadi_dynamics(self.params),
+            lagrange=lambda x, u, p: p[0] * (u[0] ** 2 + u[1] ** 2),
+            mayer=lambda tf, xf, p: (1 - p[0]) * tf,
+            u_bounds=([0.0, 0.0], [1.0, 1.0]),
+            tf_bounds=tf_bounds,
+            n_params=1,
+        )
+        extra = dict(options or {})
+        self.cold = HermiteSimpson(ocp, K=K, control="linear", options={**COLD_OPTIONS, **extra})
+        self.warm = HermiteSimpson(ocp, K=K, control="linear", options={**WARM_OPTIONS, **extra})
+        self.tf_bounds = self.cold.tf_bounds
+
+    @property
+    def hover(self) -> float:
+        return self.params.hover_throttle
+
+    def tf_guess(self, x0: Sequence[float]) -> float:
+        """A rough final time from distance and speed (a fit over the paper's box)."""
+        x0 = np.asarray(x0, float)
+        return float(1.35 + 0.19 * np.hypot(x0[0], x0[1]) + 0.14 * np.hypot(x0[2], x0[3]))
+
+    def straight_line(self, x0: Sequence[float], tf: float | None = None) -> Guess:
+        """States on the straight line to the target, hover throttle."""
+        tf = self.tf_guess(x0) if tf is None else tf
+        return self.cold.linear_guess(x0, np.zeros(6), tf, [self.hover, self.hover])
+
+    def pd_rollout(self, x0: Sequence[float], max_time: float = 15.0) -> Guess:
+        """A dynamically feasible guess: fly the cascaded PD controller from ``x0`` to the target.
+
+        The flight (env control period, the env's simulator) is resampled onto the
+        grid; its duration, longer than the optimum, is the guess of ``tf``.
+        """
+        from policies.cascaded_pd import CascadedPD
+
+        cfg = _rollout_config(self.params)
+        pd = CascadedPD(self.params)
+        sim = Simulator(cfg, 1)
+        sim.reset(0, np.asarray(x0, float), (0.0, 0.0))
+        xs, us = [np.asarray(x0, float)], []
+        for _ in range(int(max_time / cfg.dt)):
+            u = np.ascontiguousarray(pd(xs[-1]), dtype=float)
+            sim.step(u)
+            s = sim.states[0]
+            us.append(u)
+            xs.append(s)
+            if not np.all(np.isfinite(s)) or (np.hypot(s[0], s[1]) < 0.05 and np.hypot(s[2], s[3]) < 0.05):
+                break
+        x, u = np.array(xs), np.array(us + us[-1:])
+        T = max((len(x) - 1) * cfg.dt, cfg.dt)
+        t, tn = np.linspace(0.0, T, len(x)), np.linspace(0.0, T, self.K)
+        interp = lambda y: np.stack([np.interp(tn, t, y[:, c]) for c in range(y.shape[1])], axis=1)  # noqa: E731
+        return Guess(tf=T, x=interp(x), u=interp(u))
+
+    def solve(self, x0: Sequence[float], eps: float, guess: Guess | None = None,
+              tf_bounds: tuple[float, float] | None = None) -> HSSolution:
+        """One IPOPT solve (no retries, no verification)."""
+        guess = self.straight_line(x0) if guess is None else guess
+        tr = self.warm if guess.lam_g is not None else self.cold
+        return tr.solve(x0, np.zeros(6), [eps], guess=guess, tf_bounds=tf_bounds)
+
+
+def _rollout_config(params: QuadParams) -> Quad2DConfig:
+    return Quad2DConfig(params=params, flight_box=(1e3, 1e3), max_pitch=1e3)
+
+
+_OCP_CACHE: dict[tuple, QuadrotorOCP] = {}
+
+
+def get_ocp(params: QuadParams | None = None, K: int = 81) -> QuadrotorOCP:
+    """A :class:`QuadrotorOCP` built once per process for ``(params, K)``."""
+    params = QuadParams() if params is None else params
+    key = (params, int(K))
+    if key not in _OCP_CACHE:
+        _OCP_CACHE[key] = QuadrotorOCP(params, K=int(K))
+    return _OCP_CACHE[key]
+
+
+@dataclass(frozen=True)
+class ExpertResult:
+    """One solved (or failed) problem; arrays are empty when no solution was accepted."""
+
+    x0: np.ndarray
+    eps: float
+    K: int
+    t: np.ndarray
+    """Node times ``(K,)``, s."""
+    x: np.ndarray
+    """States at the nodes ``(K, 6)``."""
+    u: np.ndarray
+    """Controls at the nodes ``(K, 2)``."""
+    x_mid: np.ndarray
+    """States at the segment midpoints ``(K - 1, 6)``."""
+    u_mid: np.ndarray
+    """Controls at the segment midpoints ``(K - 1, 2)`` (piecewise linear: the node mean)."""
+    tf: float
+    cost: float
+    success: bool
+    """IPOPT succeeded and the re-integration check passed."""
+    status: str
+    """IPOPT's status of the accepted (or last) attempt."""
+    rung: str
+    """The retry-ladder rung that produced the accepted solution ('' if none)."""
+    cause: str | None
+    """Why the problem failed (None on success)."""
+    iterations: int
+    """IPOPT iterations of the accepted (or last) attempt."""
+    total_iterations: int
+    """IPOPT iterations over all attempts."""
+    solve_time: float
+    """Seconds inside IPOPT over all attempts."""
+    wall_time: float
+    """Seconds for the whole call (guesses, solves, verification)."""
+    attempts: tuple = ()
+    """Every :class:`~expert.retry.Attempt` in order."""
+    verification: Verification | None = None
+    solution: HSSolution | None = field(default=None, repr=False)
+
+    @property
+    def t_mid(self) -> np.ndarray:
+        return (self.t[:-1] + self.t[1:]) / 2
+
+    def control_at(self, t: np.ndarray | float) -> np.ndarray:
+        """The accepted solution's (piecewise-linear) control at times ``t``."""
+        if self.solution is None:
+            raise ValueError("no accepted solution")
+        return self.solution.control_at(t)
+
+
+def _check_eps(eps: float) -> float:
+    try:
+        value = float(eps)
+    except (TypeError, ValueError):
+        raise ValueError(f"eps must be a number in [0, 1], got {eps!r}") from None
+    if not (0.0 <= value <= 1.0):
+        raise ValueError(f"eps must lie in [0, 1], got {eps!r}")
+    return value
+
+
+def check_initial_state(x0: Sequence[float], box: Sequence[Sequence[float]] | None = None) -> np.ndarray:
+    """``x0`` as a float array, or ``ValueError`` naming what is wrong with it."""
+    arr = np.asarray(x0, dtype=float).ravel()
+    if arr.shape != (6,):
+        raise ValueError(f"initial state must have 6 entries [x, z, vx, vz, theta, q], got shape {np.shape(x0)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"initial state must be finite, got {arr.tolist()}")
+    if box is not None:
+        b = np.asarray(box, dtype=float)
+        outside = np.flatnonzero((arr < b[:, 0]) | (arr > b[:, 1]))
+        if outside.size:
+            from quad2d_env.dynamics import STATE_NAMES
+
+            names = ", ".join(f"{STATE_NAMES[i]}={arr[i]:.4g} not in [{b[i, 0]:.4g}, {b[i, 1]:.4g}]" for i in outside)
+            raise ValueError(f"initial state outside the box: {names}")
+    return arr
+
+
+def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParams | None = None,
+              config: Quad2DConfig | None = None, guess: Guess | None = None, library: Any = None,
+              tf_bounds: tuple[float, float] | None = None, retry: bool = True,
+              tolerance: Tolerance | None = None, box: Sequence[Sequence[float]] | None = None,
+              rungs: Sequence[str] | None = None) -> ExpertResult:
+    """Solve the paper's problem from relative state ``x0`` with weight ``eps``.
+
+    Args:
+        x0: initial state relative to the target ``[x, z, vx, vz, theta, q]``.
+        eps: the cost's power weight in [0, 1] (the paper: 0.2 and 0.5).
+        K: Hermite-Simpson nodes.
+        params: physics (default ``config.params``, else the paper's).
+        config: environment configuration used for verification (default ``Quad2DConfig()``).
+        guess: an initial guess tried first (e.g. a shifted previous solution).
+        library: a :class:`~expert.warmstart.SolutionLibrary` of solved neighbours.
+        tf_bounds: final-time bounds, s (default :data:`DEFAULT_TF_BOUNDS`).
+        retry: go down the retry ladder when the first attempt fails.
+        tolerance: how close re-integration must land (default: the config's arrival criterion).
+        box: if given, ``x0`` must lie inside these ``(low, high)`` bounds.
+        rungs: try only these retry-ladder rungs (see :data:`expert.retry.RUNGS`).
+
+    Raises:
+        ValueError: ``x0`` not 6 finite numbers (or outside ``box``), ``eps``
+            outside [0, 1], ``tf_bounds`` not ``0 < tf_min <= tf_max < inf``.
+    """
+    from .retry import solve_with_ladder
+
+    start = time.perf_counter()
+    x0 = check_initial_state(x0, box)
+    eps = _check_eps(eps)
+    config = Quad2DConfig() if config is None else config
+    params = config.params if params is None else params
+    if tf_bounds is not None:
+        lo, hi = (float(v) for v in tf_bounds)
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+            raise ValueError(f"tf_bounds must satisfy 0 < tf_min <= tf_max < inf, got {tf_bounds!r}")
+        tf_bounds = (lo, hi)
+    ocp = get_ocp(params, K)
+    outcome = solve_with_ladder(ocp, x0, eps, guess=guess, library=library, tf_bounds=tf_bounds,
+                                retry=retry, rungs=rungs, verifier=lambda s: verify(s, config, tolerance))
+    sol, ver = outcome.solution, outcome.verification
+    attempts = tuple(outcome.attempts)
+    last = attempts[-1] if attempts else None
+    common = dict(
+        x0=x0, eps=eps, K=int(K), attempts=attempts, cause=outcome.cause,
+        total_iterations=sum(a.iterations for a in attempts),
+        solve_time=sum(a.solve_time for a in attempts),
+        wall_time=time.perf_counter() - start,
+    )
+    if sol is None:
+        empty = np.empty((0,))
+        return ExpertResult(t=empty, x=empty.reshape(0, 6), u=empty.reshape(0, 2), x_mid=empty.reshape(0, 6),
+                            u_mid=empty.reshape(0, 2), tf=math.nan, cost=math.nan, success=False,
+                            status=last.status if last else "not_run", rung="",
+                            iterations=last.iterations if last else 0, verification=ver, **common)
+    return ExpertResult(t=sol.t, x=sol.x, u=sol.u, x_mid=sol.x_mid, u_mid=sol.u_mid, tf=sol.tf, cost=sol.cost,
+                        success=True, status=sol.status, rung=outcome.rung, iterations=sol.iterations,
+                        verification=ver, solution=sol, **common)

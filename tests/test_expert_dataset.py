@@ -1,0 +1,184 @@
+"""The dataset command: deterministic, crash-safe, resumable, and the same on Ray.
+
+Small problems (K = 21, a few dozen trajectories) so the claims run in seconds.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from expert.dataset import (
+    CRASH_ENV, DatasetSpec, generate, initial_state, load_dataset, load_failures, load_manifest, main,
+    solve_trajectories, split_ids,
+)
+from quad2d_env import PAPER_INITIAL_BOX
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = dict(eps=0.2, seed=7, K=21, shard_size=6, library_size=16)
+
+
+def _spec(n=24, **kw):
+    return DatasetSpec(n=n, **{**SMALL, **kw})
+
+
+def _cli(out, n):
+    return [sys.executable, "-m", "expert.dataset", "--n", str(n), "--eps", str(SMALL["eps"]),
+            "--seed", str(SMALL["seed"]), "--K", str(SMALL["K"]), "--shard-size", str(SMALL["shard_size"]),
+            "--library-size", str(SMALL["library_size"]), "--out", str(out), "--workers", "1", "--no-progress"]
+
+
+def _assert_each_id_once(out, n, K):
+    rows, fails = load_dataset(out), load_failures(out)
+    solved = rows["traj_id"].unique()
+    assert not rows.duplicated(["traj_id", "node"]).any()
+    assert (rows.groupby("traj_id").size() == K).all()
+    assert set(solved).isdisjoint(fails["traj_id"])
+    assert sorted(set(solved) | set(fails["traj_id"])) == list(range(n))
+    return rows, fails
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted in-process run: what every other run must reproduce."""
+    out = tmp_path_factory.mktemp("reference")
+    generate(_spec(), out, workers=1, progress=False, log=lambda m: None)
+    return out
+
+
+def test_every_row_is_a_finite_state_control_pair_with_its_trajectory_metadata(reference):
+    rows, _ = _assert_each_id_once(reference, 24, 21)
+    assert list(rows.columns[:13]) == ["traj_id", "node", "t", "x", "z", "vx", "vz", "theta", "q", "u1", "u2",
+                                       "tf", "eps"]
+    assert np.isfinite(rows.select_dtypes("number").to_numpy()).all()
+    assert rows[["u1", "u2"]].min().min() >= 0 and rows[["u1", "u2"]].max().max() <= 1
+    assert (rows["status"] == "Solve_Succeeded").all() and (rows["eps"] == 0.2).all()
+    last = rows[rows["node"] == 20]
+    np.testing.assert_allclose(last["t"], last["tf"])
+    np.testing.assert_allclose(last[["x", "z", "vx", "vz", "theta", "q"]], 0.0, atol=1e-9)
+    first = rows[rows["node"] == 0].set_index("traj_id")
+    for tid in (0, 13, 23):  # each id's initial state comes from (seed, id) alone
+        np.testing.assert_allclose(first.loc[tid, ["x", "z", "vx", "vz", "theta", "q"]].to_numpy(float),
+                                   initial_state(7, tid, PAPER_INITIAL_BOX))
+
+
+def test_manifest_records_config_eps_seed_version_and_counts(reference):
+    m = load_manifest(reference)
+    assert m["complete"] and m["eps"] == 0.2 and m["seed"] == 7 and m["K"] == 21
+    assert m["package_version"] and m["config"]["params"]["mass"] > 0
+    assert m["spec"]["box"] == [list(b) for b in PAPER_INITIAL_BOX]
+    c = m["counts"]
+    assert c["trajectories_solved"] + c["trajectories_failed"] == 24 and c["rows"] == 21 * c["trajectories_solved"]
+    assert c["shards_done"] == c["n_shards"] == 4
+
+
+def test_same_seed_gives_the_same_dataset_with_any_number_of_workers(reference, tmp_path):
+    generate(_spec(), tmp_path, workers=2, progress=False, log=lambda m: None)
+    pd.testing.assert_frame_equal(load_dataset(tmp_path), load_dataset(reference))
+    pd.testing.assert_frame_equal(load_failures(tmp_path), load_failures(reference))
+
+
+def test_killed_run_resumes_with_no_trajectory_lost_or_duplicated(tmp_path):
+    n = 240
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(_cli(tmp_path, n), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    shards = tmp_path / "shards"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(shards.glob("shard-*.parquet"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list(shards.glob("shard-*.parquet")))
+    assert 3 <= done < n // SMALL["shard_size"], "the kill must land mid-run"
+    assert not load_manifest(tmp_path)["complete"]
+    subprocess.run(_cli(tmp_path, n), cwd=ROOT, env=env, check=True, capture_output=True)
+    rows, fails = _assert_each_id_once(tmp_path, n, 21)
+    assert load_manifest(tmp_path)["complete"]
+    # and the resumed dataset is the uninterrupted one
+    ref = tmp_path.parent / "uninterrupted"
+    generate(_spec(n=n), ref, workers=1, progress=False, log=lambda m: None)
+    pd.testing.assert_frame_equal(rows, load_dataset(ref))
+    pd.testing.assert_frame_equal(fails, load_failures(ref))
+
+
+def test_ray_backend_on_a_local_instance_survives_a_killed_worker(reference, tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray")
+    marker = tmp_path / "killed"
+    monkeypatch.setenv(CRASH_ENV, str(marker))  # the first shard task kills its own worker process
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        out = tmp_path / "ray"
+        manifest = generate(_spec(), out, workers=2, backend="ray", progress=False, log=lambda m: None)
+    finally:
+        ray.shutdown()
+    assert marker.exists(), "a worker must have died mid-shard"
+    assert manifest["complete"]
+    _assert_each_id_once(out, 24, 21)
+    pd.testing.assert_frame_equal(load_dataset(out), load_dataset(reference))
+
+
+def test_split_is_80_10_10_by_trajectory_and_deterministic():
+    ids = np.arange(1000)
+    s = split_ids(ids, seed=0)
+    assert [len(s[k]) for k in ("train", "val", "test")] == [800, 100, 100]
+    assert np.array_equal(np.sort(np.concatenate(list(s.values()))), ids)
+    again = split_ids(np.random.default_rng(1).permutation(ids), seed=0)
+    assert all(np.array_equal(s[k], again[k]) for k in s)
+    assert not np.array_equal(split_ids(ids, seed=1)["test"], s["test"])
+
+
+def test_split_of_a_dataset_keeps_whole_trajectories(reference):
+    parts = {k: load_dataset(reference, split=k) for k in ("train", "val", "test")}
+    ids = [set(p["traj_id"]) for p in parts.values()]
+    assert ids[0].isdisjoint(ids[1]) and ids[0].isdisjoint(ids[2]) and ids[1].isdisjoint(ids[2])
+    assert sum(len(p) for p in parts.values()) == len(load_dataset(reference))
+
+
+# --- bad input ------------------------------------------------------------------
+def test_bad_initial_states_become_failure_rows_not_crashes_or_data():
+    spec = _spec(n=4)
+    good = initial_state(7, 0, PAPER_INITIAL_BOX)
+    states = np.array([good, [np.nan] * 6, [50.0, 0, 0, 0, 0, 0], good])
+    rows, fails = solve_trajectories([0, 1, 2, 3], states, spec)
+    assert sorted(rows["traj_id"].unique()) == [0, 3]
+    assert list(fails["traj_id"]) == [1, 2]
+    assert fails["cause"].str.startswith("invalid_input").all()
+    assert "finite" in fails["cause"][0] and "outside the box" in fails["cause"][1]
+
+
+def test_impossible_time_bounds_are_recorded_failures_and_the_run_completes(tmp_path):
+    spec = _spec(n=6, tf_bounds=(0.1, 0.3), library_size=0)
+    m = generate(spec, tmp_path, workers=1, progress=False, log=lambda m: None)
+    fails = load_failures(tmp_path)
+    assert m["complete"] and len(fails) == 6 and len(load_dataset(tmp_path)) == 0
+    assert fails["cause"].str.startswith("solver:").all()
+    assert sum(m["counts"]["failures_by_cause"].values()) == 6
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(eps=1.5), "eps"), (dict(eps=-0.2), "eps"), (dict(tf_bounds=(3.0, 1.0)), "tf_bounds"),
+    (dict(box=((1.0, 0.0),) * 6), "initial_box"), (dict(K=2), "K"),
+])
+def test_bad_dataset_arguments_are_clear_errors(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _spec(**kw)
+
+
+def test_cli_rejects_eps_outside_unit_interval(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--n", "4", "--eps", "2", "--out", str(tmp_path)])
+    assert exc.value.code == 2 and "eps" in capsys.readouterr().err
+
+
+def test_resuming_into_a_directory_of_another_dataset_is_refused(reference):
+    with pytest.raises(ValueError, match="different dataset"):
+        generate(_spec(eps=0.5), reference, workers=1, progress=False)
+    assert json.loads((reference / "manifest.json").read_text())["eps"] == 0.2
