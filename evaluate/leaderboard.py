@@ -88,7 +88,10 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
     if unknown:
         raise ValueError(f"unknown suites {sorted(unknown)}; available: {list(SUITES)}")
     results: dict[str, pd.DataFrame] = {}
+    everything = policies
     for suite in suites:
+        # Some controllers (the re-solving expert) declare the suites they are cheap enough for.
+        policies = {n: f for n, f in everything.items() if suite in getattr(f, "suites", SUITES)}
         start = time.perf_counter()
         if suite == "flight-test":
             results[suite] = S.flight_test(policies, config, reference)
@@ -105,7 +108,9 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
         log(f"  {suite}: {time.perf_counter() - start:.1f} s")
     margins = {}
     if "delay" in suites:
-        for name, make in policies.items():
+        for name, make in everything.items():
+            if "delay" not in getattr(make, "suites", SUITES):
+                continue
             try:
                 margins[name] = policy_delay_margin(make(config), config.params)
             except ValueError:

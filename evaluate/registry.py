@@ -30,7 +30,20 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
             out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
     out["DiffG&C"] = lambda cfg: DiffGC(cfg)
     out["cascaded-PD"] = lambda cfg: CascadedPD(cfg.params)
+    out["expert(eps=0.2)"] = _expert_factory(0.2)
     return out
+
+
+def _expert_factory(eps: float):
+    def make(cfg: Quad2DConfig):
+        from expert.policy import BatchExpertPolicy
+
+        return BatchExpertPolicy(eps, config=cfg)
+
+    # Re-solving the optimal-control problem at every step (about 20 ms) is too slow
+    # for hundreds of flights; the expert flies the flight test only.
+    make.suites = ("flight-test",)
+    return make
 
 
 def make_factories(names: list[str] | None, models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:

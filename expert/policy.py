@@ -22,7 +22,7 @@ from .quadrotor_ocp import ExpertResult, Tolerance, get_ocp, solve_one
 from .transcription import HSSolution
 from .warmstart import Trajectory, tail_guess
 
-__all__ = ["ExpertPolicy"]
+__all__ = ["ExpertPolicy", "BatchExpertPolicy"]
 
 
 class ExpertPolicy:
@@ -56,11 +56,13 @@ class ExpertPolicy:
         self._near = (Tolerance() if tolerance is None else tolerance).resolve(self.config)
         self.dt = self.config.dt
         self.hover = self.config.params.hover_throttle
+        self.name = f"expert(eps={self.eps:g})"
         get_ocp(self.config.params, self.K)  # build the NLP now, not at the first step
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the current plan (call at the start of every episode)."""
+    def reset(self, index=None) -> None:
+        """Forget the current plan (call at the start of every episode); ``index`` is for API
+        compatibility with batched policies and ignored."""
         self._plan: HSSolution | None = None
         self._since = 0.0  # time elapsed along the plan at the current call, s
         self.last_result: ExpertResult | None = None
@@ -116,3 +118,33 @@ class ExpertPolicy:
             if r.success:
                 out[i] = np.clip(r.u[0], 0.0, 1.0)
         return out
+
+
+class BatchExpertPolicy:
+    """One receding-horizon :class:`ExpertPolicy` per row, for batched closed-loop rollouts.
+
+    ``act((n, 6)) -> (n, 2)`` re-solves every row from its own previous plan
+    (unlike :meth:`ExpertPolicy.label`, which answers independent queries).
+    """
+
+    def __init__(self, eps: float = 0.2, K: int = 81, config: Quad2DConfig | None = None, **kwargs: Any) -> None:
+        self.eps, self.K, self.config, self.kwargs = float(eps), int(K), config, kwargs
+        self.name = f"expert(eps={self.eps:g})"
+        self.rows: list[ExpertPolicy] = []
+
+    def reset(self, index=None) -> None:
+        if index is None:
+            self.rows = []
+            return
+        for i in np.arange(len(self.rows))[index].ravel():
+            self.rows[i].reset()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=float)
+        batch = obs[None] if obs.ndim == 1 else obs
+        while len(self.rows) < len(batch):
+            self.rows.append(ExpertPolicy(self.eps, self.K, self.config, **self.kwargs))
+        u = np.stack([row(o) for row, o in zip(self.rows, batch)]).astype(np.float64)
+        return u[0] if obs.ndim == 1 else u
+
+    __call__ = act
