@@ -1,0 +1,66 @@
+"""The shipped G&CNets: the command that made each, its data, and its MAE per split.
+
+    python benchmarks/report_models.py [--write]
+
+Reads only the models' JSON descriptions (written by ``python -m train.bc``);
+``--write`` replaces the "Shipped G&CNets" section of BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import re
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "policies" / "models"
+BEGIN, END = "<!-- report_models:begin -->", "<!-- report_models:end -->"
+PAPER = {"train": (0.0105, 0.0107), "test": (0.0108, 0.0109)}  # eps = 0.2, the paper's Table
+TARGET = 0.005
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--write", action="store_true")
+    args = parser.parse_args(argv)
+    rows, commands = [], []
+    for meta_path in sorted(MODELS.glob("gcnet_eps*.json")):
+        meta = json.loads(meta_path.read_text())["config"]["metadata"]
+        counts = meta.get("trajectories") or {}
+        for rec in meta.get("mae", []):
+            rows.append({"model": meta_path.stem, "eps": meta.get("eps"), "split": rec["split"],
+                         "pairs": rec["pairs"], "MAE u1": rec["mae_u1"], "MAE u2": rec["mae_u2"],
+                         "<= 0.005": "yes" if max(rec["mae_u1"], rec["mae_u2"]) <= TARGET else "no"})
+        commands.append(f"- `{meta_path.stem}`: `{meta.get('command')}` on `{meta.get('dataset')}` "
+                        f"({counts.get('trajectories_solved', '?')} solved trajectories of "
+                        f"{counts.get('trajectories_done', '?')}, seed {meta.get('bc', {}).get('seed')})")
+    table = pd.DataFrame(rows)
+    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    md = "\n".join([
+        BEGIN, "## Shipped G&CNets", "",
+        f"Read {stamp} from `policies/models/*.json` by `python benchmarks/report_models.py`;"
+        " the numbers were computed by the training command at the end of training.", "",
+        *commands, "",
+        table.to_markdown(index=False, floatfmt=".4f") if len(table) else "(no shipped model)", "",
+        f"Paper (eps = 0.2): MAE u1/u2 {PAPER['train'][0]}/{PAPER['train'][1]} train, "
+        f"{PAPER['test'][0]}/{PAPER['test'][1]} test. Target here: <= {TARGET} on each output.",
+        END,
+    ])
+    print(md)
+    if args.write:
+        path = ROOT / "BENCHMARKS.md"
+        text = path.read_text()
+        if BEGIN in text:
+            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: md, text, flags=re.S)
+        else:
+            text = text.rstrip() + "\n\n" + md + "\n"
+        path.write_text(text)
+    return md
+
+
+if __name__ == "__main__":
+    main()
