@@ -13,7 +13,6 @@ import argparse
 import datetime as dt
 import os
 import platform
-import re
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import pandas as pd
 import quad2d_env
 from quad2d_env.simulator import Simulator
 from quad2d_env.vector import BatchedTask, Quad2DTargetVectorEnv
+from sections import replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- bench_env:begin -->", "<!-- bench_env:end -->"
@@ -118,7 +118,6 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     for col in ("median steps/s", "min", "max"):
         fmt[col] = fmt[col].map(lambda v: f"{v / 1e6:.2f} M" if v >= 1e6 else f"{v / 1e3:.0f} k")
     md = "\n".join([
-        BEGIN,
         f"Measured {stamp} on {machine()}, with `python benchmarks/bench_env.py --rounds {args.rounds}`"
         " (results also in `benchmarks/results/env_speed.csv`).",
         "",
@@ -127,17 +126,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 1).  ",
         f"Batched at N = 4096: **{table.loc[(table.what == 'Simulator.step') & (table.N == 4096), 'median steps/s'].item() / 1e6:.1f} M** "
         "env-steps/s for the kernel (target: >= 20 M).",
-        END,
     ])
     print(md)
     if args.write:
-        path = ROOT / "BENCHMARKS.md"
-        text = path.read_text() if path.exists() else "# Benchmarks\n"
-        if BEGIN in text:
-            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: md, text, flags=re.S)
-        else:
-            text = text.rstrip() + "\n\n## Environment speed\n\n" + md + "\n"
-        path.write_text(text)
+        replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md, heading="## Environment speed")
     return table
 
 

@@ -198,15 +198,9 @@ BEGIN, END = "<!-- bench_expert:begin -->", "<!-- bench_expert:end -->"
 
 def splice_into_benchmarks(section: str, benchmarks: Path = ROOT / "BENCHMARKS.md") -> None:
     """Replace the expert section of BENCHMARKS.md with ``section`` (appended the first time)."""
-    import re
+    from sections import replace_section
 
-    block = f"{BEGIN}\n{section.strip()}\n{END}"
-    text = benchmarks.read_text() if benchmarks.exists() else "# Benchmarks\n"
-    if BEGIN in text:
-        text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, text, flags=re.S)
-    else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    benchmarks.write_text(text)
+    replace_section(benchmarks, BEGIN, END, section)
 
 
 def main() -> None:

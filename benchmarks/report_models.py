@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
-import re
 from pathlib import Path
 
 import pandas as pd
+from sections import replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "policies" / "models"
@@ -41,24 +41,17 @@ def main(argv: list[str] | None = None) -> str:
     table = pd.DataFrame(rows)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     md = "\n".join([
-        BEGIN, "## Shipped G&CNets", "",
+        "## Shipped G&CNets", "",
         f"Read {stamp} from `policies/models/*.json` by `python benchmarks/report_models.py`;"
         " the numbers were computed by the training command at the end of training.", "",
         *commands, "",
         table.to_markdown(index=False, floatfmt=".4f") if len(table) else "(no shipped model)", "",
         f"Paper (eps = 0.2): MAE u1/u2 {PAPER['train'][0]}/{PAPER['train'][1]} train, "
         f"{PAPER['test'][0]}/{PAPER['test'][1]} test. Target here: <= {TARGET} on each output.",
-        END,
     ])
     print(md)
     if args.write:
-        path = ROOT / "BENCHMARKS.md"
-        text = path.read_text()
-        if BEGIN in text:
-            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: md, text, flags=re.S)
-        else:
-            text = text.rstrip() + "\n\n" + md + "\n"
-        path.write_text(text)
+        replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md)
     return md
 
 
