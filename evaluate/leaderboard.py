@@ -201,6 +201,16 @@ def _markdown(table: pd.DataFrame) -> str:
     return table.to_markdown(index=False, floatfmt=".3g")
 
 
+def flight_test_tables(flight: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The paper's Tables I and II: mean arrival time and tracking error, policy x target."""
+    order = list(dict.fromkeys(flight.policy))
+    targets = list(dict.fromkeys(flight.target))
+    times = flight.pivot_table(index="policy", columns="target", values="arrival_time", aggfunc="mean")
+    errors = flight.pivot_table(index="policy", columns="target", values="tracking_error", aggfunc="mean")
+    return (times.reindex(index=order, columns=targets).reset_index(),
+            errors.reindex(index=order, columns=targets).reset_index())
+
+
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policies", nargs="+", default=None, help="default: every shipped controller")
@@ -235,7 +245,21 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"\ntables and plots in {args.out}/: " + ", ".join(p.name for p in plots))
+    extra = []
+    if "flight-test" in results:
+        times, errors = flight_test_tables(results["flight-test"])
+        extra = ["## Flight-test scenario (the paper's Tables I and II, in simulation)", "",
+                 "Arrival time [s], start [0, -1.5]:", "", _markdown(times), "",
+                 "Tracking error [m] against each policy's own reference:", "", _markdown(errors), ""]
+        print("\n" + "\n".join(extra))
     if args.write:
+        import shutil
+
+        docs = ROOT / "docs" / "leaderboard"
+        docs.mkdir(parents=True, exist_ok=True)
+        for plot in plots:
+            shutil.copy(plot, docs / plot.name)
+        extra += ["## Plots", "", *[f"![{p.stem}](docs/leaderboard/{p.name})" for p in plots], ""]
         stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
         text = "\n".join([
@@ -246,7 +270,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             " policy. Success: arrived without leaving the flight box or exceeding the pitch limit within 20 s."
             " Gap: arrival time over the expert's optimal t_f minus one. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
             " the paper's grid. Ranked by box success, then box median arrival time.", "",
-            _markdown(table), "",
+            _markdown(table), "", *extra,
         ])
         (ROOT / "LEADERBOARD.md").write_text(text)
     return table
