@@ -46,10 +46,13 @@ class BCConfig:
     """"cpu", "cuda" or "auto"."""
     hidden: tuple[int, ...] = (100, 100, 100)
     activation: str = "softplus"
+    threads: int = 1
+    """CPU threads for torch; the paper's small MLP at minibatch 256 trains fastest on one
+    (thread synchronisation costs more than it saves); raise it for wide nets or big batches."""
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
-            raise ValueError("BCConfig: epochs and batch_size must be >= 1 and lr > 0")
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0 or self.threads < 1:
+            raise ValueError("BCConfig: epochs, batch_size and threads must be >= 1 and lr > 0")
         if self.schedule not in ("none", "cosine", "plateau"):
             raise ValueError(f"BCConfig.schedule must be none, cosine or plateau, got {self.schedule!r}")
         if self.device not in ("cpu", "cuda", "auto"):
@@ -103,6 +106,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     if "train" not in splits or "val" not in splits:
         raise ValueError("train_bc needs 'train' and 'val' splits")
     torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     device = _device(config.device)
     x_train, u_train = _arrays(splits["train"])
@@ -195,10 +199,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--device", default=BCConfig.device, choices=["cpu", "cuda", "auto"])
     parser.add_argument("--hidden", type=int, nargs="+", default=list(BCConfig.hidden))
     parser.add_argument("--activation", default=BCConfig.activation)
+    parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
     args = parser.parse_args(argv)
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
-                      activation=args.activation)
+                      activation=args.activation, threads=args.threads)
     splits, manifest = load_splits(args.data)
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
     metadata = {"eps": manifest.get("eps"), "dataset": str(args.data), "trajectories": manifest.get("counts"),
