@@ -38,12 +38,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--box-n", type=int, default=200)
     parser.add_argument("--delay-n", type=int, default=100)
+    parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
+    parser.add_argument("--policies", nargs="+", default=None, help="default: every controller")
     parser.add_argument("--write", action="store_true", help="also update LEADERBOARD.md")
     args = parser.parse_args(argv)
     if args.trajectories < 10 or args.epochs < 1:
         parser.error("--trajectories must be >= 10 and --epochs >= 1")
     board = ["-m", "evaluate.leaderboard", "--out", str(args.out / "leaderboard"), "--seed", str(args.seed),
-             "--box-n", str(args.box_n), "--delay-n", str(args.delay_n)]
+             "--box-n", str(args.box_n), "--delay-n", str(args.delay_n), "--grid", *map(str, args.grid)]
+    if args.policies:
+        board += ["--policies", *args.policies]
     if args.from_scratch:
         models = args.out / "models"
         for eps in EPS:

@@ -5,12 +5,13 @@
   under the cost it was trained on (its eps), as in the paper's tracking error.
 * The optimality gap of a policy with an eps compares against the expert's t_f.
 
-Expert solves are cached under ``outputs/cache`` (CSV), keyed by the start,
-eps and K, so reruns of the leaderboard do not solve again.
+Expert solves are cached under ``outputs/cache`` (or ``$QUAD2D_CACHE``) as CSV,
+keyed by the starts and eps, so reruns of the leaderboard do not solve again.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -24,7 +25,9 @@ from .suites import box_starts
 
 __all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf"]
 
-CACHE = Path(__file__).resolve().parents[1] / "outputs" / "cache"
+def _default_cache() -> Path:
+    """``$QUAD2D_CACHE`` or ``outputs/cache`` in the repository."""
+    return Path(os.environ.get("QUAD2D_CACHE", Path(__file__).resolve().parents[1] / "outputs" / "cache"))
 
 
 def _relative(start: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -51,13 +54,15 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
     return result.t, result.x[:, :2] + target
 
 
-def expert_tf(starts: np.ndarray, eps: float, cache: Path | None = CACHE, progress: bool = True) -> np.ndarray:
+def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "default",
+              progress: bool = True) -> np.ndarray:
     """The expert's optimal t_f from each relative start (nan where it failed), cached on disk."""
     from tqdm.auto import tqdm
 
     from expert.quadrotor_ocp import solve_one
 
     starts = np.asarray(starts, dtype=float)
+    cache = _default_cache() if cache == "default" else cache
     key = pd.util.hash_array(np.round(starts, 12).ravel()).sum() % (2**61)
     path = None if cache is None else cache / f"expert_tf_eps{eps:g}_n{len(starts)}_{key:x}.csv"
     if path is not None and path.is_file():

@@ -1,0 +1,18 @@
+"""The main command reruns the whole pipeline from scratch at a size the user chooses."""
+
+import pandas as pd
+
+from evaluate.main import main
+
+
+def test_from_scratch_pipeline_generates_data_trains_and_evaluates(tmp_path):
+    main(["--from-scratch", "--trajectories", "12", "--epochs", "1", "--box-n", "3", "--delay-n", "2",
+          "--grid", "2", "1", "--policies", "G&CNet(eps=0.2)", "G&CNet(eps=0.5)", "DiffG&C",
+          "--out", str(tmp_path)])
+    for eps in ("0.2", "0.5"):
+        assert (tmp_path / "data" / f"eps{eps}" / "manifest.json").is_file()
+        assert (tmp_path / "models" / f"gcnet_eps{eps}.safetensors").is_file()
+    board = pd.read_csv(tmp_path / "leaderboard" / "leaderboard.csv")
+    assert set(board.policy) == {"G&CNet(eps=0.2)", "G&CNet(eps=0.5)", "DiffG&C"}
+    box = pd.read_csv(tmp_path / "leaderboard" / "box.csv")
+    assert box[box.policy == "G&CNet(eps=0.2)"].optimal_tf.notna().all()  # the expert's t_f for the gap
