@@ -136,8 +136,11 @@ class Quad2DConfig:
     """End the episode on arrival; if False the drone must keep hovering until truncation."""
     flight_box: tuple[float, float] = (30.0, 30.0)
     """Failure when |x - x_t| or |z - z_t| exceeds these half-widths, m."""
-    max_pitch: float = math.pi / 2
-    """Failure when |theta| exceeds this, rad."""
+    max_pitch: float = 2 * math.pi
+    """Failure when |theta| exceeds this, rad (default: tumbling through a full turn).
+    Not pi/2: the rotors cannot push with less than 92% of the weight, so the fastest way
+    down points the thrust sideways or below the horizon, and many optimal trajectories
+    tilt past 90 degrees (about a fifth at eps = 0.2, up to 3.9 rad)."""
     max_episode_time: float = 20.0
     """Truncation after this much simulated time, s."""
 
