@@ -62,7 +62,7 @@ def test_label_answers_independent_state_queries_with_the_optimal_node_control()
 
 def test_expert_policy_has_the_policy_interface():
     policy = ExpertPolicy(K=21)
-    assert policy.name == "expert"
+    assert policy.name == "expert(eps=0.2)"  # names state the cost, as the G&CNets do
     u = policy(np.zeros(6, dtype=np.float32) + 0.5)
     assert u.shape == (2,) and np.all((u >= 0) & (u <= 1))
     policy.reset()
