@@ -52,6 +52,8 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
             gaps = g.gap.dropna()
             r["box median gap %"] = 100.0 * gaps.median() if len(gaps) else np.nan
             r["box p95 gap %"] = 100.0 * gaps.quantile(0.95) if len(gaps) else np.nan
+            gaps_tf = g.gap_tf.dropna() if "gap_tf" in g else gaps
+            r["box median gap to t_f %"] = 100.0 * gaps_tf.median() if len(gaps_tf) else np.nan
     if "flight-test" in results:
         for name, g in results["flight-test"].groupby("policy", sort=False):
             r = row(name)
@@ -174,7 +176,7 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
             if len(gaps):
                 axes[1].step(gaps, np.arange(1, len(gaps) + 1) / len(gaps), where="post", label=name)
         axes[0].set(xlabel="arrival time [s]", ylabel="fraction of starts arrived", title="paper's box")
-        axes[1].set(xlabel="optimality gap [%]", ylabel="fraction of starts", title="gap to the expert's t_f")
+        axes[1].set(xlabel="optimality gap [%]", ylabel="fraction of starts", title="gap to the expert's arrival time")
         for ax in axes:
             ax.grid(alpha=0.3)
             if ax.get_legend_handles_labels()[0]:
@@ -268,7 +270,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             f" (seed {args.seed}; per-case tables and plots in `{args.out}/`). Do not edit by hand.", "",
             "Arrival: within 0.1 m of the target at most 0.1 m/s (the environment defaults), the same for every"
             " policy. Success: arrived without leaving the flight box or exceeding the pitch limit within 20 s."
-            " Gap: arrival time over the expert's optimal t_f minus one. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
+            " Gap: arrival time over the arrival time of the expert's optimal trajectory (same criterion) minus one;"
+            " gap to t_f: over the optimal final time. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
             " the paper's grid. Ranked by box success, then box median arrival time.", "",
             _markdown(table), "", *extra,
         ])

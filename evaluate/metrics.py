@@ -12,8 +12,9 @@ Definitions (the same for every policy):
   position and the reference position at the same time since the start; after
   the reference's own end the reference is the target.
 * **control effort**: ``int (u1^2 + u2^2) dt`` up to arrival.
-* **optimality gap**: ``(t_arrival - t_f*) / t_f*`` against the expert's optimal
-  final time from the same start.
+* **optimality gap**: ``(t_arrival - t*) / t*`` where ``t*`` is the arrival time
+  of the expert's optimal trajectory from the same start under the same
+  criterion (``gap_tf`` in the tables uses its final time t_f instead).
 * **sigma** (paper): ``(t_DiffG&C - t_policy) / t_DiffG&C``.
 """
 

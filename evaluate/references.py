@@ -54,35 +54,53 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
     return result.t, result.x[:, :2] + target
 
 
-def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "default",
-              progress: bool = True) -> np.ndarray:
-    """The expert's optimal t_f from each relative start (nan where it failed), cached on disk."""
+def _optimal_arrival(result, config: Quad2DConfig) -> float:
+    """First time the optimal trajectory enters the arrival region (nodes and midpoints)."""
+    from .metrics import arrival_time
+
+    t = np.empty(2 * len(result.t) - 1)
+    x = np.empty((len(t), 6))
+    t[0::2], t[1::2] = result.t, result.t_mid
+    x[0::2], x[1::2] = result.x, result.x_mid
+    return arrival_time(t, x, (0.0, 0.0), config.arrival_radius, config.arrival_speed)
+
+
+def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "default", progress: bool = True,
+              config: Quad2DConfig = Quad2DConfig()) -> pd.DataFrame:
+    """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed).
+
+    Cached on disk, keyed by the starts, eps and the arrival criterion.
+    """
     from tqdm.auto import tqdm
 
     from expert.quadrotor_ocp import solve_one
 
     starts = np.asarray(starts, dtype=float)
     cache = _default_cache() if cache == "default" else cache
-    key = pd.util.hash_array(np.round(starts, 12).ravel()).sum() % (2**61)
+    key = pd.util.hash_array(np.round(np.append(starts.ravel(), [config.arrival_radius, config.arrival_speed]),
+                                      12)).sum() % (2**61)
     path = None if cache is None else cache / f"expert_tf_eps{eps:g}_n{len(starts)}_{key:x}.csv"
     if path is not None and path.is_file():
-        return pd.read_csv(path).tf.to_numpy()
-    tf = np.array([(r.tf if r.success else np.nan)
-                   for r in (solve_one(x0, eps) for x0 in tqdm(starts, desc=f"expert t_f (eps={eps:g})",
-                                                                 disable=not progress, unit="solve"))])
+        return pd.read_csv(path)
+    rows = []
+    for x0 in tqdm(starts, desc=f"expert t_f (eps={eps:g})", disable=not progress, unit="solve"):
+        r = solve_one(x0, eps, config=config)
+        rows.append({"tf": r.tf if r.success else np.nan,
+                     "arrival": _optimal_arrival(r, config) if r.success else np.nan})
+    table = pd.DataFrame(rows)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame({"tf": tf}).to_csv(path, index=False)
-    return tf
+        table.to_csv(path, index=False)
+    return table
 
 
 def optimal_tf_for_box(policies: Mapping[str, Callable], n: int, seed: int,
-                       config: Quad2DConfig = Quad2DConfig()) -> dict[str, np.ndarray]:
-    """For each policy with an eps: the expert's t_f over the box suite's starts."""
+                       config: Quad2DConfig = Quad2DConfig()) -> dict[str, pd.DataFrame]:
+    """For each policy with an eps: the expert's t_f and arrival time over the box suite's starts."""
     starts = box_starts(config, n, seed)
     out = {}
     for name, make in policies.items():
         eps = getattr(make(config), "eps", None)
         if eps is not None:
-            out[name] = expert_tf(starts, float(eps))
+            out[name] = expert_tf(starts, float(eps), config=config)
     return out

@@ -11,7 +11,7 @@ every policy alike; see :mod:`evaluate.metrics`.
 * :func:`flight_test`: start [0, -1.5], targets [5, 2.5], [5, 1.5], [5, 0.5];
   arrival time and tracking error (paper, Tables I and II).
 * :func:`paper_box`: random initial states from the paper's box; success and
-  the optimality gap against the expert's t_f.
+  the optimality gap against the expert.
 * :func:`delays`: the box and the flight test again at 0, 18 and 36 ms.
 """
 
@@ -116,11 +116,15 @@ def box_starts(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
 
 
 def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
-              seed: int = 0, optimal_tf: Mapping[str, np.ndarray] | None = None) -> pd.DataFrame:
+              seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None) -> pd.DataFrame:
     """Random starts from the paper's box: success, arrival time, optimality gap.
 
-    ``optimal_tf[name]`` is the expert's t_f for each start under the cost the
-    policy imitates (for a G&CNet: its eps); policies without one get no gap.
+    ``optimal_tf[name]`` holds, for each start, the expert's ``tf`` and its
+    ``arrival`` time (the same arrival criterion as every policy, applied to the
+    optimal trajectory) under the cost the policy imitates (for a G&CNet: its
+    eps). The gap compares arrival with arrival, so that reaching the 0.1 m ball
+    before t_f does not count as beating the optimum; ``gap_tf`` compares with t_f.
+    Policies without an expert get no gap.
     """
     starts = box_starts(config, n, seed)
     targets = np.zeros((n, 2))
@@ -128,9 +132,11 @@ def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad
     for name, make in policies.items():
         _, flights = _fly(make, config, starts, targets)
         m = flight_metrics(flights, config)
-        tf = None if optimal_tf is None else optimal_tf.get(name)
-        m["optimal_tf"] = np.nan if tf is None else np.asarray(tf, dtype=float)
-        m["gap"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_tf.to_numpy())
+        ref = None if optimal_tf is None else optimal_tf.get(name)
+        m["optimal_tf"] = np.nan if ref is None else ref["tf"].to_numpy(float)
+        m["optimal_arrival"] = np.nan if ref is None else ref["arrival"].to_numpy(float)
+        m["gap"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_arrival.to_numpy())
+        m["gap_tf"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_tf.to_numpy())
         m.insert(0, "policy", name)
         m.insert(1, "start", np.arange(n))
         frames.append(m)

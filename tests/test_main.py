@@ -15,4 +15,5 @@ def test_from_scratch_pipeline_generates_data_trains_and_evaluates(tmp_path):
     board = pd.read_csv(tmp_path / "leaderboard" / "leaderboard.csv")
     assert set(board.policy) == {"G&CNet(eps=0.2)", "G&CNet(eps=0.5)", "DiffG&C"}
     box = pd.read_csv(tmp_path / "leaderboard" / "box.csv")
-    assert box[box.policy == "G&CNet(eps=0.2)"].optimal_tf.notna().all()  # the expert's t_f for the gap
+    expert = box[box.policy == "G&CNet(eps=0.2)"]
+    assert expert.optimal_tf.notna().all() and (expert.optimal_arrival <= expert.optimal_tf + 1e-9).all()
