@@ -123,7 +123,9 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
     else:
         sched = None
-    xt = torch.from_numpy(x_train).to(device)
+    # Normalise once: the minibatch loop then runs the MLP alone, in float32.
+    with torch.no_grad():
+        zt = ((torch.from_numpy(x_train) - model.input_mean.cpu()) / model.input_scale.cpu()).float().to(device)
     ut = torch.from_numpy(u_train).to(device)
     def mse(x: np.ndarray, u: np.ndarray) -> float:
         return float(np.mean((_predict(model, x, device) - u) ** 2)) if len(u) else math.nan
@@ -132,16 +134,16 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     # Epoch 0: the untrained network, the baseline the loss curve starts from.
     history = [{"epoch": 0, "train_mse": mse(x_train, u_train), "val_mse": mse(x_val, u_val), "lr": config.lr}]
     best, best_state, stale = math.inf, None, 0
-    steps_per_epoch = math.ceil(len(xt) / config.batch_size)
+    steps_per_epoch = math.ceil(len(zt) / config.batch_size)
     bar = tqdm(range(config.epochs), desc="behaviour cloning", unit="epoch", disable=not progress)
     for epoch in bar:
         model.train()
         start = time.perf_counter()
-        perm = torch.from_numpy(rng.permutation(len(xt))).to(device)
+        perm = torch.from_numpy(rng.permutation(len(zt))).to(device)
         total = 0.0
         for k in range(steps_per_epoch):
             idx = perm[k * config.batch_size:(k + 1) * config.batch_size]
-            loss = torch.mean((model(xt[idx]) - ut[idx]) ** 2)
+            loss = torch.mean((torch.sigmoid(model.mlp(zt[idx])) - ut[idx]) ** 2)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -150,10 +152,10 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         val_pred = _predict(model, x_val, device)
         val_mse = float(np.mean((val_pred - u_val) ** 2)) if len(u_val) else math.nan
         val_mae = np.abs(val_pred - u_val).mean(axis=0) if len(u_val) else np.array([math.nan] * 2)
-        history.append({"epoch": epoch + 1, "train_mse": total / len(xt), "val_mse": val_mse,
+        history.append({"epoch": epoch + 1, "train_mse": total / len(zt), "val_mse": val_mse,
                         "val_mae_u1": float(val_mae[0]), "val_mae_u2": float(val_mae[1]),
                         "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start})
-        bar.set_postfix(train_mse=f"{total / len(xt):.2e}", val_mae=f"{val_mae.mean():.4f}")
+        bar.set_postfix(train_mse=f"{total / len(zt):.2e}", val_mae=f"{val_mae.mean():.4f}")
         if val_mse < best:
             best, stale = val_mse, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
