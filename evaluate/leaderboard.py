@@ -69,7 +69,7 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
     if "delay" in results:
         d = results["delay"]
         for (name, tau), g in d[d.suite == "box"].groupby(["policy", "delay_ms"], sort=False):
-            row(name)[f"box success % @{tau} ms"] = 100.0 * g.success.mean()
+            row(name)[f"delay suite: box success % @{tau} ms"] = 100.0 * g.success.mean()
     for name, tau in (margins or {}).items():
         row(name)["delay margin [ms]"] = 1000.0 * tau
     table = pd.DataFrame(list(per.values()))
@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
         text = "\n".join([
             "# Leaderboard", "",
-            f"Produced {stamp} on this project's 2-core CI machine by `{command.strip()}`"
+            f"Produced {stamp} on this machine (2 cores, no GPU) by `{command.strip()}`"
             f" (seed {args.seed}; per-case tables and plots in `{args.out}/`). Do not edit by hand.", "",
             "Arrival: within 0.1 m of the target at most 0.1 m/s (the environment defaults), the same for every"
             " policy. Success: arrived without leaving the flight box or exceeding the pitch limit within 20 s."
