@@ -35,9 +35,14 @@ def main(argv: list[str] | None = None) -> str:
             rows.append({"model": meta_path.stem, "eps": meta.get("eps"), "split": rec["split"],
                          "pairs": rec["pairs"], "MAE u1": rec["mae_u1"], "MAE u2": rec["mae_u2"],
                          "<= 0.005": "yes" if max(rec["mae_u1"], rec["mae_u2"]) <= TARGET else "no"})
-        commands.append(f"- `{meta_path.stem}`: `{meta.get('command')}` on `{meta.get('dataset')}` "
-                        f"({counts.get('trajectories_solved', '?')} solved trajectories of "
-                        f"{counts.get('trajectories_done', '?')}, seed {meta.get('bc', {}).get('seed')})")
+        seed = meta.get("dataset_seed")
+        manifest = ROOT / str(meta.get("dataset")) / "manifest.json"
+        if seed is None and manifest.is_file():
+            seed = json.loads(manifest.read_text()).get("seed")
+        commands.append(
+            f"- `{meta_path.stem}`: data `python -m expert.dataset --n {counts.get('trajectories_done', '?')} "
+            f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
+            f"({counts.get('trajectories_solved', '?')} solved), then `{meta.get('command')}`")
     table = pd.DataFrame(rows)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     md = "\n".join([

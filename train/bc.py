@@ -209,6 +209,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     splits, manifest = load_splits(args.data)
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
     metadata = {"eps": manifest.get("eps"), "dataset": str(args.data), "trajectories": manifest.get("counts"),
+                "dataset_seed": manifest.get("seed"),
                 "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
     model, history, report = train_bc(splits, config, metadata)
     model.config.metadata["mae"] = report.to_dict(orient="records")
