@@ -12,7 +12,10 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import os
+import json
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -71,6 +74,18 @@ def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0) -> float:
     return n * reps / (time.perf_counter() - start)
 
 
+def kernel_rate_with(policy: str, n: int, min_env_steps: int) -> float:
+    """``batch_rate("kernel", n)`` in a fresh process whose OpenMP threads use ``policy``.
+
+    quad2d_env makes idle OpenMP threads wait passively (friendly to a learner sharing
+    the cores); this measures what spinning threads (OMP_WAIT_POLICY=ACTIVE) give.
+    """
+    env = dict(os.environ, OMP_WAIT_POLICY=policy)
+    out = subprocess.run([sys.executable, __file__, "--kernel-only", str(n), str(min_env_steps)], env=env,
+                         capture_output=True, text=True, check=True).stdout
+    return float(json.loads(out.strip().splitlines()[-1])["rate"])
+
+
 def machine() -> str:
     cpu = platform.processor() or "unknown CPU"
     try:
@@ -89,7 +104,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--single-steps", type=int, default=100_000)
     parser.add_argument("--batch-env-steps", type=int, default=20_000_000)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    parser.add_argument("--kernel-only", nargs=2, type=int, metavar=("N", "STEPS"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.kernel_only:
+        print(json.dumps({"rate": batch_rate("kernel", *args.kernel_only)}))
+        return pd.DataFrame()
 
     samples: dict[str, list[float]] = {}
     for _ in range(args.rounds):
@@ -101,6 +120,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             for n in (1, 64, 4096):
                 budget = args.batch_env_steps if n > 1 else args.single_steps * 4
                 samples.setdefault(f"batch|{label}|{n}", []).append(batch_rate(kind, n, budget))
+        samples.setdefault("batch|Simulator.step, OMP_WAIT_POLICY=ACTIVE|4096", []).append(
+            kernel_rate_with("ACTIVE", 4096, args.batch_env_steps))
     rows = []
     for key, values in samples.items():
         group, what, n = key.split("|")
@@ -125,7 +146,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         "",
         f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 1).  ",
         f"Batched at N = 4096: **{table.loc[(table.what == 'Simulator.step') & (table.N == 4096), 'median steps/s'].item() / 1e6:.1f} M** "
-        "env-steps/s for the kernel (target: >= 20 M).",
+        "env-steps/s for the kernel with the package's default passive OpenMP waiting, "
+        f"**{table.loc[table.what.str.contains('ACTIVE'), 'median steps/s'].item() / 1e6:.1f} M** with spinning "
+        "threads (`OMP_WAIT_POLICY=ACTIVE`, set before importing quad2d_env) (target: >= 20 M).",
     ])
     print(md)
     if args.write:
