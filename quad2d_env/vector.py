@@ -1,4 +1,4 @@
-"""Batched ``Quad2DTarget-v0``: a Gymnasium ``VectorEnv`` and a Stable-Baselines3 ``VecEnv``.
+"""Batched ``Quad2DTarget-v0`` as a Gymnasium ``VectorEnv`` (the SB3 ``VecEnv`` is in ``sb3_vec_env.py``).
 
 Both are thin shells over :class:`BatchedTask`, which runs N drones in one
 :class:`~quad2d_env.simulator.Simulator` (the same native step as the single
@@ -19,7 +19,7 @@ from gymnasium import spaces
 from .config import Quad2DConfig, make_config
 from .simulator import ARRIVED, FAILED, Simulator
 
-__all__ = ["BatchedTask", "Quad2DTargetVectorEnv", "Quad2DTargetSB3VecEnv"]
+__all__ = ["BatchedTask", "Quad2DTargetVectorEnv"]
 
 GYMNASIUM_1 = int(gym.__version__.split(".")[0]) >= 1
 if GYMNASIUM_1:
@@ -181,82 +181,3 @@ class Quad2DTargetVectorEnv(_GymVectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         pass
-
-
-def _sb3_vecenv_base():
-    from stable_baselines3.common.vec_env import VecEnv
-
-    return VecEnv
-
-
-class Quad2DTargetSB3VecEnv(_sb3_vecenv_base()):
-    """N drones as a Stable-Baselines3 ``VecEnv`` (no subprocesses, no per-env Python objects).
-
-    ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``
-    follow SB3's conventions, so ``PPO("MlpPolicy", Quad2DTargetSB3VecEnv(64))``
-    works as with any ``VecEnv``.
-    """
-
-    def __init__(self, num_envs: int = 1, config: Quad2DConfig | None = None, seed: int | None = None,
-                 **overrides: Any) -> None:
-        self.config = make_config(config, **overrides)
-        self.task = BatchedTask(self.config, num_envs)
-        obs_space = spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32)
-        act_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
-        self.render_mode = None  # read by VecEnv.__init__ through get_attr
-        super().__init__(num_envs, obs_space, act_space)
-        self._actions: np.ndarray | None = None
-        self._seed = seed
-
-    def seed(self, seed: int | None = None):
-        self._seed = seed
-        return [seed] * self.num_envs
-
-    def reset(self):
-        if self._seed is not None:
-            self.task.seed(self._seed)
-            self._seed = None
-        self.task.reset(np.arange(self.num_envs))
-        return self.task.sim.obs.copy()
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
-
-    def step_wait(self):
-        obs, reward, terminated, truncated, final_obs, info = self.task.step(self._actions)
-        done = terminated | truncated
-        infos: list[dict] = [{} for _ in range(self.num_envs)]
-        for i in np.flatnonzero(done):
-            infos[i] = {
-                "terminal_observation": final_obs[i],
-                "TimeLimit.truncated": bool(truncated[i]),
-                "arrived": bool(info["arrived"][i]),
-                "failed": bool(info["failed"][i]),
-                "t": float(info["t"][i]),
-            }
-        return obs, reward.astype(np.float32), done, infos
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices=None) -> list:
-        return [getattr(self, attr_name)] * len(self._indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
-        raise AttributeError(f"Quad2DTargetSB3VecEnv has no per-drone environment objects to call {method_name!r} on")
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._indices(indices))
-
-    def _indices(self, indices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
-
-    def get_images(self):
-        raise NotImplementedError("the batched environment does not render; use the single environment")

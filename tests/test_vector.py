@@ -6,7 +6,8 @@ import pytest
 
 import quad2d_env
 from quad2d_env import Quad2DConfig, Simulator, make_config
-from quad2d_env.vector import GYMNASIUM_1, BatchedTask, Quad2DTargetSB3VecEnv, Quad2DTargetVectorEnv
+from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
+from quad2d_env.vector import GYMNASIUM_1, BatchedTask, Quad2DTargetVectorEnv
 
 
 @pytest.mark.parametrize("overrides", [{}, {"delay": 0.018}, {"motor_time_constant": 0.02, "drag": 0.2}])
