@@ -100,6 +100,10 @@ class ExpertPolicy:
                 return np.full(2, self.hover, dtype=np.float32)
         return self._act(self._plan, self._since)
 
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The project's policy interface (``policies.base``): same as calling the policy."""
+        return self(obs)
+
     def _act(self, plan: HSSolution, since: float) -> np.ndarray:
         self._since = since + self.dt
         if since >= plan.tf:
