@@ -10,6 +10,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from .config import Quad2DConfig, make_config
 from .vector import BatchedTask
+from .wrappers import to_throttle
 
 __all__ = ["Quad2DTargetSB3VecEnv"]
 
@@ -23,11 +24,14 @@ class Quad2DTargetSB3VecEnv(VecEnv):
     """
 
     def __init__(self, num_envs: int = 1, config: Quad2DConfig | None = None, seed: int | None = None,
-                 **overrides: Any) -> None:
+                 symmetric_actions: bool = False, **overrides: Any) -> None:
         self.config = make_config(config, **overrides)
         self.task = BatchedTask(self.config, num_envs)
         obs_space = spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32)
-        act_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        # symmetric_actions: SB3's preferred Box(-1, 1), mapped to throttles by (a + 1) / 2.
+        self.symmetric_actions = symmetric_actions
+        low = -1.0 if symmetric_actions else 0.0
+        act_space = spaces.Box(low, 1.0, shape=(2,), dtype=np.float32)
         self.render_mode = None  # read by VecEnv.__init__ through get_attr
         super().__init__(num_envs, obs_space, act_space)
         self._actions: np.ndarray | None = None
@@ -45,7 +49,7 @@ class Quad2DTargetSB3VecEnv(VecEnv):
         return self.task.sim.obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
+        self._actions = to_throttle(actions) if self.symmetric_actions else actions
 
     def step_wait(self):
         obs, reward, terminated, truncated, final_obs, info = self.task.step(self._actions)

@@ -1,0 +1,52 @@
+"""RL baselines: the action mapping is exact and each training command runs a tiny budget end to end."""
+
+import gymnasium as gym
+import json
+
+import numpy as np
+import pytest
+
+from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
+from quad2d_env.wrappers import SymmetricActions, to_symmetric, to_throttle
+from train.rl import main
+
+
+def test_symmetric_action_bounds_map_exactly_to_the_throttle_range():
+    assert to_throttle(-1.0) == 0.0 and to_throttle(1.0) == 1.0 and to_throttle(0.0) == 0.5
+    u = np.random.default_rng(0).uniform(0, 1, (100, 2))
+    np.testing.assert_allclose(to_throttle(to_symmetric(u)), u, atol=1e-15)
+    env = SymmetricActions(gym.make("Quad2DTarget-v0"))
+    assert env.action_space.low.tolist() == [-1.0, -1.0] and env.action_space.high.tolist() == [1.0, 1.0]
+    ref = gym.make("Quad2DTarget-v0")
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    for a in ([-1.0, 1.0], [0.0, -0.5], [1.0, 1.0]):
+        obs, *_ = env.step(np.array(a, dtype=np.float32))
+        obs_ref, *_ = ref.step(to_throttle(a))
+        np.testing.assert_array_equal(obs, obs_ref)
+
+
+def test_symmetric_wrapper_refuses_other_action_spaces():
+    with pytest.raises(ValueError, match="Box"):
+        SymmetricActions(gym.make("CartPole-v1"))
+
+
+def test_sb3_vecenv_symmetric_actions_reach_the_same_throttles():
+    a = Quad2DTargetSB3VecEnv(4, seed=1, symmetric_actions=True)
+    b = Quad2DTargetSB3VecEnv(4, seed=1)
+    a.reset()
+    b.reset()
+    act = np.random.default_rng(0).uniform(-1, 1, (4, 2)).astype(np.float32)
+    np.testing.assert_array_equal(a.step(act)[0], b.step(to_throttle(act))[0])
+
+
+@pytest.mark.parametrize("algo, steps", [("ppo", 512), ("sac", 300)])
+def test_training_command_runs_a_tiny_budget_end_to_end(tmp_path, algo, steps):
+    main(["--algo", algo, "--steps", str(steps), "--envs", "4", "--eval-n", "3", "--checkpoint-every", "200",
+          "--out", str(tmp_path)])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["env_steps"] >= steps and summary["eval_starts"] == 3
+    assert 0.0 <= summary["success_rate"] <= 1.0
+    for name in ("model.zip", "learning_curve.csv", "learning_curve.png"):
+        assert (tmp_path / name).is_file()
+    assert any((tmp_path / "checkpoints").iterdir())
