@@ -18,11 +18,10 @@ import pandas as pd
 
 import quad2d_env  # noqa: F401  (registers Quad2DTarget-v0)
 from evaluate.rollout import fly
+from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS
 from policies.cascaded_pd import CascadedPD
 from quad2d_env.rendering import plot_trajectory
 
-FLIGHT_TEST_START = (0.0, -1.5)
-FLIGHT_TEST_TARGETS = ((5.0, 2.5), (5.0, 1.5), (5.0, 0.5))
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -39,8 +38,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     policy = CascadedPD(env.unwrapped.config.params)
     flights: dict[str, pd.DataFrame] = {}
     for xt, zt in FLIGHT_TEST_TARGETS:
-        start = np.array([*FLIGHT_TEST_START, 0.0, 0.0, 0.0, 0.0])
-        flights[f"flight-test to ({xt:g}, {zt:g})"] = fly(env, policy, options={"state": start, "target": (xt, zt)})
+        flights[f"flight-test to ({xt:g}, {zt:g})"] = fly(env, policy,
+                                                         options={"state": FLIGHT_TEST_START, "target": (xt, zt)})
     for k in range(args.episodes):
         flights[f"paper box, seed {args.seed + k}"] = fly(env, policy, seed=args.seed + k)
 

@@ -245,19 +245,6 @@ class DiffGC(Policy):
             if plan is None:
                 self.plans[i] = plan_min_snap(obs[i], self.config)
 
-    def reference(self, i: int, t: np.ndarray) -> dict[str, np.ndarray]:
-        """Reference of row ``i`` at times ``t`` since its plan: position, velocity, flatness terms."""
-        plan = self.plans[i]
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        ref = flat_controls(plan, np.minimum(t, plan.tf), self.config)
-        ref["position"] = plan.position(t)
-        ref["velocity"] = plan.derivatives(t, 1) * (t < plan.tf)[:, None]
-        after = t >= plan.tf  # at rest at the target, hovering
-        ref["f"][after] = [0.0, self.config.params.gravity]
-        for key in ("q", "qdot"):
-            ref[key][after] = 0.0
-        return ref
-
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=float)
         single = obs.ndim == 1

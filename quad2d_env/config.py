@@ -234,6 +234,11 @@ class Quad2DConfig:
     def hover_throttle(self) -> float:
         return self.params.hover_throttle
 
+    def sample_params(self, rng: np.random.Generator) -> QuadParams:
+        """The drone for one episode: ``params`` with each ``param_noise`` field scaled uniformly."""
+        factors = {k: rng.uniform(1.0 - w, 1.0 + w) for k, w in sorted(self.param_noise.items())}
+        return self.params.scaled(**factors)
+
     @property
     def reset_throttle(self) -> float:
         """The throttle the delay line and motors hold at reset."""

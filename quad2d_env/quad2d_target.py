@@ -136,11 +136,6 @@ class Quad2DTargetEnv(gym.Env):
         """Simulated time since reset, s."""
         return self._steps * self.config.dt
 
-    def _sample_params(self) -> QuadParams:
-        noise = self.config.param_noise
-        factors = {k: self.np_random.uniform(1.0 - w, 1.0 + w) for k, w in sorted(noise.items())}
-        return self.config.params.scaled(**factors)
-
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
@@ -161,7 +156,7 @@ class Quad2DTargetEnv(gym.Env):
             box = np.asarray(self.config.initial_box)
             state = self.np_random.uniform(box[:, 0], box[:, 1])
             state[:2] += target
-        params = [self._sample_params()] if self.config.param_noise else None
+        params = [self.config.sample_params(self.np_random)] if self.config.param_noise else None
         self._sim.reset(0, state, target, params)
         self._steps = 0
         self._arrival_time = None

@@ -68,12 +68,7 @@ class BatchedTask:
         if states is None:
             states = self.rng.uniform(self._box[:, 0], self._box[:, 1], size=(k, 6))
             states[:, :2] += targets
-        params = None
-        if self.config.param_noise:
-            params = []
-            for _ in range(k):
-                factors = {n: self.rng.uniform(1.0 - w, 1.0 + w) for n, w in sorted(self.config.param_noise.items())}
-                params.append(self.config.params.scaled(**factors))
+        params = [self.config.sample_params(self.rng) for _ in range(k)] if self.config.param_noise else None
         self.sim.reset(idx, states, targets, params)
         self.steps[idx] = 0
         self.arrival_time[idx] = np.nan
