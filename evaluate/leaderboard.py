@@ -1,7 +1,7 @@
 """Leaderboard: chosen policies over chosen suites, with fixed seeds, ranked.
 
-    python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay]
-                                   [--box-n 200] [--delay-n 100] [--grid 10 6] [--seed 0]
+    python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay robustness]
+                                   [--box-n 200] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
                                    [--out outputs/leaderboard] [--write]
 
 Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
@@ -34,7 +34,7 @@ from .stability import policy_delay_margin
 __all__ = ["run_leaderboard", "rank", "SUITES"]
 
 ROOT = Path(__file__).resolve().parents[1]
-SUITES = ("flight-test", "sigma-grid", "box", "delay")
+SUITES = ("flight-test", "sigma-grid", "box", "delay", "robustness")
 
 
 def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | None = None) -> pd.DataFrame:
@@ -70,6 +70,12 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
         d = results["delay"]
         for (name, tau), g in d[d.suite == "box"].groupby(["policy", "delay_ms"], sort=False):
             row(name)[f"delay suite: box success % @{tau} ms"] = 100.0 * g.success.mean()
+    if "robustness" in results:
+        for name, g in results["robustness"].groupby("policy", sort=False):
+            per_case = g.groupby("case", sort=False).success.mean() * 100.0
+            r = row(name)
+            r["robustness mean success %"] = per_case.mean()
+            r["robustness worst success %"] = per_case.min()
     for name, tau in (margins or {}).items():
         row(name)["delay margin [ms]"] = 1000.0 * tau
     table = pd.DataFrame(list(per.values()))
@@ -83,7 +89,7 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
 
 def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
                     config: Quad2DConfig = Quad2DConfig(), box_n: int = 200, delay_n: int = 100,
-                    grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None,
+                    grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None, robust_n: int = 100,
                     optimal_tf: Mapping[str, np.ndarray] | None = None, log=print) -> tuple[pd.DataFrame, dict]:
     """Run the suites and return (ranked table, {suite: per-case table})."""
     unknown = set(suites) - set(SUITES)
@@ -107,6 +113,8 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
             results[suite] = S.paper_box(policies, config, box_n, seed, tf)
         elif suite == "delay":
             results[suite] = S.delays(policies, config, n=delay_n, seed=seed, reference=reference)
+        elif suite == "robustness":
+            results[suite] = S.robustness(policies, config, n=robust_n, seed=seed)
         log(f"  {suite}: {time.perf_counter() - start:.1f} s")
     margins = {}
     if "delay" in suites:
@@ -196,7 +204,32 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
         written.append(out / "delay.png")
         fig.savefig(written[-1], dpi=120)
         plt.close(fig)
+    if "robustness" in results:
+        table = robustness_table(results["robustness"])
+        fig, ax = plt.subplots(figsize=(3.0 + 0.9 * (table.shape[1] - 1), 3.0 + 0.45 * len(table)),
+                               constrained_layout=True)
+        values = table.drop(columns="policy").to_numpy(float)
+        ax.imshow(values, cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
+        for (i, j), v in np.ndenumerate(values):
+            ax.text(j, i, f"{v:.0f}", ha="center", va="center", fontsize=8)
+        ax.set_xticks(range(values.shape[1]), table.columns[1:], rotation=35, ha="right", fontsize=8)
+        ax.set_yticks(range(len(table)), table.policy, fontsize=8)
+        ax.set_title("box success [%] under model mismatch")
+        written.append(out / "robustness.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
     return written
+
+
+def robustness_table(robust: pd.DataFrame, value: str = "success") -> pd.DataFrame:
+    """Policy x case: box success [%] (``value="success"``) or median arrival time [s]."""
+    order = list(dict.fromkeys(robust.policy))
+    cases = list(dict.fromkeys(robust.case))
+    if value == "success":
+        table = robust.pivot_table(index="policy", columns="case", values="success", aggfunc="mean") * 100.0
+    else:
+        table = robust.pivot_table(index="policy", columns="case", values="arrival_time", aggfunc="median")
+    return table.reindex(index=order, columns=cases).reset_index().rename_axis(columns=None)
 
 
 def _markdown(table: pd.DataFrame) -> str:
@@ -219,6 +252,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--suites", nargs="+", default=list(SUITES), choices=list(SUITES))
     parser.add_argument("--box-n", type=int, default=200)
     parser.add_argument("--delay-n", type=int, default=100)
+    parser.add_argument("--robust-n", type=int, default=100, help="box starts per robustness case")
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("outputs/leaderboard"))
@@ -226,8 +260,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--no-expert", action="store_true", help="skip the expert's references and optimal times")
     parser.add_argument("--write", action="store_true", help="replace LEADERBOARD.md with this run")
     args = parser.parse_args(argv)
-    if args.box_n < 1 or args.delay_n < 1 or min(args.grid) < 1:
-        parser.error("--box-n, --delay-n and --grid must be positive")
+    if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1:
+        parser.error("--box-n, --delay-n, --robust-n and --grid must be positive")
     policies = make_factories(args.policies) if args.models is None else make_factories(args.policies, args.models)
     reference = optimal_tf = None
     if not args.no_expert:
@@ -237,7 +271,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     print(f"leaderboard: {list(policies)} on {args.suites}")
     table, results = run_leaderboard(policies, tuple(args.suites), box_n=args.box_n, delay_n=args.delay_n,
                                      grid=tuple(args.grid), seed=args.seed, reference=reference,
-                                     optimal_tf=optimal_tf)
+                                     optimal_tf=optimal_tf, robust_n=args.robust_n)
     args.out.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out / "leaderboard.csv", index=False)
     (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")
@@ -253,6 +287,15 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         extra = ["## Flight-test scenario (the paper's Tables I and II, in simulation)", "",
                  "Arrival time [s], start [0, -1.5]:", "", _markdown(times), "",
                  "Tracking error [m] against each policy's own reference:", "", _markdown(errors), ""]
+    if "robustness" in results:
+        cases = "; ".join(f"{k}: {v}" for k, v in S.ROBUSTNESS_CASES.items() if v)
+        extra += ["## Robustness (box starts under model mismatch the policies do not know about)", "",
+                  f"Box success [%] over {args.robust_n} starts per case:", "",
+                  _markdown(robustness_table(results["robustness"])), "",
+                  "Median arrival time [s] of the successful flights:", "",
+                  _markdown(robustness_table(results["robustness"], "arrival_time")), "",
+                  f"Cases (`evaluate.suites.ROBUSTNESS_CASES`; QuadParams factors under `scale`): {cases}.", ""]
+    if extra:
         print("\n" + "\n".join(extra))
     if args.write:
         import shutil

@@ -13,6 +13,9 @@ every policy alike; see :mod:`evaluate.metrics`.
 * :func:`paper_box`: random initial states from the paper's box; success and
   the optimality gap against the expert.
 * :func:`delays`: the box and the flight test again at 0, 18 and 36 ms.
+* :func:`robustness`: the box under model mismatch the policies do not know
+  about: mass and thrust errors, motor lag, a pitch-estimate bias, delay
+  (:data:`ROBUSTNESS_CASES`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from quad2d_env.config import Quad2DConfig
 from .metrics import arrival_time, control_effort, optimality_gap, sigma, tracking_error
 from .rollout import Flights, fly_batch
 
-__all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays",
+__all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays", "robustness",
+           "ROBUSTNESS_CASES", "perturbed",
            "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics"]
 
 PolicyFactory = Callable[[Quad2DConfig], Callable]
@@ -162,4 +166,56 @@ def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DC
         for frame in (box, ft):
             frame.insert(1, "delay_ms", round(tau * 1000))
             frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+ROBUSTNESS_CASES: dict[str, dict] = {
+    # name: QuadParams factors under "scale", other keys are Quad2DConfig fields.
+    "nominal": {},
+    "mass +5%": {"scale": {"mass": 1.05}},
+    "mass -5%": {"scale": {"mass": 0.95}},
+    "mass +10%": {"scale": {"mass": 1.10}},
+    "thrust -5%": {"scale": {"thrust_min": 0.95, "thrust_max": 0.95}},
+    "thrust +5%": {"scale": {"thrust_min": 1.05, "thrust_max": 1.05}},
+    "motor lag 20 ms": {"motor_time_constant": 0.02},
+    "motor lag 50 ms": {"motor_time_constant": 0.05},
+    # The paper blames part of its reality gap on a biased on-board attitude estimate.
+    "pitch bias +3 deg": {"observation_bias": (0.0, 0.0, 0.0, 0.0, 0.0524, 0.0)},
+    "pitch bias -3 deg": {"observation_bias": (0.0, 0.0, 0.0, 0.0, -0.0524, 0.0)},
+    "delay 36 ms": {"delay": 0.036},
+    "all: mass +5%, thrust -5%, lag 20 ms, bias +3 deg, delay 18 ms": {
+        "scale": {"mass": 1.05, "thrust_min": 0.95, "thrust_max": 0.95}, "motor_time_constant": 0.02,
+        "observation_bias": (0.0, 0.0, 0.0, 0.0, 0.0524, 0.0), "delay": 0.018},
+}
+"""The robustness suite's cases. The errors are small because the drone has little margin:
+the rotors' thrust range is a third of their minimum thrust, so the hover throttle is 0.25.
+A 10% lighter drone (or 10% more thrust) could not stop climbing even at zero throttle, and
+a uniform 10% thrust loss with a heavier drone would leave no throttle to manoeuvre with."""
+
+
+def perturbed(config: Quad2DConfig, case: Mapping) -> Quad2DConfig:
+    """``config`` with a robustness case applied (``{"scale": {...}, **config fields}``)."""
+    case = dict(case)
+    scale = case.pop("scale", {})
+    unknown = set(case) - {f.name for f in dataclasses.fields(Quad2DConfig)}
+    if unknown:
+        raise ValueError(f"robustness case names unknown Quad2DConfig fields {sorted(unknown)}")
+    return dataclasses.replace(config, params=config.params.scaled(**scale), **case)
+
+
+def robustness(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 100,
+               seed: int = 0, cases: Mapping[str, Mapping] | None = None) -> pd.DataFrame:
+    """The box's starts flown under each case of ``cases`` (default :data:`ROBUSTNESS_CASES`).
+
+    The policies are built for the nominal ``config`` and never learn the case:
+    the mismatch is the point. One row per (policy, case, start).
+    """
+    cases = ROBUSTNESS_CASES if cases is None else cases
+    frames = []
+    nominal = {name: (lambda cfg, make=make: make(config)) for name, make in policies.items()}
+    for label, case in cases.items():
+        flown = perturbed(config, case)
+        box = paper_box(nominal, flown, n=n, seed=seed)
+        box.insert(1, "case", label)
+        frames.append(box.drop(columns=["optimal_tf", "optimal_arrival", "gap", "gap_tf"]))
     return pd.concat(frames, ignore_index=True)

@@ -58,15 +58,28 @@ class SB3Policy(Policy):
         name: label.
         action_range: the range of the model's actions; (-1, 1) for models trained
             through an action-rescaling wrapper, (0, 1) for the raw environment.
+        obs_mean, obs_var, clip_obs, epsilon: the observation statistics of SB3's
+            ``VecNormalize`` for models trained behind it (None: raw observations).
     """
 
-    def __init__(self, model, name: str, action_range: tuple[float, float] = (0.0, 1.0)) -> None:
+    def __init__(self, model, name: str, action_range: tuple[float, float] = (0.0, 1.0),
+                 obs_mean: np.ndarray | None = None, obs_var: np.ndarray | None = None,
+                 clip_obs: float = 10.0, epsilon: float = 1e-8) -> None:
         self.model = model
         self.name = name
         self.low, self.high = action_range
+        # A model trained behind SB3's VecNormalize sees (obs - mean) / sqrt(var + eps), clipped.
+        if (obs_mean is None) != (obs_var is None):
+            raise ValueError("SB3Policy needs both obs_mean and obs_var, or neither")
+        self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=np.float64).reshape(6)
+        self.obs_std = None if obs_var is None else np.sqrt(np.asarray(obs_var, dtype=np.float64).reshape(6) + epsilon)
+        self.clip_obs = float(clip_obs)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        obs = np.asarray(obs, dtype=np.float64)
+        if self.obs_mean is not None:
+            obs = np.clip((obs - self.obs_mean) / self.obs_std, -self.clip_obs, self.clip_obs)
+        action, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
         u = (np.asarray(action, dtype=np.float64) - self.low) / (self.high - self.low)
         return np.clip(u, 0.0, 1.0)
 

@@ -150,7 +150,16 @@ class Quad2DConfig:
     failure_penalty: float = 20.0
     """Subtracted once when the drone fails (by default: the cost of a whole episode)."""
     shaping: float = 0.0
-    """Weight of potential-based shaping on the distance to the target (0: off)."""
+    """Weight of potential-based shaping (0: off): the reward gains ``shaping * (phi_before - phi_after)``
+    with the potential ``phi = d + shaping_speed * |v|``, d the distance to the target."""
+    shaping_speed: float = 0.0
+    """Speed term of the shaping potential, m per m/s: rewards slowing down near the target too."""
+
+    # --- sensing ----------------------------------------------------------
+    observation_bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """Constant error added to each observation [x, z, v_x, v_z, theta, q] (the policy's view only;
+    arrival, failure and reward use the true state). E.g. a pitch-estimate bias of 0.05 rad:
+    ``observation_bias=(0, 0, 0, 0, 0.05, 0)``."""
 
     # --- domain randomisation ---------------------------------------------
     param_noise: Mapping[str, float] = field(default_factory=dict)
@@ -163,7 +172,8 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.params must be a QuadParams, got {type(self.params).__name__}")
         for name in ("dt", "delay", "motor_time_constant", "arrival_radius", "arrival_speed",
                      "max_pitch", "max_episode_time", "power_weight", "failure_penalty",
-                     "shaping", "throttle_limits", "target", "initial_box", "flight_box"):
+                     "shaping", "shaping_speed", "throttle_limits", "target", "initial_box", "flight_box",
+                     "observation_bias"):
             _check_finite(owner, name, getattr(self, name))
         _check_positive(owner, "dt", self.dt)
         if not isinstance(self.substeps, (int, np.integer)) or isinstance(self.substeps, bool) or self.substeps < 1:
@@ -200,8 +210,11 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.initial_box reaches outside flight_box={self.flight_box!r}")
         if not 0.0 <= self.power_weight <= 1.0:
             raise ValueError(f"{owner}.power_weight (epsilon) must lie in [0, 1], got {self.power_weight!r}")
-        if self.failure_penalty < 0 or self.shaping < 0:
-            raise ValueError(f"{owner}.failure_penalty and shaping must be >= 0")
+        if self.failure_penalty < 0 or self.shaping < 0 or self.shaping_speed < 0:
+            raise ValueError(f"{owner}.failure_penalty, shaping and shaping_speed must be >= 0")
+        if len(self.observation_bias) != 6:
+            raise ValueError(f"{owner}.observation_bias must hold 6 values [x, z, vx, vz, theta, q], "
+                             f"got {self.observation_bias!r}")
         names = {f.name for f in dataclasses.fields(QuadParams)}
         for key, width in dict(self.param_noise).items():
             if key not in names:
@@ -214,6 +227,7 @@ class Quad2DConfig:
         object.__setattr__(self, "target", tuple(float(v) for v in self.target))
         object.__setattr__(self, "initial_box", tuple((float(a), float(b)) for a, b in box))
         object.__setattr__(self, "flight_box", tuple(float(v) for v in self.flight_box))
+        object.__setattr__(self, "observation_bias", tuple(float(v) for v in self.observation_bias))
         object.__setattr__(self, "param_noise", dict(self.param_noise))
 
     @property

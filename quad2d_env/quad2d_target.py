@@ -42,7 +42,9 @@ class Quad2DTargetEnv(gym.Env):
     ## Observation Space
 
     ``Box(-inf, inf, (6,), float32)``: the state relative to the target, which
-    is exactly the G&CNet's input.
+    is exactly the G&CNet's input. ``observation_bias`` adds a constant sensor
+    error (e.g. a biased pitch estimate) to what the policy sees; arrival,
+    failure and reward always use the true state (``info["state"]``).
 
     | Num | Observation      | Unit  | Natural range                      |
     |-----|------------------|-------|------------------------------------|
@@ -64,7 +66,7 @@ class Quad2DTargetEnv(gym.Env):
     | time       | ``-(1 - eps) * dt`` unless arrived at the end of the step    |
     | power      | ``-eps * int(u1^2 + u2^2) dt`` over the step (applied throttles) |
     | failure    | ``-failure_penalty`` once, on failure                        |
-    | shaping    | ``shaping * (d_before - d_after)``, d the distance to target (potential-based, off by default) |
+    | shaping    | ``shaping * (phi_before - phi_after)``, ``phi = d + shaping_speed * abs(v)``, d the distance to target (potential-based, off by default) |
 
     ## Starting State
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from . import _sim
 from .config import Quad2DConfig, QuadParams
+from .dynamics import STATE_NAMES
 
 __all__ = ["Simulator", "ARRIVED", "FAILED"]
 
@@ -76,6 +77,8 @@ class Simulator:
             "w_power": eps,
             "fail_penalty": config.failure_penalty,
             "shaping": config.shaping,
+            "shaping_speed": config.shaping_speed,
+            **{f"bias_{name}": b for name, b in zip(STATE_NAMES, config.observation_bias)},
             "arrive_r2": config.arrival_radius**2,
             "arrive_v2": config.arrival_speed**2,
             "box_x": config.flight_box[0],

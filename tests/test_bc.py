@@ -32,7 +32,7 @@ def test_training_reduces_the_loss(splits):
     model, history, report = train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0), progress=False)
     assert history.epoch.iloc[0] == 0  # the untrained network
     assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
-    assert history.train_mse.iloc[-1] < 0.2 * history.train_mse.iloc[0]
+    assert history.train_loss.iloc[-1] < 0.2 * history.train_loss.iloc[0]
     assert list(report.split) == ["train", "val", "test"]
     assert (report[["mae_u1", "mae_u2"]] < 0.1).all().all()
 
@@ -70,3 +70,45 @@ def test_bad_training_input_is_refused(splits):
     bad.loc[3, "theta"] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         train_bc({"train": bad, "val": splits["val"]}, progress=False)
+
+
+def test_a_killed_training_run_resumes_to_the_same_network(splits, tmp_path):
+    config = BCConfig(epochs=4, hidden=(16,), seed=5, schedule="cosine")
+    whole = train_bc(splits, config, progress=False)[0]
+
+    def crash(row):
+        if row["epoch"] == 2:
+            raise KeyboardInterrupt
+
+    ckpt = tmp_path / "run.checkpoint.pt"
+    with pytest.raises(KeyboardInterrupt):
+        train_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
+    resumed, history, _ = train_bc(splits, config, progress=False, checkpoint=ckpt)
+    assert history.epoch.tolist() == [0, 1, 2, 3, 4]
+    for (k, a), (_, b) in zip(whole.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_a_checkpoint_of_other_settings_is_refused(splits, tmp_path):
+    ckpt = tmp_path / "run.checkpoint.pt"
+    train_bc(splits, BCConfig(epochs=1, hidden=(16,)), progress=False, checkpoint=ckpt)
+    with pytest.raises(ValueError, match="other settings"):
+        train_bc(splits, BCConfig(epochs=2, hidden=(16,)), progress=False, checkpoint=ckpt)
+
+
+def test_l1_training_lowers_the_mean_absolute_error_it_optimises(splits):
+    model, history, report = train_bc(splits, BCConfig(epochs=10, lr=3e-3, loss="l1", hidden=(32, 32)),
+                                      progress=False)
+    assert history.val_loss.iloc[-1] < 0.3 * history.val_loss.iloc[0]
+    mae = report.set_index("split").loc["val", ["mae_u1", "mae_u2"]].mean()
+    assert mae == pytest.approx(history.val_loss.min(), rel=1e-4)  # the best epoch is kept
+
+
+def test_fine_tuning_starts_from_the_given_network_and_keeps_its_normalisation(splits):
+    first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
+    mean = first.input_mean.clone()
+    tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
+                                 BCConfig(epochs=1, lr=1e-4, hidden=(32,)), init=first, progress=False)
+    assert torch.equal(tuned.input_mean, mean)
+    fresh = train_bc(splits, BCConfig(epochs=1, hidden=(32,)), progress=False)[1]
+    assert history.val_mse.iloc[0] < fresh.val_mse.iloc[0]  # epoch 0 is the given network, not a random one

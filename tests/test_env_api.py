@@ -153,6 +153,36 @@ def test_potential_shaping_rewards_progress_toward_the_target():
     assert reward == pytest.approx(-0.01 + (before - after), rel=1e-9)
 
 
+def test_speed_term_of_the_shaping_potential_rewards_slowing_down():
+    env = gym.make("Quad2DTarget-v0", shaping=1.0, shaping_speed=0.5)
+    env.reset(options={"state": [2.0, 0, -3.0, 0, 0, 0]})
+    before = np.hypot(*env.unwrapped.state[:2]) + 0.5 * np.hypot(*env.unwrapped.state[2:4])
+    _, reward, _, _, info = env.step(np.array([0.25, 0.25], dtype=np.float32))
+    after = np.hypot(*info["state"][:2]) + 0.5 * np.hypot(*info["state"][2:4])
+    assert reward == pytest.approx(-0.01 + (before - after), rel=1e-9)
+
+
+def test_observation_bias_shifts_what_the_policy_sees_but_not_the_physics():
+    bias = (0.1, -0.2, 0.3, -0.4, 0.05, -0.06)
+    plain = gym.make("Quad2DTarget-v0")
+    biased = gym.make("Quad2DTarget-v0", observation_bias=bias)
+    start = {"state": [2.0, 1.0, -1.0, 0.5, 0.2, 0.0]}
+    o_plain, _ = plain.reset(options=start)
+    o_biased, _ = biased.reset(options=start)
+    np.testing.assert_allclose(o_biased - o_plain, bias, atol=1e-6)
+    u = np.array([0.6, 0.4], dtype=np.float32)
+    o_plain, r_plain, *_, i_plain = plain.step(u)
+    o_biased, r_biased, *_, i_biased = biased.step(u)
+    np.testing.assert_array_equal(i_plain["state"], i_biased["state"])
+    assert r_plain == r_biased
+    np.testing.assert_allclose(o_biased - o_plain, bias, atol=1e-6)
+
+
+def test_observation_bias_needs_six_values():
+    with pytest.raises(ValueError, match="observation_bias must hold 6 values"):
+        gym.make("Quad2DTarget-v0", observation_bias=(0.0, 0.1))
+
+
 def test_parameter_randomisation_redraws_each_episode_within_bounds():
     env = gym.make("Quad2DTarget-v0", param_noise={"mass": 0.2}).unwrapped
     masses = []

@@ -13,14 +13,15 @@ from quad2d_env import Quad2DConfig
 
 
 def test_leaderboard_command_runs_on_a_tiny_suite(tmp_path):
-    table = main(["--no-expert", "--box-n", "6", "--delay-n", "3", "--grid", "2", "2",
+    table = main(["--no-expert", "--box-n", "6", "--delay-n", "3", "--robust-n", "2", "--grid", "2", "2",
                   "--policies", "DiffG&C", "cascaded-PD", "--out", str(tmp_path)])
     assert list(table["rank"]) == [1, 2]
     assert set(table.policy) == {"DiffG&C", "cascaded-PD"}
     success = table["box success %"].to_numpy()
     assert success[0] >= success[1]
     for name in ("leaderboard.csv", "leaderboard.md", "box.csv", "sigma-grid.csv", "flight-test.csv",
-                 "delay.csv", "sigma_grid.png", "flight_test.png", "box.png", "delay.png"):
+                 "delay.csv", "robustness.csv", "sigma_grid.png", "flight_test.png", "box.png", "delay.png",
+                 "robustness.png"):
         assert (tmp_path / name).stat().st_size > 0, name
     saved = pd.read_csv(tmp_path / "leaderboard.csv")
     assert saved.policy.tolist() == table.policy.tolist()
@@ -50,3 +51,29 @@ def test_sigma_is_zero_for_the_baseline_and_ranks_follow_box_success():
     fake = {"box": pd.DataFrame({"policy": ["a", "a", "b", "b"], "success": [True, False, True, True],
                                  "arrival_time": [1.0, np.nan, 3.0, 4.0], "gap": [np.nan] * 4})}
     assert rank(fake).policy.tolist() == ["b", "a"]
+
+
+def test_every_robustness_case_leaves_the_drone_able_to_hover():
+    for label, case in suites.ROBUSTNESS_CASES.items():
+        params = suites.perturbed(Quad2DConfig(), case).params
+        assert 0.0 < params.hover_throttle < 1.0, label
+
+
+def test_robustness_suite_flies_each_case_without_telling_the_policy():
+    seen = []
+
+    def make(cfg):
+        seen.append(cfg)
+        return make_factories(["cascaded-PD"])["cascaded-PD"](cfg)
+
+    cases = {"nominal": {}, "heavy": {"scale": {"mass": 1.1}}, "biased": {"observation_bias": (0, 0, 0, 0, 0.3, 0)}}
+    table = suites.robustness({"pd": make}, n=4, cases=cases)
+    assert all(cfg == Quad2DConfig() for cfg in seen)
+    assert table.groupby("case", sort=False).size().to_dict() == {"nominal": 4, "heavy": 4, "biased": 4}
+    nominal, heavy = (table[table.case == c].arrival_time.to_numpy() for c in ("nominal", "heavy"))
+    assert not np.allclose(nominal, heavy, equal_nan=True)
+
+
+def test_a_robustness_case_naming_an_unknown_field_is_refused():
+    with pytest.raises(ValueError, match="unknown Quad2DConfig fields"):
+        suites.perturbed(Quad2DConfig(), {"wind": 3.0})

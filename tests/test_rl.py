@@ -8,7 +8,7 @@ import pytest
 
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 from quad2d_env.wrappers import SymmetricActions, to_symmetric, to_throttle
-from train.rl import main
+from train.rl import load_rl_policy, main
 
 
 def test_symmetric_action_bounds_map_exactly_to_the_throttle_range():
@@ -50,3 +50,31 @@ def test_training_command_runs_a_tiny_budget_end_to_end(tmp_path, algo, steps):
     for name in ("model.zip", "learning_curve.csv", "learning_curve.png"):
         assert (tmp_path / name).is_file()
     assert any((tmp_path / "checkpoints").iterdir())
+
+
+def test_a_stopped_run_resumes_from_its_last_checkpoint(tmp_path, capsys):
+    args = ["--algo", "ppo", "--envs", "4", "--eval-n", "2", "--checkpoint-every", "512", "--out", str(tmp_path)]
+    first = main(["--steps", "1024", *args])
+    second = main(["--steps", "2048", *args])
+    assert "resuming ppo from 1024 env steps" in capsys.readouterr().err
+    assert first["env_steps"] == 1024 and second["env_steps"] == 2048
+    assert second["wall_time_s"] > first["wall_time_s"]
+    saved = sorted(int(f.stem.split("_")[1]) for f in (tmp_path / "checkpoints").glob("ppo_*_steps.zip"))
+    assert saved == [512, 1024, 1536, 2048]
+
+
+def test_saved_run_loads_as_a_policy_that_normalises_like_training(tmp_path):
+    main(["--algo", "ppo", "--steps", "512", "--envs", "4", "--eval-n", "2", "--out", str(tmp_path)])
+    policy = load_rl_policy(tmp_path)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    obs = np.random.default_rng(0).uniform(-3, 3, (5, 6))
+    norm = summary["obs_norm"]
+    z = np.clip((obs - norm["obs_mean"]) / np.sqrt(np.asarray(norm["obs_var"]) + norm["epsilon"]), -10, 10)
+    raw, _ = policy.model.predict(z.astype(np.float32), deterministic=True)
+    np.testing.assert_allclose(policy.act(obs), np.clip((raw + 1) / 2, 0, 1), atol=1e-6)
+    assert policy.act(obs[0]).shape == (2,)
+
+
+def test_loading_a_missing_run_names_the_files_it_needs(tmp_path):
+    with pytest.raises(FileNotFoundError, match="summary.json and model.zip"):
+        load_rl_policy(tmp_path)

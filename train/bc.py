@@ -1,10 +1,21 @@
 """Behaviour cloning of the G&CNet on expert state-control pairs (paper, section II.C).
 
 Defaults are the paper's: MSE loss, Adam, minibatch 256, learning rate 1e-3.
-Optional: a learning-rate schedule, early stopping on the validation split.
-The report gives the MAE of u1 and u2 on the train, validation and test
-splits, as in the paper's table (eps = 0.2: 0.0105 / 0.0107 train,
+Optional: an L1 loss (the reported metric itself), a learning-rate schedule,
+early stopping on the validation split, a warm start from a saved G&CNet
+(``--init``). The report gives the MAE of u1 and u2 on the train, validation
+and test splits, as in the paper's table (eps = 0.2: 0.0105 / 0.0107 train,
 0.0108 / 0.0109 test).
+
+The pairs are every node of every trajectory except the last: at the final
+node the drone is at rest on the target with no time left, so the optimal
+control there is not defined by the state (the solver returns whatever the
+last interval ended with; the shipped eps = 0.2 net's error there was 0.45,
+a third of its whole-dataset MAE). The flying drone never asks for it: the
+episode ends on arrival.
+
+A checkpoint is written after every epoch (``OUT.checkpoint.pt``); rerunning
+the same command after a crash or kill resumes from it.
 
     python -m train.bc --data data/eps0.2 --out policies/models/gcnet_eps0.2 --epochs 30 --seed 0
 """
@@ -12,12 +23,13 @@ splits, as in the paper's table (eps = 0.2: 0.0105 / 0.0107 train,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -37,6 +49,8 @@ class BCConfig:
     epochs: int = 30
     batch_size: int = 256
     lr: float = 1e-3
+    loss: str = "mse"
+    """"mse" (the paper) or "l1" (the mean absolute error the paper reports)."""
     schedule: str = "none"
     """"none", "cosine" (to lr/100 over the epochs) or "plateau" (halve after 2 flat epochs)."""
     patience: int = 0
@@ -53,6 +67,8 @@ class BCConfig:
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0 or self.threads < 1:
             raise ValueError("BCConfig: epochs, batch_size and threads must be >= 1 and lr > 0")
+        if self.loss not in ("mse", "l1"):
+            raise ValueError(f"BCConfig.loss must be mse or l1, got {self.loss!r}")
         if self.schedule not in ("none", "cosine", "plateau"):
             raise ValueError(f"BCConfig.schedule must be none, cosine or plateau, got {self.schedule!r}")
         if self.device not in ("cpu", "cuda", "auto"):
@@ -97,8 +113,15 @@ def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str =
 
 
 def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
-             metadata: dict | None = None, progress: bool = True) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
+             metadata: dict | None = None, progress: bool = True, init: GCNet | None = None,
+             checkpoint: str | Path | None = None, on_epoch: Callable[[dict], None] | None = None
+             ) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
     """Train a G&CNet on ``splits["train"]``, validating on ``splits["val"]``.
+
+    ``init``: start from this network (its architecture and input normalisation
+    are kept) instead of a fresh one. ``checkpoint``: a file written after every
+    epoch; if it exists when training starts, training resumes from it.
+    ``on_epoch``: called with each epoch's history row, after the checkpoint.
 
     Returns the model (best validation epoch), the per-epoch history and the
     MAE table over every split given.
@@ -113,8 +136,12 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     x_val, u_val = _arrays(splits["val"])
     if len(x_train) == 0:
         raise ValueError("the training split is empty")
-    model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation, metadata=dict(metadata or {})))
-    model.set_normalisation(x_train)
+    if init is None:
+        model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation, metadata=dict(metadata or {})))
+        model.set_normalisation(x_train)
+    else:
+        model = init
+        model.config = dataclasses.replace(model.config, metadata=dict(metadata or {}))
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     if config.schedule == "cosine":
@@ -130,20 +157,44 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     def mse(x: np.ndarray, u: np.ndarray) -> float:
         return float(np.mean((_predict(model, x, device) - u) ** 2)) if len(u) else math.nan
 
+    def objective(pred: np.ndarray, u: np.ndarray) -> float:
+        err = pred - u
+        return float(np.mean(err**2) if config.loss == "mse" else np.mean(np.abs(err))) if len(u) else math.nan
+
     model.eval()
-    # Epoch 0: the untrained network, the baseline the loss curve starts from.
-    history = [{"epoch": 0, "train_mse": mse(x_train, u_train), "val_mse": mse(x_val, u_val), "lr": config.lr}]
-    best, best_state, stale = math.inf, None, 0
+    checkpoint = None if checkpoint is None else Path(checkpoint)
+    if checkpoint is not None and checkpoint.is_file():
+        ck = torch.load(checkpoint, map_location=device, weights_only=False)
+        if ck["config"] != asdict(config):
+            raise ValueError(f"{checkpoint} was written by a run with other settings {ck['config']}; "
+                             "delete it to start afresh")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        if sched is not None:
+            sched.load_state_dict(ck["sched"])
+        rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        history, best, best_state, stale, first = ck["history"], ck["best"], ck["best_state"], ck["stale"], ck["epoch"]
+    else:
+        # Epoch 0: the starting network, the baseline the loss curve starts from.
+        history = [{"epoch": 0, "train_loss": objective(_predict(model, x_train, device), u_train),
+                    "val_mse": mse(x_val, u_val), "val_loss": objective(_predict(model, x_val, device), u_val),
+                    "lr": config.lr}]
+        best, best_state, stale, first = math.inf, None, 0, 0
     steps_per_epoch = math.ceil(len(zt) / config.batch_size)
-    bar = tqdm(range(config.epochs), desc="behaviour cloning", unit="epoch", disable=not progress)
+    bar = tqdm(range(first, config.epochs), desc="behaviour cloning", unit="epoch", disable=not progress,
+               initial=first, total=config.epochs)
     for epoch in bar:
+        if config.patience and stale >= config.patience:
+            break
         model.train()
         start = time.perf_counter()
         perm = torch.from_numpy(rng.permutation(len(zt))).to(device)
         total = 0.0
         for k in range(steps_per_epoch):
             idx = perm[k * config.batch_size:(k + 1) * config.batch_size]
-            loss = torch.mean((torch.sigmoid(model.mlp(zt[idx])) - ut[idx]) ** 2)
+            err = torch.sigmoid(model.mlp(zt[idx])) - ut[idx]
+            loss = torch.mean(err**2) if config.loss == "mse" else torch.mean(torch.abs(err))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -152,19 +203,28 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         val_pred = _predict(model, x_val, device)
         val_mse = float(np.mean((val_pred - u_val) ** 2)) if len(u_val) else math.nan
         val_mae = np.abs(val_pred - u_val).mean(axis=0) if len(u_val) else np.array([math.nan] * 2)
-        history.append({"epoch": epoch + 1, "train_mse": total / len(zt), "val_mse": val_mse,
+        history.append({"epoch": epoch + 1, "train_loss": total / len(zt), "val_mse": val_mse,
+                        "val_loss": objective(val_pred, u_val),
                         "val_mae_u1": float(val_mae[0]), "val_mae_u2": float(val_mae[1]),
                         "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start})
-        bar.set_postfix(train_mse=f"{total / len(zt):.2e}", val_mae=f"{val_mae.mean():.4f}")
-        if val_mse < best:
-            best, stale = val_mse, 0
+        bar.set_postfix(train_loss=f"{total / len(zt):.2e}", val_mae=f"{val_mae.mean():.4f}")
+        val_loss = history[-1]["val_loss"]
+        if val_loss < best:
+            best, stale = val_loss, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:
             stale += 1
         if sched is not None:
-            sched.step(val_mse) if config.schedule == "plateau" else sched.step()
-        if config.patience and stale >= config.patience:
-            break
+            sched.step(val_loss) if config.schedule == "plateau" else sched.step()
+        if checkpoint is not None:
+            tmp = checkpoint.with_name(checkpoint.name + ".tmp")
+            torch.save({"config": asdict(config), "model": model.state_dict(), "opt": opt.state_dict(),
+                        "sched": None if sched is None else sched.state_dict(), "rng": rng.bit_generator.state,
+                        "torch_rng": torch.get_rng_state(), "history": history, "best": best,
+                        "best_state": best_state, "stale": stale, "epoch": epoch + 1}, tmp)
+            tmp.replace(checkpoint)
+        if on_epoch is not None:
+            on_epoch(history[-1])
     if best_state is not None:
         model.load_state_dict(best_state)
     model.eval()
@@ -172,8 +232,12 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     return model.cpu(), pd.DataFrame(history), report
 
 
-def load_splits(path: str | Path, seed: int = 0) -> tuple[dict[str, pd.DataFrame], dict]:
-    """The expert dataset at ``path`` as the paper's 80/10/10 split by trajectory, and its manifest."""
+def load_splits(path: str | Path, seed: int = 0, final_node: bool = False) -> tuple[dict[str, pd.DataFrame], dict]:
+    """The expert dataset at ``path`` as the paper's 80/10/10 split by trajectory, and its manifest.
+
+    ``final_node=False`` leaves out each trajectory's last node, where the control
+    is not a function of the state (see the module docstring).
+    """
     from expert.dataset import load_dataset, load_manifest, split_ids
 
     path = Path(path)
@@ -183,6 +247,8 @@ def load_splits(path: str | Path, seed: int = 0) -> tuple[dict[str, pd.DataFrame
     frame = load_dataset(path)
     if frame.empty:
         raise ValueError(f"the expert dataset at {path} holds no solved trajectory")
+    if not final_node:
+        frame = frame[frame["node"] < frame.groupby("traj_id")["node"].transform("max")]
     ids = split_ids(frame["traj_id"].unique(), seed=seed)
     splits = {name: frame[frame["traj_id"].isin(part)].reset_index(drop=True) for name, part in ids.items()}
     return splits, load_manifest(path)
@@ -195,6 +261,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--epochs", type=int, default=BCConfig.epochs)
     parser.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
     parser.add_argument("--lr", type=float, default=BCConfig.lr)
+    parser.add_argument("--loss", default=BCConfig.loss, choices=["mse", "l1"])
+    parser.add_argument("--init", type=Path, default=None, help="start from this saved G&CNet (fine-tuning)")
     parser.add_argument("--schedule", default=BCConfig.schedule, choices=["none", "cosine", "plateau"])
     parser.add_argument("--patience", type=int, default=BCConfig.patience)
     parser.add_argument("--seed", type=int, default=BCConfig.seed)
@@ -203,7 +271,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--activation", default=BCConfig.activation)
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
     args = parser.parse_args(argv)
-    config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule,
+    config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
                       activation=args.activation, threads=args.threads)
     splits, manifest = load_splits(args.data)
@@ -211,9 +279,18 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     metadata = {"eps": manifest.get("eps"), "dataset": str(args.data), "trajectories": manifest.get("counts"),
                 "dataset_seed": manifest.get("seed"),
                 "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
-    model, history, report = train_bc(splits, config, metadata)
+    init = None
+    if args.init is not None:
+        from policies.gcnet import load_gcnet
+
+        init = load_gcnet(args.init)
+        metadata["init"] = {"path": str(args.init), "command": init.config.metadata.get("command")}
+    metadata["final_node"] = False
+    checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
+    model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint)
     model.config.metadata["mae"] = report.to_dict(orient="records")
     weights, _ = save_gcnet(model, args.out)
+    checkpoint.unlink(missing_ok=True)
     history.to_csv(args.out.with_name(args.out.name + ".history.csv"), index=False)
     report.to_csv(args.out.with_name(args.out.name + ".mae.csv"), index=False)
     print(report.to_string(index=False, float_format=lambda v: f"{v:.5f}"))

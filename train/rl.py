@@ -1,16 +1,21 @@
 """Reinforcement-learning baselines with Stable-Baselines3 (PPO, SAC) on the native batch.
 
-    python -m train.rl --algo ppo --steps 2000000 --envs 64 --seed 0 --out runs/ppo_seed0
+    python -m train.rl --algo ppo --steps 20000000 --envs 64 --seed 0 --out runs/ppo_seed0
     python -m train.rl --algo sac --steps 300000 --envs 8 --seed 0 --out runs/sac_seed0
+
+A killed run resumes from its last checkpoint when the same command is run again.
 
 Environment: ``Quad2DTargetSB3VecEnv`` (all drones in one native batch) with
 actions in [-1, 1] (mapped to throttles by (a + 1) / 2). Reward: the
 environment's, i.e. the negative of the paper's cost per step (-dt while not
 at the target, ``-eps * int(u^2) dt``), ``-failure_penalty`` on failure, plus
-potential-based shaping on the distance to the target (``--shaping``, default
-1.0; potential-based, so the optimal policy is unchanged).
+potential-based shaping ``shaping * (phi - phi')`` with ``phi = d + shaping_speed * |v|``
+(``--shaping`` 1.0, ``--shaping-speed`` 0.5 by default; potential-based, so the
+optimal policy is unchanged). Observations and rewards are normalised by SB3's
+``VecNormalize`` (``--no-normalize`` turns it off); its observation statistics
+are saved with the model (``obs_norm.json``) and used by :func:`load_rl_policy`.
 
-Written to ``--out``: ``model.zip`` (SB3's format), ``checkpoints/``,
+Written to ``--out``: ``model.zip`` (SB3's format), ``obs_norm.json``, ``checkpoints/``,
 ``learning_curve.csv`` and ``.png`` (episode return, length and arrival rate
 against env steps), ``summary.json`` (env steps, wall time, the command, and
 the deterministic policy's success rate and median arrival time on
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -28,91 +34,191 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from stable_baselines3 import PPO, SAC
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, CallbackList
-from stable_baselines3.common.vec_env import VecMonitor
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 from tqdm.auto import tqdm
 
 from quad2d_env.config import Quad2DConfig, make_config
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 
-__all__ = ["train_rl", "HYPERPARAMETERS"]
+__all__ = ["train_rl", "load_rl_policy", "HYPERPARAMETERS"]
+
+ALGOS = {"ppo": PPO, "sac": SAC}
 
 HYPERPARAMETERS = {
-    # Starting points from SB3's zoo defaults for continuous control; not tuned on this task yet.
-    "ppo": {"n_steps": 256, "batch_size": 2048, "n_epochs": 5, "learning_rate": 3e-4, "gamma": 0.995,
-            "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "policy_kwargs": {"net_arch": [128, 128]}},
-    "sac": {"learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "gamma": 0.995, "tau": 0.005,
+    # PPO: 64 drones x 256 steps per rollout, a narrow initial action noise (log std -1:
+    # std 0.37 on [-1, 1]) because full-width noise tumbles the drone before it learns to hover.
+    "ppo": {"n_steps": 256, "batch_size": 4096, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
+            "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
+            "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
+    "sac": {"learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "gamma": 0.99, "tau": 0.005,
             "learning_starts": 5_000, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [256, 256]}},
 }
 
 
 class _Curve(BaseCallback):
-    """Records finished episodes (VecMonitor's ``episode`` info) and drives a tqdm bar."""
+    """Records finished episodes (VecMonitor's ``episode`` info), drives a tqdm bar and
+    writes a checkpoint (model, normaliser, curve, wall time) every ``every`` env steps."""
 
-    def __init__(self, total: int, progress: bool) -> None:
+    def __init__(self, total: int, progress: bool, out: Path, algo: str, every: int,
+                 rows: list[dict], wall0: float) -> None:
         super().__init__()
-        self.rows: list[dict] = []
-        self.bar = tqdm(total=total, unit="step", desc="RL", disable=not progress)
+        self.rows = rows
+        self.total, self.progress, self.out, self.algo, self.every = total, progress, out, algo, every
+        self.wall0 = wall0
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
+        self.next_save = (self.num_timesteps // self.every + 1) * self.every
+        self.bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", desc=f"RL {self.algo}",
+                        disable=not self.progress)
+
+    def wall(self) -> float:
+        return self.wall0 + time.perf_counter() - self.start
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
             ep = info.get("episode")
             if ep is not None:
                 self.rows.append({"timesteps": self.num_timesteps, "return": ep["r"], "length": ep["l"],
-                                  "arrived": bool(info.get("arrived", False))})
+                                  "arrived": float(info.get("arrived", False))})
         self.bar.update(self.training_env.num_envs)
         if self.rows and self.n_calls % 50 == 0:
-            recent = pd.DataFrame(self.rows[-200:])
+            recent = pd.DataFrame(self.rows[-500:])
             self.bar.set_postfix(ret=f"{recent['return'].mean():.2f}", arrived=f"{recent.arrived.mean():.0%}")
+        if self.num_timesteps >= self.next_save:
+            self.next_save += self.every
+            save_checkpoint(self.model, self.out, self.algo, self.rows, self.wall())
         return True
 
     def _on_training_end(self) -> None:
         self.bar.close()
 
 
-def evaluate_box(model, config: Quad2DConfig, n: int, seed: int) -> dict:
+def _checkpoints(out: Path, algo: str) -> list[tuple[int, Path]]:
+    found = []
+    for f in (out / "checkpoints").glob(f"{algo}_*_steps.zip"):
+        m = re.fullmatch(rf"{algo}_(\d+)_steps\.zip", f.name)
+        if m:
+            found.append((int(m.group(1)), f))
+    return sorted(found)
+
+
+def save_checkpoint(model, out: Path, algo: str, rows: list[dict], wall: float) -> None:
+    """Model, normaliser statistics, learning curve and wall time at ``model.num_timesteps``.
+
+    The ``state.json`` naming the checkpoint is written last, so a run killed while
+    saving resumes from the previous complete checkpoint.
+    """
+    ckpt = out / "checkpoints"
+    ckpt.mkdir(parents=True, exist_ok=True)
+    steps = int(model.num_timesteps)
+    model.save(ckpt / f"{algo}_{steps}_steps.zip")
+    venv = model.get_env()
+    if isinstance(venv, VecNormalize):
+        venv.save(str(ckpt / f"{algo}_vecnormalize_{steps}_steps.pkl"))
+    if algo == "sac":
+        model.save_replay_buffer(ckpt / f"{algo}_replay_buffer.pkl")
+    pd.DataFrame(rows, columns=["timesteps", "return", "length", "arrived"]).to_csv(ckpt / "curve.csv", index=False)
+    tmp = ckpt / "state.json.tmp"
+    tmp.write_text(json.dumps({"timesteps": steps, "wall_time_s": wall}))
+    tmp.replace(ckpt / "state.json")
+
+
+def _obs_norm(venv) -> dict | None:
+    if not isinstance(venv, VecNormalize):
+        return None
+    return {"obs_mean": venv.obs_rms.mean.tolist(), "obs_var": venv.obs_rms.var.tolist(),
+            "clip_obs": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
+
+
+def load_rl_policy(out: str | Path, name: str | None = None):
+    """The deterministic policy saved by ``python -m train.rl --out out`` (a :class:`~policies.base.SB3Policy`)."""
+    from policies.base import SB3Policy
+
+    out = Path(out)
+    summary_file = out / "summary.json"
+    if not summary_file.is_file() or not (out / "model.zip").is_file():
+        raise FileNotFoundError(f"no finished RL run at {out} (expected summary.json and model.zip)")
+    summary = json.loads(summary_file.read_text())
+    algo = summary.get("algo")
+    if algo not in ALGOS:
+        raise ValueError(f"{summary_file} names algo {algo!r}; expected one of {sorted(ALGOS)}")
+    model = ALGOS[algo].load(out / "model.zip", device="cpu")
+    norm = summary.get("obs_norm") or {}
+    return SB3Policy(model, name or f"{algo.upper()}", action_range=(-1.0, 1.0), **norm)
+
+
+def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
     """Deterministic flights from ``n`` starts of the paper's box."""
     from evaluate.rollout import fly_batch
     from evaluate.suites import box_starts
-    from policies.base import SB3Policy
 
-    flights = fly_batch(SB3Policy(model, "rl", action_range=(-1.0, 1.0)), config, box_starts(config, n, seed),
-                        np.zeros((n, 2)))
+    flights = fly_batch(policy, config, box_starts(config, n, seed), np.zeros((n, 2)))
     t = np.where(flights.arrived, flights.end * config.dt, np.nan)
     return {"eval_starts": n, "success_rate": float(flights.arrived.mean()),
             "median_arrival_time_s": float(np.nanmedian(t)) if flights.arrived.any() else None}
 
 
 def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, shaping: float = 1.0,
-             device: str = "cpu", eval_n: int = 100, progress: bool = True, checkpoint_every: int = 200_000,
-             command: str = "") -> dict:
-    """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``."""
+             shaping_speed: float = 0.5, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
+             progress: bool = True, checkpoint_every: int = 500_000, command: str = "") -> dict:
+    """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
+
+    Resumes from the newest complete checkpoint in ``out/checkpoints`` if there is one.
+    """
+    from policies.base import SB3Policy
+
     if algo not in HYPERPARAMETERS:
         raise ValueError(f"algo must be one of {sorted(HYPERPARAMETERS)}, got {algo!r}")
-    if steps < 1 or envs < 1:
-        raise ValueError("steps and envs must be >= 1")
+    if steps < 1 or envs < 1 or checkpoint_every < 1:
+        raise ValueError("steps, envs and checkpoint_every must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = make_config(shaping=shaping)
+    config = make_config(shaping=shaping, shaping_speed=shaping_speed)
     venv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
     params = dict(HYPERPARAMETERS[algo])
     if algo == "ppo":
         params["batch_size"] = min(params["batch_size"], params["n_steps"] * envs)
-    cls = PPO if algo == "ppo" else SAC
-    model = cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **params)
-    curve = _Curve(steps, progress)
-    every = max(1, checkpoint_every // envs)
-    callbacks = CallbackList([curve, CheckpointCallback(every, str(out / "checkpoints"), name_prefix=algo)])
-    start = time.perf_counter()
-    model.learn(total_timesteps=steps, callback=callbacks)
-    wall = time.perf_counter() - start
+    cls = ALGOS[algo]
+    state_file = out / "checkpoints" / "state.json"
+    rows: list[dict] = []
+    wall0 = 0.0
+    if state_file.is_file():
+        state = json.loads(state_file.read_text())
+        done = int(state["timesteps"])
+        ckpt = out / "checkpoints"
+        if normalize:
+            venv = VecNormalize.load(str(ckpt / f"{algo}_vecnormalize_{done}_steps.pkl"), venv)
+        model = cls.load(ckpt / f"{algo}_{done}_steps.zip", env=venv, device=device)
+        if algo == "sac" and (ckpt / f"{algo}_replay_buffer.pkl").is_file():
+            model.load_replay_buffer(ckpt / f"{algo}_replay_buffer.pkl")
+        curve = pd.read_csv(ckpt / "curve.csv")
+        rows = curve[curve.timesteps <= done].to_dict(orient="records")
+        wall0 = float(state["wall_time_s"])
+        print(f"resuming {algo} from {done} env steps ({wall0:.0f} s so far)", file=sys.stderr)
+    else:
+        if normalize:
+            venv = VecNormalize(venv, gamma=params["gamma"], clip_obs=10.0)
+        model = cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **params)
+    callback = _Curve(steps, progress, out, algo, checkpoint_every, rows, wall0)
+    if model.num_timesteps < steps:
+        model.learn(total_timesteps=steps - model.num_timesteps, callback=callback,
+                    reset_num_timesteps=not state_file.is_file())
+        wall = callback.wall()
+    else:
+        wall = wall0
     model.save(out / "model.zip")
-    table = pd.DataFrame(curve.rows, columns=["timesteps", "return", "length", "arrived"])
+    table = pd.DataFrame(rows, columns=["timesteps", "return", "length", "arrived"])
     table.to_csv(out / "learning_curve.csv", index=False)
     _plot(table, out / "learning_curve.png", algo)
+    norm = _obs_norm(model.get_env())
+    policy = SB3Policy(model, algo.upper(), action_range=(-1.0, 1.0), **(norm or {}))
     summary = {"algo": algo, "env_steps": int(model.num_timesteps), "wall_time_s": wall, "envs": envs,
-               "seed": seed, "shaping": shaping, "hyperparameters": HYPERPARAMETERS[algo], "command": command,
-               **evaluate_box(model, Quad2DConfig(), eval_n, seed)}
+               "seed": seed, "shaping": shaping, "shaping_speed": shaping_speed, "normalize": normalize,
+               "hyperparameters": HYPERPARAMETERS[algo], "command": command, "obs_norm": norm,
+               **evaluate_box(policy, Quad2DConfig(), eval_n, seed)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
@@ -125,7 +231,7 @@ def _plot(table: pd.DataFrame, path: Path, title: str) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), constrained_layout=True)
     if len(table):
-        roll = table.rolling(max(1, len(table) // 50), min_periods=1).mean(numeric_only=True)
+        roll = table.astype(float).rolling(max(1, len(table) // 50), min_periods=1).mean()
         axes[0].plot(table.timesteps, roll["return"])
         axes[1].plot(table.timesteps, 100 * roll["arrived"])
     axes[0].set(xlabel="env steps", ylabel="episode return", title=f"{title}: return")
@@ -143,15 +249,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--shaping", type=float, default=1.0)
+    parser.add_argument("--shaping-speed", type=float, default=0.5)
+    parser.add_argument("--no-normalize", action="store_true", help="train on raw observations and rewards")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--eval-n", type=int, default=100)
-    parser.add_argument("--checkpoint-every", type=int, default=200_000)
+    parser.add_argument("--checkpoint-every", type=int, default=500_000)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     command = "python -m train.rl " + " ".join(argv if argv is not None else sys.argv[1:])
-    summary = train_rl(args.algo, args.steps, args.out, args.envs, args.seed, args.shaping, args.device,
-                       args.eval_n, checkpoint_every=args.checkpoint_every, command=command)
-    print(json.dumps(summary, indent=2, default=str))
+    summary = train_rl(args.algo, args.steps, args.out, args.envs, args.seed, args.shaping, args.shaping_speed,
+                       not args.no_normalize, args.device, args.eval_n, checkpoint_every=args.checkpoint_every,
+                       command=command)
+    print(json.dumps({k: v for k, v in summary.items() if k != "obs_norm"}, indent=2, default=str))
     return summary
 
 
