@@ -23,6 +23,12 @@ PAPER = {"train": (0.0105, 0.0107), "test": (0.0108, 0.0109)}  # eps = 0.2, the 
 TARGET = 0.005
 
 
+def _init_chain(meta: dict) -> list[str]:
+    """The commands of the networks a fine-tuned one started from, oldest first."""
+    init = meta.get("init")
+    return [init["command"]] if init and init.get("command") else []
+
+
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true")
@@ -42,13 +48,17 @@ def main(argv: list[str] | None = None) -> str:
         commands.append(
             f"- `{meta_path.stem}`: data `python -m expert.dataset --n {counts.get('trajectories_done', '?')} "
             f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
-            f"({counts.get('trajectories_solved', '?')} solved), then `{meta.get('command')}`")
+            f"({counts.get('trajectories_solved', '?')} solved), then "
+            + "".join(f"`{c}`, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`")
     table = pd.DataFrame(rows)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     md = "\n".join([
         "## Shipped G&CNets", "",
         f"Read {stamp} from `policies/models/*.json` by `python benchmarks/report_models.py`;"
         " the numbers were computed by the training command at the end of training.", "",
+        "Pairs are every node of every trajectory but the last, where the drone is at rest on the target"
+        " and the optimal control is not a function of the state (see `train/bc.py`); networks trained"
+        " before that rule (metadata without `final_node`) were scored on all 81 nodes.", "",
         *commands, "",
         table.to_markdown(index=False, floatfmt=".4f") if len(table) else "(no shipped model)", "",
         f"Paper (eps = 0.2): MAE u1/u2 {PAPER['train'][0]}/{PAPER['train'][1]} train, "

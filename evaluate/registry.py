@@ -13,7 +13,8 @@ from quad2d_env.config import Quad2DConfig
 __all__ = ["MODELS", "shipped_gcnet", "available_policies", "make_factories"]
 
 MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
-"""Where the shipped G&CNets live (``gcnet_eps0.2``, ``gcnet_eps0.5``)."""
+"""Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
+baselines (``bc_imitation_eps0.2``, ``dagger_eps0.2``) and RL runs (``ppo/``, ``sac/``)."""
 
 
 def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
@@ -28,10 +29,31 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
         path = shipped_gcnet(eps, models)
         if model_files(path)[0].is_file():
             out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
+    # Baselines trained with imitation (behaviour cloning, DAgger) and SB3 (PPO, SAC), when shipped.
+    for prefix, label in (("bc_imitation_eps0.2", "BC-imitation(eps=0.2)"), ("dagger_eps0.2", "DAgger(eps=0.2)")):
+        path = models / prefix
+        if (models / f"{prefix}.safetensors").is_file():
+            out[label] = lambda cfg, path=path, label=label: _imitation(path, label)
+    for algo in ("ppo", "sac"):
+        run = models / algo
+        if (run / "model.zip").is_file():
+            out[algo.upper()] = lambda cfg, run=run, algo=algo: _rl(run, algo.upper())
     out["DiffG&C"] = lambda cfg: DiffGC(cfg)
     out["cascaded-PD"] = lambda cfg: CascadedPD(cfg.params)
     out["expert(eps=0.2)"] = _expert_factory(0.2)
     return out
+
+
+def _imitation(path: Path, label: str):
+    from policies.imitation_policy import ImitationPolicy
+
+    return ImitationPolicy.load(path, label)
+
+
+def _rl(run: Path, label: str):
+    from train.rl import load_rl_policy
+
+    return load_rl_policy(run, label)
 
 
 def _expert_factory(eps: float):

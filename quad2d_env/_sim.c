@@ -33,7 +33,7 @@ typedef struct {
     double dt, h;
     int nsub, delay, lag;
     double inv_tau, umin, umax;
-    double w_time, w_power, fail_penalty, shaping, shaping_speed;
+    double w_time, w_power, fail_penalty, shaping, shaping_speed, shaping_near, arrive_r;
     double obs_bias[6];  /* sensor bias: added to what the policy sees, never to the state */
     double arrive_r2, arrive_v2, box_x, box_z, max_pitch;
 } Task;
@@ -130,6 +130,12 @@ static inline int is_finite_bits(double v)
 }
 
 /* Observation relative to the target, written for drones [i0, i1). */
+/* Shaping potential (its negative): distance, speed, and a log term that steepens near the target. */
+static inline double potential(const Task *T, double d, double v)
+{
+    return d + T->shaping_speed * v + (T->shaping_near > 0.0 ? T->shaping_near * log1p(d / T->arrive_r) : 0.0);
+}
+
 static void observe_range(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
 {
     const Py_ssize_t n = k->n;
@@ -160,7 +166,7 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         const Py_ssize_t i = i0 + j;
         const double ex = S[S_X * n + i] - tg[i], ez = S[S_Z * n + i] - tg[n + i];
         const double vx = S[S_VX * n + i], vz = S[S_VZ * n + i];
-        dist0[j] = sqrt(ex * ex + ez * ez) + T->shaping_speed * sqrt(vx * vx + vz * vz);
+        dist0[j] = potential(T, sqrt(ex * ex + ez * ez), sqrt(vx * vx + vz * vz));
         energy[j] = 0.0;
     }
     for (int s = 0; s < T->nsub; ++s) {
@@ -195,7 +201,7 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         for (int r = 0; r < NS; ++r)
             failed |= !is_finite_bits(S[r * n + i]);
         k->reward[i] = -T->w_time * T->dt * (arrived ? 0.0 : 1.0) - T->w_power * energy[j]
-                       - (failed ? T->fail_penalty : 0.0) + T->shaping * (dist0[j] - sqrt(d2) - T->shaping_speed * sqrt(v2));
+                       - (failed ? T->fail_penalty : 0.0) + T->shaping * (dist0[j] - potential(T, sqrt(d2), sqrt(v2)));
         k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0));
     }
     observe_range(k, i0, i1);
@@ -252,11 +258,12 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     GETF("w_time", T->w_time); GETF("w_power", T->w_power); GETF("fail_penalty", T->fail_penalty);
     GETF("shaping", T->shaping); GETF("arrive_r2", T->arrive_r2); GETF("arrive_v2", T->arrive_v2);
     GETF("box_x", T->box_x); GETF("box_z", T->box_z); GETF("max_pitch", T->max_pitch);
-    GETF("shaping_speed", T->shaping_speed);
+    GETF("shaping_speed", T->shaping_speed); GETF("shaping_near", T->shaping_near);
     GETF("bias_x", T->obs_bias[0]); GETF("bias_z", T->obs_bias[1]); GETF("bias_vx", T->obs_bias[2]);
     GETF("bias_vz", T->obs_bias[3]); GETF("bias_theta", T->obs_bias[4]); GETF("bias_q", T->obs_bias[5]);
 #undef GETF
     self->n = (Py_ssize_t)n_d;
+    T->arrive_r = sqrt(T->arrive_r2);
     T->nsub = (int)nsub_d;
     T->delay = (int)delay_d;
     T->lag = lag_d != 0.0;

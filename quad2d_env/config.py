@@ -151,9 +151,13 @@ class Quad2DConfig:
     """Subtracted once when the drone fails (by default: the cost of a whole episode)."""
     shaping: float = 0.0
     """Weight of potential-based shaping (0: off): the reward gains ``shaping * (phi_before - phi_after)``
-    with the potential ``phi = d + shaping_speed * |v|``, d the distance to the target."""
+    with ``phi = d + shaping_speed * |v| + shaping_near * log(1 + d / arrival_radius)``, d the
+    distance to the target. Potential-based, so the optimal policy is unchanged."""
     shaping_speed: float = 0.0
-    """Speed term of the shaping potential, m per m/s: rewards slowing down near the target too."""
+    """Speed term of the shaping potential, m per m/s: rewards slowing down too."""
+    shaping_near: float = 0.0
+    """Weight of the log term of the potential, whose slope grows to ``shaping_near / arrival_radius``
+    at the target: the last few tenths of a metre pay as much as metres far away."""
 
     # --- sensing ----------------------------------------------------------
     observation_bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -172,7 +176,7 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.params must be a QuadParams, got {type(self.params).__name__}")
         for name in ("dt", "delay", "motor_time_constant", "arrival_radius", "arrival_speed",
                      "max_pitch", "max_episode_time", "power_weight", "failure_penalty",
-                     "shaping", "shaping_speed", "throttle_limits", "target", "initial_box", "flight_box",
+                     "shaping", "shaping_speed", "shaping_near", "throttle_limits", "target", "initial_box", "flight_box",
                      "observation_bias"):
             _check_finite(owner, name, getattr(self, name))
         _check_positive(owner, "dt", self.dt)
@@ -210,8 +214,8 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.initial_box reaches outside flight_box={self.flight_box!r}")
         if not 0.0 <= self.power_weight <= 1.0:
             raise ValueError(f"{owner}.power_weight (epsilon) must lie in [0, 1], got {self.power_weight!r}")
-        if self.failure_penalty < 0 or self.shaping < 0 or self.shaping_speed < 0:
-            raise ValueError(f"{owner}.failure_penalty, shaping and shaping_speed must be >= 0")
+        if min(self.failure_penalty, self.shaping, self.shaping_speed, self.shaping_near) < 0:
+            raise ValueError(f"{owner}.failure_penalty, shaping, shaping_speed and shaping_near must be >= 0")
         if len(self.observation_bias) != 6:
             raise ValueError(f"{owner}.observation_bias must hold 6 values [x, z, vx, vz, theta, q], "
                              f"got {self.observation_bias!r}")

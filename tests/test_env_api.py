@@ -162,6 +162,15 @@ def test_speed_term_of_the_shaping_potential_rewards_slowing_down():
     assert reward == pytest.approx(-0.01 + (before - after), rel=1e-9)
 
 
+def test_near_term_of_the_shaping_potential_is_steepest_at_the_target():
+    env = gym.make("Quad2DTarget-v0", shaping=1.0, shaping_near=2.0)
+    env.reset(options={"state": [0.5, 0, -2.0, 0, 0, 0]})
+    phi = lambda s: np.hypot(*s[:2]) + 2.0 * np.log1p(np.hypot(*s[:2]) / 0.1)  # noqa: E731
+    before = phi(env.unwrapped.state)
+    _, reward, _, _, info = env.step(np.array([0.25, 0.25], dtype=np.float32))
+    assert reward == pytest.approx(-0.01 + (before - phi(info["state"])), rel=1e-9)
+
+
 def test_observation_bias_shifts_what_the_policy_sees_but_not_the_physics():
     bias = (0.1, -0.2, 0.3, -0.4, 0.05, -0.06)
     plain = gym.make("Quad2DTarget-v0")

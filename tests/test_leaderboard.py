@@ -77,3 +77,13 @@ def test_robustness_suite_flies_each_case_without_telling_the_policy():
 def test_a_robustness_case_naming_an_unknown_field_is_refused():
     with pytest.raises(ValueError, match="unknown Quad2DConfig fields"):
         suites.perturbed(Quad2DConfig(), {"wind": 3.0})
+
+
+def test_a_ppo_run_in_the_models_folder_joins_the_board(tmp_path):
+    from train.rl import main as train_rl_main
+
+    train_rl_main(["--algo", "ppo", "--steps", "256", "--envs", "2", "--eval-n", "1", "--out", str(tmp_path / "ppo")])
+    factories = make_factories(None, tmp_path)
+    assert "PPO" in factories
+    policy = factories["PPO"](Quad2DConfig())
+    assert policy.name == "PPO" and policy(np.zeros((3, 6))).shape == (3, 2)

@@ -9,9 +9,12 @@ Environment: ``Quad2DTargetSB3VecEnv`` (all drones in one native batch) with
 actions in [-1, 1] (mapped to throttles by (a + 1) / 2). Reward: the
 environment's, i.e. the negative of the paper's cost per step (-dt while not
 at the target, ``-eps * int(u^2) dt``), ``-failure_penalty`` on failure, plus
-potential-based shaping ``shaping * (phi - phi')`` with ``phi = d + shaping_speed * |v|``
-(``--shaping`` 1.0, ``--shaping-speed`` 0.5 by default; potential-based, so the
-optimal policy is unchanged). Observations and rewards are normalised by SB3's
+potential-based shaping ``shaping * (phi - phi')`` with
+``phi = d + shaping_speed * |v| + shaping_near * log(1 + d / 0.1 m)`` (``--shaping`` 1.0,
+``--shaping-speed`` 0.5, ``--shaping-near`` 1.0 by default; potential-based, so the
+optimal policy is unchanged). The log term matters: with distance alone, PPO
+learnt to hover 0.3 m from the target (21% arrivals after 8.5 M steps), where
+the last 0.2 m were worth too little next to the noise of the returns. Observations and rewards are normalised by SB3's
 ``VecNormalize`` (``--no-normalize`` turns it off); its observation statistics
 are saved with the model (``obs_norm.json``) and used by :func:`load_rl_policy`.
 
@@ -162,21 +165,26 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
 
 
 def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, shaping: float = 1.0,
-             shaping_speed: float = 0.5, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
-             progress: bool = True, checkpoint_every: int = 500_000, command: str = "") -> dict:
+             shaping_speed: float = 0.5, shaping_near: float = 1.0, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
+             progress: bool = True, checkpoint_every: int = 500_000, command: str = "", threads: int = 1) -> dict:
     """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
 
     Resumes from the newest complete checkpoint in ``out/checkpoints`` if there is one.
+    ``threads``: torch CPU threads (the small MLPs gain nothing from more; the simulator
+    has its own OpenMP threads).
     """
+    import torch
+
     from policies.base import SB3Policy
 
+    torch.set_num_threads(threads)
     if algo not in HYPERPARAMETERS:
         raise ValueError(f"algo must be one of {sorted(HYPERPARAMETERS)}, got {algo!r}")
     if steps < 1 or envs < 1 or checkpoint_every < 1:
         raise ValueError("steps, envs and checkpoint_every must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = make_config(shaping=shaping, shaping_speed=shaping_speed)
+    config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near)
     venv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
     params = dict(HYPERPARAMETERS[algo])
     if algo == "ppo":
@@ -216,7 +224,8 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
     norm = _obs_norm(model.get_env())
     policy = SB3Policy(model, algo.upper(), action_range=(-1.0, 1.0), **(norm or {}))
     summary = {"algo": algo, "env_steps": int(model.num_timesteps), "wall_time_s": wall, "envs": envs,
-               "seed": seed, "shaping": shaping, "shaping_speed": shaping_speed, "normalize": normalize,
+               "seed": seed, "threads": threads, "shaping": shaping, "shaping_speed": shaping_speed,
+               "shaping_near": shaping_near, "normalize": normalize,
                "hyperparameters": HYPERPARAMETERS[algo], "command": command, "obs_norm": norm,
                **evaluate_box(policy, Quad2DConfig(), eval_n, seed)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -250,16 +259,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--shaping", type=float, default=1.0)
     parser.add_argument("--shaping-speed", type=float, default=0.5)
+    parser.add_argument("--shaping-near", type=float, default=1.0)
     parser.add_argument("--no-normalize", action="store_true", help="train on raw observations and rewards")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--eval-n", type=int, default=100)
     parser.add_argument("--checkpoint-every", type=int, default=500_000)
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     command = "python -m train.rl " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = train_rl(args.algo, args.steps, args.out, args.envs, args.seed, args.shaping, args.shaping_speed,
-                       not args.no_normalize, args.device, args.eval_n, checkpoint_every=args.checkpoint_every,
-                       command=command)
+                       args.shaping_near, not args.no_normalize, args.device, args.eval_n, checkpoint_every=args.checkpoint_every,
+                       command=command, threads=args.threads)
     print(json.dumps({k: v for k, v in summary.items() if k != "obs_norm"}, indent=2, default=str))
     return summary
 
