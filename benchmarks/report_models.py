@@ -25,8 +25,28 @@ TARGET = 0.005
 
 def _init_chain(meta: dict) -> list[str]:
     """The commands of the networks a fine-tuned one started from, oldest first."""
-    init = meta.get("init")
-    return [init["command"]] if init and init.get("command") else []
+    chain, init = [], meta.get("init")
+    while init:
+        if init.get("command"):
+            chain.insert(0, init["command"])
+        init = init.get("init")
+    return chain
+
+
+def _extra_data(meta: dict) -> list[str]:
+    """Dataset commands of the extra datasets used by a network or the ones it started from."""
+    out, node = [], meta
+    while node:
+        for extra in node.get("extra_datasets") or []:
+            counts = extra.get("trajectories") or {}
+            box = json.dumps(extra.get("box")).replace(" ", "") if extra.get("box") else None
+            text = (f"`python -m expert.dataset --n {counts.get('trajectories_done', '?')} --eps {meta.get('eps')}"
+                    f" --out {extra['dataset']} --seed {extra.get('dataset_seed')}"
+                    + (f" --box '{box}'" if box else "") + f"` ({counts.get('trajectories_solved', '?')} solved)")
+            if text not in out:
+                out.append(text)
+        node = node.get("init")
+    return out
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -48,7 +68,8 @@ def main(argv: list[str] | None = None) -> str:
         commands.append(
             f"- `{meta_path.stem}`: data `python -m expert.dataset --n {counts.get('trajectories_done', '?')} "
             f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
-            f"({counts.get('trajectories_solved', '?')} solved), then "
+            f"({counts.get('trajectories_solved', '?')} solved)"
+            + "".join(f" and {e}" for e in _extra_data(meta)) + ", then "
             + "".join(f"`{c}`, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`")
     table = pd.DataFrame(rows)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")

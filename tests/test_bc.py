@@ -112,3 +112,22 @@ def test_fine_tuning_starts_from_the_given_network_and_keeps_its_normalisation(s
     assert torch.equal(tuned.input_mean, mean)
     fresh = train_bc(splits, BCConfig(epochs=1, hidden=(32,)), progress=False)[1]
     assert history.val_mse.iloc[0] < fresh.val_mse.iloc[0]  # epoch 0 is the given network, not a random one
+
+
+def test_training_command_combines_datasets_and_reports_each(tmp_path):
+    import json as _json
+
+    from expert.dataset import DatasetSpec, generate
+    from train.bc import main
+
+    near = ((-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-0.3, 0.3), (-1.0, 1.0))
+    for name, box in (("box", PAPER_INITIAL_BOX), ("near", near)):
+        generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=box),
+                 tmp_path / name, workers=1, progress=False, log=lambda m: None)
+    report = main(["--data", str(tmp_path / "box"), str(tmp_path / "near"), "--out", str(tmp_path / "net"),
+                   "--epochs", "1", "--hidden", "8"])
+    assert report.split.tolist() == ["train", "val", "test", "test:near"]
+    assert (report.pairs == [8 * 20, 1 * 20, 1 * 20, 1 * 20]).all()  # 20 pairs: 21 nodes less the final one
+    meta = _json.loads((tmp_path / "net.json").read_text())["config"]["metadata"]
+    assert meta["extra_datasets"][0]["dataset"] == str(tmp_path / "near")
+    assert not (tmp_path / "net.checkpoint.pt").exists()  # removed once the model is saved

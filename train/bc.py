@@ -114,14 +114,15 @@ def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str =
 
 def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
              metadata: dict | None = None, progress: bool = True, init: GCNet | None = None,
-             checkpoint: str | Path | None = None, on_epoch: Callable[[dict], None] | None = None
-             ) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
+             checkpoint: str | Path | None = None, on_epoch: Callable[[dict], None] | None = None,
+             report_splits: Mapping[str, pd.DataFrame] | None = None) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
     """Train a G&CNet on ``splits["train"]``, validating on ``splits["val"]``.
 
     ``init``: start from this network (its architecture and input normalisation
     are kept) instead of a fresh one. ``checkpoint``: a file written after every
     epoch; if it exists when training starts, training resumes from it.
     ``on_epoch``: called with each epoch's history row, after the checkpoint.
+    ``report_splits``: the splits the final MAE table covers (default: ``splits``).
 
     Returns the model (best validation epoch), the per-epoch history and the
     MAE table over every split given.
@@ -228,7 +229,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     if best_state is not None:
         model.load_state_dict(best_state)
     model.eval()
-    report = mae_by_split(model, splits, config.device)
+    report = mae_by_split(model, splits if report_splits is None else report_splits, config.device)
     return model.cpu(), pd.DataFrame(history), report
 
 
@@ -256,7 +257,10 @@ def load_splits(path: str | Path, seed: int = 0, final_node: bool = False) -> tu
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", type=Path, required=True, help="dataset folder written by python -m expert.dataset")
+    parser.add_argument("--data", type=Path, nargs="+", required=True,
+                        help="dataset folder(s) written by python -m expert.dataset; with several, training uses"
+                             " them all (each split by trajectory) and the MAE table reports the first one's"
+                             " splits plus each other's test split")
     parser.add_argument("--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)")
     parser.add_argument("--epochs", type=int, default=BCConfig.epochs)
     parser.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
@@ -274,20 +278,34 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
                       activation=args.activation, threads=args.threads)
-    splits, manifest = load_splits(args.data)
+    loaded = [load_splits(path) for path in args.data]
+    splits, manifest = loaded[0]
+    eps = {m.get("eps") for _, m in loaded}
+    if len(eps) > 1:
+        raise ValueError(f"the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps)}")
+    report_splits = dict(splits)
+    if len(loaded) > 1:
+        for path, (extra, _) in zip(args.data[1:], loaded[1:]):
+            report_splits[f"test:{path.name}"] = extra["test"]
+        splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
-    metadata = {"eps": manifest.get("eps"), "dataset": str(args.data), "trajectories": manifest.get("counts"),
+    metadata = {"eps": manifest.get("eps"), "dataset": str(args.data[0]), "trajectories": manifest.get("counts"),
                 "dataset_seed": manifest.get("seed"),
+                "extra_datasets": [{"dataset": str(p), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
+                                    "box": m.get("spec", {}).get("box")} for p, (_, m) in zip(args.data[1:], loaded[1:])],
                 "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
     init = None
     if args.init is not None:
         from policies.gcnet import load_gcnet
 
         init = load_gcnet(args.init)
-        metadata["init"] = {"path": str(args.init), "command": init.config.metadata.get("command")}
+        meta0 = init.config.metadata
+        metadata["init"] = {"path": str(args.init), "command": meta0.get("command"), "init": meta0.get("init"),
+                            "extra_datasets": meta0.get("extra_datasets", [])}
     metadata["final_node"] = False
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
-    model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint)
+    model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
+                                      report_splits=report_splits)
     model.config.metadata["mae"] = report.to_dict(orient="records")
     weights, _ = save_gcnet(model, args.out)
     checkpoint.unlink(missing_ok=True)
