@@ -33,7 +33,7 @@ typedef struct {
     double dt, h;
     int nsub, delay, lag;
     double inv_tau, umin, umax;
-    double w_time, w_power, fail_penalty, shaping, shaping_speed, shaping_near, arrive_r;
+    double w_time, w_power, fail_penalty, shaping, shaping_speed, shaping_near, shaping_discount, arrive_r;
     double obs_bias[6];  /* sensor bias: added to what the policy sees, never to the state */
     double arrive_r2, arrive_v2, box_x, box_z, max_pitch;
 } Task;
@@ -201,7 +201,7 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         for (int r = 0; r < NS; ++r)
             failed |= !is_finite_bits(S[r * n + i]);
         k->reward[i] = -T->w_time * T->dt * (arrived ? 0.0 : 1.0) - T->w_power * energy[j]
-                       - (failed ? T->fail_penalty : 0.0) + T->shaping * (dist0[j] - potential(T, sqrt(d2), sqrt(v2)));
+                       - (failed ? T->fail_penalty : 0.0) + T->shaping * (dist0[j] - T->shaping_discount * potential(T, sqrt(d2), sqrt(v2)));
         k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0));
     }
     observe_range(k, i0, i1);
@@ -259,6 +259,7 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     GETF("shaping", T->shaping); GETF("arrive_r2", T->arrive_r2); GETF("arrive_v2", T->arrive_v2);
     GETF("box_x", T->box_x); GETF("box_z", T->box_z); GETF("max_pitch", T->max_pitch);
     GETF("shaping_speed", T->shaping_speed); GETF("shaping_near", T->shaping_near);
+    GETF("shaping_discount", T->shaping_discount);
     GETF("bias_x", T->obs_bias[0]); GETF("bias_z", T->obs_bias[1]); GETF("bias_vx", T->obs_bias[2]);
     GETF("bias_vz", T->obs_bias[3]); GETF("bias_theta", T->obs_bias[4]); GETF("bias_q", T->obs_bias[5]);
 #undef GETF

@@ -158,6 +158,11 @@ class Quad2DConfig:
     shaping_near: float = 0.0
     """Weight of the log term of the potential, whose slope grows to ``shaping_near / arrival_radius``
     at the target: the last few tenths of a metre pay as much as metres far away."""
+    shaping_discount: float = 1.0
+    """gamma of the shaping term ``shaping * (phi - gamma * phi')``: set it to the learner's discount
+    so that shaping leaves its optimal policy unchanged (Ng et al., 1999). With gamma = 1 and a
+    discounting learner, the speed term taxes accelerating now and refunds braking later, discounted:
+    a PPO agent trained so flew 4x slower than the optimum."""
 
     # --- sensing ----------------------------------------------------------
     observation_bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -176,7 +181,7 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.params must be a QuadParams, got {type(self.params).__name__}")
         for name in ("dt", "delay", "motor_time_constant", "arrival_radius", "arrival_speed",
                      "max_pitch", "max_episode_time", "power_weight", "failure_penalty",
-                     "shaping", "shaping_speed", "shaping_near", "throttle_limits", "target", "initial_box", "flight_box",
+                     "shaping", "shaping_speed", "shaping_near", "shaping_discount", "throttle_limits", "target", "initial_box", "flight_box",
                      "observation_bias"):
             _check_finite(owner, name, getattr(self, name))
         _check_positive(owner, "dt", self.dt)
@@ -216,6 +221,8 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.power_weight (epsilon) must lie in [0, 1], got {self.power_weight!r}")
         if min(self.failure_penalty, self.shaping, self.shaping_speed, self.shaping_near) < 0:
             raise ValueError(f"{owner}.failure_penalty, shaping, shaping_speed and shaping_near must be >= 0")
+        if not 0.0 < self.shaping_discount <= 1.0:
+            raise ValueError(f"{owner}.shaping_discount must lie in (0, 1], got {self.shaping_discount!r}")
         if len(self.observation_bias) != 6:
             raise ValueError(f"{owner}.observation_bias must hold 6 values [x, z, vx, vz, theta, q], "
                              f"got {self.observation_bias!r}")

@@ -66,7 +66,7 @@ class Quad2DTargetEnv(gym.Env):
     | time       | ``-(1 - eps) * dt`` unless arrived at the end of the step    |
     | power      | ``-eps * int(u1^2 + u2^2) dt`` over the step (applied throttles) |
     | failure    | ``-failure_penalty`` once, on failure                        |
-    | shaping    | ``shaping * (phi_before - phi_after)``, ``phi = d + shaping_speed * abs(v) + shaping_near * log(1 + d / arrival_radius)``, d the distance to target (potential-based, off by default) |
+    | shaping    | ``shaping * (phi_before - shaping_discount * phi_after)``, ``phi = d + shaping_speed * abs(v) + shaping_near * log(1 + d / arrival_radius)``, d the distance to target (potential-based, off by default) |
 
     ## Starting State
 

@@ -79,6 +79,7 @@ class Simulator:
             "shaping": config.shaping,
             "shaping_speed": config.shaping_speed,
             "shaping_near": config.shaping_near,
+            "shaping_discount": config.shaping_discount,
             **{f"bias_{name}": b for name, b in zip(STATE_NAMES, config.observation_bias)},
             "arrive_r2": config.arrival_radius**2,
             "arrive_v2": config.arrival_speed**2,

@@ -171,6 +171,14 @@ def test_near_term_of_the_shaping_potential_is_steepest_at_the_target():
     assert reward == pytest.approx(-0.01 + (before - phi(info["state"])), rel=1e-9)
 
 
+def test_discounted_shaping_pays_phi_before_minus_gamma_phi_after():
+    env = gym.make("Quad2DTarget-v0", shaping=2.0, shaping_discount=0.9)
+    env.reset(options={"state": [2.0, 0, -3.0, 0, 0, 0]})
+    before = np.hypot(*env.unwrapped.state[:2])
+    _, reward, _, _, info = env.step(np.array([0.25, 0.25], dtype=np.float32))
+    assert reward == pytest.approx(-0.01 + 2.0 * (before - 0.9 * np.hypot(*info["state"][:2])), rel=1e-9)
+
+
 def test_observation_bias_shifts_what_the_policy_sees_but_not_the_physics():
     bias = (0.1, -0.2, 0.3, -0.4, 0.05, -0.06)
     plain = gym.make("Quad2DTarget-v0")

@@ -12,9 +12,13 @@ at the target, ``-eps * int(u^2) dt``), ``-failure_penalty`` on failure, plus
 potential-based shaping ``shaping * (phi - phi')`` with
 ``phi = d + shaping_speed * |v| + shaping_near * log(1 + d / 0.1 m)`` (``--shaping`` 1.0,
 ``--shaping-speed`` 0.5, ``--shaping-near`` 1.0 by default; potential-based, so the
-optimal policy is unchanged). The log term matters: with distance alone, PPO
-learnt to hover 0.3 m from the target (21% arrivals after 8.5 M steps), where
-the last 0.2 m were worth too little next to the noise of the returns. Observations and rewards are normalised by SB3's
+optimal policy is unchanged: the shaping is discounted with the algorithm's
+gamma, ``phi - gamma * phi'``). Both details mattered in trial runs: with distance
+alone PPO learnt to hover 0.3 m from the target (21% arrivals after 8.5 M steps),
+the last 0.2 m being worth too little next to the noise of the returns; with
+undiscounted shaping it arrived from every start but in 12 s (median) instead of
+the optimum's 3 s, because the speed term then taxes accelerating and refunds the
+braking only later, discounted. Observations and rewards are normalised by SB3's
 ``VecNormalize`` (``--no-normalize`` turns it off); its observation statistics
 are saved with the model (``obs_norm.json``) and used by :func:`load_rl_policy`.
 
@@ -184,9 +188,11 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
         raise ValueError("steps, envs and checkpoint_every must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near)
-    venv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
     params = dict(HYPERPARAMETERS[algo])
+    # Shaping discounted with the learner's own gamma, so it cannot change what is optimal.
+    config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near,
+                         shaping_discount=params["gamma"])
+    venv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
     if algo == "ppo":
         params["batch_size"] = min(params["batch_size"], params["n_steps"] * envs)
     cls = ALGOS[algo]
