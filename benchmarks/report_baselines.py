@@ -37,7 +37,7 @@ def rl_rows() -> list[dict]:
 
 def imitation_rows() -> list[dict]:
     rows = []
-    for prefix in ("bc_imitation_eps0.2", "dagger_eps0.2"):
+    for prefix in ("bc_imitation_eps0.2", "dagger_eps0.2", "dagger_robust_eps0.2"):
         meta_file = MODELS / f"{prefix}.json"
         if not meta_file.is_file():
             continue

@@ -14,7 +14,8 @@ __all__ = ["MODELS", "shipped_gcnet", "available_policies", "make_factories"]
 
 MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
 """Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
-baselines (``bc_imitation_eps0.2``, ``dagger_eps0.2``) and RL runs (``ppo/``, ``sac/``)."""
+baselines (``bc_imitation_eps0.2``, ``dagger_eps0.2``, ``dagger_robust_eps0.2``: DAgger with the
+learner flying under 36 ms delay and +-5% mass) and RL runs (``ppo/``, ``sac/``)."""
 
 
 def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
@@ -30,7 +31,8 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
         if model_files(path)[0].is_file():
             out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
     # Baselines trained with imitation (behaviour cloning, DAgger) and SB3 (PPO, SAC), when shipped.
-    for prefix, label in (("bc_imitation_eps0.2", "BC-imitation(eps=0.2)"), ("dagger_eps0.2", "DAgger(eps=0.2)")):
+    for prefix, label in (("bc_imitation_eps0.2", "BC-imitation(eps=0.2)"), ("dagger_eps0.2", "DAgger(eps=0.2)"),
+                          ("dagger_robust_eps0.2", "DAgger-robust(eps=0.2)")):
         path = models / prefix
         if (models / f"{prefix}.safetensors").is_file():
             out[label] = lambda cfg, path=path, label=label: _imitation(path, label)

@@ -160,9 +160,11 @@ class Quad2DConfig:
     at the target: the last few tenths of a metre pay as much as metres far away."""
     shaping_discount: float = 1.0
     """gamma of the shaping term ``shaping * (phi - gamma * phi')``: set it to the learner's discount
-    so that shaping leaves its optimal policy unchanged (Ng et al., 1999). With gamma = 1 and a
-    discounting learner, the speed term taxes accelerating now and refunds braking later, discounted:
-    a PPO agent trained so flew 4x slower than the optimum."""
+    so that shaping leaves its optimal policy unchanged (Ng et al., 1999). The price: a per-step
+    bonus ``(1 - gamma) * phi`` for being far away, which can drown the time cost (see ``train/rl.py``
+    for what that did to PPO). With gamma = 1 and a discounting learner, shaping is not exactly
+    invariant: it favours early progress, and a speed term taxes accelerating now and refunds braking
+    later, discounted."""
 
     # --- sensing ----------------------------------------------------------
     observation_bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -9,6 +9,6 @@ status=0
 for flavour in modern imitation; do
   echo "=== test suite, $flavour install ==="
   py=$(scripts/setup_env.sh "$flavour")
-  "$py" -m pytest -q -p no:cacheprovider "$@" || status=$?
+  QUAD2D_FLAVOUR=$flavour "$py" -m pytest -q -p no:cacheprovider "$@" || status=$?
 done
 exit $status

@@ -11,14 +11,19 @@ environment's, i.e. the negative of the paper's cost per step (-dt while not
 at the target, ``-eps * int(u^2) dt``), ``-failure_penalty`` on failure, plus
 potential-based shaping ``shaping * (phi - phi')`` with
 ``phi = d + shaping_speed * |v| + shaping_near * log(1 + d / 0.1 m)`` (``--shaping`` 1.0,
-``--shaping-speed`` 0.5, ``--shaping-near`` 1.0 by default; potential-based, so the
-optimal policy is unchanged: the shaping is discounted with the algorithm's
-gamma, ``phi - gamma * phi'``). Both details mattered in trial runs: with distance
-alone PPO learnt to hover 0.3 m from the target (21% arrivals after 8.5 M steps),
-the last 0.2 m being worth too little next to the noise of the returns; with
-undiscounted shaping it arrived from every start but in 12 s (median) instead of
-the optimum's 3 s, because the speed term then taxes accelerating and refunds the
-braking only later, discounted. Observations and rewards are normalised by SB3's
+``--shaping-speed`` 0, ``--shaping-near`` 1.0 by default). Trial runs (PPO, seed 0,
+deterministic flights from 200 box starts) chose these:
+
+* distance + 0.5 speed: hovered 0.3 m from the target, 21% arrivals after 8.5 M
+  steps (the last 0.2 m were worth too little next to the noise of the returns);
+* distance + 0.5 speed + near log: 100% arrivals at 5 M steps but a median of
+  12 s against the optimum's 3 s: under discounting the speed term taxes
+  accelerating now and refunds braking later, discounted;
+* the same discounted with gamma (``shaping_discount``, exactly policy-invariant):
+  the per-step bonus ``(1 - gamma) phi`` for staying away drowned the time cost,
+  0% arrivals at 2.8 M steps.
+
+Observations and rewards are normalised by SB3's
 ``VecNormalize`` (``--no-normalize`` turns it off); its observation statistics
 are saved with the model (``obs_norm.json``) and used by :func:`load_rl_policy`.
 
@@ -169,7 +174,7 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
 
 
 def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, shaping: float = 1.0,
-             shaping_speed: float = 0.5, shaping_near: float = 1.0, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
+             shaping_speed: float = 0.0, shaping_near: float = 1.0, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
              progress: bool = True, checkpoint_every: int = 500_000, command: str = "", threads: int = 1) -> dict:
     """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
 
@@ -189,9 +194,7 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     params = dict(HYPERPARAMETERS[algo])
-    # Shaping discounted with the learner's own gamma, so it cannot change what is optimal.
-    config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near,
-                         shaping_discount=params["gamma"])
+    config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near)
     venv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
     if algo == "ppo":
         params["batch_size"] = min(params["batch_size"], params["n_steps"] * envs)
@@ -264,7 +267,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--shaping", type=float, default=1.0)
-    parser.add_argument("--shaping-speed", type=float, default=0.5)
+    parser.add_argument("--shaping-speed", type=float, default=0.0)
     parser.add_argument("--shaping-near", type=float, default=1.0)
     parser.add_argument("--no-normalize", action="store_true", help="train on raw observations and rewards")
     parser.add_argument("--device", default="cpu")

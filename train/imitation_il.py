@@ -1,0 +1,767 @@
+"""Behaviour cloning and DAgger with the `imitation` library, on the expert dataset.
+
+    python -m train.imitation_il bc --data data/eps0.2 --out policies/models/bc_imitation_eps0.2 \\
+        --trajectories 5000 --epochs 20 --seed 0
+    python -m train.imitation_il dagger --data data/eps0.2 --out policies/models/dagger_eps0.2 \\
+        --trajectories 5000 --epochs 20 --rounds 8 --episodes 16 --label-every 5 --seed 0
+
+Needs the imitation install (``scripts/setup_env.sh imitation``: imitation 1.0.1,
+SB3 2.2.1, gymnasium 0.29).
+
+Both sub-commands train the same network, an SB3 ``ActorCriticPolicy`` with the
+G&CNet's architecture: the inputs standardised by the training states' mean and
+standard deviation (fixed, part of the model, as in the G&CNet), policy MLP
+``pi=[100, 100, 100]`` with Softplus, a linear mean-action layer and a
+state-independent Gaussian log std (the value head, ``vf=[]``, is unused by BC).
+imitation's ``bc.BC`` minimises the Gaussian's negative log-likelihood of the
+expert's action (plus its small entropy bonus, ``ent_weight`` 1e-3); the
+deterministic action is the mean, clipped to [0, 1].
+
+``bc``: ``--trajectories`` trajectories drawn (seeded) from the training split of
+the paper's 80/10/10 split, converted by :mod:`train.imitation_data`, ``--epochs``
+passes of ``bc.BC``.
+
+``dagger``: imitation's ``DAggerTrainer`` driven by the loop below. Round 0 holds
+the same expert trajectories (with the same seed, the round-0 policy is the ``bc``
+one); every later round flies ``--episodes`` episodes of ``Quad2DTarget-v0``
+from the paper's box with the current policy (with probability ``beta`` per step,
+imitation's beta schedule, the expert's label is flown instead), asks our CasADi
+:class:`~expert.policy.ExpertPolicy` (``label``: independent optimal-control
+solves, warm-started from the dataset's ``library.npz``) for the optimal control
+at every ``--label-every``-th visited state, adds the labelled states to the
+aggregate and trains ``--round-batches`` more BC batches on all of it. A label
+the expert cannot give (NaN: no accepted solution) is recorded in
+``OUT.failed_labels.csv`` and dropped, never trained on.
+
+Written next to ``--out`` (a path prefix): ``OUT.safetensors`` + ``OUT.json`` (the
+exported network, loadable without imitation by
+:class:`policies.imitation_policy.ImitationPolicy`; the JSON holds the command,
+seeds, sample and query counts, wall time), ``OUT.history.csv`` (bc: per epoch)
+or ``OUT.rounds.csv`` and ``OUT.failed_labels.csv`` (dagger: per round), and
+``OUT.progress.csv`` (imitation's own training log).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import shlex
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import torch
+from gymnasium import spaces
+from imitation.algorithms import bc
+from imitation.algorithms.dagger import DAggerTrainer, LinearBetaSchedule, NeedsDemosException
+from imitation.data import rollout, types
+from imitation.util import logger as imit_logger
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import DummyVecEnv
+from torch import nn
+from tqdm.auto import tqdm
+
+import quad2d_env  # noqa: F401  (registers Quad2DTarget-v0)
+from policies.imitation_policy import save_mlp_policy
+from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
+
+from .imitation_data import frame_to_trajectories, subset_ids
+
+__all__ = [
+    "TrainConfig", "DAggerConfig", "StandardizeExtractor", "ShuffledBatches", "LossMeter", "ExpertLabeler",
+    "AggregatingDAggerTrainer", "RoundData", "make_policy", "make_bc", "export_policy", "action_mae",
+    "load_subset", "collect_round", "train_bc", "train_dagger", "main",
+]
+
+ENV_ID = "Quad2DTarget-v0"
+
+# imitation 1.0.1 logs float(loss) of a tensor that still requires grad at every logged batch;
+# harmless, and repeated on every log line.
+warnings.filterwarnings("ignore", message="Converting a tensor with requires_grad=True to a scalar",
+                        category=UserWarning)
+
+
+# ---------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainConfig:
+    """What both sub-commands share: the data subset, the network and BC's hyper-parameters."""
+
+    trajectories: int = 5000
+    """Expert trajectories from the training split (80 state-control pairs each)."""
+    val_trajectories: int = 500
+    """Trajectories from the validation split for the reported action MAE (never trained on)."""
+    epochs: int = 20
+    """BC passes over the expert pairs (dagger: its round 0)."""
+    batch_size: int = 256
+    lr: float = 1e-3
+    ent_weight: float = 1e-3
+    """imitation's default entropy bonus."""
+    l2_weight: float = 0.0
+    hidden: tuple[int, ...] = (100, 100, 100)
+    seed: int = 0
+    threads: int = 1
+    """torch CPU threads: a 100-wide MLP at minibatch 256 is fastest on one."""
+
+    def __post_init__(self) -> None:
+        for name in ("trajectories", "epochs", "batch_size", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.val_trajectories < 0 or not self.lr > 0 or self.ent_weight < 0 or self.l2_weight < 0:
+            raise ValueError("TrainConfig: val_trajectories >= 0, lr > 0, ent_weight >= 0, l2_weight >= 0")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ValueError(f"TrainConfig.hidden must be positive widths, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+
+@dataclass(frozen=True)
+class DAggerConfig:
+    """The DAgger loop's budget."""
+
+    rounds: int = 4
+    """Rounds after round 0 (the expert dataset)."""
+    episodes: int = 16
+    """Episodes flown (in parallel) per round."""
+    label_every: int = 5
+    """Label every k-th visited state of an episode (k control periods apart, like the dataset's
+    nodes rather than every 10 ms: neighbouring states carry nearly the same label)."""
+    round_batches: int = 2000
+    """BC batches on the whole aggregate after each round."""
+    beta_rampdown: int = 1
+    """imitation's LinearBetaSchedule(rampdown): beta = max(0, 1 - round / rampdown). 1: round 0 is the
+    expert's (the dataset), every later round flies the learner alone."""
+    max_episode_time: float | None = None
+    """Cap on an episode's simulated time, s (default: the environment's 20 s)."""
+    rollout_env: Mapping[str, Any] = field(default_factory=dict)
+    """``gym.make`` overrides for the learner's rollouts, e.g. ``{"delay": 0.036, "param_noise":
+    {"mass": 0.05}}``: the learner then visits the states delay and model error push it into,
+    and the expert (which knows neither) labels them with the nominal optimum."""
+
+    def __post_init__(self) -> None:
+        if "observation_bias" in self.rollout_env:
+            raise ValueError("DAggerConfig.rollout_env cannot bias observations: the expert labels the observation")
+        _make_env(None, self.rollout_env)  # refuses unknown or invalid fields now, not after round 0
+        for name in ("rounds", "episodes", "label_every", "round_batches", "beta_rampdown"):
+            v = getattr(self, name)
+            if int(v) < (0 if name == "rounds" else 1):
+                raise ValueError(f"DAggerConfig.{name} must be >= {0 if name == 'rounds' else 1}, got {v!r}")
+        if self.max_episode_time is not None and not self.max_episode_time > 0:
+            raise ValueError(f"DAggerConfig.max_episode_time must be > 0, got {self.max_episode_time!r}")
+
+
+# ---------------------------------------------------------------------------
+# The network
+# ---------------------------------------------------------------------------
+class StandardizeExtractor(BaseFeaturesExtractor):
+    """``(obs - mean) / scale`` with fixed statistics: the G&CNet's input normalisation.
+
+    The raw observation spans +-10 m and +-5 m/s next to radians; unscaled, the Softplus
+    MLP trains far more slowly. The statistics are buffers, so they are exported with the
+    weights and never trained.
+    """
+
+    def __init__(self, observation_space: spaces.Box, mean: Sequence[float] = (0.0,) * 6,
+                 scale: Sequence[float] = (1.0,) * 6) -> None:
+        super().__init__(observation_space, features_dim=int(np.prod(observation_space.shape)))
+        mean, scale = np.asarray(mean, dtype=np.float32), np.asarray(scale, dtype=np.float32)
+        if mean.shape != (self.features_dim,) or scale.shape != (self.features_dim,) or not np.all(scale > 0):
+            raise ValueError(f"mean and scale must be {self.features_dim} numbers, scale > 0")
+        self.register_buffer("mean", torch.from_numpy(mean))
+        self.register_buffer("scale", torch.from_numpy(scale))
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return (observations.flatten(1) - self.mean) / self.scale
+
+
+def make_policy(observation_space: spaces.Box, action_space: spaces.Box, states: np.ndarray,
+                config: TrainConfig = TrainConfig()) -> ActorCriticPolicy:
+    """The G&CNet-shaped ``ActorCriticPolicy``, its input normalisation from ``states`` (n, 6)."""
+    states = np.asarray(states, dtype=np.float64)
+    scale = states.std(axis=0)
+    torch.manual_seed(config.seed)  # the initial weights
+    return ActorCriticPolicy(
+        observation_space, action_space,
+        lr_schedule=lambda _: config.lr,  # unused: bc.BC builds its own optimiser
+        net_arch=dict(pi=list(config.hidden), vf=[]),
+        activation_fn=nn.Softplus,
+        features_extractor_class=StandardizeExtractor,
+        features_extractor_kwargs=dict(mean=states.mean(axis=0), scale=np.where(scale > 1e-12, scale, 1.0)),
+    )
+
+
+class ShuffledBatches:
+    """Re-iterable minibatches ``{"obs", "acts"}`` of fixed size, a fresh seeded permutation per pass.
+
+    imitation's ``bc.BC`` accepts any iterable of transition batches; this one
+    indexes two tensors instead of collating ``Transitions`` sample by sample (the
+    torch ``DataLoader`` path), which makes a BC step about 1.7x faster here. The
+    last incomplete batch of a pass is dropped, as imitation's loader does.
+    """
+
+    def __init__(self, obs: np.ndarray, acts: np.ndarray, batch_size: int, seed: int = 0) -> None:
+        if len(obs) != len(acts):
+            raise ValueError(f"{len(obs)} observations but {len(acts)} actions")
+        if len(obs) < batch_size:
+            raise ValueError(f"{len(obs)} samples cannot fill one batch of {batch_size}")
+        self.obs = torch.from_numpy(np.array(obs, dtype=np.float32))
+        self.acts = torch.from_numpy(np.array(acts, dtype=np.float32))
+        self.batch_size = int(batch_size)
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+    def __len__(self) -> int:
+        return len(self.obs) // self.batch_size
+
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
+        perm = torch.randperm(len(self.obs), generator=self.generator)
+        for k in range(len(self)):
+            idx = perm[k * self.batch_size:(k + 1) * self.batch_size]
+            yield {"obs": self.obs[idx], "acts": self.acts[idx]}
+
+
+class LossMeter:
+    """Wraps ``bc.BC.loss_calculator`` to keep the mean training loss since the last :meth:`take`."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self._sum, self._n = 0.0, 0
+
+    def __call__(self, policy: ActorCriticPolicy, obs: Any, acts: Any) -> Any:
+        metrics = self.inner(policy, obs, acts)
+        self._sum += float(metrics.loss.detach())
+        self._n += 1
+        return metrics
+
+    def take(self) -> float:
+        """Mean loss of the batches since the previous call (NaN if none), and reset."""
+        mean = self._sum / self._n if self._n else math.nan
+        self._sum, self._n = 0.0, 0
+        return mean
+
+
+def make_bc(policy: ActorCriticPolicy, obs: np.ndarray, acts: np.ndarray, config: TrainConfig,
+            logger: imit_logger.HierarchicalLogger | None = None) -> tuple[bc.BC, LossMeter]:
+    """imitation's ``bc.BC`` on (obs, acts) with ``policy``; returns it and its :class:`LossMeter`."""
+    trainer = bc.BC(
+        observation_space=policy.observation_space, action_space=policy.action_space,
+        rng=np.random.default_rng(config.seed), policy=policy,
+        demonstrations=ShuffledBatches(obs, acts, config.batch_size, config.seed),
+        batch_size=config.batch_size, optimizer_kwargs={"lr": config.lr},
+        ent_weight=config.ent_weight, l2_weight=config.l2_weight, device="cpu", custom_logger=logger,
+    )
+    meter = LossMeter(trainer.loss_calculator)
+    trainer.loss_calculator = meter
+    return trainer, meter
+
+
+_ACTIVATION_NAMES = {nn.Softplus: "softplus", nn.ReLU: "relu", nn.Tanh: "tanh"}
+
+
+def export_policy(policy: ActorCriticPolicy, path: str | Path, metadata: Mapping[str, Any] | None = None
+                  ) -> tuple[Path, Path]:
+    """Write the deterministic mean-action network of ``policy`` as safetensors + JSON (no pickle).
+
+    Exports the :class:`StandardizeExtractor` statistics, the linear layers of
+    ``mlp_extractor.policy_net`` and ``action_net`` (and ``log_std``); raises
+    ``ValueError`` for a policy of any other shape (another extractor, a squashed or
+    non-Gaussian action distribution, mixed activations).
+    """
+    if not isinstance(policy.action_dist, DiagGaussianDistribution) or policy.squash_output:
+        raise ValueError("export_policy handles an unsquashed diagonal-Gaussian ActorCriticPolicy")
+    fe = policy.pi_features_extractor
+    if not isinstance(fe, StandardizeExtractor):
+        raise ValueError(f"export_policy needs the StandardizeExtractor, got {type(fe).__name__}")
+    linears, activations = [], set()
+    for module in policy.mlp_extractor.policy_net:
+        if isinstance(module, nn.Linear):
+            linears.append(module)
+        elif type(module) in _ACTIVATION_NAMES:
+            if isinstance(module, nn.Softplus) and (module.beta != 1 or module.threshold != 20):
+                raise ValueError("only the default nn.Softplus (beta 1, threshold 20) is exported")
+            activations.add(_ACTIVATION_NAMES[type(module)])
+        else:
+            raise ValueError(f"cannot export a {type(module).__name__} layer")
+    if len(activations) > 1:
+        raise ValueError(f"mixed activations {sorted(activations)}")
+    linears.append(policy.action_net)
+    layers = [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy()) for m in linears]
+    activation = activations.pop() if activations else "softplus"
+    return save_mlp_policy(path, layers, fe.mean.cpu().numpy(), fe.scale.cpu().numpy(), activation,
+                           metadata, log_std=policy.log_std.detach().cpu().numpy())
+
+
+@torch.no_grad()
+def action_mae(policy: ActorCriticPolicy, obs: np.ndarray, acts: np.ndarray) -> tuple[float, float]:
+    """Mean absolute error of the deterministic (clipped) action against the expert's, per throttle."""
+    if len(obs) == 0:
+        return math.nan, math.nan
+    pred = np.concatenate([policy.predict(obs[i:i + 65536], deterministic=True)[0]
+                           for i in range(0, len(obs), 65536)])
+    err = np.abs(pred - acts).mean(axis=0)
+    return float(err[0]), float(err[1])
+
+
+# ---------------------------------------------------------------------------
+# Data
+# ---------------------------------------------------------------------------
+def load_subset(data: str | Path, config: TrainConfig) -> tuple[list[types.Trajectory], list[types.Trajectory],
+                                                                  dict, np.ndarray]:
+    """(train trajectories, val trajectories, manifest, train ids) from the dataset folder ``data``.
+
+    The train ids are ``config.trajectories`` drawn with ``config.seed`` from the
+    training split of the paper's split (``split_ids`` seed 0, the one ``train.bc``
+    uses), so ``bc`` and ``dagger`` with the same seed see the same trajectories.
+    """
+    from expert.dataset import load_dataset, load_manifest
+
+    data = Path(data)
+    if not (data / "manifest.json").is_file():
+        raise FileNotFoundError(f"no expert dataset at {data} (expected {data / 'manifest.json'}); "
+                                "make one with python -m expert.dataset")
+    frame = load_dataset(data, columns=[*STATE_NAMES, *CONTROL_NAMES])
+    if frame.empty:
+        raise ValueError(f"the expert dataset at {data} holds no solved trajectory")
+    train_ids = subset_ids(frame, config.trajectories, seed=config.seed, split="train")
+    val = []
+    if config.val_trajectories:
+        val_pool = subset_ids(frame, None, split="val")
+        val_ids = subset_ids(frame, min(config.val_trajectories, len(val_pool)), seed=config.seed, split="val") \
+            if len(val_pool) else val_pool
+        val = frame_to_trajectories(frame[frame["traj_id"].isin(val_ids)]) if len(val_ids) else []
+    train = frame_to_trajectories(frame[frame["traj_id"].isin(train_ids)])
+    return train, val, load_manifest(data), train_ids
+
+
+def _flat(trajectories: Sequence[types.Trajectory]) -> tuple[np.ndarray, np.ndarray]:
+    if not trajectories:
+        return np.zeros((0, 6), np.float32), np.zeros((0, 2), np.float32)
+    t = rollout.flatten_trajectories(list(trajectories))
+    return np.asarray(t.obs, dtype=np.float32), np.asarray(t.acts, dtype=np.float32)
+
+
+def _make_env(max_episode_time: float | None = None, overrides: Mapping[str, Any] | None = None) -> gym.Env:
+    kwargs = dict(overrides or {})
+    if max_episode_time is not None:
+        kwargs["max_episode_time"] = max_episode_time
+    return gym.make(ENV_ID, **kwargs)
+
+
+def _spaces() -> tuple[spaces.Box, spaces.Box]:
+    env = _make_env()
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def _command(sub: str, argv: Sequence[str] | None) -> str:
+    args = list(argv) if argv is not None else sys.argv[1:]
+    if args[:1] != [sub]:
+        args = [sub, *args]
+    return "python -m train.imitation_il " + shlex.join(args)
+
+
+def _versions() -> dict[str, str]:
+    import imitation
+    import stable_baselines3
+
+    return {"imitation": imitation.__version__, "stable_baselines3": stable_baselines3.__version__,
+            "gymnasium": gym.__version__, "torch": torch.__version__}
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+# ---------------------------------------------------------------------------
+# BC
+# ---------------------------------------------------------------------------
+def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(), command: str | None = None,
+             progress: bool = True) -> dict:
+    """``bc`` sub-command: train imitation's BC on the dataset subset and export it; returns the metadata."""
+    start = time.perf_counter()
+    torch.set_num_threads(config.threads)
+    out = Path(out)
+    train, val, manifest, train_ids = load_subset(data, config)
+    obs, acts = _flat(train)
+    val_obs, val_acts = _flat(val)
+    obs_space, act_space = _spaces()
+    policy = make_policy(obs_space, act_space, obs, config)
+    with tempfile.TemporaryDirectory(prefix="imitation-bc-") as log_dir:
+        logger = imit_logger.configure(log_dir, ["csv"])
+        trainer, meter = make_bc(policy, obs, acts, config, logger)
+        history = [{"epoch": 0, "loss": math.nan, **dict(zip(("val_mae_u1", "val_mae_u2"),
+                                                              action_mae(policy, val_obs, val_acts))),
+                    "seconds": 0.0}]
+        epoch_start = [time.perf_counter()]
+
+        def on_epoch_end() -> None:
+            mae = action_mae(trainer.policy, val_obs, val_acts)
+            now = time.perf_counter()
+            history.append({"epoch": len(history), "loss": meter.take(), "val_mae_u1": mae[0], "val_mae_u2": mae[1],
+                            "seconds": now - epoch_start[0]})
+            epoch_start[0] = now
+
+        trainer.train(n_epochs=config.epochs, on_epoch_end=on_epoch_end, log_rollouts_venv=None,
+                      progress_bar=progress, log_interval=500)
+        logger.dump()
+        progress_csv = Path(log_dir) / "progress.csv"
+        wall = time.perf_counter() - start
+        final = history[-1]
+        metadata = {
+            "name": f"BC-imitation(eps={manifest.get('eps'):g})", "algorithm": "imitation.algorithms.bc.BC",
+            "eps": manifest.get("eps"), "dataset": str(data), "dataset_seed": manifest.get("seed"),
+            "trajectories": int(len(train_ids)), "samples": int(len(obs)), "val_trajectories": len(val),
+            "val_mae_u1": final["val_mae_u1"], "val_mae_u2": final["val_mae_u2"], "epochs": config.epochs,
+            "batches": config.epochs * (len(obs) // config.batch_size), "seed": config.seed,
+            "train": {**asdict(config), "hidden": list(config.hidden)}, "expert_queries": 0,
+            "wall_s": round(wall, 1), "date": _now(), "versions": _versions(),
+            "command": command or f"train_bc({str(data)!r}, {str(out)!r})",
+        }
+        export_policy(trainer.policy, out, metadata)
+        pd.DataFrame(history).to_csv(out.with_name(out.name + ".history.csv"), index=False)
+        if progress_csv.is_file():
+            shutil.copyfile(progress_csv, out.with_name(out.name + ".progress.csv"))
+    return metadata
+
+
+# ---------------------------------------------------------------------------
+# DAgger
+# ---------------------------------------------------------------------------
+class ExpertLabeler:
+    """Our CasADi expert as DAgger's labeller: ``ExpertPolicy.label`` with bookkeeping.
+
+    ``labeler(states (n, 6)) -> (n, 2)`` float32, NaN rows where the expert accepted
+    no solution; :attr:`queries`, :attr:`failures` and :attr:`seconds` count every call.
+    """
+
+    def __init__(self, expert: Any) -> None:
+        self.expert = expert
+        self.queries = 0
+        self.failures = 0
+        self.seconds = 0.0
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        start = time.perf_counter()
+        labels = np.asarray(self.expert.label(states), dtype=np.float64).reshape(len(states), 2)
+        self.seconds += time.perf_counter() - start
+        self.queries += len(states)
+        self.failures += int((~np.isfinite(labels).all(axis=1)).sum())
+        return labels.astype(np.float32)
+
+
+class AggregatingDAggerTrainer(DAggerTrainer):
+    """imitation's ``DAggerTrainer`` with the demonstrations handed over in memory.
+
+    The stock trainer reads each round's demonstrations back from one HuggingFace
+    dataset directory per trajectory and feeds BC through a per-sample collating
+    ``DataLoader``; with 10^5-10^6 pairs per round that dominates the run. Here
+    :meth:`add_demonstrations` stores the current round's trajectories, and the
+    aggregate of all rounds (``rollout.flatten_trajectories``) reaches ``bc.BC`` as
+    :class:`ShuffledBatches`. Rounds, the beta schedule and ``extend_and_update``
+    (train the BC on the aggregate, advance the round) are imitation's.
+    """
+
+    def __init__(self, *, shuffle_seed: int = 0, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._round_demos: dict[int, list[types.Trajectory]] = {}
+        self._obs_parts: list[np.ndarray] = []
+        self._act_parts: list[np.ndarray] = []
+        self._shuffle_seed = int(shuffle_seed)
+
+    def add_demonstrations(self, trajectories: Sequence[types.Trajectory]) -> None:
+        """Add expert-labelled trajectories to the current round."""
+        self._round_demos.setdefault(self.round_num, []).extend(trajectories)
+
+    @property
+    def total_samples(self) -> int:
+        """Labelled pairs loaded into BC so far."""
+        return int(sum(len(p) for p in self._obs_parts))
+
+    def _try_load_demos(self) -> None:
+        if self._last_loaded_round < self.round_num:
+            for r in range(self._last_loaded_round + 1, self.round_num + 1):
+                demos = self._round_demos.get(r, [])
+                self._all_demos.extend(demos)
+                obs, acts = _flat(demos)
+                self._obs_parts.append(obs)
+                self._act_parts.append(acts)
+            if not self._all_demos:
+                raise NeedsDemosException(f"no demonstrations up to round {self.round_num}")
+            self.bc_trainer.set_demonstrations(ShuffledBatches(
+                np.concatenate(self._obs_parts), np.concatenate(self._act_parts), self.batch_size,
+                seed=self._shuffle_seed + self.round_num))
+            self._last_loaded_round = self.round_num
+
+
+@dataclass
+class RoundData:
+    """One round's rollouts: the labelled fragments and what they cost."""
+
+    trajectories: list[types.Trajectory] = field(default_factory=list)
+    samples: int = 0
+    queries: int = 0
+    failed: list[dict] = field(default_factory=list)
+    env_steps: int = 0
+    episodes: int = 0
+    arrived: int = 0
+    expert_steps: int = 0
+    """Steps whose flown action was the expert's (beta mixing)."""
+
+
+def _fragments(records: list[tuple[np.ndarray, np.ndarray | None]], last_obs: np.ndarray,
+               terminal: bool) -> list[types.Trajectory]:
+    """Trajectories from one episode's labelled states ``(obs, label or None)``, in order.
+
+    A failed label (None) closes the current fragment: its state becomes the
+    fragment's last observation and carries no action. The last fragment closes
+    with the episode's final state; it is ``terminal`` if the episode ended by
+    arrival or failure (not by the time limit).
+    """
+    out, obs, acts = [], [], []
+    for o, label in records:
+        if label is None:
+            if acts:
+                out.append(types.Trajectory(obs=np.stack([*obs, o]), acts=np.stack(acts), infos=None,
+                                            terminal=False))
+            obs, acts = [], []
+        else:
+            obs.append(o)
+            acts.append(label)
+    if acts:
+        out.append(types.Trajectory(obs=np.stack([*obs, last_obs]).astype(np.float32), acts=np.stack(acts),
+                                    infos=None, terminal=terminal))
+    return out
+
+
+def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertLabeler, config: DAggerConfig,
+                  beta: float, rng: np.random.Generator, seed: int, round_num: int = 0) -> RoundData:
+    """Fly one episode in each of ``venv``'s environments and label every ``label_every``-th state.
+
+    With probability ``beta`` per step (drawn per environment, as imitation's
+    ``InteractiveTrajectoryCollector`` does) the state is labelled too and the
+    expert's label is flown instead of the policy's action; where that label
+    failed, the policy's action is flown. Environments are seeded with ``seed``.
+    """
+    n = venv.num_envs
+    venv.seed(seed)
+    obs = venv.reset()
+    live = np.ones(n, dtype=bool)
+    step = np.zeros(n, dtype=np.int64)
+    records: list[list[tuple[np.ndarray, np.ndarray | None]]] = [[] for _ in range(n)]
+    data = RoundData(episodes=n)
+    while live.any():
+        action, _ = policy.predict(obs, deterministic=True)
+        action = np.asarray(action, dtype=np.float32)
+        mix = live & (rng.uniform(size=n) < beta)
+        ask = live & ((step % config.label_every == 0) | mix)
+        labels = np.full((n, 2), np.nan, dtype=np.float32)
+        if ask.any():
+            labels[ask] = labeler(obs[ask])
+            data.queries += int(ask.sum())
+        ok = np.isfinite(labels).all(axis=1)
+        fly_expert = mix & ok
+        action[fly_expert] = labels[fly_expert]
+        data.expert_steps += int(fly_expert.sum())
+        for i in np.flatnonzero(ask):
+            if ok[i]:
+                records[i].append((obs[i].copy(), labels[i].copy()))
+                data.samples += 1
+            else:
+                records[i].append((obs[i].copy(), None))
+                data.failed.append({"round": round_num, "episode": int(i), "step": int(step[i]),
+                                    **{f"{name}": float(v) for name, v in zip(STATE_NAMES, obs[i])}})
+        data.env_steps += int(live.sum())
+        next_obs, _, dones, infos = venv.step(action)
+        for i in np.flatnonzero(live & dones):
+            live[i] = False
+            truncated = bool(infos[i].get("TimeLimit.truncated", False))
+            data.arrived += int(bool(infos[i].get("arrived", False)))
+            last = np.asarray(infos[i]["terminal_observation"], dtype=np.float32)
+            data.trajectories.extend(_fragments(records[i], last, terminal=not truncated))
+        step += 1
+        obs = next_obs
+    return data
+
+
+def _round_seed(seed: int, round_num: int) -> int:
+    return int(np.random.SeedSequence(int(seed), spawn_key=(10, int(round_num))).generate_state(1)[0])
+
+
+def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
+                 dagger: DAggerConfig = DAggerConfig(), command: str | None = None, progress: bool = True,
+                 expert: Any = None) -> dict:
+    """``dagger`` sub-command: DAgger from the dataset subset with our expert; returns the metadata.
+
+    ``expert`` defaults to ``ExpertPolicy(eps, K)`` of the dataset, warm-started by
+    its ``library.npz`` when present.
+    """
+    start = time.perf_counter()
+    torch.set_num_threads(config.threads)
+    out = Path(out)
+    train, val, manifest, train_ids = load_subset(data, config)
+    obs, acts = _flat(train)
+    val_obs, val_acts = _flat(val)
+    if expert is None:
+        from expert.policy import ExpertPolicy
+        from expert.warmstart import SolutionLibrary
+
+        lib_path = Path(data) / "library.npz"
+        library = SolutionLibrary.load(lib_path) if lib_path.is_file() else None
+        expert = ExpertPolicy(eps=float(manifest["eps"]), K=int(manifest.get("K", 81)), library=library)
+    labeler = ExpertLabeler(expert)
+    venv = DummyVecEnv([lambda: _make_env(dagger.max_episode_time, dagger.rollout_env)] * dagger.episodes)
+    policy = make_policy(venv.observation_space, venv.action_space, obs, config)
+    rows: list[dict] = []
+    failed: list[dict] = []
+    env_steps = 0
+    with tempfile.TemporaryDirectory(prefix="imitation-dagger-") as log_dir:
+        logger = imit_logger.configure(log_dir, ["csv"])
+        bc_trainer, meter = make_bc(policy, obs, acts, config, logger)
+        trainer = AggregatingDAggerTrainer(
+            venv=venv, scratch_dir=Path(log_dir) / "scratch", rng=np.random.default_rng(config.seed),
+            beta_schedule=LinearBetaSchedule(dagger.beta_rampdown), bc_trainer=bc_trainer,
+            custom_logger=logger, shuffle_seed=config.seed)
+        mix_rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(11,)))
+        bar = tqdm(range(dagger.rounds + 1), desc="DAgger", unit="round", disable=not progress)
+        for r in bar:
+            round_start = time.perf_counter()
+            beta = float(trainer.beta_schedule(trainer.round_num))
+            if r == 0:
+                # Round 0: the expert's own demonstrations, the dataset subset (beta = 1 by construction).
+                trainer.add_demonstrations(train)
+                round_data = RoundData(samples=len(obs))
+                kwargs = {"n_epochs": config.epochs}
+            else:
+                round_data = collect_round(trainer.policy, venv, labeler, dagger, beta, mix_rng,
+                                           _round_seed(config.seed, r), r)
+                trainer.add_demonstrations(round_data.trajectories)
+                kwargs = {"n_batches": dagger.round_batches}
+            meter.take()
+            trainer.extend_and_update({**kwargs, "log_rollouts_venv": None, "progress_bar": progress and r == 0})
+            loss = meter.take()
+            mae = action_mae(trainer.policy, val_obs, val_acts)
+            env_steps += round_data.env_steps
+            failed.extend(round_data.failed)
+            rows.append({
+                "round": r, "beta": beta, "episodes": round_data.episodes, "arrived": round_data.arrived,
+                "env_steps": round_data.env_steps, "expert_queries": round_data.queries,
+                "new_samples": round_data.samples, "failed_labels": len(round_data.failed),
+                "expert_steps": round_data.expert_steps, "total_samples": trainer.total_samples,
+                "loss": loss, "val_mae_u1": mae[0], "val_mae_u2": mae[1],
+                "wall_s": round(time.perf_counter() - round_start, 2),
+                "elapsed_s": round(time.perf_counter() - start, 2),
+            })
+            bar.set_postfix(samples=trainer.total_samples, failed=len(failed), loss=f"{loss:.3g}",
+                            val_mae=f"{np.mean(mae):.4f}")
+        logger.dump()
+        progress_csv = Path(log_dir) / "progress.csv"
+        rounds = pd.DataFrame(rows)
+        wall = time.perf_counter() - start
+        metadata = {
+            "name": f"DAgger(eps={manifest.get('eps'):g})",
+            "algorithm": "imitation.algorithms.dagger.DAggerTrainer (in-memory aggregation) + bc.BC",
+            "eps": manifest.get("eps"), "dataset": str(data), "dataset_seed": manifest.get("seed"),
+            "trajectories": int(len(train_ids)), "dataset_samples": int(len(obs)),
+            "dagger_samples": int(rounds["new_samples"][1:].sum()), "samples": trainer.total_samples,
+            "expert_queries": labeler.queries, "failed_labels": labeler.failures,
+            "expert_seconds": round(labeler.seconds, 1), "env_steps": env_steps,
+            "val_trajectories": len(val), "val_mae_u1": rows[-1]["val_mae_u1"], "val_mae_u2": rows[-1]["val_mae_u2"],
+            "seed": config.seed, "train": {**asdict(config), "hidden": list(config.hidden)},
+            "dagger": asdict(dagger), "wall_s": round(wall, 1), "date": _now(), "versions": _versions(),
+            "command": command or f"train_dagger({str(data)!r}, {str(out)!r})",
+        }
+        export_policy(trainer.policy, out, metadata)
+        rounds.to_csv(out.with_name(out.name + ".rounds.csv"), index=False)
+        pd.DataFrame(failed, columns=["round", "episode", "step", *STATE_NAMES]).to_csv(
+            out.with_name(out.name + ".failed_labels.csv"), index=False)
+        if progress_csv.is_file():
+            shutil.copyfile(progress_csv, out.with_name(out.name + ".progress.csv"))
+    venv.close()
+    return metadata
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+def _add_common(p: argparse.ArgumentParser) -> None:
+    d = TrainConfig()
+    p.add_argument("--data", type=Path, required=True, help="dataset folder written by python -m expert.dataset")
+    p.add_argument("--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)")
+    p.add_argument("--trajectories", type=int, default=d.trajectories,
+                   help="expert trajectories from the training split (80 pairs each)")
+    p.add_argument("--val-trajectories", type=int, default=d.val_trajectories,
+                   help="validation-split trajectories for the reported action MAE")
+    p.add_argument("--epochs", type=int, default=d.epochs, help="BC passes over the expert pairs")
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--ent-weight", type=float, default=d.ent_weight)
+    p.add_argument("--l2-weight", type=float, default=d.l2_weight)
+    p.add_argument("--hidden", type=int, nargs="+", default=list(d.hidden))
+    p.add_argument("--seed", type=int, default=d.seed, help="subset, weights, shuffling and rollouts")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+
+
+def _train_config(a: argparse.Namespace) -> TrainConfig:
+    return TrainConfig(trajectories=a.trajectories, val_trajectories=a.val_trajectories, epochs=a.epochs,
+                       batch_size=a.batch_size, lr=a.lr, ent_weight=a.ent_weight, l2_weight=a.l2_weight,
+                       hidden=tuple(a.hidden), seed=a.seed, threads=a.threads)
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m train.imitation_il", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_bc = sub.add_parser("bc", help="imitation's behaviour cloning on the expert dataset")
+    _add_common(p_bc)
+    p_dg = sub.add_parser("dagger", help="imitation's DAgger with the CasADi expert labelling visited states")
+    _add_common(p_dg)
+    d = DAggerConfig()
+    p_dg.add_argument("--rounds", type=int, default=d.rounds, help="rounds after round 0 (the dataset)")
+    p_dg.add_argument("--episodes", type=int, default=d.episodes, help="episodes flown per round")
+    p_dg.add_argument("--label-every", type=int, default=d.label_every, help="label every k-th visited state")
+    p_dg.add_argument("--round-batches", type=int, default=d.round_batches,
+                      help="BC batches on the aggregate after each round")
+    p_dg.add_argument("--beta-rampdown", type=int, default=d.beta_rampdown,
+                      help="imitation LinearBetaSchedule rounds (1: learner only after round 0)")
+    p_dg.add_argument("--max-episode-time", type=float, default=d.max_episode_time,
+                      help="cap on a DAgger episode, s (default: the environment's)")
+    p_dg.add_argument("--rollout-env", type=json.loads, default={},
+                      help='gym.make overrides for the learner\'s rollouts as JSON, e.g. \'{"delay": 0.036}\'')
+    args = parser.parse_args(argv)
+    config = _train_config(args)
+    command = _command(args.command, argv)
+    try:
+        if args.command == "bc":
+            meta = train_bc(args.data, args.out, config, command, progress=not args.no_progress)
+        else:
+            dagger = DAggerConfig(rounds=args.rounds, episodes=args.episodes, label_every=args.label_every,
+                                  round_batches=args.round_batches, beta_rampdown=args.beta_rampdown,
+                                  max_episode_time=args.max_episode_time,
+                                  rollout_env=getattr(args, "rollout_env", {}))
+            meta = train_dagger(args.data, args.out, config, dagger, command, progress=not args.no_progress)
+    except (FileNotFoundError, ValueError) as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    summary = {k: meta[k] for k in ("name", "trajectories", "samples", "expert_queries", "val_mae_u1", "val_mae_u2",
+                                     "wall_s") if k in meta}
+    summary.update({k: meta[k] for k in ("failed_labels", "env_steps") if k in meta})
+    print(json.dumps({"model": str(args.out), **summary}))
+    return meta
+
+
+if __name__ == "__main__":
+    main()
