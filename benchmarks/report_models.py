@@ -70,7 +70,9 @@ def main(argv: list[str] | None = None) -> str:
             f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
             f"({counts.get('trajectories_solved', '?')} solved)"
             + "".join(f" and {e}" for e in _extra_data(meta)) + ", then "
-            + "".join(f"`{c}`, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`")
+            + "".join(f"`{c}`, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`"
+            + ("" if f"--out policies/models/{meta_path.stem}" in str(meta.get("command"))
+               else f", its output copied to `policies/models/{meta_path.stem}.*`"))
     table = pd.DataFrame(rows)
     stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     md = "\n".join([

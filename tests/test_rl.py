@@ -1,9 +1,10 @@
 """RL baselines: the action mapping is exact and each training command runs a tiny budget end to end."""
 
-import gymnasium as gym
 import json
 
+import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
@@ -78,3 +79,13 @@ def test_saved_run_loads_as_a_policy_that_normalises_like_training(tmp_path):
 def test_loading_a_missing_run_names_the_files_it_needs(tmp_path):
     with pytest.raises(FileNotFoundError, match="summary.json and model.zip"):
         load_rl_policy(tmp_path)
+
+
+def test_the_shipped_model_is_the_checkpoint_that_flew_best_on_validation_starts(tmp_path):
+    summary = main(["--algo", "ppo", "--steps", "1024", "--envs", "4", "--eval-n", "2", "--checkpoint-every", "512",
+                    "--out", str(tmp_path)])
+    table = pd.read_csv(tmp_path / "checkpoint_selection.csv")
+    assert sorted(table.timesteps) == [512, 1024]
+    best = table.sort_values(["success_rate", "median_arrival_time_s"], ascending=[False, True], kind="stable").iloc[0]
+    assert summary["selected_checkpoint_steps"] == best.timesteps
+    assert "validation box starts" in summary["selection"]

@@ -173,14 +173,46 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
             "median_arrival_time_s": float(np.nanmedian(t)) if flights.arrived.any() else None}
 
 
+VALIDATION_SEED = 12345
+"""Box starts for choosing among checkpoints: not the starts the summary and the leaderboard use."""
+
+
+def select_checkpoint(out: Path, algo: str, venv, n: int = 200, device: str = "cpu",
+                      progress: bool = True) -> tuple[object, dict | None, pd.DataFrame]:
+    """The checkpoint that flies best from ``n`` validation starts of the paper's box.
+
+    Best: highest success rate, then lowest median arrival time. PPO's last update is not always its
+    best (in the shipped run, 99.5% success at 7.5 M steps and 90% at 10 M: a hover 3 mm outside the
+    arrival ball), so the run keeps all checkpoints and picks on starts that no reported number uses.
+    Returns (model, observation statistics, one row per checkpoint).
+    """
+    from policies.base import SB3Policy
+
+    rows, best = [], None
+    for steps, path in tqdm(_checkpoints(out, algo), desc="checkpoint selection", disable=not progress):
+        norm_file = path.with_name(f"{algo}_vecnormalize_{steps}_steps.pkl")
+        model = ALGOS[algo].load(path, device=device)
+        norm = _obs_norm(VecNormalize.load(str(norm_file), venv)) if norm_file.is_file() else None
+        result = evaluate_box(SB3Policy(model, algo.upper(), (-1.0, 1.0), **(norm or {})), Quad2DConfig(), n,
+                              VALIDATION_SEED)
+        rows.append({"timesteps": steps, "success_rate": result["success_rate"],
+                     "median_arrival_time_s": result["median_arrival_time_s"]})
+        key = (result["success_rate"], -(result["median_arrival_time_s"] or np.inf))
+        if best is None or key > best[0]:
+            best = (key, model, norm)
+    return best[1], best[2], pd.DataFrame(rows)
+
+
 def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, shaping: float = 1.0,
              shaping_speed: float = 0.0, shaping_near: float = 1.0, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
-             progress: bool = True, checkpoint_every: int = 500_000, command: str = "", threads: int = 1) -> dict:
+             progress: bool = True, checkpoint_every: int = 500_000, command: str = "", threads: int = 1,
+             select: bool = True) -> dict:
     """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
 
     Resumes from the newest complete checkpoint in ``out/checkpoints`` if there is one.
     ``threads``: torch CPU threads (the small MLPs gain nothing from more; the simulator
-    has its own OpenMP threads).
+    has its own OpenMP threads). ``select``: ship the checkpoint that flies best from
+    validation starts (:func:`select_checkpoint`) rather than the last one.
     """
     import torch
 
@@ -226,13 +258,22 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
         wall = callback.wall()
     else:
         wall = wall0
+    final_steps = int(model.num_timesteps)
+    norm = _obs_norm(model.get_env())
+    selected = final_steps
+    if select and _checkpoints(out, algo):
+        save_checkpoint(model, out, algo, rows, wall)  # the last update is a candidate too
+        model, norm, table = select_checkpoint(out, algo, model.get_env(), device=device, progress=progress)
+        table.to_csv(out / "checkpoint_selection.csv", index=False)
+        selected = int(model.num_timesteps)
     model.save(out / "model.zip")
     table = pd.DataFrame(rows, columns=["timesteps", "return", "length", "arrived"])
     table.to_csv(out / "learning_curve.csv", index=False)
     _plot(table, out / "learning_curve.png", algo)
-    norm = _obs_norm(model.get_env())
     policy = SB3Policy(model, algo.upper(), action_range=(-1.0, 1.0), **(norm or {}))
-    summary = {"algo": algo, "env_steps": int(model.num_timesteps), "wall_time_s": wall, "envs": envs,
+    summary = {"algo": algo, "env_steps": final_steps, "selected_checkpoint_steps": selected,
+               "selection": f"best of the checkpoints on {200} validation box starts (seed {VALIDATION_SEED})"
+               if select else "last update", "wall_time_s": wall, "envs": envs,
                "seed": seed, "threads": threads, "shaping": shaping, "shaping_speed": shaping_speed,
                "shaping_near": shaping_near, "normalize": normalize,
                "hyperparameters": HYPERPARAMETERS[algo], "command": command, "obs_norm": norm,
@@ -274,12 +315,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--eval-n", type=int, default=100)
     parser.add_argument("--checkpoint-every", type=int, default=500_000)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--last", action="store_true", help="keep the last update instead of the best checkpoint")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     command = "python -m train.rl " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = train_rl(args.algo, args.steps, args.out, args.envs, args.seed, args.shaping, args.shaping_speed,
                        args.shaping_near, not args.no_normalize, args.device, args.eval_n, checkpoint_every=args.checkpoint_every,
-                       command=command, threads=args.threads)
+                       command=command, threads=args.threads, select=not args.last)
     print(json.dumps({k: v for k, v in summary.items() if k != "obs_norm"}, indent=2, default=str))
     return summary
 
