@@ -30,7 +30,9 @@ def rl_rows() -> list[dict]:
         s = json.loads(summary_file.read_text())
         rows.append({"model": f"{summary_file.parent.name}/", "method": f"SB3 {s['algo'].upper()}",
                      "env steps": s["env_steps"], "expert queries": 0, "wall time [min]": s["wall_time_s"] / 60,
+                     "shipped checkpoint [steps]": s.get("selected_checkpoint_steps", s["env_steps"]),
                      f"box success (deterministic, {s['eval_starts']} starts)": s["success_rate"],
+                     "box median arrival [s]": s.get("median_arrival_time_s"),
                      "command": s.get("command", "")})
     return rows
 
