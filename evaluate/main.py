@@ -4,8 +4,10 @@
     python -m evaluate.main --from-scratch --trajectories 2000 --epochs 20
                                                  # expert dataset -> behaviour cloning -> the same evaluation
 
-Default: the leaderboard over the paper's suites (flight test, sigma grid,
-box, delay), printed, with CSV tables and plots in ``--out``. With
+Default: the leaderboard of every shipped controller (G&CNets, DiffG&C, the
+expert, cascaded PD, and the imitation and RL baselines) over the paper's suites
+(flight test, sigma grid, box, delay) and the robustness suite, printed, with
+CSV tables and plots in ``--out``. With
 ``--from-scratch`` it first solves ``--trajectories`` optimal problems per eps
 with the CasADi expert, trains a G&CNet on each and evaluates those instead
 of the shipped ones (everything under ``--out``; resumable: rerun the same
