@@ -80,7 +80,7 @@ def test_a_killed_training_run_resumes_to_the_same_network(splits, tmp_path):
         if row["epoch"] == 2:
             raise KeyboardInterrupt
 
-    ckpt = tmp_path / "run.checkpoint.pt"
+    ckpt = tmp_path / "not-yet" / "run.checkpoint.pt"  # its folder is made when needed
     with pytest.raises(KeyboardInterrupt):
         train_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
     resumed, history, _ = train_bc(splits, config, progress=False, checkpoint=ckpt)

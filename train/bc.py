@@ -164,6 +164,8 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
 
     model.eval()
     checkpoint = None if checkpoint is None else Path(checkpoint)
+    if checkpoint is not None:
+        checkpoint.parent.mkdir(parents=True, exist_ok=True)
     if checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location=device, weights_only=False)
         if ck["config"] != asdict(config):
