@@ -31,7 +31,11 @@ solves, warm-started from the dataset's ``library.npz``) for the optimal control
 at every ``--label-every``-th visited state, adds the labelled states to the
 aggregate and trains ``--round-batches`` more BC batches on all of it. A label
 the expert cannot give (NaN: no accepted solution) is recorded in
-``OUT.failed_labels.csv`` and dropped, never trained on.
+``OUT.failed_labels.csv`` and dropped, never trained on. ``--rollout-env`` flies
+the learner in a perturbed environment (JSON of ``gym.make`` overrides, e.g.
+``'{"delay": 0.036, "param_noise": {"mass": 0.05}}'``) that the expert does not
+know about: DAgger then learns to recover from the states delay and model error
+lead to.
 
 Written next to ``--out`` (a path prefix): ``OUT.safetensors`` + ``OUT.json`` (the
 exported network, loadable without imitation by
