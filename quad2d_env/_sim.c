@@ -166,7 +166,7 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         const Py_ssize_t i = i0 + j;
         const double ex = S[S_X * n + i] - tg[i], ez = S[S_Z * n + i] - tg[n + i];
         const double vx = S[S_VX * n + i], vz = S[S_VZ * n + i];
-        dist0[j] = potential(T, sqrt(ex * ex + ez * ez), sqrt(vx * vx + vz * vz));
+        dist0[j] = T->shaping != 0.0 ? potential(T, sqrt(ex * ex + ez * ez), sqrt(vx * vx + vz * vz)) : 0.0;
         energy[j] = 0.0;
     }
     for (int s = 0; s < T->nsub; ++s) {
@@ -201,7 +201,7 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         for (int r = 0; r < NS; ++r)
             failed |= !is_finite_bits(S[r * n + i]);
         k->reward[i] = -T->w_time * T->dt * (arrived ? 0.0 : 1.0) - T->w_power * energy[j]
-                       - (failed ? T->fail_penalty : 0.0) + T->shaping * (dist0[j] - T->shaping_discount * potential(T, sqrt(d2), sqrt(v2)));
+                       - (failed ? T->fail_penalty : 0.0) + (T->shaping != 0.0 ? T->shaping * (dist0[j] - T->shaping_discount * potential(T, sqrt(d2), sqrt(v2))) : 0.0);
         k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0));
     }
     observe_range(k, i0, i1);
