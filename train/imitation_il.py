@@ -389,6 +389,15 @@ def _now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
+def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple:
+    """What both sub-commands start from: torch threads set, the subset drawn and flattened."""
+    torch.set_num_threads(config.threads)
+    train, val, manifest, train_ids = load_subset(data, config)
+    obs, acts = _flat(train)
+    val_obs, val_acts = _flat(val)
+    return Path(out), train, val, manifest, train_ids, obs, acts, val_obs, val_acts
+
+
 # ---------------------------------------------------------------------------
 # BC
 # ---------------------------------------------------------------------------
@@ -396,11 +405,7 @@ def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfi
              progress: bool = True) -> dict:
     """``bc`` sub-command: train imitation's BC on the dataset subset and export it; returns the metadata."""
     start = time.perf_counter()
-    torch.set_num_threads(config.threads)
-    out = Path(out)
-    train, val, manifest, train_ids = load_subset(data, config)
-    obs, acts = _flat(train)
-    val_obs, val_acts = _flat(val)
+    out, train, val, manifest, train_ids, obs, acts, val_obs, val_acts = _prepare(data, out, config)
     obs_space, act_space = _spaces()
     policy = make_policy(obs_space, act_space, obs, config)
     with tempfile.TemporaryDirectory(prefix="imitation-bc-") as log_dir:
@@ -614,11 +619,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
     its ``library.npz`` when present.
     """
     start = time.perf_counter()
-    torch.set_num_threads(config.threads)
-    out = Path(out)
-    train, val, manifest, train_ids = load_subset(data, config)
-    obs, acts = _flat(train)
-    val_obs, val_acts = _flat(val)
+    out, train, val, manifest, train_ids, obs, acts, val_obs, val_acts = _prepare(data, out, config)
     if expert is None:
         from expert.policy import ExpertPolicy
         from expert.warmstart import SolutionLibrary
