@@ -22,7 +22,8 @@ from expert.policy import ExpertPolicy
 from policies.imitation_policy import ImitationPolicy, model_files
 from train.imitation_data import frame_to_trajectories, frame_to_transitions, subset_ids, trajectories_to_frame
 from train.imitation_il import (
-    DAggerConfig, ExpertLabeler, TrainConfig, _fragments, collect_round, export_policy, main, make_bc, make_policy,
+    DAggerConfig, ExpertLabeler, TrainConfig, _fragments, _train_dagger_args, collect_round, export_policy, main,
+    make_bc, make_policy, train_dagger,
 )
 
 K = 21
@@ -260,6 +261,50 @@ def test_dagger_runs_two_rounds_with_the_real_expert_and_accounts_for_every_quer
     for col in ("loss", "wall_s", "val_mae_u1"):
         assert rounds[col].notna().all()
     ImitationPolicy.load(tmp_path / "dg")
+
+
+def test_killed_dagger_run_resumes_at_its_next_round_and_ends_with_the_uninterrupted_model(dataset, tmp_path):
+    from safetensors.numpy import load_file
+
+    def argv(out):
+        return ["dagger", *_common(dataset, tmp_path / out), "--rounds", "2", "--episodes", "2",
+                "--label-every", "40", "--round-batches", "10", "--max-episode-time", "2"]
+
+    main(argv("whole"))
+
+    class Killed(Exception):
+        pass
+
+    def kill_after_round_1(row):
+        if row["round"] == 1:
+            raise Killed
+
+    args = _train_dagger_args(argv("killed"))
+    with pytest.raises(Killed):
+        train_dagger(*args, on_round=kill_after_round_1)
+    checkpoint = tmp_path / "killed.checkpoint.pt"
+    assert checkpoint.is_file() and not (tmp_path / "killed.safetensors").exists()
+    meta = main(argv("killed"))
+    assert meta["resumes"] == 1 and not checkpoint.exists()
+    a, b = load_file(str(tmp_path / "whole.safetensors")), load_file(str(tmp_path / "killed.safetensors"))
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    cols = ["round", "env_steps", "expert_queries", "new_samples", "total_samples", "loss", "val_mae_u1"]
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "whole.rounds.csv")[cols],
+                                  pd.read_csv(tmp_path / "killed.rounds.csv")[cols])
+
+
+def test_dagger_checkpoint_of_other_settings_is_refused(dataset, tmp_path):
+    base = ["dagger", *_common(dataset, tmp_path / "dg"), "--episodes", "2", "--label-every", "40",
+            "--round-batches", "5", "--max-episode-time", "1"]
+
+    def stop(row):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_dagger(*_train_dagger_args([*base, "--rounds", "1"]), on_round=stop)
+    with pytest.raises(SystemExit) as exc:
+        main([*base, "--rounds", "3"])
+    assert exc.value.code == 2 and (tmp_path / "dg.checkpoint.pt").is_file()
 
 
 def test_dagger_rollouts_fly_in_the_perturbed_environment_they_are_given(dataset, tmp_path):

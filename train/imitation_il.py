@@ -43,6 +43,11 @@ exported network, loadable without imitation by
 seeds, sample and query counts, wall time), ``OUT.history.csv`` (bc: per epoch)
 or ``OUT.rounds.csv`` and ``OUT.failed_labels.csv`` (dagger: per round), and
 ``OUT.progress.csv`` (imitation's own training log).
+
+A DAgger run is checkpointed after every round (``OUT.checkpoint.pt``): a killed
+run, started again with the same command, resumes at its next round and ends with
+the model the uninterrupted run gives (tested). Different settings refuse the
+checkpoint rather than mix two runs.
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -491,6 +496,25 @@ class AggregatingDAggerTrainer(DAggerTrainer):
         self._act_parts: list[np.ndarray] = []
         self._shuffle_seed = int(shuffle_seed)
 
+    def aggregate_parts(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The labelled (obs, acts) arrays of every round loaded into BC so far, one pair per round."""
+        return list(self._obs_parts), list(self._act_parts)
+
+    def restore(self, round_num: int, obs_parts: Sequence[np.ndarray], act_parts: Sequence[np.ndarray]) -> None:
+        """Continue a run whose rounds ``0 .. round_num - 1`` hold the aggregate ``obs_parts``/``act_parts``.
+
+        The BC policy's weights and optimiser are restored by the caller; the
+        trajectories of those rounds are not kept (training needs only the pairs).
+        """
+        if len(obs_parts) != round_num or len(act_parts) != round_num:
+            raise ValueError(f"restoring round {round_num} needs {round_num} aggregate parts, "
+                             f"got {len(obs_parts)} and {len(act_parts)}")
+        self.round_num = int(round_num)
+        self._last_loaded_round = self.round_num - 1
+        self._obs_parts = [np.asarray(o, dtype=np.float32) for o in obs_parts]
+        self._act_parts = [np.asarray(a, dtype=np.float32) for a in act_parts]
+        self._round_demos = {}
+
     def add_demonstrations(self, trajectories: Sequence[types.Trajectory]) -> None:
         """Add expert-labelled trajectories to the current round."""
         self._round_demos.setdefault(self.round_num, []).extend(trajectories)
@@ -503,12 +527,10 @@ class AggregatingDAggerTrainer(DAggerTrainer):
     def _try_load_demos(self) -> None:
         if self._last_loaded_round < self.round_num:
             for r in range(self._last_loaded_round + 1, self.round_num + 1):
-                demos = self._round_demos.get(r, [])
-                self._all_demos.extend(demos)
-                obs, acts = _flat(demos)
+                obs, acts = _flat(self._round_demos.pop(r, []))
                 self._obs_parts.append(obs)
                 self._act_parts.append(acts)
-            if not self._all_demos:
+            if not self.total_samples:
                 raise NeedsDemosException(f"no demonstrations up to round {self.round_num}")
             self.bc_trainer.set_demonstrations(ShuffledBatches(
                 np.concatenate(self._obs_parts), np.concatenate(self._act_parts), self.batch_size,
@@ -610,16 +632,34 @@ def _round_seed(seed: int, round_num: int) -> int:
     return int(np.random.SeedSequence(int(seed), spawn_key=(10, int(round_num))).generate_state(1)[0])
 
 
+def _checkpoint_settings(data: str | Path, config: TrainConfig, dagger: DAggerConfig) -> dict:
+    return {"data": str(data), "train": asdict(config), "dagger": {**asdict(dagger),
+                                                                   "rollout_env": dict(dagger.rollout_env)}}
+
+
+def _read_progress(path: Path) -> pd.DataFrame | None:
+    try:
+        return pd.read_csv(path) if path.is_file() and path.stat().st_size else None
+    except pd.errors.EmptyDataError:
+        return None
+
+
 def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
                  dagger: DAggerConfig = DAggerConfig(), command: str | None = None, progress: bool = True,
-                 expert: Any = None) -> dict:
+                 expert: Any = None, on_round: Callable[[dict], None] | None = None) -> dict:
     """``dagger`` sub-command: DAgger from the dataset subset with our expert; returns the metadata.
 
     ``expert`` defaults to ``ExpertPolicy(eps, K)`` of the dataset, warm-started by
-    its ``library.npz`` when present.
+    its ``library.npz`` when present. After every round the run is checkpointed to
+    ``OUT.checkpoint.pt`` (policy, optimiser, the aggregate, the per-round table, the
+    random state); the same call after a crash resumes at the next round and ends
+    with the model an uninterrupted run gives. The checkpoint is removed once the
+    model is exported. ``on_round``: called with each round's table row, after the
+    checkpoint.
     """
     start = time.perf_counter()
     out, train, val, manifest, train_ids, obs, acts, val_obs, val_acts = _prepare(data, out, config)
+    out.parent.mkdir(parents=True, exist_ok=True)
     if expert is None:
         from expert.policy import ExpertPolicy
         from expert.warmstart import SolutionLibrary
@@ -630,18 +670,37 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
     labeler = ExpertLabeler(expert)
     venv = DummyVecEnv([lambda: _make_env(dagger.max_episode_time, dagger.rollout_env)] * dagger.episodes)
     policy = make_policy(venv.observation_space, venv.action_space, obs, config)
+    checkpoint = out.with_name(out.name + ".checkpoint.pt")
+    settings = _checkpoint_settings(data, config, dagger)
     rows: list[dict] = []
     failed: list[dict] = []
-    env_steps = 0
+    progress_parts: list[pd.DataFrame] = []
+    env_steps, first, resumes = 0, 0, 0
     with tempfile.TemporaryDirectory(prefix="imitation-dagger-") as log_dir:
         logger = imit_logger.configure(log_dir, ["csv"])
+        progress_csv = Path(log_dir) / "progress.csv"
         bc_trainer, meter = make_bc(policy, obs, acts, config, logger)
         trainer = AggregatingDAggerTrainer(
             venv=venv, scratch_dir=Path(log_dir) / "scratch", rng=np.random.default_rng(config.seed),
             beta_schedule=LinearBetaSchedule(dagger.beta_rampdown), bc_trainer=bc_trainer,
             custom_logger=logger, shuffle_seed=config.seed)
         mix_rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(11,)))
-        bar = tqdm(range(dagger.rounds + 1), desc="DAgger", unit="round", disable=not progress)
+        if checkpoint.is_file():
+            ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
+            if ck.get("settings") != settings:
+                raise ValueError(f"{checkpoint} was written by a run with other settings {ck.get('settings')}; "
+                                 "delete it to start afresh")
+            first, rows, failed, env_steps = ck["round"], ck["rows"], ck["failed"], ck["env_steps"]
+            trainer.policy.load_state_dict(ck["policy"])
+            bc_trainer.optimizer.load_state_dict(ck["optimizer"])
+            trainer.restore(first, ck["obs_parts"], ck["act_parts"])
+            mix_rng.bit_generator.state = ck["mix_rng"]
+            labeler.queries, labeler.failures, labeler.seconds = ck["labeler"]
+            progress_parts = [pd.DataFrame(p) for p in ck["progress"]]
+            resumes = ck["resumes"] + 1
+            start -= ck["elapsed_s"]
+        bar = tqdm(range(first, dagger.rounds + 1), desc="DAgger", unit="round", disable=not progress,
+                   initial=first, total=dagger.rounds + 1)
         for r in bar:
             round_start = time.perf_counter()
             beta = float(trainer.beta_schedule(trainer.round_num))
@@ -672,8 +731,20 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
             })
             bar.set_postfix(samples=trainer.total_samples, failed=len(failed), loss=f"{loss:.3g}",
                             val_mae=f"{np.mean(mae):.4f}")
+            obs_parts, act_parts = trainer.aggregate_parts()
+            this_run = _read_progress(progress_csv)
+            tmp = checkpoint.with_name(checkpoint.name + ".tmp")
+            torch.save({"settings": settings, "round": r + 1, "rows": rows, "failed": failed, "env_steps": env_steps,
+                        "policy": trainer.policy.state_dict(), "optimizer": bc_trainer.optimizer.state_dict(),
+                        "obs_parts": obs_parts, "act_parts": act_parts, "mix_rng": mix_rng.bit_generator.state,
+                        "labeler": (labeler.queries, labeler.failures, labeler.seconds),
+                        "progress": [p.to_dict("list") for p in progress_parts]
+                        + ([] if this_run is None else [this_run.to_dict("list")]),
+                        "resumes": resumes, "elapsed_s": time.perf_counter() - start}, tmp)
+            tmp.replace(checkpoint)  # a run killed while saving resumes from the previous round
+            if on_round is not None:
+                on_round(rows[-1])
         logger.dump()
-        progress_csv = Path(log_dir) / "progress.csv"
         rounds = pd.DataFrame(rows)
         wall = time.perf_counter() - start
         metadata = {
@@ -686,16 +757,19 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
             "expert_seconds": round(labeler.seconds, 1), "env_steps": env_steps,
             "val_trajectories": len(val), "val_mae_u1": rows[-1]["val_mae_u1"], "val_mae_u2": rows[-1]["val_mae_u2"],
             "seed": config.seed, "train": {**asdict(config), "hidden": list(config.hidden)},
-            "dagger": asdict(dagger), "wall_s": round(wall, 1), "date": _now(), "versions": _versions(),
-            "command": command or f"train_dagger({str(data)!r}, {str(out)!r})",
+            "dagger": asdict(dagger), "wall_s": round(wall, 1), "resumes": resumes, "date": _now(),
+            "versions": _versions(), "command": command or f"train_dagger({str(data)!r}, {str(out)!r})",
         }
         export_policy(trainer.policy, out, metadata)
         rounds.to_csv(out.with_name(out.name + ".rounds.csv"), index=False)
         pd.DataFrame(failed, columns=["round", "episode", "step", *STATE_NAMES]).to_csv(
             out.with_name(out.name + ".failed_labels.csv"), index=False)
-        if progress_csv.is_file():
-            shutil.copyfile(progress_csv, out.with_name(out.name + ".progress.csv"))
+        this_run = _read_progress(progress_csv)
+        parts = progress_parts + ([] if this_run is None else [this_run])
+        if parts:
+            pd.concat(parts, ignore_index=True).to_csv(out.with_name(out.name + ".progress.csv"), index=False)
     venv.close()
+    checkpoint.unlink(missing_ok=True)
     return metadata
 
 
@@ -727,7 +801,7 @@ def _train_config(a: argparse.Namespace) -> TrainConfig:
                        hidden=tuple(a.hidden), seed=a.seed, threads=a.threads)
 
 
-def main(argv: Sequence[str] | None = None) -> dict:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m train.imitation_il", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -747,23 +821,33 @@ def main(argv: Sequence[str] | None = None) -> dict:
                       help="cap on a DAgger episode, s (default: the environment's)")
     p_dg.add_argument("--rollout-env", type=json.loads, default={},
                       help='gym.make overrides for the learner\'s rollouts as JSON, e.g. \'{"delay": 0.036}\'')
+    return parser
+
+
+def _train_dagger_args(argv: Sequence[str]) -> tuple:
+    """``train_dagger``'s positional arguments for a ``dagger`` command line (without the program name)."""
+    a = _parser().parse_args(argv)
+    dagger = DAggerConfig(rounds=a.rounds, episodes=a.episodes, label_every=a.label_every,
+                          round_batches=a.round_batches, beta_rampdown=a.beta_rampdown,
+                          max_episode_time=a.max_episode_time, rollout_env=a.rollout_env)
+    return a.data, a.out, _train_config(a), dagger, _command("dagger", argv), not a.no_progress
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = _parser()
     args = parser.parse_args(argv)
-    config = _train_config(args)
-    command = _command(args.command, argv)
+    argv = list(argv) if argv is not None else sys.argv[1:]
     try:
         if args.command == "bc":
-            meta = train_bc(args.data, args.out, config, command, progress=not args.no_progress)
+            meta = train_bc(args.data, args.out, _train_config(args), _command("bc", argv),
+                            progress=not args.no_progress)
         else:
-            dagger = DAggerConfig(rounds=args.rounds, episodes=args.episodes, label_every=args.label_every,
-                                  round_batches=args.round_batches, beta_rampdown=args.beta_rampdown,
-                                  max_episode_time=args.max_episode_time,
-                                  rollout_env=getattr(args, "rollout_env", {}))
-            meta = train_dagger(args.data, args.out, config, dagger, command, progress=not args.no_progress)
+            meta = train_dagger(*_train_dagger_args(argv))
     except (FileNotFoundError, ValueError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
     summary = {k: meta[k] for k in ("name", "trajectories", "samples", "expert_queries", "val_mae_u1", "val_mae_u2",
                                      "wall_s") if k in meta}
-    summary.update({k: meta[k] for k in ("failed_labels", "env_steps") if k in meta})
+    summary.update({k: meta[k] for k in ("failed_labels", "env_steps", "resumes") if k in meta})
     print(json.dumps({"model": str(args.out), **summary}))
     return meta
 
