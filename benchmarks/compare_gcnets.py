@@ -1,0 +1,109 @@
+"""Which G&CNet to ship: candidate networks side by side on validation and leaderboard starts.
+
+    python benchmarks/compare_gcnets.py NAME=PATH [NAME=PATH ...] [--seeds 1 0] [--n 200] [--write]
+
+Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
+written by ``python -m train.bc``). For each one this reports the test MAE stored
+with it, box success and the median and p95 optimality gap over ``--n`` starts of
+the paper's box for each of ``--seeds`` (the first seed is the one to choose on;
+seed 0 is the leaderboard's, so choosing on it would fit the table that reports
+the result), and the delay margin at hover. The gap is the leaderboard's (arrival
+against the expert's arrival, same criterion), computed by the same functions.
+
+The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
+"Choosing a G&CNet" section of BENCHMARKS.md with it, the command and the date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from sections import replace_section
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from evaluate.references import optimal_tf_for_box  # noqa: E402
+from evaluate.stability import policy_delay_margin  # noqa: E402
+from evaluate.suites import paper_box  # noqa: E402
+from policies.gcnet import GCNetPolicy, model_files  # noqa: E402
+from quad2d_env.config import Quad2DConfig  # noqa: E402
+
+BEGIN, END = "<!-- compare_gcnets:begin -->", "<!-- compare_gcnets:end -->"
+
+
+def parse_candidate(text: str) -> tuple[str, Path]:
+    """``NAME=PATH`` -> (name, path prefix); the model's files must exist."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"a candidate is NAME=PATH, got {text!r}")
+    path = Path(path)
+    weights, config = model_files(path)
+    missing = [str(f) for f in (weights, config) if not f.is_file()]
+    if missing:
+        raise argparse.ArgumentTypeError(f"candidate {name!r}: no G&CNet at {path} (missing {', '.join(missing)})")
+    return name, path
+
+
+def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
+            config: Quad2DConfig = Quad2DConfig()) -> pd.DataFrame:
+    """One row per candidate: stored test MAE, box success / median / p95 gap per seed, delay margin."""
+    policies = {name: (lambda cfg, path=path, name=name: GCNetPolicy.load(path, name)) for name, path in candidates}
+    rows = {name: {"candidate": name, "path": str(path)} for name, path in candidates}
+    for name, make in policies.items():
+        policy = make(config)
+        mae = {rec["split"]: rec for rec in policy.model.config.metadata.get("mae", [])}
+        for split in ("test", *sorted(s for s in mae if s.startswith("test:"))):
+            if split in mae:
+                rows[name][f"{split} MAE"] = max(mae[split]["mae_u1"], mae[split]["mae_u2"])
+        rows[name]["delay margin [ms]"] = 1e3 * policy_delay_margin(policy, config.params)
+    for seed in seeds:
+        box = paper_box(policies, config, n=n, seed=seed, optimal_tf=optimal_tf_for_box(policies, n, seed, config))
+        for name, m in box.groupby("policy", sort=False):
+            gap = 100 * m["gap"].to_numpy(float)
+            rows[name][f"success % (seed {seed})"] = 100 * m["success"].mean()
+            rows[name][f"median gap % (seed {seed})"] = float(np.nanmedian(gap))
+            rows[name][f"p95 gap % (seed {seed})"] = float(np.nanpercentile(gap, 95))
+    table = pd.DataFrame(list(rows.values()))
+    first = [c for c in table.columns if c in ("candidate", "path") or c.endswith("MAE")]
+    return table[first + [c for c in table.columns if c not in first]]
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("candidates", nargs="+", type=parse_candidate, metavar="NAME=PATH")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 0],
+                        help="box seeds; the first is the one to choose on (default: 1, then the leaderboard's 0)")
+    parser.add_argument("--n", type=int, default=200, help="box starts per seed")
+    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "compare_gcnets.csv")
+    parser.add_argument("--write", action="store_true", help="replace the section of BENCHMARKS.md")
+    args = parser.parse_args(argv)
+    if args.n < 1:
+        parser.error(f"--n must be >= 1, got {args.n}")
+    table = compare(args.candidates, args.seeds, args.n)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(args.out, index=False)
+    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = "python benchmarks/compare_gcnets.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    md = "\n".join([
+        "## Choosing a G&CNet", "",
+        f"Produced {stamp} on this machine by `{command}`. The choice is made on seed {args.seeds[0]}'s"
+        f" {args.n} box starts; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
+        " minus one (the leaderboard's). MAE: the larger of u1 and u2, stored with the model at training.", "",
+        table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
+        "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
+    ])
+    print(md)
+    if args.write:
+        replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md)
+    return table
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""The candidate-comparison script scores G&CNets with the leaderboard's own measures."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evaluate.references import optimal_tf_for_box
+from evaluate.registry import shipped_gcnet
+from evaluate.suites import paper_box
+from policies.gcnet import GCNetPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def compare_gcnets(request):
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))  # the script imports its sibling sections.py
+    request.addfinalizer(lambda: sys.path.remove(str(ROOT / "benchmarks")))
+    spec = importlib.util.spec_from_file_location("compare_gcnets", ROOT / "benchmarks" / "compare_gcnets.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets, tmp_path, config):
+    path = shipped_gcnet(0.2)
+    table = compare_gcnets.main([f"shipped={path}", "--n", "6", "--seeds", "3", "--out", str(tmp_path / "c.csv")])
+    make = {"shipped": lambda cfg: GCNetPolicy.load(path, "shipped")}
+    box = paper_box(make, config, n=6, seed=3, optimal_tf=optimal_tf_for_box(make, 6, 3, config))
+    row = table.iloc[0]
+    assert row["p95 gap % (seed 3)"] == pytest.approx(np.nanpercentile(100 * box["gap"], 95))
+    assert row["success % (seed 3)"] == 100 * box["success"].mean()
+    assert row["test MAE"] > 0 and row["delay margin [ms]"] > 0
+    assert (tmp_path / "c.csv").stat().st_size > 0
+
+
+def test_candidate_without_model_files_is_a_usage_error_naming_the_missing_file(compare_gcnets, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        compare_gcnets.main([f"ghost={tmp_path / 'none'}"])
+    assert exc.value.code == 2 and "none.safetensors" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        compare_gcnets.main(["no-equals-sign"])
