@@ -10,7 +10,6 @@ this one process, so the ratios compare like with like on a noisy machine.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import os
 import json
 import platform
@@ -26,7 +25,7 @@ import pandas as pd
 import quad2d_env
 from quad2d_env.simulator import Simulator
 from quad2d_env.vector import BatchedTask, Quad2DTargetVectorEnv
-from sections import replace_section
+from sections import replace_section, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- bench_env:begin -->", "<!-- bench_env:end -->"
@@ -130,7 +129,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     table = pd.DataFrame(rows)
     quad = table.loc[table.what == "gymnasium.make('Quad2DTarget-v0')", "median steps/s"].item()
     cart = table.loc[table.what == "gymnasium.make('CartPole-v1')", "median steps/s"].item()
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    stamp = utc_stamp()
     out_dir = ROOT / "benchmarks" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
     table.to_csv(out_dir / "env_speed.csv", index=False)

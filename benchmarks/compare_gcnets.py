@@ -17,14 +17,13 @@ The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import shlex
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from sections import replace_section
+from sections import publish, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -89,7 +88,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     table = compare(args.candidates, args.seeds, args.n)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out, index=False)
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    stamp = utc_stamp()
     command = "python benchmarks/compare_gcnets.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     md = "\n".join([
         "## Choosing a G&CNet", "",
@@ -99,9 +98,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
         "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
     ])
-    print(md)
-    if args.write:
-        replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md)
+    publish(md, BEGIN, END, args.write)
     return table
 
 

@@ -12,12 +12,11 @@ in LEADERBOARD.md.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 from pathlib import Path
 
 import pandas as pd
-from sections import replace_section
+from sections import publish, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "policies" / "models"
@@ -54,7 +53,7 @@ def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args(argv)
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    stamp = utc_stamp()
     parts = ["## Learning baselines", "",
              f"Read {stamp} by `python benchmarks/report_baselines.py` from the files the training commands"
              " wrote next to the models (wall time: this machine, 2 cores shared with other jobs while they ran).", ""]
@@ -69,10 +68,7 @@ def main(argv: list[str] | None = None) -> str:
         else:
             parts += ["(none shipped)", ""]
     md = "\n".join(parts)
-    print(md)
-    if args.write:
-        replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md)
-    return md
+    return publish(md, BEGIN, END, args.write)
 
 
 if __name__ == "__main__":

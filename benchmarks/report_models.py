@@ -9,12 +9,11 @@ Reads only the models' JSON descriptions (written by ``python -m train.bc``);
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 from pathlib import Path
 
 import pandas as pd
-from sections import replace_section
+from sections import publish, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "policies" / "models"
@@ -74,7 +73,7 @@ def main(argv: list[str] | None = None) -> str:
             + ("" if f"--out policies/models/{meta_path.stem}" in str(meta.get("command"))
                else f", its output copied to `policies/models/{meta_path.stem}.*`"))
     table = pd.DataFrame(rows)
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    stamp = utc_stamp()
     md = "\n".join([
         "## Shipped G&CNets", "",
         f"Read {stamp} from `policies/models/*.json` by `python benchmarks/report_models.py`;"
@@ -87,10 +86,7 @@ def main(argv: list[str] | None = None) -> str:
         f"Paper (eps = 0.2): MAE u1/u2 {PAPER['train'][0]}/{PAPER['train'][1]} train, "
         f"{PAPER['test'][0]}/{PAPER['test'][1]} test. Target here: <= {TARGET} on each output.",
     ])
-    print(md)
-    if args.write:
-        replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md)
-    return md
+    return publish(md, BEGIN, END, args.write)
 
 
 if __name__ == "__main__":

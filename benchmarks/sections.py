@@ -1,7 +1,8 @@
-"""Replace one generated section of a Markdown file, between its begin/end markers."""
+"""Generated sections of a Markdown file (BENCHMARKS.md): the date stamp, and the section between its markers."""
 
 from __future__ import annotations
 
+import datetime as dt
 import re
 from pathlib import Path
 
@@ -15,3 +16,16 @@ def replace_section(path: Path, begin: str, end: str, body: str, heading: str = 
     else:
         text = text.rstrip() + "\n\n" + (heading + "\n\n" if heading else "") + block + "\n"
     path.write_text(text)
+
+
+def utc_stamp() -> str:
+    """The date line every generated figure carries: ``YYYY-MM-DD HH:MM UTC``."""
+    return dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def publish(md: str, begin: str, end: str, write: bool, path: Path | None = None) -> str:
+    """Print the section ``md``; with ``write``, put it in ``path`` (default: BENCHMARKS.md) between the markers."""
+    print(md)
+    if write:
+        replace_section(path or Path(__file__).resolve().parents[1] / "BENCHMARKS.md", begin, end, md)
+    return md

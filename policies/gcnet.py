@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from .base import Policy
+from .model_files import model_files, read_model
 
 __all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS"]
 
@@ -89,17 +90,6 @@ class GCNet(nn.Module):
         return torch.sigmoid(self.logits(obs))
 
 
-def model_files(path: str | Path) -> tuple[Path, Path]:
-    """(weights, description) of the model at prefix ``path``, e.g. ``models/gcnet_eps0.2``.
-
-    Suffixes are appended, never substituted, so prefixes may contain dots.
-    """
-    path = Path(path)
-    if path.name.endswith((".json", ".safetensors")):
-        path = path.with_name(path.name.rsplit(".", 1)[0])
-    return path.with_name(path.name + ".safetensors"), path.with_name(path.name + ".json")
-
-
 def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
     """Write ``path.safetensors`` and ``path.json``; returns both paths."""
     from safetensors.torch import save_file
@@ -120,26 +110,16 @@ def load_gcnet(path: str | Path) -> GCNet:
     Raises ``FileNotFoundError`` naming the missing file and ``ValueError`` for a
     corrupt or mismatched one.
     """
-    from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    weights, meta = model_files(path)
-    for f in (meta, weights):
-        if not f.is_file():
-            raise FileNotFoundError(f"G&CNet file missing: {f} (a model is a .json and a .safetensors file)")
-    try:
-        header = json.loads(meta.read_text())
+    def parse(header: dict) -> GCNetConfig:
         if header.get("format") != "quad2d-gcnet":
             raise ValueError("not a quad2d G&CNet description")
         cfg = dict(header["config"])
         cfg["hidden"] = tuple(cfg["hidden"])
-        config = GCNetConfig(**cfg)
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"corrupt G&CNet description {meta}: {exc}") from exc
-    try:
-        tensors = load_file(str(weights))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"corrupt G&CNet weights file {weights}: {exc}") from exc
+        return GCNetConfig(**cfg)
+
+    config, _, tensors, weights, meta = read_model(path, "G&CNet", parse, load_file)
     model = GCNet(config)
     try:
         model.load_state_dict(tensors, strict=True)

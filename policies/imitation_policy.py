@@ -29,6 +29,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .base import Policy
+from .model_files import model_files, read_model
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "ACTIVATIONS", "ImitationPolicy", "save_mlp_policy", "load_mlp_policy",
            "model_files"]
@@ -43,15 +44,6 @@ ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,
 }
-
-
-def model_files(path: str | Path) -> tuple[Path, Path]:
-    """(weights, description) of the model at prefix ``path``; suffixes are appended, so
-    prefixes may contain dots (``bc_imitation_eps0.2``)."""
-    path = Path(path)
-    if path.name.endswith((".json", ".safetensors")):
-        path = path.with_name(path.name.rsplit(".", 1)[0])
-    return path.with_name(path.name + ".safetensors"), path.with_name(path.name + ".json")
 
 
 def _check_network(layers: Sequence[tuple[np.ndarray, np.ndarray]], mean: np.ndarray, scale: np.ndarray,
@@ -121,16 +113,10 @@ def load_mlp_policy(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
     Raises ``FileNotFoundError`` naming a missing file and ``ValueError`` for a
     corrupt file or tensors that do not match the description.
     """
-    from safetensors import SafetensorError
     from safetensors.numpy import load_file
 
-    weights, meta = model_files(path)
-    for f in (meta, weights):
-        if not f.is_file():
-            raise FileNotFoundError(f"imitation policy file missing: {f} (a model is a .json and a .safetensors file)")
-    try:
-        header = json.loads(meta.read_text())
-        if not isinstance(header, dict) or header.get("format") != FORMAT:
+    def parse(header: dict) -> tuple[int, int, list[int]]:
+        if header.get("format") != FORMAT:
             raise ValueError(f"not a {FORMAT} description")
         if header.get("version") != FORMAT_VERSION:
             raise ValueError(f"version {header.get('version')!r}, this loader reads {FORMAT_VERSION}")
@@ -143,12 +129,10 @@ def load_mlp_policy(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
         high = np.asarray(config["action_high"], dtype=float)
         if low.shape != (outputs,) or high.shape != (outputs,) or not np.all(low <= high):
             raise ValueError("action_low/action_high must be `outputs` numbers with low <= high")
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"corrupt imitation policy description {meta}: {exc}") from exc
-    try:
-        tensors = load_file(str(weights))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"corrupt imitation policy weights file {weights}: {exc}") from exc
+        return inputs, outputs, hidden
+
+    (inputs, outputs, hidden), header, tensors, weights, meta = read_model(path, "imitation policy", parse,
+                                                                           load_file)
     expected = {"input_mean", "input_scale", *(f"layers.{i}.{p}" for i in range(len(hidden) + 1)
                                              for p in ("weight", "bias"))}
     found = set(tensors) - {"log_std"}

@@ -105,15 +105,6 @@ def test_corrupt_json_raises_value_error(tmp_path):
         ImitationPolicy.load(path)
 
 
-def test_description_of_another_format_raises_value_error(tmp_path):
-    path, _ = _saved(tmp_path)
-    meta = model_files(path)[1]
-    header = json.loads(meta.read_text())
-    meta.write_text(json.dumps({**header, "format": "quad2d-gcnet"}))
-    with pytest.raises(ValueError, match="not a quad2d-imitation-mlp description"):
-        ImitationPolicy.load(path)
-
-
 def test_truncated_weights_file_raises_value_error(tmp_path):
     path, _ = _saved(tmp_path)
     weights = model_files(path)[0]
@@ -122,23 +113,30 @@ def test_truncated_weights_file_raises_value_error(tmp_path):
         ImitationPolicy.load(path)
 
 
-def test_weights_that_do_not_match_the_described_widths_raise_value_error(tmp_path):
-    path, _ = _saved(tmp_path)
-    meta = model_files(path)[1]
-    header = json.loads(meta.read_text())
+def _set_format(header):
+    header["format"] = "quad2d-gcnet"
+
+
+def _set_widths(header):
     header["config"]["hidden"] = [8, 9]
-    meta.write_text(json.dumps(header))
-    with pytest.raises(ValueError, match="layer 1 has weight"):
-        ImitationPolicy.load(path)
 
 
-def test_described_layer_count_other_than_the_weights_raises_value_error(tmp_path):
+def _set_one_layer(header):
+    header["config"]["hidden"] = [8]
+
+
+@pytest.mark.parametrize("edit, message", [
+    (_set_format, "not a quad2d-imitation-mlp description"),  # another format
+    (_set_widths, "layer 1 has weight"),  # widths other than the weights'
+    (_set_one_layer, "expected"),  # a layer count other than the weights'
+], ids=["another-format", "other-widths", "other-layer-count"])
+def test_description_that_does_not_describe_the_weights_raises_value_error(tmp_path, edit, message):
     path, _ = _saved(tmp_path)
     meta = model_files(path)[1]
     header = json.loads(meta.read_text())
-    header["config"]["hidden"] = [8]
+    edit(header)
     meta.write_text(json.dumps(header))
-    with pytest.raises(ValueError, match="expected"):
+    with pytest.raises(ValueError, match=message):
         ImitationPolicy.load(path)
 
 
