@@ -3,7 +3,8 @@
     python benchmarks/compare_gcnets.py NAME=PATH [NAME=PATH ...] [--seeds 1 0] [--n 200] [--write]
 
 Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
-written by ``python -m train.bc``). For each one this reports the test MAE stored
+written by ``python -m train.bc``); candidates of different eps may be mixed, each
+gap is against the expert of its own eps. For each one this reports the test MAE stored
 with it, box success and the median and p95 optimality gap over ``--n`` starts of
 the paper's box for each of ``--seeds`` (the first seed is the one to choose on;
 seed 0 is the leaderboard's, so choosing on it would fit the table that reports
@@ -57,6 +58,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
     rows = {name: {"candidate": name, "path": str(path)} for name, path in candidates}
     for name, make in policies.items():
         policy = make(config)
+        rows[name]["eps"] = policy.eps
         mae = {rec["split"]: rec for rec in policy.model.config.metadata.get("mae", [])}
         for split in ("test", *sorted(s for s in mae if s.startswith("test:"))):
             if split in mae:
@@ -70,7 +72,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             rows[name][f"median gap % (seed {seed})"] = float(np.nanmedian(gap))
             rows[name][f"p95 gap % (seed {seed})"] = float(np.nanpercentile(gap, 95))
     table = pd.DataFrame(list(rows.values()))
-    first = [c for c in table.columns if c in ("candidate", "path") or c.endswith("MAE")]
+    first = [c for c in table.columns if c in ("candidate", "path", "eps") or c.endswith("MAE")]
     return table[first + [c for c in table.columns if c not in first]]
 
 

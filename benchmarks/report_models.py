@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 from pathlib import Path
 
 import pandas as pd
@@ -22,12 +23,25 @@ PAPER = {"train": (0.0105, 0.0107), "test": (0.0108, 0.0109)}  # eps = 0.2, the 
 TARGET = 0.005
 
 
+def _out_of(command: str) -> str | None:
+    """The ``--out`` of a training command line."""
+    words = shlex.split(command)
+    return words[words.index("--out") + 1] if "--out" in words[:-1] else None
+
+
 def _init_chain(meta: dict) -> list[str]:
-    """The commands of the networks a fine-tuned one started from, oldest first."""
+    """The commands of the networks a fine-tuned one started from, oldest first, each in backticks.
+
+    Where a stage's output was copied to where the next stage read it (its ``--init``),
+    the copy is stated, so the chain can be rerun as written.
+    """
     chain, init = [], meta.get("init")
     while init:
         if init.get("command"):
-            chain.insert(0, init["command"])
+            out = _out_of(init["command"])
+            copied = f", its output copied to `{init['path']}`" if out and init.get("path") and \
+                Path(out) != Path(init["path"]) else ""
+            chain.insert(0, f"`{init['command']}`{copied}")
         init = init.get("init")
     return chain
 
@@ -69,7 +83,7 @@ def main(argv: list[str] | None = None) -> str:
             f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
             f"({counts.get('trajectories_solved', '?')} solved)"
             + "".join(f" and {e}" for e in _extra_data(meta)) + ", then "
-            + "".join(f"`{c}`, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`"
+            + "".join(f"{c}, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`"
             + ("" if f"--out policies/models/{meta_path.stem}" in str(meta.get("command"))
                else f", its output copied to `policies/models/{meta_path.stem}.*`"))
     table = pd.DataFrame(rows)
