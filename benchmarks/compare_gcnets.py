@@ -59,7 +59,10 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
     for name, make in policies.items():
         policy = make(config)
         rows[name]["eps"] = policy.eps
-        mae = {rec["split"]: rec for rec in policy.model.config.metadata.get("mae", [])}
+        meta = policy.model.config.metadata
+        mae = {rec["split"]: rec for rec in meta.get("mae", [])}
+        # Networks trained before train.bc left out each trajectory's last node were scored on it too.
+        rows[name]["MAE over"] = "nodes 0-79" if meta.get("final_node") is False else "all nodes"
         for split in ("test", *sorted(s for s in mae if s.startswith("test:"))):
             if split in mae:
                 rows[name][f"{split} MAE"] = max(mae[split]["mae_u1"], mae[split]["mae_u2"])
@@ -72,7 +75,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             rows[name][f"median gap % (seed {seed})"] = float(np.nanmedian(gap))
             rows[name][f"p95 gap % (seed {seed})"] = float(np.nanpercentile(gap, 95))
     table = pd.DataFrame(list(rows.values()))
-    first = [c for c in table.columns if c in ("candidate", "path", "eps") or c.endswith("MAE")]
+    first = [c for c in table.columns if c in ("candidate", "path", "eps", "MAE over") or c.endswith("MAE")]
     return table[first + [c for c in table.columns if c not in first]]
 
 
