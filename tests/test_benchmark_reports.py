@@ -1,4 +1,4 @@
-"""The candidate-comparison script scores G&CNets with the leaderboard's own measures."""
+"""The benchmark report scripts: candidates scored with the leaderboard's own measures, chains stated."""
 
 import importlib.util
 from pathlib import Path
@@ -14,16 +14,21 @@ from policies.gcnet import GCNetPolicy
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def compare_gcnets(request):
+def _script(request, name):
+    """Import ``benchmarks/NAME.py`` (the scripts import their sibling ``sections.py``)."""
     import sys
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))  # the script imports its sibling sections.py
+    sys.path.insert(0, str(ROOT / "benchmarks"))
     request.addfinalizer(lambda: sys.path.remove(str(ROOT / "benchmarks")))
-    spec = importlib.util.spec_from_file_location("compare_gcnets", ROOT / "benchmarks" / "compare_gcnets.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+@pytest.fixture
+def compare_gcnets(request):
+    return _script(request, "compare_gcnets")
 
 
 def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets, tmp_path, config):
@@ -44,3 +49,14 @@ def test_candidate_without_model_files_is_a_usage_error_naming_the_missing_file(
     assert exc.value.code == 2 and "none.safetensors" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         compare_gcnets.main(["no-equals-sign"])
+
+
+def test_report_of_a_fine_tuned_network_states_where_a_stage_was_copied(request):
+    report = _script(request, "report_models")
+    meta = {"command": "python -m train.bc --out data/c --init shipped/net",
+            "init": {"path": "shipped/net", "command": "python -m train.bc --out data/b --init data/a",
+                     "init": {"path": "data/a", "command": "python -m train.bc --out data/a"}}}
+    assert report._init_chain(meta) == [
+        "`python -m train.bc --out data/a`",
+        "`python -m train.bc --out data/b --init data/a`, its output copied to `shipped/net`",
+    ]
