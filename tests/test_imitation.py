@@ -309,9 +309,11 @@ def test_dagger_checkpoint_of_other_settings_is_refused(dataset, tmp_path):
 
 def test_dagger_rollouts_fly_in_the_perturbed_environment_they_are_given(dataset, tmp_path):
     argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "1", "--episodes", "2", "--label-every", "40",
-            "--round-batches", "5", "--max-episode-time", "1", "--rollout-env", '{"delay": 0.036}']
+            "--round-batches", "5", "--max-episode-time", "1", "--rollout-env", '{"delay": 0.036}',
+            "--name", "DAgger-delay(eps=0.2)"]
     meta = main(argv)
     assert meta["dagger"]["rollout_env"] == {"delay": 0.036}
+    assert meta["name"] == ImitationPolicy.load(tmp_path / "dg").name == "DAgger-delay(eps=0.2)"
     with pytest.raises(ValueError, match="wind"):
         DAggerConfig(rollout_env={"wind": 3.0})
     with pytest.raises(ValueError, match="cannot bias observations"):

@@ -407,7 +407,7 @@ def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple:
 # BC
 # ---------------------------------------------------------------------------
 def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(), command: str | None = None,
-             progress: bool = True) -> dict:
+             progress: bool = True, name: str | None = None) -> dict:
     """``bc`` sub-command: train imitation's BC on the dataset subset and export it; returns the metadata."""
     start = time.perf_counter()
     out, train, val, manifest, train_ids, obs, acts, val_obs, val_acts = _prepare(data, out, config)
@@ -435,7 +435,7 @@ def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfi
         wall = time.perf_counter() - start
         final = history[-1]
         metadata = {
-            "name": f"BC-imitation(eps={manifest.get('eps'):g})", "algorithm": "imitation.algorithms.bc.BC",
+            "name": name or f"BC-imitation(eps={manifest.get('eps'):g})", "algorithm": "imitation.algorithms.bc.BC",
             "eps": manifest.get("eps"), "dataset": str(data), "dataset_seed": manifest.get("seed"),
             "trajectories": int(len(train_ids)), "samples": int(len(obs)), "val_trajectories": len(val),
             "val_mae_u1": final["val_mae_u1"], "val_mae_u2": final["val_mae_u2"], "epochs": config.epochs,
@@ -646,7 +646,7 @@ def _read_progress(path: Path) -> pd.DataFrame | None:
 
 def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
                  dagger: DAggerConfig = DAggerConfig(), command: str | None = None, progress: bool = True,
-                 expert: Any = None, on_round: Callable[[dict], None] | None = None) -> dict:
+                 name: str | None = None, expert: Any = None, on_round: Callable[[dict], None] | None = None) -> dict:
     """``dagger`` sub-command: DAgger from the dataset subset with our expert; returns the metadata.
 
     ``expert`` defaults to ``ExpertPolicy(eps, K)`` of the dataset, warm-started by
@@ -748,7 +748,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
         rounds = pd.DataFrame(rows)
         wall = time.perf_counter() - start
         metadata = {
-            "name": f"DAgger(eps={manifest.get('eps'):g})",
+            "name": name or f"DAgger(eps={manifest.get('eps'):g})",
             "algorithm": "imitation.algorithms.dagger.DAggerTrainer (in-memory aggregation) + bc.BC",
             "eps": manifest.get("eps"), "dataset": str(data), "dataset_seed": manifest.get("seed"),
             "trajectories": int(len(train_ids)), "dataset_samples": int(len(obs)),
@@ -793,6 +793,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=d.seed, help="subset, weights, shuffling and rollouts")
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+    p.add_argument("--name", default=None,
+                   help="the model's display name, stored with it (default: BC-imitation(eps=E) / DAgger(eps=E))")
 
 
 def _train_config(a: argparse.Namespace) -> TrainConfig:
@@ -830,7 +832,7 @@ def _train_dagger_args(argv: Sequence[str]) -> tuple:
     dagger = DAggerConfig(rounds=a.rounds, episodes=a.episodes, label_every=a.label_every,
                           round_batches=a.round_batches, beta_rampdown=a.beta_rampdown,
                           max_episode_time=a.max_episode_time, rollout_env=a.rollout_env)
-    return a.data, a.out, _train_config(a), dagger, _command("dagger", argv), not a.no_progress
+    return a.data, a.out, _train_config(a), dagger, _command("dagger", argv), not a.no_progress, a.name
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -840,7 +842,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     try:
         if args.command == "bc":
             meta = train_bc(args.data, args.out, _train_config(args), _command("bc", argv),
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, name=args.name)
         else:
             meta = train_dagger(*_train_dagger_args(argv))
     except (FileNotFoundError, ValueError) as exc:
