@@ -633,8 +633,7 @@ def _round_seed(seed: int, round_num: int) -> int:
 
 
 def _checkpoint_settings(data: str | Path, config: TrainConfig, dagger: DAggerConfig) -> dict:
-    return {"data": str(data), "train": asdict(config), "dagger": {**asdict(dagger),
-                                                                   "rollout_env": dict(dagger.rollout_env)}}
+    return {"data": str(data), "train": asdict(config), "dagger": asdict(dagger)}
 
 
 def _read_progress(path: Path) -> pd.DataFrame | None:
@@ -675,7 +674,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
     rows: list[dict] = []
     failed: list[dict] = []
     progress_parts: list[pd.DataFrame] = []
-    env_steps, first, resumes = 0, 0, 0
+    first, resumes = 0, 0
     with tempfile.TemporaryDirectory(prefix="imitation-dagger-") as log_dir:
         logger = imit_logger.configure(log_dir, ["csv"])
         progress_csv = Path(log_dir) / "progress.csv"
@@ -690,7 +689,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
             if ck.get("settings") != settings:
                 raise ValueError(f"{checkpoint} was written by a run with other settings {ck.get('settings')}; "
                                  "delete it to start afresh")
-            first, rows, failed, env_steps = ck["round"], ck["rows"], ck["failed"], ck["env_steps"]
+            first, rows, failed = ck["round"], ck["rows"], ck["failed"]
             trainer.policy.load_state_dict(ck["policy"])
             bc_trainer.optimizer.load_state_dict(ck["optimizer"])
             trainer.restore(first, ck["obs_parts"], ck["act_parts"])
@@ -718,7 +717,6 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
             trainer.extend_and_update({**kwargs, "log_rollouts_venv": None, "progress_bar": progress and r == 0})
             loss = meter.take()
             mae = action_mae(trainer.policy, val_obs, val_acts)
-            env_steps += round_data.env_steps
             failed.extend(round_data.failed)
             rows.append({
                 "round": r, "beta": beta, "episodes": round_data.episodes, "arrived": round_data.arrived,
@@ -734,7 +732,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
             obs_parts, act_parts = trainer.aggregate_parts()
             this_run = _read_progress(progress_csv)
             tmp = checkpoint.with_name(checkpoint.name + ".tmp")
-            torch.save({"settings": settings, "round": r + 1, "rows": rows, "failed": failed, "env_steps": env_steps,
+            torch.save({"settings": settings, "round": r + 1, "rows": rows, "failed": failed,
                         "policy": trainer.policy.state_dict(), "optimizer": bc_trainer.optimizer.state_dict(),
                         "obs_parts": obs_parts, "act_parts": act_parts, "mix_rng": mix_rng.bit_generator.state,
                         "labeler": (labeler.queries, labeler.failures, labeler.seconds),
@@ -754,7 +752,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
             "trajectories": int(len(train_ids)), "dataset_samples": int(len(obs)),
             "dagger_samples": int(rounds["new_samples"][1:].sum()), "samples": trainer.total_samples,
             "expert_queries": labeler.queries, "failed_labels": labeler.failures,
-            "expert_seconds": round(labeler.seconds, 1), "env_steps": env_steps,
+            "expert_seconds": round(labeler.seconds, 1), "env_steps": int(rounds["env_steps"].sum()),
             "val_trajectories": len(val), "val_mae_u1": rows[-1]["val_mae_u1"], "val_mae_u2": rows[-1]["val_mae_u2"],
             "seed": config.seed, "train": {**asdict(config), "hidden": list(config.hidden)},
             "dagger": asdict(dagger), "wall_s": round(wall, 1), "resumes": resumes, "date": _now(),

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from stable_baselines3 import PPO, SAC
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 from tqdm.auto import tqdm
 
@@ -175,9 +175,11 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
 
 VALIDATION_SEED = 12345
 """Box starts for choosing among checkpoints: not the starts the summary and the leaderboard use."""
+VALIDATION_N = 200
+"""How many of them."""
 
 
-def select_checkpoint(out: Path, algo: str, venv, n: int = 200, device: str = "cpu",
+def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device: str = "cpu",
                       progress: bool = True) -> tuple[object, dict | None, pd.DataFrame]:
     """The checkpoint that flies best from ``n`` validation starts of the paper's box.
 
@@ -272,7 +274,7 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
     _plot(table, out / "learning_curve.png", algo)
     policy = SB3Policy(model, algo.upper(), action_range=(-1.0, 1.0), **(norm or {}))
     summary = {"algo": algo, "env_steps": final_steps, "selected_checkpoint_steps": selected,
-               "selection": f"best of the checkpoints on {200} validation box starts (seed {VALIDATION_SEED})"
+               "selection": f"best of the checkpoints on {VALIDATION_N} validation box starts (seed {VALIDATION_SEED})"
                if select else "last update", "wall_time_s": wall, "envs": envs,
                "seed": seed, "threads": threads, "shaping": shaping, "shaping_speed": shaping_speed,
                "shaping_near": shaping_near, "normalize": normalize,
