@@ -133,6 +133,11 @@ class Quad2DTargetEnv(gym.Env):
         """Absolute target position (copy)."""
         return self._sim.target0.copy()
 
+    def pending_commands(self) -> np.ndarray:
+        """Commands still in the delay line, in the order they reach the rotors: ``(delay_steps, 2)``,
+        one per physics step (see :func:`quad2d_env.simulator.carry_forward`)."""
+        return self._sim.pending_commands(0)[0]
+
     @property
     def t(self) -> float:
         """Simulated time since reset, s."""

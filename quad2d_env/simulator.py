@@ -8,13 +8,15 @@ use the same object with more drones, so both run exactly the same code.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from . import _sim
 from .config import Quad2DConfig, QuadParams
 from .dynamics import STATE_NAMES
 
-__all__ = ["Simulator", "ARRIVED", "FAILED"]
+__all__ = ["Simulator", "ARRIVED", "FAILED", "carry_forward"]
 
 ARRIVED = 1
 """Bit of :attr:`Simulator.flags`: within arrival radius and speed tolerance."""
@@ -114,6 +116,20 @@ class Simulator:
         """Throttle reaching the rotors now (after delay and motor lag), ``(n, 2)`` copy."""
         return self._state[6:].T.copy()
 
+    def pending_commands(self, index=slice(None)) -> np.ndarray:
+        """Commands in the delay line of drones ``index``, in the order they will reach the rotors.
+
+        Shape ``(k, delay_steps, 2)``: one command per physics step (``config.physics_dt``);
+        the command issued at the next :meth:`step` acts after all of them. Empty
+        (``delay_steps = 0``) without delay.
+        """
+        idx = np.atleast_1d(np.arange(self.num_envs)[index])
+        d = self.config.delay_steps
+        if d == 0:
+            return np.zeros((len(idx), 0, 2))
+        order = (self._kernel.head + np.arange(d)) % d
+        return self._ring[order][:, :, idx].transpose(2, 0, 1).copy()
+
     def reset(self, index, states: np.ndarray, targets: np.ndarray,
               params: list[QuadParams] | None = None) -> None:
         """Place drones ``index`` (int, slice, mask or index array) at absolute ``states``.
@@ -157,3 +173,30 @@ class Simulator:
                     f"action must have shape ({self.num_envs}, 2), got {np.shape(action)}"
                 ) from None
             return self._kernel.step(arr)
+
+
+def carry_forward(config: Quad2DConfig, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
+    """States after flying ``commands`` from ``states`` with the nominal physics of ``config``.
+
+    ``states`` ``(k, 6)``, ``commands`` ``(k, m, 2)``: one throttle pair per physics step
+    (``config.physics_dt``), applied as given (no delay, no motor lag: the commands are
+    what reaches the rotors, e.g. :meth:`Simulator.pending_commands`). Runs the
+    simulator's own kernel, one physics step per call. Returns ``(k, 6)``.
+    """
+    states = np.atleast_2d(np.asarray(states, dtype=float))
+    commands = np.asarray(commands, dtype=float)
+    if commands.ndim != 3 or commands.shape[0] != len(states) or commands.shape[2] != 2:
+        raise ValueError(f"commands must have shape ({len(states)}, m, 2) for {len(states)} states, "
+                         f"got {commands.shape}")
+    if config.motor_time_constant > 0:
+        raise ValueError("carry_forward models no motor lag: the motor state is not part of the 6 states; "
+                         f"got motor_time_constant={config.motor_time_constant!r}")
+    if len(states) == 0 or commands.shape[1] == 0:
+        return states.copy()
+    step_config = dataclasses.replace(config, dt=config.physics_dt, substeps=1, delay=0.0, param_noise={},
+                                      observation_bias=(0.0,) * 6)
+    sim = Simulator(step_config, len(states))
+    sim.reset(slice(None), states, np.zeros((len(states), 2)))
+    for j in range(commands.shape[1]):
+        sim.step(np.ascontiguousarray(commands[:, j]))
+    return sim.states

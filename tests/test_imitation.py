@@ -320,6 +320,65 @@ def test_dagger_rollouts_fly_in_the_perturbed_environment_they_are_given(dataset
         DAggerConfig(rollout_env={"observation_bias": (0, 0, 0, 0, 0.1, 0)})
 
 
+class _RecordingLabeler(ExpertLabeler):
+    """The real expert's labeller, keeping every batch of states it was asked about."""
+
+    def __init__(self, expert):
+        super().__init__(expert)
+        self.asked = []
+
+    def __call__(self, states):
+        self.asked.append(np.array(states, dtype=np.float64))
+        return super().__call__(states)
+
+
+def test_delay_aware_labels_answer_for_the_state_the_delayed_command_lands_on(dataset, frame, spaces):
+    from quad2d_env.simulator import carry_forward
+
+    policy = make_policy(*spaces, frame_to_transitions(frame).obs, TrainConfig(seed=1))
+    manifest = load_manifest(dataset)
+    labeler = _RecordingLabeler(ExpertPolicy(eps=manifest["eps"], K=manifest["K"]))
+    make = lambda: gym.make("Quad2DTarget-v0", delay=0.036, max_episode_time=0.06)  # noqa: E731
+    config = DAggerConfig(label_every=2, delay_aware=True, rollout_env={"delay": 0.036})
+    collect_round(policy, DummyVecEnv([make] * 2), labeler, config, 0.0, np.random.default_rng(0), 7)
+    # Fly the same deterministic episodes again and carry each labelled state through the delay line.
+    venv = DummyVecEnv([make] * 2)
+    venv.seed(7)
+    obs = venv.reset()
+    expected = []
+    for step in range(6):
+        if step % 2 == 0:
+            pending = np.stack([e.unwrapped.pending_commands() for e in venv.envs])
+            expected.append(carry_forward(venv.envs[0].unwrapped.config, obs, pending))
+        obs, *_ = venv.step(policy.predict(obs, deterministic=True)[0])
+    assert len(labeler.asked) == len(expected) == 3
+    for asked, want, in zip(labeler.asked, expected):
+        np.testing.assert_allclose(asked, want.astype(np.float32), rtol=0, atol=1e-6)
+    assert np.abs(labeler.asked[-1] - labeler.asked[0]).max() > 1e-3  # the rollout moved
+
+
+def test_dagger_episodes_cycle_through_a_list_of_rollout_envs_with_delay_aware_labels(dataset, tmp_path):
+    envs = '[{"delay": 0.0}, {"delay": 0.036}]'
+    argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "1", "--episodes", "2", "--label-every", "40",
+            "--round-batches", "5", "--max-episode-time", "1", "--rollout-env", envs, "--delay-aware"]
+    meta = main(argv)
+    assert meta["dagger"]["rollout_env"] == json.loads(envs) and meta["dagger"]["delay_aware"] is True
+    assert DAggerConfig(rollout_env=json.loads(envs)).rollout_envs == json.loads(envs)
+    assert DAggerConfig(rollout_env={"delay": 0.018}).rollout_envs == [{"delay": 0.018}]
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"rollout_env": []}, "non-empty list"),
+    ({"rollout_env": "delay"}, "mapping of gym.make overrides"),
+    ({"rollout_env": [{"delay": 0.018}, 3]}, "non-empty list"),
+    ({"rollout_env": [{}, {"wind": 1.0}]}, "wind"),
+    ({"rollout_env": {"motor_time_constant": 0.05}, "delay_aware": True}, "without motor lag"),
+])
+def test_dagger_config_names_what_is_wrong_with_the_rollout_envs(bad, match):
+    with pytest.raises(ValueError, match=match):
+        DAggerConfig(**bad)
+
+
 def test_round_labels_only_successful_expert_answers_and_records_the_rest(dataset, frame, spaces):
     # An untrained policy tumbles out of the box: the expert cannot solve from some of its states.
     trans = frame_to_transitions(frame)

@@ -122,6 +122,48 @@ def test_delay_acts_with_the_resolution_of_the_physics_step():
     assert np.abs(delayed[1] - hover_state()).max() > 1e-6  # it moved within the 2nd period
 
 
+@pytest.mark.parametrize("delay", [0.03, 0.036])
+def test_commands_in_the_delay_line_carry_the_state_to_where_the_next_command_acts(delay):
+    """30 ms: 3 whole periods; 36 ms: 3.6 periods, so the line ends inside a period."""
+    from quad2d_env.simulator import carry_forward
+
+    env = gym.make("Quad2DTarget-v0", delay=delay).unwrapped
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        env.step(rng.uniform(0, 1, 2))
+    pending = env.pending_commands()
+    assert pending.shape == (env.config.delay_steps, 2)
+    predicted = carry_forward(env.config, [env.state], pending[None])[0]
+    # The line empties over the next delay_steps physics steps: the reference RK4 at that step.
+    x = env.state
+    for u in pending:
+        x = _rk4(x, u, env.config.physics_dt, env.params)
+    np.testing.assert_allclose(predicted, x, rtol=0, atol=1e-9)
+    if delay == 0.03:  # whole periods: the env itself gets there while its own new commands are still queued
+        for _ in range(3):
+            env.step(rng.uniform(0, 1, 2))
+        np.testing.assert_allclose(predicted, env.state, rtol=0, atol=1e-12)
+
+
+def test_no_delay_means_an_empty_delay_line_and_no_carrying_forward():
+    from quad2d_env.simulator import carry_forward
+
+    env = gym.make("Quad2DTarget-v0").unwrapped
+    env.reset(seed=3)
+    assert env.pending_commands().shape == (0, 2)
+    np.testing.assert_array_equal(carry_forward(env.config, [env.state], np.zeros((1, 0, 2)))[0], env.state)
+
+
+def test_carrying_forward_refuses_motor_lag_and_mismatched_commands():
+    from quad2d_env.simulator import carry_forward
+
+    with pytest.raises(ValueError, match="motor lag"):
+        carry_forward(Quad2DConfig(motor_time_constant=0.02), np.zeros((1, 6)), np.zeros((1, 3, 2)))
+    with pytest.raises(ValueError, match=r"shape \(2, m, 2\)"):
+        carry_forward(Quad2DConfig(), np.zeros((2, 6)), np.zeros((1, 3, 2)))
+
+
 def test_out_of_range_actions_are_clipped_to_the_throttle_limits():
     a = gym.make("Quad2DTarget-v0", throttle_limits=(0.1, 0.6)).unwrapped
     b = gym.make("Quad2DTarget-v0", throttle_limits=(0.1, 0.6)).unwrapped

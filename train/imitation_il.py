@@ -35,7 +35,9 @@ the expert cannot give (NaN: no accepted solution) is recorded in
 the learner in a perturbed environment (JSON of ``gym.make`` overrides, e.g.
 ``'{"delay": 0.036, "param_noise": {"mass": 0.05}}'``) that the expert does not
 know about: DAgger then learns to recover from the states delay and model error
-lead to.
+lead to. ``--delay-aware`` makes the expert answer for the state the learner's
+command will act on (the visited state carried forward through the env's delay
+line) instead of the visited one.
 
 Written next to ``--out`` (a path prefix): ``OUT.safetensors`` + ``OUT.json`` (the
 exported network, loadable without imitation by
@@ -54,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import json
 import math
 import shlex
@@ -154,15 +157,39 @@ class DAggerConfig:
     expert's (the dataset), every later round flies the learner alone."""
     max_episode_time: float | None = None
     """Cap on an episode's simulated time, s (default: the environment's 20 s)."""
-    rollout_env: Mapping[str, Any] = field(default_factory=dict)
+    rollout_env: Mapping[str, Any] | Sequence[Mapping[str, Any]] = field(default_factory=dict)
     """``gym.make`` overrides for the learner's rollouts, e.g. ``{"delay": 0.036, "param_noise":
     {"mass": 0.05}}``: the learner then visits the states delay and model error push it into,
-    and the expert (which knows neither) labels them with the nominal optimum."""
+    and the expert (which knows neither) labels them with the nominal optimum. A list of such
+    mappings: episode ``i`` of a round flies in ``rollout_env[i % len]`` (e.g. three delays)."""
+    delay_aware: bool = False
+    """Label the state the command will act on rather than the visited one: the visited state
+    carried forward through the commands still in the rollout env's delay line, with nominal
+    physics (:func:`quad2d_env.simulator.carry_forward`). The learner still sees the visited
+    state, so it learns the expert's action for where it will be when its command lands. Without
+    delay in a rollout env this is the plain label."""
+
+    @property
+    def rollout_envs(self) -> list[dict[str, Any]]:
+        """The rollout overrides as a list (one mapping: every episode flies in it)."""
+        envs = self.rollout_env
+        return [dict(envs)] if isinstance(envs, Mapping) else [dict(e) for e in envs]
 
     def __post_init__(self) -> None:
-        if "observation_bias" in self.rollout_env:
-            raise ValueError("DAggerConfig.rollout_env cannot bias observations: the expert labels the observation")
-        _make_env(None, self.rollout_env)  # refuses unknown or invalid fields now, not after round 0
+        envs = self.rollout_env
+        if not isinstance(envs, Mapping) and (isinstance(envs, (str, bytes)) or not isinstance(envs, Sequence)
+                                             or not envs or not all(isinstance(e, Mapping) for e in envs)):
+            raise ValueError("DAggerConfig.rollout_env must be a mapping of gym.make overrides or a non-empty "
+                             f"list of them, got {envs!r}")
+        for overrides in self.rollout_envs:
+            if "observation_bias" in overrides:
+                raise ValueError("DAggerConfig.rollout_env cannot bias observations: the expert labels the observation")
+            env = _make_env(None, overrides)  # refuses unknown or invalid fields now, not after round 0
+            lag = env.unwrapped.config.motor_time_constant
+            env.close()
+            if self.delay_aware and lag > 0:
+                raise ValueError("DAggerConfig.delay_aware carries states forward without motor lag; rollout env "
+                                 f"{overrides!r} has motor_time_constant={lag!r}")
         for name in ("rounds", "episodes", "label_every", "round_batches", "beta_rampdown"):
             v = getattr(self, name)
             if int(v) < (0 if name == "rounds" else 1):
@@ -590,6 +617,7 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
     n = venv.num_envs
     venv.seed(seed)
     obs = venv.reset()
+    envs = [e.unwrapped for e in venv.envs]
     live = np.ones(n, dtype=bool)
     step = np.zeros(n, dtype=np.int64)
     records: list[list[tuple[np.ndarray, np.ndarray | None]]] = [[] for _ in range(n)]
@@ -600,8 +628,11 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
         mix = live & (rng.uniform(size=n) < beta)
         ask = live & ((step % config.label_every == 0) | mix)
         labels = np.full((n, 2), np.nan, dtype=np.float32)
+        queried = obs
         if ask.any():
-            labels[ask] = labeler(obs[ask])
+            if config.delay_aware:
+                queried = _landing_states(envs, obs, ask)
+            labels[ask] = labeler(queried[ask])
             data.queries += int(ask.sum())
         ok = np.isfinite(labels).all(axis=1)
         fly_expert = mix & ok
@@ -614,7 +645,7 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
             else:
                 records[i].append((obs[i].copy(), None))
                 data.failed.append({"round": round_num, "episode": int(i), "step": int(step[i]),
-                                    **{f"{name}": float(v) for name, v in zip(STATE_NAMES, obs[i])}})
+                                    **{f"{name}": float(v) for name, v in zip(STATE_NAMES, queried[i])}})
         data.env_steps += int(live.sum())
         next_obs, _, dones, infos = venv.step(action)
         for i in np.flatnonzero(live & dones):
@@ -626,6 +657,22 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
         step += 1
         obs = next_obs
     return data
+
+
+def _landing_states(envs: Sequence[Any], obs: np.ndarray, ask: np.ndarray) -> np.ndarray:
+    """``obs`` with the rows ``ask`` carried forward through each env's delay line (nominal physics)."""
+    from quad2d_env.simulator import carry_forward
+
+    out = np.array(obs, dtype=np.float64)
+    asked = np.flatnonzero(ask)
+    by_config: dict[tuple, list[int]] = {}
+    for i in asked:  # envs with the same delay line and physics share one batched prediction
+        c = envs[i].config
+        by_config.setdefault((c.delay_steps, c.physics_dt, c.params), []).append(int(i))
+    for rows in by_config.values():
+        pending = np.stack([envs[i].pending_commands() for i in rows])
+        out[rows] = carry_forward(envs[rows[0]].config, out[rows], pending)
+    return out.astype(np.float32)
 
 
 def _round_seed(seed: int, round_num: int) -> int:
@@ -667,7 +714,9 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
         library = SolutionLibrary.load(lib_path) if lib_path.is_file() else None
         expert = ExpertPolicy(eps=float(manifest["eps"]), K=int(manifest.get("K", 81)), library=library)
     labeler = ExpertLabeler(expert)
-    venv = DummyVecEnv([lambda: _make_env(dagger.max_episode_time, dagger.rollout_env)] * dagger.episodes)
+    overrides = dagger.rollout_envs
+    venv = DummyVecEnv([functools.partial(_make_env, dagger.max_episode_time, overrides[i % len(overrides)])
+                        for i in range(dagger.episodes)])
     policy = make_policy(venv.observation_space, venv.action_space, obs, config)
     checkpoint = out.with_name(out.name + ".checkpoint.pt")
     settings = _checkpoint_settings(data, config, dagger)
@@ -820,7 +869,11 @@ def _parser() -> argparse.ArgumentParser:
     p_dg.add_argument("--max-episode-time", type=float, default=d.max_episode_time,
                       help="cap on a DAgger episode, s (default: the environment's)")
     p_dg.add_argument("--rollout-env", type=json.loads, default={},
-                      help='gym.make overrides for the learner\'s rollouts as JSON, e.g. \'{"delay": 0.036}\'')
+                      help='gym.make overrides for the learner\'s rollouts as JSON, e.g. \'{"delay": 0.036}\', '
+                           'or a JSON list of them (episode i flies in entry i mod length)')
+    p_dg.add_argument("--delay-aware", action="store_true",
+                      help="label the state each command will act on: the visited state carried forward "
+                           "through the rollout env's delay line")
     return parser
 
 
@@ -829,7 +882,8 @@ def _train_dagger_args(argv: Sequence[str]) -> tuple:
     a = _parser().parse_args(argv)
     dagger = DAggerConfig(rounds=a.rounds, episodes=a.episodes, label_every=a.label_every,
                           round_batches=a.round_batches, beta_rampdown=a.beta_rampdown,
-                          max_episode_time=a.max_episode_time, rollout_env=a.rollout_env)
+                          max_episode_time=a.max_episode_time, rollout_env=a.rollout_env,
+                          delay_aware=a.delay_aware)
     return a.data, a.out, _train_config(a), dagger, _command("dagger", argv), not a.no_progress, a.name
 
 
