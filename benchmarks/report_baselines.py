@@ -3,8 +3,8 @@
     python benchmarks/report_baselines.py [--write]
 
 Reads what the training commands wrote next to the models (``policies/models/ppo/summary.json``,
-``sac/summary.json`` from ``python -m train.rl``; the JSON of ``bc_imitation_eps0.2`` and
-``dagger_eps0.2`` from ``python -m train.imitation_il``); ``--write`` replaces the
+``sac/summary.json`` from ``python -m train.rl``; the JSON of each imitation baseline in
+``evaluate.registry.IMITATION_MODELS`` from ``python -m train.imitation_il``); ``--write`` replaces the
 "Learning baselines" section of BENCHMARKS.md. Success in closed loop on the shared suites is
 in LEADERBOARD.md.
 """
@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pandas as pd
 from sections import publish, utc_stamp
+
+from evaluate.registry import IMITATION_MODELS
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "policies" / "models"
@@ -38,7 +40,7 @@ def rl_rows() -> list[dict]:
 
 def imitation_rows() -> list[dict]:
     rows = []
-    for prefix in ("bc_imitation_eps0.2", "dagger_eps0.2", "dagger_robust_eps0.2"):
+    for prefix, _ in IMITATION_MODELS:
         meta_file = MODELS / f"{prefix}.json"
         if not meta_file.is_file():
             continue

@@ -10,12 +10,21 @@ from policies.diffgc import DiffGC
 from policies.gcnet import GCNetPolicy, model_files
 from quad2d_env.config import Quad2DConfig
 
-__all__ = ["MODELS", "shipped_gcnet", "available_policies", "make_factories"]
+__all__ = ["MODELS", "IMITATION_MODELS", "shipped_gcnet", "available_policies", "make_factories"]
 
 MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
 """Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
-baselines (``bc_imitation_eps0.2``, ``dagger_eps0.2``, ``dagger_robust_eps0.2``: DAgger with the
-learner flying under 36 ms delay and +-5% mass) and RL runs (``ppo/``, ``sac/``)."""
+baselines (:data:`IMITATION_MODELS`) and RL runs (``ppo/``, ``sac/``)."""
+
+IMITATION_MODELS = (
+    ("bc_imitation_eps0.2", "BC-imitation(eps=0.2)"),
+    ("dagger_eps0.2", "DAgger(eps=0.2)"),
+    # The learner flew its rounds under 36 ms delay and +-5% mass; nominal labels.
+    ("dagger_robust_eps0.2", "DAgger-robust(eps=0.2)"),
+    # Rounds under 0, 18 and 36 ms delay (+-5% mass); labels for where each command lands.
+    ("dagger_delay_eps0.2", "DAgger-delay(eps=0.2)"),
+)
+"""The imitation baselines, (file prefix in :data:`MODELS`, leaderboard name); docs/imitation_runs.md."""
 
 
 def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
@@ -31,8 +40,7 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
         if model_files(path)[0].is_file():
             out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
     # Baselines trained with imitation (behaviour cloning, DAgger) and SB3 (PPO, SAC), when shipped.
-    for prefix, label in (("bc_imitation_eps0.2", "BC-imitation(eps=0.2)"), ("dagger_eps0.2", "DAgger(eps=0.2)"),
-                          ("dagger_robust_eps0.2", "DAgger-robust(eps=0.2)")):
+    for prefix, label in IMITATION_MODELS:
         path = models / prefix
         if (models / f"{prefix}.safetensors").is_file():
             out[label] = lambda cfg, path=path, label=label: _imitation(path, label)
