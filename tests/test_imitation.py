@@ -233,13 +233,42 @@ def test_bc_command_reports_a_missing_dataset_as_a_usage_error(tmp_path):
     assert exc.value.code == 2
 
 
-def test_dagger_round_zero_is_the_bc_model_of_the_same_seed(dataset, tmp_path):
-    main(["bc", *_common(dataset, tmp_path / "bc")])
-    main(["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "0"])
+@pytest.mark.parametrize("final", [[], ["--final-batches", "7"]], ids=["constant lr", "annealed"])
+def test_dagger_round_zero_is_the_bc_model_of_the_same_seed(dataset, tmp_path, final):
+    main(["bc", *_common(dataset, tmp_path / "bc"), *final])
+    main(["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "0", *final])
     from safetensors.numpy import load_file
 
     a, b = load_file(str(tmp_path / "bc.safetensors")), load_file(str(tmp_path / "dg.safetensors"))
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_final_batches_anneal_the_learning_rate_to_zero_and_leave_it_as_configured(frame, spaces):
+    from train.imitation_il import anneal
+
+    trans = frame_to_transitions(frame)
+    config = TrainConfig(seed=1, final_batches=4, lr=2e-3)
+    policy = make_policy(*spaces, trans.obs, config)
+    trainer, _ = make_bc(policy, trans.obs, trans.acts, config)
+    seen, step = [], trainer.optimizer.step
+
+    def spy(*args, **kwargs):  # the rate each update uses
+        seen.append(trainer.optimizer.param_groups[0]["lr"])
+        return step(*args, **kwargs)
+
+    trainer.optimizer.step = spy
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    anneal(trainer, config)
+    np.testing.assert_allclose(seen, [2e-3 * 0.5 * (1 + np.cos(np.pi * k / 4)) for k in range(4)])
+    assert trainer.optimizer.param_groups[0]["lr"] == 2e-3
+    assert any(not torch.equal(before[k], v) for k, v in policy.state_dict().items())
+
+
+def test_bc_history_records_the_annealing_pass(dataset, tmp_path):
+    meta = main(["bc", *_common(dataset, tmp_path / "bc"), "--final-batches", "5"])
+    history = pd.read_csv(tmp_path / "bc.history.csv")
+    assert list(history["phase"]) == ["start"] + ["constant lr"] * 3 + ["anneal (5 batches)"]
+    assert meta["train"]["final_batches"] == 5 and meta["batches"] == 3 * (16 * (K - 1) // 64) + 5
 
 
 def test_dagger_runs_two_rounds_with_the_real_expert_and_accounts_for_every_query(dataset, tmp_path):

@@ -127,11 +127,18 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     """torch CPU threads: a 100-wide MLP at minibatch 256 is fastest on one."""
+    final_batches: int = 0
+    """After the constant-``lr`` training (bc: its epochs; dagger: its last round), this many more
+    batches on the same pairs with the learning rate annealed from ``lr`` to 0 (cosine). At a
+    constant 1e-3 the closed-loop tail moves a lot from one stopping point to the next; annealing
+    lets the weights settle. 0: off (the models shipped before it existed)."""
 
     def __post_init__(self) -> None:
         for name in ("trajectories", "epochs", "batch_size", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if int(self.final_batches) < 0:
+            raise ValueError(f"TrainConfig.final_batches must be >= 0, got {self.final_batches!r}")
         if self.val_trajectories < 0 or not self.lr > 0 or self.ent_weight < 0 or self.l2_weight < 0:
             raise ValueError("TrainConfig: val_trajectories >= 0, lr > 0, ent_weight >= 0, l2_weight >= 0")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
@@ -302,6 +309,30 @@ def make_bc(policy: ActorCriticPolicy, obs: np.ndarray, acts: np.ndarray, config
     return trainer, meter
 
 
+def anneal(trainer: bc.BC, config: TrainConfig, progress: bool = False) -> None:
+    """``config.final_batches`` more batches of ``trainer`` on its current pairs, the learning rate
+    falling from ``config.lr`` to 0 along a cosine; the optimiser is left at ``config.lr``."""
+    n = int(config.final_batches)
+    if n == 0:
+        return
+    groups = trainer.optimizer.param_groups
+    done = [0]
+
+    def set_lr() -> None:
+        for g in groups:
+            g["lr"] = 0.5 * config.lr * (1.0 + math.cos(math.pi * done[0] / n))
+
+    def on_batch_end() -> None:
+        done[0] += 1
+        set_lr()
+
+    set_lr()
+    trainer.train(n_batches=n, on_batch_end=on_batch_end, log_rollouts_venv=None, progress_bar=progress,
+                  log_interval=500)
+    for g in groups:
+        g["lr"] = config.lr
+
+
 _ACTIVATION_NAMES = {nn.Softplus: "softplus", nn.ReLU: "relu", nn.Tanh: "tanh"}
 
 
@@ -443,20 +474,23 @@ def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfi
     with tempfile.TemporaryDirectory(prefix="imitation-bc-") as log_dir:
         logger = imit_logger.configure(log_dir, ["csv"])
         trainer, meter = make_bc(policy, obs, acts, config, logger)
-        history = [{"epoch": 0, "loss": math.nan, **dict(zip(("val_mae_u1", "val_mae_u2"),
-                                                              action_mae(policy, val_obs, val_acts))),
+        history = [{"epoch": 0, "phase": "start", "loss": math.nan,
+                    **dict(zip(("val_mae_u1", "val_mae_u2"), action_mae(policy, val_obs, val_acts))),
                     "seconds": 0.0}]
         epoch_start = [time.perf_counter()]
 
-        def on_epoch_end() -> None:
+        def on_epoch_end(phase: str = "constant lr") -> None:
             mae = action_mae(trainer.policy, val_obs, val_acts)
             now = time.perf_counter()
-            history.append({"epoch": len(history), "loss": meter.take(), "val_mae_u1": mae[0], "val_mae_u2": mae[1],
-                            "seconds": now - epoch_start[0]})
+            history.append({"epoch": len(history), "phase": phase, "loss": meter.take(), "val_mae_u1": mae[0],
+                            "val_mae_u2": mae[1], "seconds": now - epoch_start[0]})
             epoch_start[0] = now
 
         trainer.train(n_epochs=config.epochs, on_epoch_end=on_epoch_end, log_rollouts_venv=None,
                       progress_bar=progress, log_interval=500)
+        if config.final_batches:
+            anneal(trainer, config, progress)
+            on_epoch_end(f"anneal ({config.final_batches} batches)")
         logger.dump()
         progress_csv = Path(log_dir) / "progress.csv"
         wall = time.perf_counter() - start
@@ -466,7 +500,7 @@ def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfi
             "eps": manifest.get("eps"), "dataset": str(data), "dataset_seed": manifest.get("seed"),
             "trajectories": int(len(train_ids)), "samples": int(len(obs)), "val_trajectories": len(val),
             "val_mae_u1": final["val_mae_u1"], "val_mae_u2": final["val_mae_u2"], "epochs": config.epochs,
-            "batches": config.epochs * (len(obs) // config.batch_size), "seed": config.seed,
+            "batches": config.epochs * (len(obs) // config.batch_size) + config.final_batches, "seed": config.seed,
             "train": {**asdict(config), "hidden": list(config.hidden)}, "expert_queries": 0,
             "wall_s": round(wall, 1), "date": _now(), "versions": _versions(),
             "command": command or f"train_bc({str(data)!r}, {str(out)!r})",
@@ -764,6 +798,8 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
                 kwargs = {"n_batches": dagger.round_batches}
             meter.take()
             trainer.extend_and_update({**kwargs, "log_rollouts_venv": None, "progress_bar": progress and r == 0})
+            if r == dagger.rounds:  # the last round: settle the weights on the whole aggregate
+                anneal(bc_trainer, config)
             loss = meter.take()
             mae = action_mae(trainer.policy, val_obs, val_acts)
             failed.extend(round_data.failed)
@@ -839,6 +875,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hidden", type=int, nargs="+", default=list(d.hidden))
     p.add_argument("--seed", type=int, default=d.seed, help="subset, weights, shuffling and rollouts")
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads")
+    p.add_argument("--final-batches", type=int, default=d.final_batches,
+                   help="batches after the last epoch (bc) or round (dagger) with the lr annealed to 0 (cosine)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     p.add_argument("--name", default=None,
                    help="the model's display name, stored with it (default: BC-imitation(eps=E) / DAgger(eps=E))")
@@ -847,7 +885,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 def _train_config(a: argparse.Namespace) -> TrainConfig:
     return TrainConfig(trajectories=a.trajectories, val_trajectories=a.val_trajectories, epochs=a.epochs,
                        batch_size=a.batch_size, lr=a.lr, ent_weight=a.ent_weight, l2_weight=a.l2_weight,
-                       hidden=tuple(a.hidden), seed=a.seed, threads=a.threads)
+                       hidden=tuple(a.hidden), seed=a.seed, threads=a.threads, final_batches=a.final_batches)
 
 
 def _parser() -> argparse.ArgumentParser:
