@@ -60,3 +60,41 @@ def test_report_of_a_fine_tuned_network_states_where_a_stage_was_copied(request)
         "`python -m train.bc --out data/a`",
         "`python -m train.bc --out data/b --init data/a`, its output copied to `shipped/net`",
     ]
+
+
+@pytest.fixture
+def mae_profile(request):
+    return _script(request, "mae_profile")
+
+
+def test_switch_nodes_are_both_neighbours_of_a_jump_and_never_span_two_trajectories(mae_profile):
+    import pandas as pd
+
+    frame = pd.DataFrame({"traj_id": [0, 0, 0, 0, 1, 1], "node": [0, 1, 2, 3, 0, 1],
+                          "u1": [0.0, 0.1, 0.9, 0.9, 0.0, 0.0], "u2": [1.0, 1.0, 1.0, 0.2, 1.0, 1.0]})
+    switch = mae_profile.switch_nodes(frame)
+    np.testing.assert_array_equal(switch[:, 0], [False, True, True, False, False, False])
+    np.testing.assert_array_equal(switch[:, 1], [False, False, True, True, False, False])  # 0.2 -> 1.0 across ids: no
+
+
+def test_profile_shares_add_up_on_hand_made_errors(mae_profile):
+    errors = np.zeros((100, 2))
+    errors[0, 0] = 1.0  # one error of 1.0 among 200, the rest 0.01
+    errors[errors == 0] = 0.01
+    switch = np.zeros((100, 2), dtype=bool)
+    switch[0, 0] = True
+    row = mae_profile.profile(errors, switch)
+    total = 1.0 + 199 * 0.01
+    assert row["test MAE"] == pytest.approx(total / 200)
+    assert row["share of the error in the largest 1%"] == pytest.approx((1.0 + 0.01) / total)
+    assert row["share of the error at switch nodes"] == pytest.approx(1.0 / total)
+    assert row["MAE at switch nodes"] == 1.0 and row["MAE elsewhere"] == pytest.approx(0.01)
+    assert row["switch nodes %"] == pytest.approx(0.5)
+
+
+def test_mae_profile_without_a_dataset_is_a_usage_error_naming_it(mae_profile, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        mae_profile.main([f"shipped={shipped_gcnet(0.2)}:{tmp_path / 'nothing'}"])
+    assert exc.value.code == 2 and "no expert dataset" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        mae_profile.main(["no-colon=model"])
