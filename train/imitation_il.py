@@ -37,7 +37,8 @@ the learner in a perturbed environment (JSON of ``gym.make`` overrides, e.g.
 know about: DAgger then learns to recover from the states delay and model error
 lead to. ``--delay-aware`` makes the expert answer for the state the learner's
 command will act on (the visited state carried forward through the env's delay
-line) instead of the visited one.
+line) instead of the visited one. ``--final-batches N`` ends either command with N more
+batches (dagger: on the whole aggregate) at a learning rate annealed from ``--lr`` to 0.
 
 Written next to ``--out`` (a path prefix): ``OUT.safetensors`` + ``OUT.json`` (the
 exported network, loadable without imitation by
@@ -647,6 +648,8 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
     ``InteractiveTrajectoryCollector`` does) the state is labelled too and the
     expert's label is flown instead of the policy's action; where that label
     failed, the policy's action is flown. Environments are seeded with ``seed``.
+    With ``config.delay_aware`` the expert is asked about each state carried
+    through its env's delay line; the pair stored is (visited state, that label).
     """
     n = venv.num_envs
     venv.seed(seed)
