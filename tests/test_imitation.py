@@ -292,6 +292,21 @@ def test_dagger_runs_two_rounds_with_the_real_expert_and_accounts_for_every_quer
     ImitationPolicy.load(tmp_path / "dg")
 
 
+def test_dagger_keeps_every_expert_label_it_paid_for(dataset, tmp_path):
+    argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "2", "--episodes", "2",
+            "--label-every", "40", "--round-batches", "5", "--max-episode-time", "2"]
+    meta = main(argv)
+    labels = pd.read_parquet(tmp_path / "dg.labels.parquet")
+    rounds = pd.read_csv(tmp_path / "dg.rounds.csv")
+    assert list(labels.columns) == ["round", *STATES, "u1", "u2"]
+    assert len(labels) == meta["dagger_samples"] == rounds["new_samples"][1:].sum()
+    np.testing.assert_array_equal(labels.groupby("round").size().reindex([1, 2], fill_value=0),
+                                  rounds["new_samples"][1:])
+    assert labels[["u1", "u2"]].apply(np.isfinite).all().all()
+    main(["dagger", *_common(dataset, tmp_path / "r0"), "--rounds", "0"])
+    assert pd.read_parquet(tmp_path / "r0.labels.parquet").empty  # round 0 is the dataset, already on disk
+
+
 def test_killed_dagger_run_resumes_at_its_next_round_and_ends_with_the_uninterrupted_model(dataset, tmp_path):
     from safetensors.numpy import load_file
 

@@ -44,7 +44,8 @@ Written next to ``--out`` (a path prefix): ``OUT.safetensors`` + ``OUT.json`` (t
 exported network, loadable without imitation by
 :class:`policies.imitation_policy.ImitationPolicy`; the JSON holds the command,
 seeds, sample and query counts, wall time), ``OUT.history.csv`` (bc: per epoch)
-or ``OUT.rounds.csv`` and ``OUT.failed_labels.csv`` (dagger: per round), and
+or ``OUT.rounds.csv``, ``OUT.failed_labels.csv`` and ``OUT.labels.parquet`` (dagger: per
+round; every expert label of a learner state, so a new finish needs no new queries), and
 ``OUT.progress.csv`` (imitation's own training log).
 
 A DAgger run is checkpointed after every round (``OUT.checkpoint.pt``): a killed
@@ -712,6 +713,19 @@ def _landing_states(envs: Sequence[Any], obs: np.ndarray, ask: np.ndarray) -> np
     return out.astype(np.float32)
 
 
+def _labels_frame(obs_parts: Sequence[np.ndarray], act_parts: Sequence[np.ndarray]) -> pd.DataFrame:
+    """The expert's labels of the learner's states (rounds 1..), one row per pair: what DAgger paid for.
+
+    Round 0 (the dataset subset) is left out: it is already on disk.
+    """
+    frames = [pd.DataFrame({"round": np.full(len(o), r, dtype=np.int32),
+                            **{name: o[:, k] for k, name in enumerate(STATE_NAMES)},
+                            **{name: a[:, k] for k, name in enumerate(CONTROL_NAMES)}})
+              for r, (o, a) in enumerate(zip(obs_parts, act_parts)) if r > 0]
+    columns = ["round", *STATE_NAMES, *CONTROL_NAMES]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
+
+
 def _round_seed(seed: int, round_num: int) -> int:
     return int(np.random.SeedSequence(int(seed), spawn_key=(10, int(round_num))).generate_state(1)[0])
 
@@ -850,6 +864,8 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
         rounds.to_csv(out.with_name(out.name + ".rounds.csv"), index=False)
         pd.DataFrame(failed, columns=["round", "episode", "step", *STATE_NAMES]).to_csv(
             out.with_name(out.name + ".failed_labels.csv"), index=False)
+        _labels_frame(*trainer.aggregate_parts()).to_parquet(out.with_name(out.name + ".labels.parquet"),
+                                                            index=False)
         this_run = _read_progress(progress_csv)
         parts = progress_parts + ([] if this_run is None else [this_run])
         if parts:
