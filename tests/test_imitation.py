@@ -271,12 +271,19 @@ def test_bc_history_records_the_annealing_pass(dataset, tmp_path):
     assert meta["train"]["final_batches"] == 5 and meta["batches"] == 3 * (16 * (K - 1) // 64) + 5
 
 
-def test_dagger_runs_two_rounds_with_the_real_expert_and_accounts_for_every_query(dataset, tmp_path):
-    argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "2", "--episodes", "2",
-            "--label-every", "40", "--round-batches", "10", "--max-episode-time", "2"]
-    meta = main(argv)
-    rounds = pd.read_csv(tmp_path / "dg.rounds.csv")
-    failed = pd.read_csv(tmp_path / "dg.failed_labels.csv")
+@pytest.fixture(scope="module")
+def two_rounds(dataset, tmp_path_factory):
+    """A two-round DAgger run with the real expert: (its metadata, its output prefix)."""
+    out = tmp_path_factory.mktemp("dagger-two-rounds") / "dg"
+    meta = main(["dagger", *_common(dataset, out), "--rounds", "2", "--episodes", "2",
+                 "--label-every", "40", "--round-batches", "10", "--max-episode-time", "2"])
+    return meta, out
+
+
+def test_dagger_runs_two_rounds_with_the_real_expert_and_accounts_for_every_query(two_rounds):
+    meta, out = two_rounds
+    rounds = pd.read_csv(f"{out}.rounds.csv")
+    failed = pd.read_csv(f"{out}.failed_labels.csv")
     assert list(rounds["round"]) == [0, 1, 2] and list(rounds["beta"]) == [1.0, 0.0, 0.0]
     later = rounds.iloc[1:]
     assert (later["env_steps"] > 0).all() and (later["expert_queries"] > 0).all()
@@ -289,15 +296,13 @@ def test_dagger_runs_two_rounds_with_the_real_expert_and_accounts_for_every_quer
     assert meta["samples"] == rounds["total_samples"].iloc[-1]
     for col in ("loss", "wall_s", "val_mae_u1"):
         assert rounds[col].notna().all()
-    ImitationPolicy.load(tmp_path / "dg")
+    ImitationPolicy.load(out)
 
 
-def test_dagger_keeps_every_expert_label_it_paid_for(dataset, tmp_path):
-    argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "2", "--episodes", "2",
-            "--label-every", "40", "--round-batches", "5", "--max-episode-time", "2"]
-    meta = main(argv)
-    labels = pd.read_parquet(tmp_path / "dg.labels.parquet")
-    rounds = pd.read_csv(tmp_path / "dg.rounds.csv")
+def test_dagger_keeps_every_expert_label_it_paid_for(two_rounds, dataset, tmp_path):
+    meta, out = two_rounds
+    labels = pd.read_parquet(f"{out}.labels.parquet")
+    rounds = pd.read_csv(f"{out}.rounds.csv")
     assert list(labels.columns) == ["round", *STATES, "u1", "u2"]
     assert len(labels) == meta["dagger_samples"] == rounds["new_samples"][1:].sum()
     np.testing.assert_array_equal(labels.groupby("round").size().reindex([1, 2], fill_value=0),
