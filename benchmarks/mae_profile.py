@@ -25,15 +25,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 from sections import publish, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from policies.gcnet import load_gcnet, model_files  # noqa: E402
-from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES  # noqa: E402
-from train.bc import load_splits  # noqa: E402
+from quad2d_env.dynamics import CONTROL_NAMES  # noqa: E402
+from train.bc import action_errors, load_splits  # noqa: E402
 
 BEGIN, END = "<!-- mae_profile:begin -->", "<!-- mae_profile:end -->"
 SWITCH_JUMP = 0.5
@@ -82,10 +81,7 @@ def run(cases: list[tuple[str, Path, Path]]) -> pd.DataFrame:
             frame = load_splits(data)[0]["test"].sort_values(["traj_id", "node"]).reset_index(drop=True)
             tests[data] = frame
         frame = tests[data]
-        model = load_gcnet(model_path).eval()
-        with torch.no_grad():
-            pred = model(torch.from_numpy(np.array(frame[list(STATE_NAMES)].to_numpy(np.float64)))).numpy()
-        errors = np.abs(pred - frame[list(CONTROL_NAMES)].to_numpy(np.float32))
+        errors = action_errors(load_gcnet(model_path), frame)
         rows.append({"model": name, "test pairs": len(frame), **profile(errors, switch_nodes(frame))})
     return pd.DataFrame(rows)
 

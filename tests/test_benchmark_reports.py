@@ -43,12 +43,17 @@ def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets
     assert (tmp_path / "c.csv").stat().st_size > 0
 
 
-def test_candidate_without_model_files_is_a_usage_error_naming_the_missing_file(compare_gcnets, tmp_path, capsys):
+def _usage_error(main, argv, capsys) -> str:
+    """What ``main(argv)`` wrote to stderr when it stopped with argparse's usage-error status 2."""
     with pytest.raises(SystemExit) as exc:
-        compare_gcnets.main([f"ghost={tmp_path / 'none'}"])
-    assert exc.value.code == 2 and "none.safetensors" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        compare_gcnets.main(["no-equals-sign"])
+        main(argv)
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_candidate_without_model_files_is_a_usage_error_naming_the_missing_file(compare_gcnets, tmp_path, capsys):
+    assert "none.safetensors" in _usage_error(compare_gcnets.main, [f"ghost={tmp_path / 'none'}"], capsys)
+    _usage_error(compare_gcnets.main, ["no-equals-sign"], capsys)
 
 
 def test_report_of_a_fine_tuned_network_states_where_a_stage_was_copied(request):
@@ -93,8 +98,6 @@ def test_profile_shares_add_up_on_hand_made_errors(mae_profile):
 
 
 def test_mae_profile_without_a_dataset_is_a_usage_error_naming_it(mae_profile, tmp_path, capsys):
-    with pytest.raises(SystemExit) as exc:
-        mae_profile.main([f"shipped={shipped_gcnet(0.2)}:{tmp_path / 'nothing'}"])
-    assert exc.value.code == 2 and "no expert dataset" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        mae_profile.main(["no-colon=model"])
+    err = _usage_error(mae_profile.main, [f"shipped={shipped_gcnet(0.2)}:{tmp_path / 'nothing'}"], capsys)
+    assert "no expert dataset" in err
+    _usage_error(mae_profile.main, ["no-colon=model"], capsys)

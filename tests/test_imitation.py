@@ -7,6 +7,7 @@ the real CasADi expert.
 """
 
 import json
+from types import MethodType
 
 import gymnasium as gym
 import numpy as np
@@ -252,11 +253,11 @@ def test_final_batches_anneal_the_learning_rate_to_zero_and_leave_it_as_configur
     trainer, _ = make_bc(policy, trans.obs, trans.acts, config)
     seen, step = [], trainer.optimizer.step
 
-    def spy(*args, **kwargs):  # the rate each update uses
-        seen.append(trainer.optimizer.param_groups[0]["lr"])
+    def spy(optimizer, *args, **kwargs):  # the rate each update uses
+        seen.append(optimizer.param_groups[0]["lr"])
         return step(*args, **kwargs)
 
-    trainer.optimizer.step = spy
+    trainer.optimizer.step = MethodType(spy, trainer.optimizer)  # bound, as lr schedulers expect
     before = {k: v.clone() for k, v in policy.state_dict().items()}
     anneal(trainer, config)
     np.testing.assert_allclose(seen, [2e-3 * 0.5 * (1 + np.cos(np.pi * k / 4)) for k in range(4)])

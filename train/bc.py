@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-__all__ = ["BCConfig", "train_bc", "mae_by_split", "load_splits"]
+__all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits"]
 
 
 @dataclass(frozen=True)
@@ -100,15 +100,20 @@ def _predict(model: GCNet, x: np.ndarray, device: torch.device, chunk: int = 655
     return np.concatenate(out) if out else np.zeros((0, 2), np.float32)
 
 
+def action_errors(model: GCNet, frame: pd.DataFrame, device: str = "cpu") -> np.ndarray:
+    """``|u_net - u_expert|`` at every node of ``frame``, ``(n, 2)`` (u1, u2), in the frame's row order."""
+    dev = _device(device)
+    x, u = _arrays(frame)
+    return np.abs(_predict(model.to(dev).eval(), x, dev) - u)
+
+
 def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str = "cpu") -> pd.DataFrame:
     """MAE of u1 and u2 on each split, a row per split."""
-    dev = _device(device)
-    model = model.to(dev).eval()
     rows = []
     for name, frame in splits.items():
-        x, u = _arrays(frame)
-        err = np.abs(_predict(model, x, dev) - u)
-        rows.append({"split": name, "pairs": len(u), "mae_u1": float(err[:, 0].mean()), "mae_u2": float(err[:, 1].mean())})
+        err = action_errors(model, frame, device)
+        rows.append({"split": name, "pairs": len(err), "mae_u1": float(err[:, 0].mean()),
+                     "mae_u2": float(err[:, 1].mean())})
     return pd.DataFrame(rows)
 
 

@@ -317,21 +317,10 @@ def anneal(trainer: bc.BC, config: TrainConfig, progress: bool = False) -> None:
     n = int(config.final_batches)
     if n == 0:
         return
-    groups = trainer.optimizer.param_groups
-    done = [0]
-
-    def set_lr() -> None:
-        for g in groups:
-            g["lr"] = 0.5 * config.lr * (1.0 + math.cos(math.pi * done[0] / n))
-
-    def on_batch_end() -> None:
-        done[0] += 1
-        set_lr()
-
-    set_lr()
-    trainer.train(n_batches=n, on_batch_end=on_batch_end, log_rollouts_venv=None, progress_bar=progress,
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(trainer.optimizer, T_max=n)
+    trainer.train(n_batches=n, on_batch_end=schedule.step, log_rollouts_venv=None, progress_bar=progress,
                   log_interval=500)
-    for g in groups:
+    for g in trainer.optimizer.param_groups:
         g["lr"] = config.lr
 
 
@@ -706,7 +695,7 @@ def _landing_states(envs: Sequence[Any], obs: np.ndarray, ask: np.ndarray) -> np
     by_config: dict[tuple, list[int]] = {}
     for i in asked:  # envs with the same delay line and physics share one batched prediction
         c = envs[i].config
-        by_config.setdefault((c.delay_steps, c.physics_dt, c.params), []).append(int(i))
+        by_config.setdefault((c.delay_steps, c.physics_dt, c.throttle_limits, c.params), []).append(int(i))
     for rows in by_config.values():
         pending = np.stack([envs[i].pending_commands() for i in rows])
         out[rows] = carry_forward(envs[rows[0]].config, out[rows], pending)
