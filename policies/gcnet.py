@@ -3,7 +3,10 @@
 Default architecture as in the paper: 3 hidden layers of 100 units, softplus
 activations, sigmoid outputs so that u1, u2 lie in [0, 1]. The input
 normalisation (mean and scale of the training states) is part of the model and
-saved with it.
+saved with it. Optionally (``asinh_scales``) the network also sees each state
+variable through ``asinh(s / c)``: linear within about ``c`` of the target and
+logarithmic beyond, so the last centimetres of a flight, where the optimal
+control changes fastest, get as much input range as the first metres.
 
 Files: ``NAME.safetensors`` holds the tensors, ``NAME.json`` the architecture
 and provenance. Loading reads only tensors and JSON, never a pickle.
@@ -25,7 +28,8 @@ from torch import nn
 from .base import Policy
 from .model_files import model_files, read_model
 
-__all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS"]
+__all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
+           "expand_inputs"]
 
 ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 FORMAT_VERSION = 1
@@ -49,6 +53,9 @@ class GCNetConfig:
     activation: str = "softplus"
     inputs: int = 6
     outputs: int = 2
+    asinh_scales: tuple[float, ...] = ()
+    """Empty (the paper), or one positive scale per input: the features are then the
+    state and ``asinh(state / asinh_scales)``, 2 * inputs of them."""
     metadata: dict[str, Any] = field(default_factory=dict)
     """Provenance: eps, dataset, command, seed, metrics. Saved in the JSON file."""
 
@@ -58,33 +65,55 @@ class GCNetConfig:
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"GCNetConfig.hidden must be positive layer widths, got {self.hidden!r}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        scales = tuple(float(c) for c in self.asinh_scales)
+        if scales and (len(scales) != self.inputs or not all(c > 0 and np.isfinite(c) for c in scales)):
+            raise ValueError(f"GCNetConfig.asinh_scales must be empty or {self.inputs} positive numbers, "
+                             f"got {self.asinh_scales!r}")
+        object.__setattr__(self, "asinh_scales", scales)
+
+    @property
+    def features(self) -> int:
+        """Width of the network's first layer: the inputs, doubled by the asinh features."""
+        return self.inputs * (2 if self.asinh_scales else 1)
+
+
+def expand_inputs(obs, asinh_scales: tuple[float, ...]):
+    """The network's raw features of ``obs`` (NumPy array or torch tensor, ``(..., inputs)``)."""
+    if not asinh_scales:
+        return obs
+    if isinstance(obs, torch.Tensor):
+        return torch.cat([obs, torch.asinh(obs / obs.new_tensor(asinh_scales))], dim=-1)
+    return np.concatenate([obs, np.arcsinh(obs / np.asarray(asinh_scales))], axis=-1)
 
 
 class GCNet(nn.Module):
-    """``u = sigmoid(MLP((obs - mean) / scale))``."""
+    """``u = sigmoid(MLP((features(obs) - mean) / scale))``."""
 
     def __init__(self, config: GCNetConfig = GCNetConfig()) -> None:
         super().__init__()
         self.config = config
-        widths = (config.inputs, *config.hidden)
+        widths = (config.features, *config.hidden)
         layers: list[nn.Module] = []
         for a, b in zip(widths[:-1], widths[1:]):
             layers += [nn.Linear(a, b), ACTIVATIONS[config.activation]()]
         layers.append(nn.Linear(widths[-1], config.outputs))
         self.mlp = nn.Sequential(*layers)
-        self.register_buffer("input_mean", torch.zeros(config.inputs, dtype=torch.float64))
-        self.register_buffer("input_scale", torch.ones(config.inputs, dtype=torch.float64))
+        self.register_buffer("input_mean", torch.zeros(config.features, dtype=torch.float64))
+        self.register_buffer("input_scale", torch.ones(config.features, dtype=torch.float64))
 
     def set_normalisation(self, states: np.ndarray) -> None:
-        """Standardise inputs with the mean and standard deviation of training states."""
-        states = np.asarray(states, dtype=np.float64)
-        scale = states.std(axis=0)
-        self.input_mean.copy_(torch.from_numpy(states.mean(axis=0)))
+        """Standardise the features with their mean and standard deviation over training states."""
+        feats = expand_inputs(np.asarray(states, dtype=np.float64), self.config.asinh_scales)
+        scale = feats.std(axis=0)
+        self.input_mean.copy_(torch.from_numpy(feats.mean(axis=0)))
         self.input_scale.copy_(torch.from_numpy(np.where(scale > 1e-12, scale, 1.0)))
 
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        """The standardised features of ``obs``, float64."""
+        return (expand_inputs(obs.to(torch.float64), self.config.asinh_scales) - self.input_mean) / self.input_scale
+
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        z = (obs.to(torch.float64) - self.input_mean) / self.input_scale
-        return self.mlp(z.to(self.mlp[0].weight.dtype))
+        return self.mlp(self.normalise(obs).to(self.mlp[0].weight.dtype))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(obs))
@@ -100,6 +129,7 @@ def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
     save_file(tensors, str(weights))
     cfg = asdict(model.config)
     cfg["hidden"] = list(cfg["hidden"])
+    cfg["asinh_scales"] = list(cfg["asinh_scales"])
     meta.write_text(json.dumps({"format": "quad2d-gcnet", "version": FORMAT_VERSION, "config": cfg}, indent=2))
     return weights, meta
 
@@ -117,6 +147,7 @@ def load_gcnet(path: str | Path) -> GCNet:
             raise ValueError("not a quad2d G&CNet description")
         cfg = dict(header["config"])
         cfg["hidden"] = tuple(cfg["hidden"])
+        cfg["asinh_scales"] = tuple(cfg.get("asinh_scales", ()))  # absent in models saved before the option
         return GCNetConfig(**cfg)
 
     config, _, tensors, weights, meta = read_model(path, "G&CNet", parse, load_file)
@@ -144,13 +175,14 @@ class GCNetPolicy(Policy):
         self._layers = [(lin.weight.detach().double().numpy().T.copy(), lin.bias.detach().double().numpy().copy())
                         for lin in linear]
         self._act = _np_activation(model.config.activation)
+        self._asinh = model.config.asinh_scales
 
     @classmethod
     def load(cls, path: str | Path, name: str | None = None) -> "GCNetPolicy":
         return cls(load_gcnet(path), name)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        h = (np.asarray(obs, dtype=np.float64) - self._mean) / self._scale
+        h = (expand_inputs(np.asarray(obs, dtype=np.float64), self._asinh) - self._mean) / self._scale
         for W, b in self._layers[:-1]:
             h = self._act(h @ W + b)
         W, b = self._layers[-1]

@@ -131,3 +131,23 @@ def test_training_command_combines_datasets_and_reports_each(tmp_path):
     meta = _json.loads((tmp_path / "net.json").read_text())["config"]["metadata"]
     assert meta["extra_datasets"][0]["dataset"] == str(tmp_path / "near")
     assert not (tmp_path / "net.checkpoint.pt").exists()  # removed once the model is saved
+
+
+def test_training_with_asinh_features_learns_and_saves_them(splits, tmp_path):
+    scales = (0.1, 0.1, 0.1, 0.1, 0.05, 0.5)
+    model, history, _ = train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), asinh_scales=scales),
+                                 progress=False)
+    assert model.config.asinh_scales == scales and model.mlp[0].in_features == 12
+    assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
+    save_gcnet(model, tmp_path / "net")
+    obs = splits["test"][list(STATE_NAMES)].to_numpy()
+    np.testing.assert_array_equal(GCNetPolicy(load_gcnet(tmp_path / "net")).act(obs), GCNetPolicy(model).act(obs))
+
+
+def test_asinh_features_cannot_be_changed_when_fine_tuning(tmp_path, capsys):
+    from train.bc import main
+
+    with pytest.raises(SystemExit):
+        main(["--data", str(tmp_path / "d"), "--out", str(tmp_path / "net"), "--init", str(tmp_path / "old"),
+              "--asinh-scales", "1", "1", "1", "1", "1", "1"])
+    assert "--init keeps" in capsys.readouterr().err

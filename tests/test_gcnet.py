@@ -95,3 +95,48 @@ def test_model_prefixes_with_dots_keep_their_names(tmp_path):
         "gcnet_eps0.2.json", "gcnet_eps0.2.safetensors", "gcnet_eps0.5.json", "gcnet_eps0.5.safetensors"]
     assert load_gcnet(tmp_path / "gcnet_eps0.5").config.metadata["eps"] == 0.5
     assert load_gcnet(tmp_path / "gcnet_eps0.2.safetensors").config.metadata["eps"] == 0.2
+
+
+ASINH = (0.1, 0.1, 0.1, 0.1, 0.05, 0.5)
+
+
+def test_asinh_features_double_the_first_layer_and_are_standardised():
+    model = _model(asinh_scales=ASINH, hidden=(16,))
+    assert model.mlp[0].in_features == 12
+    states = np.random.default_rng(0).normal(size=(500, 6)) * [10, 10, 5, 5, 1, 0.01]
+    with torch.no_grad():
+        z = model.normalise(torch.from_numpy(states)).numpy()
+    np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(z.std(axis=0), 1.0, atol=1e-12)
+    # the asinh features resolve a centimetre where the plain ones see almost nothing
+    near = torch.tensor([[0.0] * 6, [0.01, 0, 0, 0, 0, 0]], dtype=torch.float64)
+    with torch.no_grad():
+        dz = (model.normalise(near)[1] - model.normalise(near)[0]).abs().numpy()
+    assert dz[6] > 20 * dz[0]
+
+
+def test_asinh_model_numpy_path_and_files_match_torch(tmp_path):
+    model = _model(asinh_scales=ASINH, hidden=(32, 16), metadata={"eps": 0.2})
+    save_gcnet(model, tmp_path / "net")
+    loaded = load_gcnet(tmp_path / "net")
+    assert loaded.config.asinh_scales == ASINH
+    obs = np.random.default_rng(1).normal(size=(256, 6)) * [10, 10, 5, 5, 1, 0.01]
+    with torch.no_grad():
+        ref = model(torch.from_numpy(obs)).numpy()
+        assert np.array_equal(loaded(torch.from_numpy(obs)).numpy(), ref)
+    np.testing.assert_allclose(GCNetPolicy(loaded).act(obs), ref, atol=1e-6)
+    np.testing.assert_allclose(GCNetPolicy(loaded).act(obs[3]), ref[3], atol=1e-6)
+
+
+def test_models_saved_before_asinh_features_still_load(tmp_path):
+    save_gcnet(_model(), tmp_path / "net")
+    meta = json.loads((tmp_path / "net.json").read_text())
+    del meta["config"]["asinh_scales"]
+    (tmp_path / "net.json").write_text(json.dumps(meta))
+    assert load_gcnet(tmp_path / "net").config.asinh_scales == ()
+
+
+@pytest.mark.parametrize("scales", [(0.1,) * 5, (0.1, 0.1, 0.1, 0.1, 0.0, 0.5), (0.1, 0.1, 0.1, 0.1, float("nan"), 1)])
+def test_bad_asinh_scales_are_refused(scales):
+    with pytest.raises(ValueError, match="asinh_scales"):
+        GCNetConfig(asinh_scales=scales)

@@ -60,6 +60,8 @@ class BCConfig:
     """"cpu", "cuda" or "auto"."""
     hidden: tuple[int, ...] = (100, 100, 100)
     activation: str = "softplus"
+    asinh_scales: tuple[float, ...] = ()
+    """Per-state scales of the optional asinh input features (see GCNetConfig); empty: the paper's inputs."""
     threads: int = 1
     """CPU threads for torch; the paper's small MLP at minibatch 256 trains fastest on one
     (thread synchronisation costs more than it saves); raise it for wide nets or big batches."""
@@ -143,7 +145,8 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     if len(x_train) == 0:
         raise ValueError("the training split is empty")
     if init is None:
-        model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation, metadata=dict(metadata or {})))
+        model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation,
+                                  asinh_scales=config.asinh_scales, metadata=dict(metadata or {})))
         model.set_normalisation(x_train)
     else:
         model = init
@@ -158,7 +161,8 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         sched = None
     # Normalise once: the minibatch loop then runs the MLP alone, in float32.
     with torch.no_grad():
-        zt = ((torch.from_numpy(x_train) - model.input_mean.cpu()) / model.input_scale.cpu()).float().to(device)
+        zt = model.to("cpu").normalise(torch.from_numpy(x_train)).float().to(device)
+        model.to(device)
     ut = torch.from_numpy(u_train).to(device)
     def mse(x: np.ndarray, u: np.ndarray) -> float:
         return float(np.mean((_predict(model, x, device) - u) ** 2)) if len(u) else math.nan
@@ -280,11 +284,16 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--device", default=BCConfig.device, choices=["cpu", "cuda", "auto"])
     parser.add_argument("--hidden", type=int, nargs="+", default=list(BCConfig.hidden))
     parser.add_argument("--activation", default=BCConfig.activation)
+    parser.add_argument("--asinh-scales", type=float, nargs=6, default=None, metavar="C",
+                        help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each")
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
     args = parser.parse_args(argv)
+    if args.init is not None and args.asinh_scales is not None:
+        parser.error("--asinh-scales chooses a new network's inputs, but --init keeps those of the network it loads")
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
-                      activation=args.activation, threads=args.threads)
+                      activation=args.activation, threads=args.threads,
+                      asinh_scales=tuple(args.asinh_scales or ()))
     loaded = [load_splits(path) for path in args.data]
     splits, manifest = loaded[0]
     eps = {m.get("eps") for _, m in loaded}
