@@ -16,6 +16,7 @@ control (no torch call per step).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,7 +30,7 @@ from .base import Policy
 from .model_files import model_files, read_model
 
 __all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
-           "expand_inputs"]
+           "expand_inputs", "add_asinh_features"]
 
 ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 FORMAT_VERSION = 1
@@ -117,6 +118,26 @@ class GCNet(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(obs))
+
+
+@torch.no_grad()
+def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np.ndarray) -> GCNet:
+    """``model`` with asinh input features added, computing exactly the same function.
+
+    The new features get zero weights (so fine-tuning starts from ``model`` itself) and
+    are standardised over ``states``; the state features keep their normalisation.
+    """
+    if model.config.asinh_scales:
+        raise ValueError("this G&CNet already has asinh features")
+    new = GCNet(dataclasses.replace(model.config, asinh_scales=tuple(asinh_scales)))
+    old_state, n = model.state_dict(), model.config.inputs
+    new.load_state_dict({k: v for k, v in old_state.items() if k not in ("input_mean", "input_scale", "mlp.0.weight")},
+                        strict=False)
+    new.set_normalisation(states)
+    new.input_mean[:n], new.input_scale[:n] = old_state["input_mean"], old_state["input_scale"]
+    new.mlp[0].weight.zero_()
+    new.mlp[0].weight[:, :n] = old_state["mlp.0.weight"]
+    return new.to(old_state["mlp.0.weight"].device)
 
 
 def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:

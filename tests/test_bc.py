@@ -144,10 +144,17 @@ def test_training_with_asinh_features_learns_and_saves_them(splits, tmp_path):
     np.testing.assert_array_equal(GCNetPolicy(load_gcnet(tmp_path / "net")).act(obs), GCNetPolicy(model).act(obs))
 
 
-def test_asinh_features_cannot_be_changed_when_fine_tuning(tmp_path, capsys):
-    from train.bc import main
+def test_fine_tuning_with_new_asinh_features_starts_from_the_same_function(splits):
+    from policies.gcnet import add_asinh_features
 
-    with pytest.raises(SystemExit):
-        main(["--data", str(tmp_path / "d"), "--out", str(tmp_path / "net"), "--init", str(tmp_path / "old"),
-              "--asinh-scales", "1", "1", "1", "1", "1", "1"])
-    assert "--init keeps" in capsys.readouterr().err
+    first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
+    states = splits["train"][list(STATE_NAMES)].to_numpy()
+    wide = add_asinh_features(first, (0.1, 0.1, 0.1, 0.1, 0.05, 0.5), states)
+    obs = splits["test"][list(STATE_NAMES)].to_numpy()
+    np.testing.assert_allclose(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs), atol=1e-12)
+    tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
+                                 BCConfig(epochs=2, lr=1e-3, hidden=(32,)), init=wide, progress=False)
+    assert tuned.mlp[0].weight[:, 6:].abs().max() > 0  # the new features are learnt
+    assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
+    with pytest.raises(ValueError, match="already has asinh"):
+        add_asinh_features(wide, (1.0,) * 6, states)

@@ -285,11 +285,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--hidden", type=int, nargs="+", default=list(BCConfig.hidden))
     parser.add_argument("--activation", default=BCConfig.activation)
     parser.add_argument("--asinh-scales", type=float, nargs=6, default=None, metavar="C",
-                        help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each")
+                        help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each; "
+                             "with --init, the loaded network gets these features with zero weights")
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
     args = parser.parse_args(argv)
-    if args.init is not None and args.asinh_scales is not None:
-        parser.error("--asinh-scales chooses a new network's inputs, but --init keeps those of the network it loads")
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
                       activation=args.activation, threads=args.threads,
@@ -312,10 +311,12 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                 "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
     init = None
     if args.init is not None:
-        from policies.gcnet import load_gcnet
+        from policies.gcnet import add_asinh_features, load_gcnet
 
         init = load_gcnet(args.init)
         meta0 = init.config.metadata
+        if args.asinh_scales is not None:  # the same function, with room to use the new features
+            init = add_asinh_features(init, config.asinh_scales, splits["train"][list(STATE_NAMES)].to_numpy(np.float64))
         metadata["init"] = {"path": str(args.init), "command": meta0.get("command"), "init": meta0.get("init"),
                             "extra_datasets": meta0.get("extra_datasets", [])}
     metadata["final_node"] = False
