@@ -9,8 +9,9 @@ the MAE; the median and the 99th percentile; the share of the total error carrie
 by the largest 1 %, 5 % and 10 % of errors; and the MAE at *switch* nodes (where the
 expert's control on that output jumps by more than 0.5 to a neighbouring node,
 0.05 of the trajectory apart: a bang-bang switch falls between them) against all
-other nodes. It answers what an MAE target asks for: whether the error is spread
-thinly or concentrated where the optimal control is discontinuous.
+other nodes. A second table splits the MAE by the phase of the flight (t / t_f of
+the node). It answers what an MAE target asks for: whether the error is spread
+thinly or concentrated where the optimal control is discontinuous, and when.
 
 Needs the datasets (``python -m expert.dataset``; not in git). ``--write`` replaces the
 "Where the MAE comes from" section of BENCHMARKS.md.
@@ -37,6 +38,8 @@ from train.bc import action_errors, load_splits  # noqa: E402
 BEGIN, END = "<!-- mae_profile:begin -->", "<!-- mae_profile:end -->"
 SWITCH_JUMP = 0.5
 """A jump of the expert's control between neighbouring nodes above this marks a switch."""
+PHASES = (0.0, 0.1, 0.25, 0.75, 0.9, 1.0)
+"""Edges of the flight phases (t / t_f) of the second table."""
 
 
 def parse_case(text: str) -> tuple[str, Path, Path]:
@@ -74,8 +77,19 @@ def profile(errors: np.ndarray, switch: np.ndarray) -> dict[str, float]:
     return row
 
 
-def run(cases: list[tuple[str, Path, Path]]) -> pd.DataFrame:
-    rows, tests = [], {}
+def by_phase(errors: np.ndarray, frame: pd.DataFrame) -> dict[str, float]:
+    """MAE over the nodes in each phase of the flight, t / t_f in [a, b) (the last one closed)."""
+    phase = (frame["t"] / frame["tf"]).to_numpy(float)
+    row = {}
+    for a, b in zip(PHASES[:-1], PHASES[1:]):
+        inside = (phase >= a) & ((phase < b) if b < PHASES[-1] else (phase <= b))
+        row[f"MAE at t/t_f in [{a:g}, {b:g}{')' if b < PHASES[-1] else ']'}"] = (
+            float(errors[inside].mean()) if inside.any() else float("nan"))
+    return row
+
+
+def run(cases: list[tuple[str, Path, Path]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    rows, phases, tests = [], [], {}
     for name, model_path, data in cases:
         if data not in tests:
             frame = load_splits(data)[0]["test"].sort_values(["traj_id", "node"]).reset_index(drop=True)
@@ -83,7 +97,8 @@ def run(cases: list[tuple[str, Path, Path]]) -> pd.DataFrame:
         frame = tests[data]
         errors = action_errors(load_gcnet(model_path), frame)
         rows.append({"model": name, "test pairs": len(frame), **profile(errors, switch_nodes(frame))})
-    return pd.DataFrame(rows)
+        phases.append({"model": name, **by_phase(errors, frame)})
+    return pd.DataFrame(rows), pd.DataFrame(phases)
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -97,14 +112,17 @@ def main(argv: list[str] | None = None) -> str:
         missing = [str(f) for f in model_files(model) if not f.is_file()]
         if missing:
             parser.error(f"case {name!r}: no G&CNet at {model} (missing {', '.join(missing)})")
-    table = run(args.cases)
+    table, phases = run(args.cases)
     command = "python benchmarks/mae_profile.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     md = "\n".join([
         "## Where the MAE comes from", "",
         f"Produced {utc_stamp()} on this machine by `{command}`. Errors |u_net - u_expert| over every node and "
         f"output of each dataset's test split. Switch nodes: the expert's control on that output jumps by more "
         f"than {SWITCH_JUMP} to a neighbouring node (a bang-bang switch lies between them).", "",
-        table.to_markdown(index=False, floatfmt=".4g"), ""])
+        table.to_markdown(index=False, floatfmt=".4g"), "",
+        "MAE by the phase of the flight (t / t_f of the node; the nodes are evenly spaced in time, so each "
+        "phase holds its share of them):", "",
+        phases.to_markdown(index=False, floatfmt=".4g"), ""])
     return publish(md, BEGIN, END, args.write)
 
 

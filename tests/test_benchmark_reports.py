@@ -97,6 +97,17 @@ def test_profile_shares_add_up_on_hand_made_errors(mae_profile):
     assert row["switch nodes %"] == pytest.approx(0.5)
 
 
+def test_phase_mae_puts_each_node_in_one_phase_of_the_flight(mae_profile):
+    import pandas as pd
+
+    frame = pd.DataFrame({"t": [0.0, 0.05, 0.5, 0.95, 1.0], "tf": [1.0] * 5})
+    errors = np.array([[1.0, 3.0], [2.0, 2.0], [5.0, 5.0], [7.0, 7.0], [9.0, 9.0]])
+    row = mae_profile.by_phase(errors, frame)
+    assert list(row.values())[0] == pytest.approx(2.0)  # [0, 0.1): the first two nodes
+    assert np.isnan(list(row.values())[1])  # [0.1, 0.25): none
+    assert list(row.values())[2] == 5.0 and list(row.values())[4] == 8.0  # [0.9, 1] keeps the final node
+
+
 def test_mae_profile_without_a_dataset_is_a_usage_error_naming_it(mae_profile, tmp_path, capsys):
     err = _usage_error(mae_profile.main, [f"shipped={shipped_gcnet(0.2)}:{tmp_path / 'nothing'}"], capsys)
     assert "no expert dataset" in err
