@@ -284,7 +284,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--device", default=BCConfig.device, choices=["cpu", "cuda", "auto"])
     parser.add_argument("--hidden", type=int, nargs="+", default=list(BCConfig.hidden))
     parser.add_argument("--activation", default=BCConfig.activation)
-    parser.add_argument("--asinh-scales", type=float, nargs=6, default=None, metavar="C",
+    parser.add_argument("--asinh-scales", type=float, nargs=len(STATE_NAMES), default=None, metavar="C",
                         help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each; "
                              "with --init, the loaded network gets these features with zero weights")
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
