@@ -9,10 +9,15 @@ import torch
 from policies.gcnet import GCNet, GCNetConfig, GCNetPolicy, load_gcnet, save_gcnet
 
 
+def _states(n, seed):
+    """Relative states spread like the paper's box (positions, velocities, pitch, a near-zero rate)."""
+    return np.random.default_rng(seed).normal(size=(n, 6)) * [10, 10, 5, 5, 1, 0.01]
+
+
 def _model(seed=0, **kw):
     torch.manual_seed(seed)
     model = GCNet(GCNetConfig(**kw))
-    model.set_normalisation(np.random.default_rng(seed).normal(size=(500, 6)) * [10, 10, 5, 5, 1, 0.01])
+    model.set_normalisation(_states(500, seed))
     return model
 
 
@@ -28,7 +33,7 @@ def test_default_architecture_is_the_papers():
 @pytest.mark.parametrize("activation", ["softplus", "relu", "tanh", "elu", "silu"])
 def test_numpy_inference_equals_torch(activation):
     model = _model(activation=activation, hidden=(32, 16))
-    obs = np.random.default_rng(1).normal(size=(256, 6)) * [10, 10, 5, 5, 1, 0.01]
+    obs = _states(256, 1)
     with torch.no_grad():
         ref = model(torch.from_numpy(obs)).numpy()
     policy = GCNetPolicy(model)
@@ -103,7 +108,7 @@ ASINH = (0.1, 0.1, 0.1, 0.1, 0.05, 0.5)
 def test_asinh_features_double_the_first_layer_and_are_standardised():
     model = _model(asinh_scales=ASINH, hidden=(16,))
     assert model.mlp[0].in_features == 12
-    states = np.random.default_rng(0).normal(size=(500, 6)) * [10, 10, 5, 5, 1, 0.01]
+    states = _states(500, 0)
     with torch.no_grad():
         z = model.normalise(torch.from_numpy(states)).numpy()
     np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=1e-12)
@@ -120,7 +125,7 @@ def test_asinh_model_numpy_path_and_files_match_torch(tmp_path):
     save_gcnet(model, tmp_path / "net")
     loaded = load_gcnet(tmp_path / "net")
     assert loaded.config.asinh_scales == ASINH
-    obs = np.random.default_rng(1).normal(size=(256, 6)) * [10, 10, 5, 5, 1, 0.01]
+    obs = _states(256, 1)
     with torch.no_grad():
         ref = model(torch.from_numpy(obs)).numpy()
         assert np.array_equal(loaded(torch.from_numpy(obs)).numpy(), ref)

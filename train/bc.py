@@ -161,8 +161,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         sched = None
     # Normalise once: the minibatch loop then runs the MLP alone, in float32.
     with torch.no_grad():
-        zt = model.to("cpu").normalise(torch.from_numpy(x_train)).float().to(device)
-        model.to(device)
+        zt = model.normalise(torch.from_numpy(x_train).to(device)).float()
     ut = torch.from_numpy(u_train).to(device)
     def mse(x: np.ndarray, u: np.ndarray) -> float:
         return float(np.mean((_predict(model, x, device) - u) ** 2)) if len(u) else math.nan
