@@ -77,15 +77,20 @@ def profile(errors: np.ndarray, switch: np.ndarray) -> dict[str, float]:
     return row
 
 
+def phase_masks(frame: pd.DataFrame) -> dict[str, np.ndarray]:
+    """``{"[a, b)": mask}``: the nodes with t / t_f in each phase of the flight (the last one closed)."""
+    phase = (frame["t"] / frame["tf"]).to_numpy(float)
+    out = {}
+    for a, b in zip(PHASES[:-1], PHASES[1:]):
+        last = b >= PHASES[-1]
+        out[f"[{a:g}, {b:g}{']' if last else ')'}"] = (phase >= a) & ((phase <= b) if last else (phase < b))
+    return out
+
+
 def by_phase(errors: np.ndarray, frame: pd.DataFrame) -> dict[str, float]:
     """MAE over the nodes in each phase of the flight, t / t_f in [a, b) (the last one closed)."""
-    phase = (frame["t"] / frame["tf"]).to_numpy(float)
-    row = {}
-    for a, b in zip(PHASES[:-1], PHASES[1:]):
-        inside = (phase >= a) & ((phase < b) if b < PHASES[-1] else (phase <= b))
-        row[f"MAE at t/t_f in [{a:g}, {b:g}{')' if b < PHASES[-1] else ']'}"] = (
-            float(errors[inside].mean()) if inside.any() else float("nan"))
-    return row
+    return {f"MAE at t/t_f in {name}": float(errors[inside].mean()) if inside.any() else float("nan")
+            for name, inside in phase_masks(frame).items()}
 
 
 def run(cases: list[tuple[str, Path, Path]]) -> tuple[pd.DataFrame, pd.DataFrame]:

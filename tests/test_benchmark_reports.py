@@ -112,3 +112,58 @@ def test_mae_profile_without_a_dataset_is_a_usage_error_naming_it(mae_profile, t
     err = _usage_error(mae_profile.main, [f"shipped={shipped_gcnet(0.2)}:{tmp_path / 'nothing'}"], capsys)
     assert "no expert dataset" in err
     _usage_error(mae_profile.main, ["no-colon=model"], capsys)
+
+
+@pytest.fixture
+def label_consistency(request):
+    return _script(request, "label_consistency")
+
+
+def test_cost_to_go_at_node_zero_is_the_solvers_own_cost(label_consistency):
+    import pandas as pd
+
+    from expert.quadrotor_ocp import solve_one
+
+    r = solve_one([2.0, -1.0, 0.5, 0.0, 0.1, 0.0], 0.2, 21)
+    assert r.success
+    traj = pd.DataFrame({"node": np.arange(21), "t": r.t, "u1": r.u[:, 0], "u2": r.u[:, 1]})
+    assert label_consistency.cost_to_go(traj, 0, 0.2) == pytest.approx(r.cost, rel=1e-6)
+    # The tail of a constant-throttle flight: (1 - eps) * time left + eps * 2 u^2 * time left.
+    flat = pd.DataFrame({"node": np.arange(5), "t": np.linspace(0, 1, 5), "u1": 0.5, "u2": 0.5})
+    assert label_consistency.cost_to_go(flat, 2, 0.2) == pytest.approx(0.8 * 0.5 + 0.2 * 0.5 * 0.5)
+
+
+def test_picked_nodes_are_interior_distinct_and_fixed_by_the_seed(label_consistency):
+    import pandas as pd
+
+    frame = pd.DataFrame({"traj_id": np.repeat([3, 7, 9], 6), "node": np.tile(np.arange(6), 3)})
+    a = label_consistency.pick_nodes(frame, 8, seed=4)
+    assert ((a["node"] > 0) & (a["node"] < 5)).all()
+    assert not a.duplicated(["traj_id", "node"]).any()
+    pd.testing.assert_frame_equal(a, label_consistency.pick_nodes(frame, 8, seed=4))
+    with pytest.raises(ValueError, match="only 12 interior nodes"):
+        label_consistency.pick_nodes(frame, 13, seed=0)
+
+
+def test_re_solving_from_a_stored_state_keeps_the_cost_to_go(label_consistency, tmp_path):
+    """Bellman's principle on the real expert: the rest of an optimal trajectory is optimal."""
+    from expert.dataset import DatasetSpec, generate
+
+    generate(DatasetSpec(n=20, eps=0.2, K=41, shard_size=10, library_size=0), tmp_path, workers=1,
+             progress=False, log=lambda m: None)
+    table = label_consistency.run(tmp_path, 6, 0, [("shipped", shipped_gcnet(0.2))], workers=1)
+    assert table["solved"].all()
+    # Equal up to the grid (the fresh solve spreads the same K nodes over less time, which
+    # matters most in the last tenth of a flight): the median state agrees to 1 %.
+    assert np.median(np.abs(table["fresh_cost"] / table["stored_cost_to_go"] - 1)) < 0.01
+    assert np.median(np.abs(table["fresh_tf"] / (table["tf"] - table["t"]) - 1)) < 0.01
+    summary = label_consistency.summarise(table, ["shipped"])
+    assert summary.iloc[0]["states"] == 6 and summary.iloc[0]["re-solved %"] == 100
+    assert summary.iloc[1:]["states"].sum() == 6  # each state in exactly one phase of the flight
+    md = label_consistency.main(["--data", str(tmp_path), "--n", "4", "--workers", "1"])
+    assert f"`{tmp_path}` (eps = 0.2, K = 41): 0 failed re-solves" in md
+
+
+def test_label_consistency_without_a_dataset_is_a_usage_error_naming_it(label_consistency, tmp_path, capsys):
+    assert "no expert dataset" in _usage_error(label_consistency.main, ["--data", str(tmp_path / "nothing")], capsys)
+    assert "at least one" in _usage_error(label_consistency.main, [], capsys)
