@@ -1,0 +1,76 @@
+"""DAgger for the G&CNet: the states it flies through are labelled by the real expert and trained on."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from evaluate.registry import shipped_gcnet
+from evaluate.rollout import Flights
+from expert.dataset import DatasetSpec, generate
+from policies.gcnet import load_gcnet
+from train.bc import BCConfig
+from train.gcnet_dagger import DAggerConfig, round_seed, run_dagger, visited_states
+
+TINY_BC = BCConfig(epochs=1, batch_size=64, lr=1e-4, loss="l1")
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dagger_data")
+    generate(DatasetSpec(n=20, eps=0.2, K=21, shard_size=10, library_size=0), out, workers=1, progress=False,
+             log=lambda m: None)
+    return out
+
+
+def test_the_labelled_states_are_the_last_seconds_of_each_flight_relative_to_its_target():
+    states = np.arange(2 * 11 * 6, dtype=float).reshape(2, 11, 6)
+    flights = Flights(t=np.arange(11) * 0.02, states=states, controls=np.zeros((2, 10, 2)),
+                      targets=np.array([[1.0, 2.0], [0.0, 0.0]]), arrived=np.array([True, True]),
+                      failed=np.array([False, False]), end=np.array([10, 4]))
+    asked = visited_states(flights, dt=0.02, last=0.1, every=2)
+    assert asked[asked.flight == 0]["step"].tolist() == [5, 7, 9]  # the final sample (10) is not acted on
+    assert asked[asked.flight == 1]["step"].tolist() == [1, 3]  # a short flight: all of it
+    row = asked.iloc[0]
+    np.testing.assert_allclose(row[["x", "z", "vx"]].to_numpy(float), states[0, 5, :3] - [1.0, 2.0, 0.0])
+    whole = visited_states(flights, dt=0.02, last=0.0, every=1)
+    assert len(whole) == 10 + 4
+
+
+def test_round_flights_never_reuse_the_evaluation_seeds():
+    seeds = {round_seed(s, r) for s in range(5) for r in range(1, 20)}
+    assert not seeds & {0, 1, 7} and len(seeds) == 5 * 19
+
+
+def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_dataset, tmp_path):
+    out = tmp_path / "net"
+    dagger = DAggerConfig(rounds=1, starts=3, last=0.3, label_every=5, dataset_rows=50, label_weight=2, workers=1)
+    rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC, dagger, progress=False)
+    labels = pd.read_parquet(tmp_path / "net.labels.parquet")
+    assert len(rounds) == 1 and rounds.iloc[0]["states asked"] == len(labels) > 0
+    solved = labels[labels.solved]
+    assert len(solved) > 0 and solved[["fresh_u1", "fresh_u2"]].apply(lambda c: c.between(0, 1)).all().all()
+    assert (labels.loc[~labels.solved, "cause"] != "").all()  # a failed solve says why, and is not trained on
+    model = load_gcnet(out)
+    assert model.config.metadata["dagger"]["labels"] == len(solved)
+    shipped = load_gcnet(shipped_gcnet(0.2))
+    assert any(not np.array_equal(a.detach().numpy(), b.detach().numpy())
+               for a, b in zip(model.parameters(), shipped.parameters()))
+
+    # The same command with more rounds goes on from round 1, asking nothing again about it.
+    longer = run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
+                        DAggerConfig(**{**dagger.__dict__, "rounds": 2}), progress=False)
+    again = pd.read_parquet(tmp_path / "net.labels.parquet")
+    assert longer["round"].tolist() == [1, 2]
+    pd.testing.assert_frame_equal(again[again["round"] == 1].reset_index(drop=True), labels)
+    with pytest.raises(ValueError, match="another run's settings"):
+        run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
+                   DAggerConfig(**{**dagger.__dict__, "label_weight": 3}), progress=False)
+
+
+def test_bad_dagger_settings_are_refused_by_name(tmp_path, tiny_dataset):
+    with pytest.raises(ValueError, match="starts"):
+        DAggerConfig(starts=0)
+    with pytest.raises(ValueError, match="last"):
+        DAggerConfig(last=-1.0)
+    with pytest.raises(FileNotFoundError, match="no G&CNet to start from"):
+        run_dagger([tiny_dataset], tmp_path / "missing", tmp_path / "out", TINY_BC, DAggerConfig(), progress=False)

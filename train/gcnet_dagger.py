@@ -1,0 +1,239 @@
+"""DAgger for the G&CNet: label the states the network itself flies through, and fine-tune on them.
+
+    python -m train.gcnet_dagger --data data/eps0.2 data/eps0.2_near data/eps0.2_final \\
+        --init policies/models/gcnet_eps0.2 --out data/models/gcnet_dagger/gcnet_eps0.2 \\
+        --rounds 3 --starts 400 --last 1.5 --label-every 2 --epochs 4 --lr 1e-4 --seed 0
+
+Behaviour cloning sees only states on optimal trajectories; in closed loop the
+network drifts slightly off them and is then asked about states it never saw
+(covariate shift), most harmfully in the final approach, where a slow creep to
+the target sets the tail of the arrival times. Each round here:
+
+1. flies the current network in the environment's batch simulator from
+   ``--starts`` random starts in the paper's box (seed ``ROUND_SEED_BASE + 100 *
+   seed + round``, never the leaderboard's or the candidate choice's seeds),
+   and records its arrival times and optimality gaps against the expert's;
+2. takes every ``--label-every``-th control step of the last ``--last`` seconds
+   of each flight (``--last 0``: the whole flight) and asks the expert for the
+   optimal control there (:func:`expert.relabel.solve_states`, exactly as a dataset
+   start is solved, in ``--workers`` processes); failed solves are recorded with
+   their cause and never trained on;
+3. fine-tunes the network (``train.bc``'s loop and checkpoint) on ``--dataset-rows``
+   rows drawn from the datasets' training splits plus every label so far,
+   repeated ``--label-weight`` times, validating on the first dataset's split.
+
+Written next to ``--out``: ``OUT.labels.parquet`` (every state asked about, its
+round, and the expert's answer or failure), ``OUT.rounds.csv`` (per round: flights,
+success, median and p95 gap of the network flown that round, labels, failures,
+MAE) and, after each round, ``OUT.roundR.{safetensors,json}``; the last round's
+network is also ``OUT``. A killed run, started again with the same command, goes
+on from the last finished round (and from the last epoch of a round in progress);
+the same command with a larger ``--rounds`` extends a finished run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from evaluate.metrics import optimality_gap
+from evaluate.references import expert_tf
+from evaluate.rollout import fly_batch
+from evaluate.suites import box_starts, flight_metrics
+from expert.dataset import DatasetSpec, load_manifest
+from expert.relabel import solve_states
+from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
+from quad2d_env import Quad2DConfig
+from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
+
+from .bc import BCConfig, load_splits, train_bc
+
+__all__ = ["DAggerConfig", "visited_states", "round_seed", "run_dagger", "ROUND_SEED_BASE"]
+
+ROUND_SEED_BASE = 10_000
+"""Round starts are drawn with seed ROUND_SEED_BASE + 100 * seed + round: apart from every evaluation seed."""
+
+
+@dataclass(frozen=True)
+class DAggerConfig:
+    rounds: int = 3
+    starts: int = 400
+    """Closed-loop flights per round, from the paper's box."""
+    last: float = 1.5
+    """Label the last this many seconds of each flight (0: all of it)."""
+    label_every: int = 2
+    """Label every this-many-th control step in that window."""
+    dataset_rows: int = 2_000_000
+    """Rows drawn from the datasets' training splits for each fine-tune (0: all of them)."""
+    label_weight: int = 20
+    """How many times each DAgger label is repeated in the fine-tune's training set."""
+    workers: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "starts", "label_every", "label_weight", "workers"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"DAggerConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if not self.last >= 0 or self.dataset_rows < 0:
+            raise ValueError(f"DAggerConfig.last and dataset_rows must be >= 0, got {self.last!r}, "
+                             f"{self.dataset_rows!r}")
+
+
+def round_seed(seed: int, round_num: int) -> int:
+    return ROUND_SEED_BASE + 100 * int(seed) + int(round_num)
+
+
+def visited_states(flights, dt: float, last: float, every: int) -> pd.DataFrame:
+    """The relative states to label: every ``every``-th step of the last ``last`` s of each flight.
+
+    A row per state: ``flight``, ``step`` and the state relative to the flight's target.
+    The final sample (where the episode ended: arrival or failure) is not a state the
+    network acts on, so it is left out.
+    """
+    rows = []
+    for i in range(len(flights)):
+        end = int(flights.end[i])
+        first = 0 if last <= 0 else max(0, end - int(round(last / dt)))
+        steps = np.arange(first, end)[::-1][::every][::-1]  # counted back from the end: always the last step
+        rel = flights.states[i, steps].copy()
+        rel[:, :2] -= flights.targets[i]
+        rows.append(pd.DataFrame({"flight": i, "step": steps, **dict(zip(STATE_NAMES, rel.T))}))
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=["flight", "step", *STATE_NAMES])
+
+
+def _fly_round(model, config: Quad2DConfig, n: int, seed: int, eps: float) -> tuple:
+    starts = box_starts(config, n, seed)
+    flights = fly_batch(GCNetPolicy(model), config, starts, np.zeros((n, 2)))
+    metrics = flight_metrics(flights, config)
+    ref = expert_tf(starts, eps, config=config, progress=False)
+    gap = optimality_gap(metrics["arrival_time"].to_numpy(), ref["arrival"].to_numpy())
+    return flights, metrics, gap
+
+
+def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: DAggerConfig,
+               command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True) -> pd.DataFrame:
+    """The DAgger loop (see the module docstring); returns the rounds table."""
+    missing = [str(f) for f in model_files(init) if not f.is_file()]
+    if missing:
+        raise FileNotFoundError(f"no G&CNet to start from at {init} (missing {', '.join(missing)})")
+    manifest = load_manifest(data[0])
+    spec = DatasetSpec.from_json(manifest["spec"])
+    eps = spec.eps
+    if any(load_manifest(d).get("eps") != eps for d in data[1:]):
+        raise ValueError(f"the datasets {[str(d) for d in data]} were solved with different eps")
+    library = data[0] / "library.npz"
+    library = library if library.is_file() else None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    labels_path = out.with_name(out.name + ".labels.parquet")
+    rounds_path = out.with_name(out.name + ".rounds.csv")
+    settings_path = out.with_name(out.name + ".settings.json")
+    # Everything but the number of rounds must match to resume: a finished run can be extended.
+    settings = {"data": [str(d) for d in data], "init": str(init), "bc": asdict(bc),
+                "dagger": {k: v for k, v in asdict(dagger).items() if k != "rounds"}}
+    settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
+    if settings_path.is_file():
+        if json.loads(settings_path.read_text()) != settings:
+            raise ValueError(f"{settings_path} holds another run's settings; delete {out}.* to start afresh")
+    else:
+        settings_path.write_text(json.dumps(settings, indent=1))
+    labels = pd.read_parquet(labels_path) if labels_path.is_file() else pd.DataFrame()
+    rounds = pd.read_csv(rounds_path) if rounds_path.is_file() else pd.DataFrame()
+    done = len(rounds)
+    model = load_gcnet(init if done == 0 else out.with_name(f"{out.name}.round{done}"))
+
+    loaded = [load_splits(d) for d in data]
+    train = pd.concat([sp["train"] for sp, _ in loaded], ignore_index=True)[[*STATE_NAMES, *CONTROL_NAMES]]
+    val = loaded[0][0]["val"][[*STATE_NAMES, *CONTROL_NAMES]]
+    report_splits = {"val": loaded[0][0]["val"], "test": loaded[0][0]["test"]}
+    for r in range(done + 1, dagger.rounds + 1):
+        seed = round_seed(dagger.seed, r)
+        flights, metrics, gap = _fly_round(model, config, dagger.starts, seed, eps)
+        if not (len(labels) and (labels["round"] == r).any()):  # a resumed round keeps its labels
+            asked = visited_states(flights, config.dt, dagger.last, dagger.label_every)
+            answers = solve_states(asked[list(STATE_NAMES)].to_numpy(), spec, library, dagger.workers, progress)
+            new = pd.concat([asked.assign(round=r), answers], axis=1)
+            labels = pd.concat([labels, new], ignore_index=True)
+            tmp = labels_path.with_name(labels_path.name + ".tmp")
+            labels.to_parquet(tmp, index=False)
+            tmp.replace(labels_path)
+        ok = labels[labels["solved"]]
+        extra = pd.DataFrame({**{n: ok[n].to_numpy() for n in STATE_NAMES},
+                              "u1": ok["fresh_u1"].to_numpy(np.float32), "u2": ok["fresh_u2"].to_numpy(np.float32)})
+        rng = np.random.default_rng(np.random.SeedSequence([dagger.seed, r]))
+        base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
+            train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
+        splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
+        metadata = {"eps": eps, "dataset": str(data[0]), "command": command, "bc": settings["bc"],
+                    "dagger": {**asdict(dagger), "round": r, "labels": int(len(ok))},
+                    "init": {"path": str(init), "command": model.config.metadata.get("command")},
+                    "final_node": False}
+        round_bc = dataclasses.replace(bc, seed=bc.seed + r)
+        model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
+                                    checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
+                                    report_splits=report_splits)
+        model.config.metadata["mae"] = report.to_dict(orient="records")
+        save_gcnet(model, out.with_name(f"{out.name}.round{r}"))
+        out.with_name(f"{out.name}.round{r}.checkpoint.pt").unlink(missing_ok=True)
+        mine = labels[labels["round"] == r]
+        test = report.set_index("split").loc["test"]
+        row = {"round": r, "flight_seed": seed, "flights": len(metrics), "success %": 100 * metrics["success"].mean(),
+               "median gap % (flown)": 100 * np.nanmedian(gap), "p95 gap % (flown)": 100 * np.nanpercentile(gap, 95),
+               "states asked": len(mine), "labels failed": int((~mine["solved"]).sum()),
+               "labels so far": int(len(ok)), "test mae_u1": test["mae_u1"], "test mae_u2": test["mae_u2"]}
+        rounds = pd.concat([rounds, pd.DataFrame([row])], ignore_index=True)
+        rounds.to_csv(rounds_path, index=False)
+        if progress:
+            print(pd.DataFrame([row]).to_string(index=False, float_format=lambda v: f"{v:.4g}"), flush=True)
+    final = out.with_name(f"{out.name}.round{dagger.rounds}")
+    save_gcnet(load_gcnet(final), out)
+    return rounds
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, nargs="+", required=True, help="expert dataset folder(s), one eps")
+    parser.add_argument("--init", type=Path, required=True, help="the G&CNet to start from")
+    parser.add_argument("--out", type=Path, required=True, help="model path prefix")
+    d = DAggerConfig()
+    parser.add_argument("--rounds", type=int, default=d.rounds)
+    parser.add_argument("--starts", type=int, default=d.starts, help="flights per round")
+    parser.add_argument("--last", type=float, default=d.last, help="label the last this many seconds (0: all)")
+    parser.add_argument("--label-every", type=int, default=d.label_every)
+    parser.add_argument("--dataset-rows", type=int, default=d.dataset_rows)
+    parser.add_argument("--label-weight", type=int, default=d.label_weight)
+    parser.add_argument("--workers", type=int, default=d.workers, help="processes for the expert's solves")
+    parser.add_argument("--epochs", type=int, default=4, help="fine-tune epochs per round")
+    parser.add_argument("--batch-size", type=int, default=512)
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--loss", default="l1", choices=["mse", "l1"])
+    parser.add_argument("--schedule", default="cosine", choices=["none", "cosine", "plateau"])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    try:
+        dagger = DAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
+                              dataset_rows=args.dataset_rows, label_weight=args.label_weight, workers=args.workers,
+                              seed=args.seed)
+        bc = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss,
+                      schedule=args.schedule, seed=args.seed, device=args.device, threads=args.threads)
+    except ValueError as exc:
+        parser.error(str(exc))
+    for folder in args.data:
+        if not (folder / "manifest.json").is_file():
+            parser.error(f"no expert dataset at {folder}")
+    command = "python -m train.gcnet_dagger " + " ".join(argv if argv is not None else sys.argv[1:])
+    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command)
+    print(rounds.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    return rounds
+
+
+if __name__ == "__main__":
+    main()
