@@ -67,6 +67,22 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
                    DAggerConfig(**{**dagger.__dict__, "label_weight": 3}), progress=False)
 
 
+def test_a_new_run_reuses_an_earlier_runs_labels_for_the_states_it_asked_too(tiny_dataset, tmp_path, monkeypatch):
+    import train.gcnet_dagger as gd
+
+    dagger = DAggerConfig(rounds=1, starts=2, last=0.2, label_every=5, dataset_rows=40, label_weight=2, workers=1)
+    run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC, dagger, progress=False)
+    first = pd.read_parquet(tmp_path / "a.labels.parquet")
+
+    def no_solves(*args, **kwargs):
+        raise AssertionError("the expert was asked again about states it had answered")
+
+    monkeypatch.setattr(gd, "solve_states", no_solves)
+    other = DAggerConfig(**{**dagger.__dict__, "label_weight": 4})  # other fine-tune settings, same flights
+    run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, other, progress=False, reuse=first)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "b.labels.parquet"), first)
+
+
 def test_bad_dagger_settings_are_refused_by_name(tmp_path, tiny_dataset):
     with pytest.raises(ValueError, match="starts"):
         DAggerConfig(starts=0)

@@ -28,7 +28,10 @@ success, median and p95 gap of the network flown that round, labels, failures,
 MAE) and, after each round, ``OUT.roundR.{safetensors,json}``; the last round's
 network is also ``OUT``. A killed run, started again with the same command, goes
 on from the last finished round (and from the last epoch of a round in progress);
-the same command with a larger ``--rounds`` extends a finished run.
+the same command with a larger ``--rounds`` extends a finished run. ``--reuse-labels``
+takes an earlier run's labels for a round that asks exactly its states (round 1 of a
+run from the same network, seed and window), so trying other fine-tune settings
+needs no new expert solves there.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from evaluate.references import expert_tf
 from evaluate.rollout import fly_batch
 from evaluate.suites import box_starts, flight_metrics
 from expert.dataset import DatasetSpec, load_manifest
-from expert.relabel import solve_states
+from expert.relabel import RELABEL_COLUMNS, solve_states
 from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
@@ -117,9 +120,23 @@ def _fly_round(model, config: Quad2DConfig, n: int, seed: int, eps: float) -> tu
     return flights, metrics, gap
 
 
+def _reused(previous: pd.DataFrame, round_num: int, states: np.ndarray) -> pd.DataFrame | None:
+    """The expert's answers from an earlier run's labels, if it asked exactly these states in this round."""
+    old = previous[previous["round"] == round_num]
+    if len(old) != len(states) or not np.array_equal(old[list(STATE_NAMES)].to_numpy(), states):
+        return None
+    return old[list(RELABEL_COLUMNS)].reset_index(drop=True)
+
+
 def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: DAggerConfig,
-               command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True) -> pd.DataFrame:
-    """The DAgger loop (see the module docstring); returns the rounds table."""
+               command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
+               reuse: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The DAgger loop (see the module docstring); returns the rounds table.
+
+    ``reuse``: the labels of an earlier run (its ``OUT.labels.parquet``); a round that
+    asks exactly the states that run asked in the same round (the same start network,
+    seed and window: always round 1) takes its answers instead of solving again.
+    """
     missing = [str(f) for f in model_files(init) if not f.is_file()]
     if missing:
         raise FileNotFoundError(f"no G&CNet to start from at {init} (missing {', '.join(missing)})")
@@ -157,7 +174,10 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: DA
         flights, metrics, gap = _fly_round(model, config, dagger.starts, seed, eps)
         if not (len(labels) and (labels["round"] == r).any()):  # a resumed round keeps its labels
             asked = visited_states(flights, config.dt, dagger.last, dagger.label_every)
-            answers = solve_states(asked[list(STATE_NAMES)].to_numpy(), spec, library, dagger.workers, progress)
+            states = asked[list(STATE_NAMES)].to_numpy()
+            answers = _reused(reuse, r, states) if reuse is not None else None
+            if answers is None:
+                answers = solve_states(states, spec, library, dagger.workers, progress)
             new = pd.concat([asked.assign(round=r), answers], axis=1)
             labels = pd.concat([labels, new], ignore_index=True)
             tmp = labels_path.with_name(labels_path.name + ".tmp")
@@ -217,6 +237,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--reuse-labels", type=Path, default=None, metavar="LABELS",
+                        help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
     args = parser.parse_args(argv)
     try:
         dagger = DAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
@@ -229,8 +251,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     for folder in args.data:
         if not (folder / "manifest.json").is_file():
             parser.error(f"no expert dataset at {folder}")
+    if args.reuse_labels is not None and not args.reuse_labels.is_file():
+        parser.error(f"--reuse-labels: no labels file at {args.reuse_labels}")
+    reuse = None if args.reuse_labels is None else pd.read_parquet(args.reuse_labels)
     command = "python -m train.gcnet_dagger " + " ".join(argv if argv is not None else sys.argv[1:])
-    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command)
+    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command, reuse=reuse)
     print(rounds.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return rounds
 
