@@ -62,6 +62,8 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
     again = pd.read_parquet(tmp_path / "net.labels.parquet")
     assert longer["round"].tolist() == [1, 2]
     pd.testing.assert_frame_equal(again[again["round"] == 1].reset_index(drop=True), labels)
+    with pytest.raises(ValueError, match="already has 2 rounds"):
+        run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC, dagger, progress=False)
     with pytest.raises(ValueError, match="another run's settings"):
         run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
                    DAggerConfig(**{**dagger.__dict__, "label_weight": 3}), progress=False)

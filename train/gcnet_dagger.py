@@ -163,6 +163,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: DA
     labels = pd.read_parquet(labels_path) if labels_path.is_file() else pd.DataFrame()
     rounds = pd.read_csv(rounds_path) if rounds_path.is_file() else pd.DataFrame()
     done = len(rounds)
+    if done > dagger.rounds:
+        raise ValueError(f"{rounds_path} already has {done} rounds; ask for at least that many (--rounds {done})")
     model = load_gcnet(init if done == 0 else out.with_name(f"{out.name}.round{done}"))
 
     loaded = [load_splits(d) for d in data]
