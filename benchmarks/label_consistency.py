@@ -42,10 +42,11 @@ from sections import publish, utc_stamp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from expert.dataset import DatasetSpec, load_dataset, load_manifest, split_ids  # noqa: E402
+from expert.dataset import DatasetSpec, load_manifest  # noqa: E402
 from expert.relabel import solve_states  # noqa: E402
 from policies.gcnet import GCNetPolicy, model_files  # noqa: E402
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES  # noqa: E402
+from train.bc import load_splits  # noqa: E402
 
 BEGIN, END = "<!-- label_consistency:begin -->", "<!-- label_consistency:end -->"
 RESULTS = ROOT / "benchmarks" / "results"
@@ -105,9 +106,8 @@ def run(data: Path, n: int, seed: int, models: list[tuple[str, Path]], workers: 
     """The per-state table: stored label and time, fresh solve, and each model's action."""
     manifest = load_manifest(data)
     spec = DatasetSpec.from_json(manifest["spec"])
-    frame = load_dataset(data, columns=["t", "tf", *STATE_NAMES, *CONTROL_NAMES])
-    test_ids = split_ids(frame["traj_id"].unique(), seed=0)["test"]
-    frame = frame[frame["traj_id"].isin(test_ids)]
+    # The split train.bc reports on, with every trajectory's last node: the cost-to-go needs it.
+    frame = load_splits(data, final_node=True)[0]["test"]
     picked = pick_nodes(frame, n, seed)
     by_traj = {tid: g for tid, g in frame[frame["traj_id"].isin(picked["traj_id"])].groupby("traj_id")}
     picked["stored_cost_to_go"] = [cost_to_go(by_traj[t], k, spec.eps) for t, k in zip(picked["traj_id"], picked["node"])]

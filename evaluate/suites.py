@@ -33,7 +33,8 @@ from .rollout import Flights, fly_batch
 
 __all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays", "robustness",
            "ROBUSTNESS_CASES", "perturbed",
-           "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics"]
+           "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics",
+           "box_metrics"]
 
 PolicyFactory = Callable[[Quad2DConfig], Callable]
 ReferenceFn = Callable[[str, object, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
@@ -119,6 +120,16 @@ def box_starts(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(box[:, 0], box[:, 1], (n, 6))
 
 
+def box_metrics(flights: Flights, config: Quad2DConfig, optimal_tf: pd.DataFrame | None) -> pd.DataFrame:
+    """:func:`flight_metrics` plus the optimality gap against ``optimal_tf`` (see :func:`paper_box`; None: no gap)."""
+    m = flight_metrics(flights, config)
+    m["optimal_tf"] = np.nan if optimal_tf is None else optimal_tf["tf"].to_numpy(float)
+    m["optimal_arrival"] = np.nan if optimal_tf is None else optimal_tf["arrival"].to_numpy(float)
+    m["gap"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_arrival.to_numpy())
+    m["gap_tf"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_tf.to_numpy())
+    return m
+
+
 def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
               seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None) -> pd.DataFrame:
     """Random starts from the paper's box: success, arrival time, optimality gap.
@@ -135,12 +146,7 @@ def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad
     frames = []
     for name, make in policies.items():
         _, flights = _fly(make, config, starts, targets)
-        m = flight_metrics(flights, config)
-        ref = None if optimal_tf is None else optimal_tf.get(name)
-        m["optimal_tf"] = np.nan if ref is None else ref["tf"].to_numpy(float)
-        m["optimal_arrival"] = np.nan if ref is None else ref["arrival"].to_numpy(float)
-        m["gap"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_arrival.to_numpy())
-        m["gap_tf"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_tf.to_numpy())
+        m = box_metrics(flights, config, None if optimal_tf is None else optimal_tf.get(name))
         m.insert(0, "policy", name)
         m.insert(1, "start", np.arange(n))
         frames.append(m)

@@ -9,7 +9,7 @@ from evaluate.rollout import Flights
 from expert.dataset import DatasetSpec, generate
 from policies.gcnet import load_gcnet
 from train.bc import BCConfig
-from train.gcnet_dagger import DAggerConfig, round_seed, run_dagger, visited_states
+from train.gcnet_dagger import GCNetDAggerConfig, round_seed, run_dagger, visited_states
 
 TINY_BC = BCConfig(epochs=1, batch_size=64, lr=1e-4, loss="l1")
 
@@ -43,7 +43,7 @@ def test_round_flights_never_reuse_the_evaluation_seeds():
 
 def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_dataset, tmp_path):
     out = tmp_path / "net"
-    dagger = DAggerConfig(rounds=1, starts=3, last=0.3, label_every=5, dataset_rows=50, label_weight=2, workers=1)
+    dagger = GCNetDAggerConfig(rounds=1, starts=3, last=0.3, label_every=5, dataset_rows=50, label_weight=2, workers=1)
     rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC, dagger, progress=False)
     labels = pd.read_parquet(tmp_path / "net.labels.parquet")
     assert len(rounds) == 1 and rounds.iloc[0]["states asked"] == len(labels) > 0
@@ -58,7 +58,7 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
 
     # The same command with more rounds goes on from round 1, asking nothing again about it.
     longer = run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
-                        DAggerConfig(**{**dagger.__dict__, "rounds": 2}), progress=False)
+                        GCNetDAggerConfig(**{**dagger.__dict__, "rounds": 2}), progress=False)
     again = pd.read_parquet(tmp_path / "net.labels.parquet")
     assert longer["round"].tolist() == [1, 2]
     pd.testing.assert_frame_equal(again[again["round"] == 1].reset_index(drop=True), labels)
@@ -66,13 +66,13 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
         run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC, dagger, progress=False)
     with pytest.raises(ValueError, match="another run's settings"):
         run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
-                   DAggerConfig(**{**dagger.__dict__, "label_weight": 3}), progress=False)
+                   GCNetDAggerConfig(**{**dagger.__dict__, "label_weight": 3}), progress=False)
 
 
 def test_a_new_run_reuses_an_earlier_runs_labels_for_the_states_it_asked_too(tiny_dataset, tmp_path, monkeypatch):
     import train.gcnet_dagger as gd
 
-    dagger = DAggerConfig(rounds=1, starts=2, last=0.2, label_every=5, dataset_rows=40, label_weight=2, workers=1)
+    dagger = GCNetDAggerConfig(rounds=1, starts=2, last=0.2, label_every=5, dataset_rows=40, label_weight=2, workers=1)
     run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC, dagger, progress=False)
     first = pd.read_parquet(tmp_path / "a.labels.parquet")
 
@@ -80,15 +80,15 @@ def test_a_new_run_reuses_an_earlier_runs_labels_for_the_states_it_asked_too(tin
         raise AssertionError("the expert was asked again about states it had answered")
 
     monkeypatch.setattr(gd, "solve_states", no_solves)
-    other = DAggerConfig(**{**dagger.__dict__, "label_weight": 4})  # other fine-tune settings, same flights
+    other = GCNetDAggerConfig(**{**dagger.__dict__, "label_weight": 4})  # other fine-tune settings, same flights
     run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, other, progress=False, reuse=first)
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "b.labels.parquet"), first)
 
 
 def test_bad_dagger_settings_are_refused_by_name(tmp_path, tiny_dataset):
     with pytest.raises(ValueError, match="starts"):
-        DAggerConfig(starts=0)
+        GCNetDAggerConfig(starts=0)
     with pytest.raises(ValueError, match="last"):
-        DAggerConfig(last=-1.0)
+        GCNetDAggerConfig(last=-1.0)
     with pytest.raises(FileNotFoundError, match="no G&CNet to start from"):
-        run_dagger([tiny_dataset], tmp_path / "missing", tmp_path / "out", TINY_BC, DAggerConfig(), progress=False)
+        run_dagger([tiny_dataset], tmp_path / "missing", tmp_path / "out", TINY_BC, GCNetDAggerConfig(), progress=False)

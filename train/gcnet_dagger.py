@@ -46,10 +46,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from evaluate.metrics import optimality_gap
 from evaluate.references import expert_tf
 from evaluate.rollout import fly_batch
-from evaluate.suites import box_starts, flight_metrics
+from evaluate.suites import box_metrics, box_starts
 from expert.dataset import DatasetSpec, load_manifest
 from expert.relabel import RELABEL_COLUMNS, solve_states
 from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
@@ -58,14 +57,14 @@ from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 from .bc import BCConfig, load_splits, train_bc
 
-__all__ = ["DAggerConfig", "visited_states", "round_seed", "run_dagger", "ROUND_SEED_BASE"]
+__all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "ROUND_SEED_BASE"]
 
 ROUND_SEED_BASE = 10_000
 """Round starts are drawn with seed ROUND_SEED_BASE + 100 * seed + round: apart from every evaluation seed."""
 
 
 @dataclass(frozen=True)
-class DAggerConfig:
+class GCNetDAggerConfig:
     rounds: int = 3
     starts: int = 400
     """Closed-loop flights per round, from the paper's box."""
@@ -83,9 +82,9 @@ class DAggerConfig:
     def __post_init__(self) -> None:
         for name in ("rounds", "starts", "label_every", "label_weight", "workers"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"DAggerConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+                raise ValueError(f"GCNetDAggerConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         if not self.last >= 0 or self.dataset_rows < 0:
-            raise ValueError(f"DAggerConfig.last and dataset_rows must be >= 0, got {self.last!r}, "
+            raise ValueError(f"GCNetDAggerConfig.last and dataset_rows must be >= 0, got {self.last!r}, "
                              f"{self.dataset_rows!r}")
 
 
@@ -112,12 +111,10 @@ def visited_states(flights, dt: float, last: float, every: int) -> pd.DataFrame:
 
 
 def _fly_round(model, config: Quad2DConfig, n: int, seed: int, eps: float) -> tuple:
+    """The network's flights from ``n`` box starts and their metrics, gap included (as the leaderboard's box)."""
     starts = box_starts(config, n, seed)
     flights = fly_batch(GCNetPolicy(model), config, starts, np.zeros((n, 2)))
-    metrics = flight_metrics(flights, config)
-    ref = expert_tf(starts, eps, config=config, progress=False)
-    gap = optimality_gap(metrics["arrival_time"].to_numpy(), ref["arrival"].to_numpy())
-    return flights, metrics, gap
+    return flights, box_metrics(flights, config, expert_tf(starts, eps, config=config, progress=False))
 
 
 def _reused(previous: pd.DataFrame, round_num: int, states: np.ndarray) -> pd.DataFrame | None:
@@ -128,7 +125,7 @@ def _reused(previous: pd.DataFrame, round_num: int, states: np.ndarray) -> pd.Da
     return old[list(RELABEL_COLUMNS)].reset_index(drop=True)
 
 
-def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: DAggerConfig,
+def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
                command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
                reuse: pd.DataFrame | None = None) -> pd.DataFrame:
     """The DAgger loop (see the module docstring); returns the rounds table.
@@ -175,7 +172,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: DA
                      **{f"test:{d.name}": sp["test"] for d, (sp, _) in zip(data[1:], loaded[1:])}}
     for r in range(done + 1, dagger.rounds + 1):
         seed = round_seed(dagger.seed, r)
-        flights, metrics, gap = _fly_round(model, config, dagger.starts, seed, eps)
+        flights, metrics = _fly_round(model, config, dagger.starts, seed, eps)
+        gap = metrics["gap"].to_numpy()
         if not (len(labels) and (labels["round"] == r).any()):  # a resumed round keeps its labels
             asked = visited_states(flights, config.dt, dagger.last, dagger.label_every)
             states = asked[list(STATE_NAMES)].to_numpy()
@@ -225,7 +223,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="expert dataset folder(s), one eps")
     parser.add_argument("--init", type=Path, required=True, help="the G&CNet to start from")
     parser.add_argument("--out", type=Path, required=True, help="model path prefix")
-    d = DAggerConfig()
+    d = GCNetDAggerConfig()
     parser.add_argument("--rounds", type=int, default=d.rounds)
     parser.add_argument("--starts", type=int, default=d.starts, help="flights per round")
     parser.add_argument("--last", type=float, default=d.last, help="label the last this many seconds (0: all)")
@@ -245,7 +243,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
     args = parser.parse_args(argv)
     try:
-        dagger = DAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
+        dagger = GCNetDAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
                               dataset_rows=args.dataset_rows, label_weight=args.label_weight, workers=args.workers,
                               seed=args.seed)
         bc = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss,
