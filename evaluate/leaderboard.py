@@ -1,7 +1,7 @@
 """Leaderboard: chosen policies over chosen suites, with fixed seeds, ranked.
 
     python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay robustness]
-                                   [--box-n 200] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
+                                   [--box-n 1000] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
                                    [--out outputs/leaderboard] [--write]
 
 Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
@@ -35,6 +35,8 @@ __all__ = ["run_leaderboard", "rank", "SUITES"]
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITES = ("flight-test", "sigma-grid", "box", "delay", "robustness")
+BOX_N = 1000
+"""Box starts by default: the p95 gap of 200 starts rests on ten flights and moved by a point between seeds."""
 
 
 def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | None = None) -> pd.DataFrame:
@@ -88,7 +90,7 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
 
 
 def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
-                    config: Quad2DConfig = Quad2DConfig(), box_n: int = 200, delay_n: int = 100,
+                    config: Quad2DConfig = Quad2DConfig(), box_n: int = BOX_N, delay_n: int = 100,
                     grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None, robust_n: int = 100,
                     optimal_tf: Mapping[str, np.ndarray] | None = None, log=print) -> tuple[pd.DataFrame, dict]:
     """Run the suites and return (ranked table, {suite: per-case table})."""
@@ -250,7 +252,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policies", nargs="+", default=None, help="default: every shipped controller")
     parser.add_argument("--suites", nargs="+", default=list(SUITES), choices=list(SUITES))
-    parser.add_argument("--box-n", type=int, default=200)
+    parser.add_argument("--box-n", type=int, default=BOX_N, help="starts from the paper's box (default %(default)s)")
     parser.add_argument("--delay-n", type=int, default=100)
     parser.add_argument("--robust-n", type=int, default=100, help="box starts per robustness case")
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
@@ -315,7 +317,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             " policy. Success: arrived without leaving the flight box or exceeding the pitch limit within 20 s."
             " Gap: arrival time over the arrival time of the expert's optimal trajectory (same criterion) minus one;"
             " gap to t_f: over the optimal final time. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
-            " the paper's grid. Ranked by box success, then box median arrival time.", "",
+            f" the paper's grid. Box: {args.box_n} random starts from the paper's box; delay suite: {args.delay_n}."
+            " Ranked by box success, then box median arrival time.", "",
             _markdown(table), "", *extra,
         ])
         (ROOT / "LEADERBOARD.md").write_text(text)

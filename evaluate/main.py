@@ -21,6 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from .leaderboard import BOX_N
 from .registry import shipped_gcnet
 
 EPS = (0.2, 0.5)
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--trajectories", type=int, default=2000, help="per eps, with --from-scratch")
     parser.add_argument("--epochs", type=int, default=20, help="with --from-scratch")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--box-n", type=int, default=200)
+    parser.add_argument("--box-n", type=int, default=BOX_N, help="box starts (default %(default)s)")
     parser.add_argument("--delay-n", type=int, default=100)
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
     parser.add_argument("--policies", nargs="+", default=None, help="default: every controller")

@@ -62,6 +62,12 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
     again = pd.read_parquet(tmp_path / "net.labels.parquet")
     assert longer["round"].tolist() == [1, 2]
     pd.testing.assert_frame_equal(again[again["round"] == 1].reset_index(drop=True), labels)
+    # Every round traces back to the network the run started from and to the data, as train.bc's models do.
+    start = shipped.config.metadata
+    for r in (1, 2):
+        meta = load_gcnet(tmp_path / f"net.round{r}").config.metadata
+        assert meta["init"]["command"] == start["command"] and meta["init"]["init"] == start.get("init")
+        assert meta["trajectories"]["trajectories_solved"] == 20 and meta["dagger"]["round"] == r
     with pytest.raises(ValueError, match="already has 2 rounds"):
         run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC, dagger, progress=False)
     with pytest.raises(ValueError, match="another run's settings"):

@@ -162,7 +162,17 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     done = len(rounds)
     if done > dagger.rounds:
         raise ValueError(f"{rounds_path} already has {done} rounds; ask for at least that many (--rounds {done})")
+    start_meta = load_gcnet(init).config.metadata
     model = load_gcnet(init if done == 0 else out.with_name(f"{out.name}.round{done}"))
+    manifests = [manifest, *(load_manifest(d) for d in data[1:])]
+    # As train.bc writes it, so that benchmarks/report_models.py can trace a shipped network back to its data.
+    provenance = {"eps": eps, "dataset": str(data[0]), "trajectories": manifest.get("counts"),
+                  "dataset_seed": manifest.get("seed"),
+                  "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
+                                      "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
+                  "command": command, "bc": settings["bc"],
+                  "init": {"path": str(init), "command": start_meta.get("command"), "init": start_meta.get("init"),
+                           "extra_datasets": start_meta.get("extra_datasets", [])}}
 
     loaded = [load_splits(d) for d in data]
     train = pd.concat([sp["train"] for sp, _ in loaded], ignore_index=True)[[*STATE_NAMES, *CONTROL_NAMES]]
@@ -192,10 +202,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
             train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
-        metadata = {"eps": eps, "dataset": str(data[0]), "command": command, "bc": settings["bc"],
-                    "dagger": {**asdict(dagger), "round": r, "labels": int(len(ok))},
-                    "init": {"path": str(init), "command": model.config.metadata.get("command")},
-                    "final_node": False}
+        metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": int(len(ok))}, "final_node": False}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
         model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
                                     checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
