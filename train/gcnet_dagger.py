@@ -57,7 +57,7 @@ from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 from .bc import BCConfig, load_splits, train_bc
 
-__all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "ROUND_SEED_BASE"]
+__all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
 ROUND_SEED_BASE = 10_000
 """Round starts are drawn with seed ROUND_SEED_BASE + 100 * seed + round: apart from every evaluation seed."""
@@ -125,6 +125,23 @@ def _reused(previous: pd.DataFrame, round_num: int, states: np.ndarray) -> pd.Da
     return old[list(RELABEL_COLUMNS)].reset_index(drop=True)
 
 
+def run_provenance(data: list[Path], init: Path, command: str, bc: BCConfig) -> dict:
+    """The metadata every round's network carries: data, command and start network, as train.bc writes them.
+
+    With it ``benchmarks/report_models.py`` traces a shipped network back to the datasets
+    and to every command before this run.
+    """
+    manifests = [load_manifest(d) for d in data]
+    start = load_gcnet(init).config.metadata
+    return {"eps": manifests[0].get("eps"), "dataset": str(data[0]), "trajectories": manifests[0].get("counts"),
+            "dataset_seed": manifests[0].get("seed"),
+            "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
+                                "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
+            "command": command, "bc": json.loads(json.dumps(asdict(bc))),
+            "init": {"path": str(init), "command": start.get("command"), "init": start.get("init"),
+                     "extra_datasets": start.get("extra_datasets", [])}}
+
+
 def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
                command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
                reuse: pd.DataFrame | None = None) -> pd.DataFrame:
@@ -162,17 +179,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     done = len(rounds)
     if done > dagger.rounds:
         raise ValueError(f"{rounds_path} already has {done} rounds; ask for at least that many (--rounds {done})")
-    start_meta = load_gcnet(init).config.metadata
     model = load_gcnet(init if done == 0 else out.with_name(f"{out.name}.round{done}"))
-    manifests = [manifest, *(load_manifest(d) for d in data[1:])]
-    # As train.bc writes it, so that benchmarks/report_models.py can trace a shipped network back to its data.
-    provenance = {"eps": eps, "dataset": str(data[0]), "trajectories": manifest.get("counts"),
-                  "dataset_seed": manifest.get("seed"),
-                  "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
-                                      "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
-                  "command": command, "bc": settings["bc"],
-                  "init": {"path": str(init), "command": start_meta.get("command"), "init": start_meta.get("init"),
-                           "extra_datasets": start_meta.get("extra_datasets", [])}}
+    provenance = run_provenance(data, init, command, bc)
 
     loaded = [load_splits(d) for d in data]
     train = pd.concat([sp["train"] for sp, _ in loaded], ignore_index=True)[[*STATE_NAMES, *CONTROL_NAMES]]
