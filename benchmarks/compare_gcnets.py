@@ -1,14 +1,15 @@
 """Which G&CNet to ship: candidate networks side by side on validation and leaderboard starts.
 
-    python benchmarks/compare_gcnets.py NAME=PATH [NAME=PATH ...] [--seeds 1 0] [--n 200] [--write]
+    python benchmarks/compare_gcnets.py NAME=PATH [NAME=PATH ...] [--seeds 7 1] [--n 1000] [--write]
 
 Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
 written by ``python -m train.bc``); candidates of different eps may be mixed, each
 gap is against the expert of its own eps. For each one this reports the test MAE stored
 with it, box success and the median and p95 optimality gap over ``--n`` starts of
-the paper's box for each of ``--seeds`` (the first seed is the one to choose on;
-seed 0 is the leaderboard's, so choosing on it would fit the table that reports
-the result), and the delay margin at hover. The gap is the leaderboard's (arrival
+the paper's box for each of ``--seeds``, and the delay margin at hover. The choice
+is made on every seed but 0, the leaderboard's: choosing on it would fit the table
+that reports the result. The defaults, 1000 starts of seeds 7 and 1, are the rule
+the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The gap is the leaderboard's (arrival
 against the expert's arrival, same criterion), computed by the same functions.
 
 The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
@@ -82,9 +83,9 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("candidates", nargs="+", type=parse_candidate, metavar="NAME=PATH")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 0],
-                        help="box seeds; the first is the one to choose on (default: 1, then the leaderboard's 0)")
-    parser.add_argument("--n", type=int, default=200, help="box starts per seed")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[7, 1],
+                        help="box seeds, chosen on all but the leaderboard's 0 (default: 7 1)")
+    parser.add_argument("--n", type=int, default=1000, help="box starts per seed")
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "compare_gcnets.csv")
     parser.add_argument("--write", action="store_true", help="replace the section of BENCHMARKS.md")
     args = parser.parse_args(argv)
@@ -97,8 +98,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     command = "python benchmarks/compare_gcnets.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     md = "\n".join([
         "## Choosing a G&CNet", "",
-        f"Produced {stamp} on this machine by `{command}`. The choice is made on seed {args.seeds[0]}'s"
-        f" {args.n} box starts; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
+        f"Produced {stamp} on this machine by `{command}`. The choice is made on "
+        + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
+        + f", {args.n} box starts each; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
         " minus one (the leaderboard's). MAE: the larger of u1 and u2, stored with the model at training.", "",
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
         "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
