@@ -185,8 +185,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     loaded = [load_splits(d) for d in data]
     train = pd.concat([sp["train"] for sp, _ in loaded], ignore_index=True)[[*STATE_NAMES, *CONTROL_NAMES]]
     val = loaded[0][0]["val"][[*STATE_NAMES, *CONTROL_NAMES]]
-    # The MAE table of train.bc: the first dataset's val and test splits, each other one's test split.
-    report_splits = {"val": loaded[0][0]["val"], "test": loaded[0][0]["test"],
+    # The MAE table of train.bc: the first dataset's three splits, each other one's test split.
+    report_splits = {"train": loaded[0][0]["train"], "val": loaded[0][0]["val"], "test": loaded[0][0]["test"],
                      **{f"test:{d.name}": sp["test"] for d, (sp, _) in zip(data[1:], loaded[1:])}}
     for r in range(done + 1, dagger.rounds + 1):
         seed = round_seed(dagger.seed, r)
