@@ -9,8 +9,9 @@ with it, box success and the median and p95 optimality gap over ``--n`` starts o
 the paper's box for each of ``--seeds``, and the delay margin at hover. The choice
 is made on every seed but 0, the leaderboard's: choosing on it would fit the table
 that reports the result. The defaults, 1000 starts of seeds 7 and 1, are the rule
-the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The gap is the leaderboard's (arrival
-against the expert's arrival, same criterion), computed by the same functions.
+the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The
+gap is the leaderboard's (arrival against the expert's arrival, same criterion),
+computed by the same functions.
 
 The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
 "Choosing a G&CNet" section of BENCHMARKS.md with it, the command and the date.

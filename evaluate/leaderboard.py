@@ -36,7 +36,8 @@ __all__ = ["run_leaderboard", "rank", "SUITES"]
 ROOT = Path(__file__).resolve().parents[1]
 SUITES = ("flight-test", "sigma-grid", "box", "delay", "robustness")
 BOX_N = 1000
-"""Box starts by default: the p95 gap of 200 starts rests on ten flights and moved by a point between seeds."""
+"""Box starts by default: the p95 gap of 200 starts rests on ten flights and moved by up to three points
+between seeds."""
 
 
 def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | None = None) -> pd.DataFrame:

@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-__all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits"]
+__all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata"]
 
 
 @dataclass(frozen=True)
@@ -265,6 +265,26 @@ def load_splits(path: str | Path, seed: int = 0, final_node: bool = False) -> tu
     return splits, load_manifest(path)
 
 
+def training_metadata(data: list[Path], manifests: list[dict], command: str, config: BCConfig,
+                      init: tuple[Path, dict] | None = None) -> dict:
+    """What a trained network records about its making: the datasets, the command, the settings and,
+    for a fine-tune, the network it started from (``init``: its path and metadata) with that one's own history.
+
+    ``benchmarks/report_models.py`` reads it to trace a shipped network back to its data.
+    """
+    meta = {"eps": manifests[0].get("eps"), "dataset": str(data[0]), "trajectories": manifests[0].get("counts"),
+            "dataset_seed": manifests[0].get("seed"),
+            "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
+                                "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
+            "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
+    if init is not None:
+        path, start = init
+        meta["init"] = {"path": str(path), "command": start.get("command"), "init": start.get("init"),
+                        "extra_datasets": start.get("extra_datasets", [])}
+    meta["final_node"] = False
+    return meta
+
+
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, nargs="+", required=True,
@@ -293,7 +313,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                       activation=args.activation, threads=args.threads,
                       asinh_scales=tuple(args.asinh_scales or ()))
     loaded = [load_splits(path) for path in args.data]
-    splits, manifest = loaded[0]
+    splits = loaded[0][0]
     eps = {m.get("eps") for _, m in loaded}
     if len(eps) > 1:
         raise ValueError(f"the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps)}")
@@ -303,11 +323,6 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             report_splits[f"test:{path.name}"] = extra["test"]
         splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
-    metadata = {"eps": manifest.get("eps"), "dataset": str(args.data[0]), "trajectories": manifest.get("counts"),
-                "dataset_seed": manifest.get("seed"),
-                "extra_datasets": [{"dataset": str(p), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
-                                    "box": m.get("spec", {}).get("box")} for p, (_, m) in zip(args.data[1:], loaded[1:])],
-                "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
     init = None
     if args.init is not None:
         from policies.gcnet import add_asinh_features, load_gcnet
@@ -316,9 +331,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         meta0 = init.config.metadata
         if args.asinh_scales is not None:  # the same function, with room to use the new features
             init = add_asinh_features(init, config.asinh_scales, splits["train"][list(STATE_NAMES)].to_numpy(np.float64))
-        metadata["init"] = {"path": str(args.init), "command": meta0.get("command"), "init": meta0.get("init"),
-                            "extra_datasets": meta0.get("extra_datasets", [])}
-    metadata["final_node"] = False
+    metadata = training_metadata(args.data, [m for _, m in loaded], command, config,
+                                 None if init is None else (args.init, meta0))
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
     model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
                                       report_splits=report_splits)

@@ -55,7 +55,7 @@ from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .bc import BCConfig, load_splits, train_bc
+from .bc import BCConfig, load_splits, train_bc, training_metadata
 
 __all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
@@ -126,20 +126,9 @@ def _reused(previous: pd.DataFrame, round_num: int, states: np.ndarray) -> pd.Da
 
 
 def run_provenance(data: list[Path], init: Path, command: str, bc: BCConfig) -> dict:
-    """The metadata every round's network carries: data, command and start network, as train.bc writes them.
-
-    With it ``benchmarks/report_models.py`` traces a shipped network back to the datasets
-    and to every command before this run.
-    """
+    """The metadata every round's network carries: :func:`train.bc.training_metadata` of this run."""
     manifests = [load_manifest(d) for d in data]
-    start = load_gcnet(init).config.metadata
-    return {"eps": manifests[0].get("eps"), "dataset": str(data[0]), "trajectories": manifests[0].get("counts"),
-            "dataset_seed": manifests[0].get("seed"),
-            "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
-                                "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
-            "command": command, "bc": json.loads(json.dumps(asdict(bc))),
-            "init": {"path": str(init), "command": start.get("command"), "init": start.get("init"),
-                     "extra_datasets": start.get("extra_datasets", [])}}
+    return training_metadata(data, manifests, command, bc, (init, load_gcnet(init).config.metadata))
 
 
 def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
@@ -210,7 +199,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
             train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
-        metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": int(len(ok))}, "final_node": False}
+        metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": int(len(ok))}}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
         model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
                                     checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
