@@ -30,7 +30,7 @@ from .base import Policy
 from .model_files import model_files, read_model
 
 __all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
-           "expand_inputs", "add_asinh_features"]
+           "expand_inputs", "add_asinh_features", "widen_gcnet"]
 
 ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 FORMAT_VERSION = 1
@@ -138,6 +138,32 @@ def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np
     new.mlp[0].weight.zero_()
     new.mlp[0].weight[:, :n] = old_state["mlp.0.weight"]
     return new.to(old_state["mlp.0.weight"].device)
+
+
+@torch.no_grad()
+def widen_gcnet(model: GCNet, hidden: tuple[int, ...], seed: int = 0) -> GCNet:
+    """``model`` with wider hidden layers (same depth), computing exactly the same function.
+
+    Each new unit gets fresh incoming weights (PyTorch's default initialisation,
+    seeded by ``seed``) and zero weights into every old unit and the output, so
+    fine-tuning starts from ``model`` itself with room to fit what it could not.
+    """
+    old = model.config.hidden
+    hidden = tuple(int(h) for h in hidden)
+    if len(hidden) != len(old) or any(h < o for h, o in zip(hidden, old)):
+        raise ValueError(f"widen_gcnet: the new widths {hidden} must keep the depth of {old} and be no narrower")
+    torch.manual_seed(seed)
+    new = GCNet(dataclasses.replace(model.config, hidden=hidden)).to(model.input_mean.device)
+    new.input_mean.copy_(model.input_mean)
+    new.input_scale.copy_(model.input_scale)
+    olds = [m for m in model.mlp if isinstance(m, nn.Linear)]
+    news = [m for m in new.mlp if isinstance(m, nn.Linear)]
+    for a, b in zip(olds, news):
+        out_old, in_old = a.weight.shape
+        b.weight[:out_old, :] = 0.0  # old units (and the outputs) ignore the new units below them
+        b.weight[:out_old, :in_old] = a.weight
+        b.bias[:out_old] = a.bias
+    return new
 
 
 def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:

@@ -39,7 +39,8 @@ from tqdm.auto import tqdm
 from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-__all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata"]
+__all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
+           "dagger_pairs"]
 
 
 @dataclass(frozen=True)
@@ -265,6 +266,20 @@ def load_splits(path: str | Path, seed: int = 0, final_node: bool = False) -> tu
     return splits, load_manifest(path)
 
 
+def dagger_pairs(labels: pd.DataFrame, rounds: int | None = None) -> pd.DataFrame:
+    """State-control pairs from the expert's answers in a ``train.gcnet_dagger`` labels table.
+
+    Only solved states count (a failed solve is recorded there, never trained on);
+    ``rounds``: keep those asked in rounds 1..rounds (None: all).
+    """
+    missing = [c for c in (*STATE_NAMES, "round", "solved", "fresh_u1", "fresh_u2") if c not in labels.columns]
+    if missing:
+        raise ValueError(f"not a train.gcnet_dagger labels table: it lacks the columns {missing}")
+    ok = labels[labels["solved"].astype(bool) & ((labels["round"] <= rounds) if rounds is not None else True)]
+    return pd.DataFrame({**{n: ok[n].to_numpy(np.float64) for n in STATE_NAMES},
+                         "u1": ok["fresh_u1"].to_numpy(np.float32), "u2": ok["fresh_u2"].to_numpy(np.float32)})
+
+
 def training_metadata(data: list[Path], manifests: list[dict], command: str, config: BCConfig,
                       init: tuple[Path, dict] | None = None) -> dict:
     """What a trained network records about its making: the datasets, the command, the settings and,
@@ -301,15 +316,36 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--patience", type=int, default=BCConfig.patience)
     parser.add_argument("--seed", type=int, default=BCConfig.seed)
     parser.add_argument("--device", default=BCConfig.device, choices=["cpu", "cuda", "auto"])
-    parser.add_argument("--hidden", type=int, nargs="+", default=list(BCConfig.hidden))
+    parser.add_argument("--hidden", type=int, nargs="+", default=None,
+                        help=f"hidden layer widths (default {' '.join(map(str, BCConfig.hidden))}); with --init,"
+                             " wider layers than the loaded network's widen it, computing the same function")
     parser.add_argument("--activation", default=BCConfig.activation)
     parser.add_argument("--asinh-scales", type=float, nargs=len(STATE_NAMES), default=None, metavar="C",
                         help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each; "
                              "with --init, the loaded network gets these features with zero weights")
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
+    parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
+                        help="also train on the expert's answers in a python -m train.gcnet_dagger run's"
+                             " OUT.labels.parquet (solved states only)")
+    parser.add_argument("--dagger-rounds", type=int, default=None,
+                        help="with --dagger-labels: only the states asked in rounds 1..N (default: all)")
+    parser.add_argument("--label-weight", type=int, default=1,
+                        help="with --dagger-labels: each label is repeated this many times in the training split")
     args = parser.parse_args(argv)
+    if args.dagger_labels is None and (args.dagger_rounds is not None or args.label_weight != 1):
+        parser.error("--dagger-rounds and --label-weight need --dagger-labels")
+    if args.dagger_labels is not None and not args.dagger_labels.is_file():
+        parser.error(f"--dagger-labels: no labels file at {args.dagger_labels}")
+    if args.label_weight < 1:
+        parser.error(f"--label-weight must be >= 1, got {args.label_weight}")
+    init = None
+    if args.init is not None:
+        from policies.gcnet import load_gcnet
+
+        init = load_gcnet(args.init)
+    hidden = tuple(args.hidden) if args.hidden else (init.config.hidden if init is not None else BCConfig.hidden)
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
-                      patience=args.patience, seed=args.seed, device=args.device, hidden=tuple(args.hidden),
+                      patience=args.patience, seed=args.seed, device=args.device, hidden=hidden,
                       activation=args.activation, threads=args.threads,
                       asinh_scales=tuple(args.asinh_scales or ()))
     loaded = [load_splits(path) for path in args.data]
@@ -322,17 +358,23 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         for path, (extra, _) in zip(args.data[1:], loaded[1:]):
             report_splits[f"test:{path.name}"] = extra["test"]
         splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
+    if args.dagger_labels is not None:
+        extra = dagger_pairs(pd.read_parquet(args.dagger_labels), args.dagger_rounds)
+        splits["train"] = pd.concat([splits["train"], *[extra] * args.label_weight], ignore_index=True)
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
-    init = None
-    if args.init is not None:
-        from policies.gcnet import add_asinh_features, load_gcnet
+    if init is not None:
+        from policies.gcnet import add_asinh_features, widen_gcnet
 
-        init = load_gcnet(args.init)
         meta0 = init.config.metadata
+        if config.hidden != init.config.hidden:  # the same function, with room to fit more
+            init = widen_gcnet(init, config.hidden, seed=config.seed)
         if args.asinh_scales is not None:  # the same function, with room to use the new features
             init = add_asinh_features(init, config.asinh_scales, splits["train"][list(STATE_NAMES)].to_numpy(np.float64))
     metadata = training_metadata(args.data, [m for _, m in loaded], command, config,
                                  None if init is None else (args.init, meta0))
+    if args.dagger_labels is not None:
+        metadata["dagger_labels"] = {"path": str(args.dagger_labels), "rounds": args.dagger_rounds,
+                                     "weight": args.label_weight, "labels": len(extra)}
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
     model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
                                       report_splits=report_splits)
