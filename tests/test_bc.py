@@ -158,3 +158,64 @@ def test_fine_tuning_with_new_asinh_features_starts_from_the_same_function(split
     assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
     with pytest.raises(ValueError, match="already has asinh"):
         add_asinh_features(wide, (1.0,) * 6, states)
+
+
+def test_widening_a_network_keeps_its_function_and_fine_tuning_uses_the_new_units(splits):
+    from policies.gcnet import widen_gcnet
+
+    first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(16, 16)), progress=False)[0]
+    wide = widen_gcnet(first, (32, 24), seed=1)
+    assert [m.out_features for m in wide.mlp if isinstance(m, torch.nn.Linear)] == [32, 24, 2]
+    obs = splits["test"][list(STATE_NAMES)].to_numpy()
+    np.testing.assert_array_equal(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs))
+    tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
+                                 BCConfig(epochs=2, lr=1e-3, hidden=(32, 24)), init=wide, progress=False)
+    assert tuned.mlp[-1].weight[:, 16:].abs().max() > 0  # the new units now reach the outputs
+    assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
+    for bad in ((8, 16), (32,), (32, 24, 8)):
+        with pytest.raises(ValueError, match="no narrower"):
+            widen_gcnet(first, bad)
+
+
+def _labels_table(tmp_path):
+    """A train.gcnet_dagger labels table: two rounds, one failed solve."""
+    states = _pairs(6, 4)
+    table = states[list(STATE_NAMES)].assign(
+        round=[1, 1, 1, 2, 2, 2], solved=[True, False, True, True, True, True], cause="",
+        fresh_u1=states["u1"].where([True, False, True, True, True, True]), fresh_u2=states["u2"])
+    path = tmp_path / "run.labels.parquet"
+    table.to_parquet(path)
+    return table, path
+
+
+def test_dagger_pairs_keep_only_solved_states_of_the_rounds_asked_for(tmp_path):
+    from train.bc import dagger_pairs
+
+    table, _ = _labels_table(tmp_path)
+    assert len(dagger_pairs(table)) == 5 and len(dagger_pairs(table, rounds=1)) == 2
+    assert np.isfinite(dagger_pairs(table)[["u1", "u2"]].to_numpy()).all()  # the failed solve is not a label
+    with pytest.raises(ValueError, match="fresh_u1"):
+        dagger_pairs(table.drop(columns="fresh_u1"))
+
+
+def test_training_command_widens_its_init_and_adds_dagger_labels(tmp_path):
+    import json as _json
+
+    from expert.dataset import DatasetSpec, generate
+    from train.bc import main
+
+    generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
+             tmp_path / "box", workers=1, progress=False, log=lambda m: None)
+    _, labels = _labels_table(tmp_path)
+    main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "small"), "--epochs", "1", "--hidden", "8"])
+    main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "wide"), "--epochs", "1", "--hidden", "12",
+          "--init", str(tmp_path / "small"), "--dagger-labels", str(labels), "--dagger-rounds", "1",
+          "--label-weight", "3"])
+    meta = _json.loads((tmp_path / "wide.json").read_text())["config"]
+    assert meta["hidden"] == [12] and meta["metadata"]["bc"]["hidden"] == [12]
+    assert meta["metadata"]["dagger_labels"] == {"path": str(labels), "rounds": 1, "weight": 3, "labels": 2}
+    assert meta["metadata"]["init"]["path"] == str(tmp_path / "small")
+    with pytest.raises(SystemExit):
+        main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"), "--label-weight", "2"])
+    with pytest.raises(SystemExit):
+        main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"), "--dagger-labels", str(tmp_path / "no")])

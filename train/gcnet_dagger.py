@@ -55,7 +55,7 @@ from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .bc import BCConfig, load_splits, train_bc, training_metadata
+from .bc import BCConfig, dagger_pairs, load_splits, train_bc, training_metadata
 
 __all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
@@ -193,8 +193,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
             labels.to_parquet(tmp, index=False)
             tmp.replace(labels_path)
         ok = labels[labels["solved"]]
-        extra = pd.DataFrame({**{n: ok[n].to_numpy() for n in STATE_NAMES},
-                              "u1": ok["fresh_u1"].to_numpy(np.float32), "u2": ok["fresh_u2"].to_numpy(np.float32)})
+        extra = dagger_pairs(labels, r)
         rng = np.random.default_rng(np.random.SeedSequence([dagger.seed, r]))
         base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
             train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
