@@ -6,7 +6,8 @@ Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
 written by ``python -m train.bc``); candidates of different eps may be mixed, each
 gap is against the expert of its own eps. For each one this reports the test MAE stored
 with it, box success and the median and p95 optimality gap over ``--n`` starts of
-the paper's box for each of ``--seeds``, and the delay margin at hover. The choice
+the paper's box for each of ``--seeds``, the delay margin at hover, and the largest
+arrival gap of the paper's three flight-test flights (start [0, -1.5]). The choice
 is made on every seed but 0, the leaderboard's: choosing on it would fit the table
 that reports the result. The defaults, 1000 starts of seeds 7 and 1, are the rule
 the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The
@@ -31,9 +32,9 @@ from sections import publish, utc_stamp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from evaluate.references import optimal_tf_for_box  # noqa: E402
+from evaluate.references import expert_tf, optimal_tf_for_box  # noqa: E402
 from evaluate.stability import policy_delay_margin  # noqa: E402
-from evaluate.suites import paper_box  # noqa: E402
+from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS, flight_test, paper_box  # noqa: E402
 from policies.gcnet import GCNetPolicy, model_files  # noqa: E402
 from quad2d_env.config import Quad2DConfig  # noqa: E402
 
@@ -55,7 +56,8 @@ def parse_candidate(text: str) -> tuple[str, Path]:
 
 def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             config: Quad2DConfig = Quad2DConfig()) -> pd.DataFrame:
-    """One row per candidate: stored test MAE, box success / median / p95 gap per seed, delay margin."""
+    """One row per candidate: stored test MAE, box success / median / p95 gap per seed, delay margin,
+    and the worst arrival gap of the paper's three flight-test flights (nan if one fails)."""
     policies = {name: (lambda cfg, path=path, name=name: GCNetPolicy.load(path, name)) for name, path in candidates}
     rows = {name: {"candidate": name, "path": str(path)} for name, path in candidates}
     for name, make in policies.items():
@@ -76,6 +78,13 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             rows[name][f"success % (seed {seed})"] = 100 * m["success"].mean()
             rows[name][f"median gap % (seed {seed})"] = float(np.nanmedian(gap))
             rows[name][f"p95 gap % (seed {seed})"] = float(np.nanpercentile(gap, 95))
+    # The paper's flight-test scenario: three fixed flights, the slowest against the expert's optimal arrival.
+    starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS), 1))
+    starts[:, :2] -= FLIGHT_TEST_TARGETS
+    for name, m in flight_test(policies, config).groupby("policy", sort=False):
+        optimal = expert_tf(starts, float(rows[name]["eps"]), config=config, progress=False)["arrival"].to_numpy()
+        gap = 100 * (m["arrival_time"].to_numpy(float) / optimal - 1)
+        rows[name]["flight-test worst gap %"] = float(np.max(gap)) if m["success"].all() else float("nan")
     table = pd.DataFrame(list(rows.values()))
     first = [c for c in table.columns if c in ("candidate", "path", "eps", "MAE over") or c.endswith("MAE")]
     return table[first + [c for c in table.columns if c not in first]]
@@ -102,7 +111,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         f"Produced {stamp} on this machine by `{command}`. The choice is made on "
         + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
         + f", {args.n} box starts each; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
-        " minus one (the leaderboard's). MAE: the larger of u1 and u2, stored with the model at training.", "",
+        " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
+        " flights. MAE: the larger of u1 and u2, stored with the model at training.", "",
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
         "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
     ])

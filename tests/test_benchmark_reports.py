@@ -167,3 +167,18 @@ def test_re_solving_from_a_stored_state_keeps_the_cost_to_go(label_consistency, 
 def test_label_consistency_without_a_dataset_is_a_usage_error_naming_it(label_consistency, tmp_path, capsys):
     assert "no expert dataset" in _usage_error(label_consistency.main, ["--data", str(tmp_path / "nothing")], capsys)
     assert "at least one" in _usage_error(label_consistency.main, [], capsys)
+
+
+def test_candidate_flight_test_gap_is_its_slowest_paper_flight_against_the_experts_arrival(compare_gcnets, config):
+    from evaluate.references import expert_tf
+    from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS, flight_test
+
+    path = shipped_gcnet(0.2)
+    table = compare_gcnets.compare([("shipped", path)], seeds=[], n=1, config=config)
+    flights = flight_test({"shipped": lambda cfg: GCNetPolicy.load(path, "shipped")}, config)
+    starts = np.tile(FLIGHT_TEST_START, (3, 1))
+    starts[:, :2] -= FLIGHT_TEST_TARGETS
+    optimal = expert_tf(starts, 0.2, config=config, progress=False)["arrival"].to_numpy()
+    assert flights["success"].all() and np.isfinite(optimal).all()
+    expected = 100 * np.max(flights["arrival_time"].to_numpy() / optimal - 1)
+    assert table.iloc[0]["flight-test worst gap %"] == pytest.approx(expected)
