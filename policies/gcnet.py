@@ -152,8 +152,9 @@ def widen_gcnet(model: GCNet, hidden: tuple[int, ...], seed: int = 0) -> GCNet:
     hidden = tuple(int(h) for h in hidden)
     if len(hidden) != len(old) or any(h < o for h, o in zip(hidden, old)):
         raise ValueError(f"widen_gcnet: the new widths {hidden} must keep the depth of {old} and be no narrower")
-    torch.manual_seed(seed)
-    new = GCNet(dataclasses.replace(model.config, hidden=hidden)).to(model.input_mean.device)
+    with torch.random.fork_rng(devices=[]):  # seeded, without touching the caller's generator
+        torch.manual_seed(seed)
+        new = GCNet(dataclasses.replace(model.config, hidden=hidden)).to(model.input_mean.device)
     new.input_mean.copy_(model.input_mean)
     new.input_scale.copy_(model.input_scale)
     olds = [m for m in model.mlp if isinstance(m, nn.Linear)]

@@ -164,7 +164,11 @@ def test_widening_a_network_keeps_its_function_and_fine_tuning_uses_the_new_unit
     from policies.gcnet import widen_gcnet
 
     first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(16, 16)), progress=False)[0]
+    torch.manual_seed(5)
     wide = widen_gcnet(first, (32, 24), seed=1)
+    drawn = torch.rand(1)
+    torch.manual_seed(5)
+    assert torch.equal(drawn, torch.rand(1))  # seeded on its own: the caller's generator is untouched
     assert [m.out_features for m in wide.mlp if isinstance(m, torch.nn.Linear)] == [32, 24, 2]
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
     np.testing.assert_array_equal(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs))

@@ -359,8 +359,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             report_splits[f"test:{path.name}"] = extra["test"]
         splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
     if args.dagger_labels is not None:
-        extra = dagger_pairs(pd.read_parquet(args.dagger_labels), args.dagger_rounds)
-        splits["train"] = pd.concat([splits["train"], *[extra] * args.label_weight], ignore_index=True)
+        labelled = dagger_pairs(pd.read_parquet(args.dagger_labels), args.dagger_rounds)
+        splits["train"] = pd.concat([splits["train"], *[labelled] * args.label_weight], ignore_index=True)
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
     if init is not None:
         from policies.gcnet import add_asinh_features, widen_gcnet
@@ -374,7 +374,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                                  None if init is None else (args.init, meta0))
     if args.dagger_labels is not None:
         metadata["dagger_labels"] = {"path": str(args.dagger_labels), "rounds": args.dagger_rounds,
-                                     "weight": args.label_weight, "labels": len(extra)}
+                                     "weight": args.label_weight, "labels": len(labelled)}
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
     model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
                                       report_splits=report_splits)
