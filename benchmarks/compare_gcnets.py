@@ -32,7 +32,7 @@ from sections import publish, utc_stamp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from evaluate.references import expert_tf, optimal_tf_for_box  # noqa: E402
+from evaluate.references import expert_tf, optimal_tf_for_box, relative_start  # noqa: E402
 from evaluate.stability import policy_delay_margin  # noqa: E402
 from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS, flight_test, paper_box  # noqa: E402
 from policies.gcnet import GCNetPolicy, model_files  # noqa: E402
@@ -79,8 +79,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             rows[name][f"median gap % (seed {seed})"] = float(np.nanmedian(gap))
             rows[name][f"p95 gap % (seed {seed})"] = float(np.nanpercentile(gap, 95))
     # The paper's flight-test scenario: three fixed flights, the slowest against the expert's optimal arrival.
-    starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS), 1))
-    starts[:, :2] -= FLIGHT_TEST_TARGETS
+    starts = np.array([relative_start(FLIGHT_TEST_START, target) for target in FLIGHT_TEST_TARGETS])
     for name, m in flight_test(policies, config).groupby("policy", sort=False):
         optimal = expert_tf(starts, float(rows[name]["eps"]), config=config, progress=False)["arrival"].to_numpy()
         gap = 100 * (m["arrival_time"].to_numpy(float) / optimal - 1)

@@ -23,14 +23,15 @@ from quad2d_env.config import Quad2DConfig
 
 from .suites import box_starts
 
-__all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf"]
+__all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf", "relative_start"]
 
 def _default_cache() -> Path:
     """``$QUAD2D_CACHE`` or ``outputs/cache`` in the repository."""
     return Path(os.environ.get("QUAD2D_CACHE", Path(__file__).resolve().parents[1] / "outputs" / "cache"))
 
 
-def _relative(start: np.ndarray, target: np.ndarray) -> np.ndarray:
+def relative_start(start: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The state ``start`` relative to ``target`` (x, z shifted): what the expert and the policies see."""
     rel = np.array(start, dtype=float)
     rel[:2] -= target
     return rel
@@ -40,7 +41,7 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
     """(t_ref, positions_ref) of ``policy`` from ``start`` to ``target``, or None if it has no reference."""
     target = np.asarray(target, dtype=float)
     if isinstance(policy, DiffGC):
-        plan = plan_min_snap(_relative(start, target), policy.config)
+        plan = plan_min_snap(relative_start(start, target), policy.config)
         t = np.linspace(0.0, plan.tf, 400)
         return t, plan.position(t) + target
     eps = getattr(policy, "eps", None)
@@ -48,7 +49,7 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
         return None
     from expert.quadrotor_ocp import solve_one
 
-    result = solve_one(_relative(start, target), float(eps))
+    result = solve_one(relative_start(start, target), float(eps))
     if not result.success:
         return None
     return result.t, result.x[:, :2] + target

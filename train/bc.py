@@ -275,7 +275,10 @@ def dagger_pairs(labels: pd.DataFrame, rounds: int | None = None) -> pd.DataFram
     missing = [c for c in (*STATE_NAMES, "round", "solved", "fresh_u1", "fresh_u2") if c not in labels.columns]
     if missing:
         raise ValueError(f"not a train.gcnet_dagger labels table: it lacks the columns {missing}")
-    ok = labels[labels["solved"].astype(bool) & ((labels["round"] <= rounds) if rounds is not None else True)]
+    keep = labels["solved"].astype(bool)
+    if rounds is not None:
+        keep &= labels["round"] <= rounds
+    ok = labels[keep]
     return pd.DataFrame({**{n: ok[n].to_numpy(np.float64) for n in STATE_NAMES},
                          "u1": ok["fresh_u1"].to_numpy(np.float32), "u2": ok["fresh_u2"].to_numpy(np.float32)})
 

@@ -192,13 +192,12 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
             tmp = labels_path.with_name(labels_path.name + ".tmp")
             labels.to_parquet(tmp, index=False)
             tmp.replace(labels_path)
-        ok = labels[labels["solved"]]
-        extra = dagger_pairs(labels, r)
+        extra = dagger_pairs(labels, r)  # every solved label so far
         rng = np.random.default_rng(np.random.SeedSequence([dagger.seed, r]))
         base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
             train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
-        metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": int(len(ok))}}
+        metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": len(extra)}}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
         model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
                                     checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
@@ -211,7 +210,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         row = {"round": r, "flight_seed": seed, "flights": len(metrics), "success %": 100 * metrics["success"].mean(),
                "median gap % (flown)": 100 * np.nanmedian(gap), "p95 gap % (flown)": 100 * np.nanpercentile(gap, 95),
                "states asked": len(mine), "labels failed": int((~mine["solved"]).sum()),
-               "labels so far": int(len(ok)), "test mae_u1": test["mae_u1"], "test mae_u2": test["mae_u2"]}
+               "labels so far": len(extra), "test mae_u1": test["mae_u1"], "test mae_u2": test["mae_u2"]}
         rounds = pd.concat([rounds, pd.DataFrame([row])], ignore_index=True)
         rounds.to_csv(rounds_path, index=False)
         if progress:
