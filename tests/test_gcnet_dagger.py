@@ -91,6 +91,35 @@ def test_a_new_run_reuses_an_earlier_runs_labels_for_the_states_it_asked_too(tin
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "b.labels.parquet"), first)
 
 
+def test_an_earlier_runs_labels_join_every_fine_tune_and_are_part_of_the_settings(tiny_dataset, tmp_path):
+    dagger = GCNetDAggerConfig(rounds=1, starts=2, last=0.2, label_every=5, dataset_rows=40, label_weight=2, workers=1)
+    run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC, dagger, progress=False)
+    first_path = tmp_path / "a.labels.parquet"
+    first = pd.read_parquet(first_path)
+    solved = int(first["solved"].sum())
+    assert solved > 0
+    # The same flights again (answers reused), now with run a's labels kept as well: each label counted twice.
+    rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False,
+                        reuse=first, prior=(first_path, None))
+    meta = load_gcnet(tmp_path / "b").config.metadata
+    assert meta["dagger"]["labels"] == rounds.iloc[0]["labels so far"] == 2 * solved
+    assert meta["dagger_labels"] == {"path": str(first_path), "rounds": None, "pairs": solved}
+    with pytest.raises(ValueError, match="another run's settings"):  # resuming without them is another run
+        run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False)
+
+
+def test_dagger_cli_refuses_missing_earlier_labels_by_name(tiny_dataset, tmp_path, capsys):
+    from train.gcnet_dagger import main
+
+    base = ["--data", str(tiny_dataset), "--init", str(shipped_gcnet(0.2)), "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit):
+        main([*base, "--dagger-labels", str(tmp_path / "nothing.parquet")])
+    assert "--dagger-labels: no labels file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*base, "--dagger-rounds", "2"])
+    assert "--dagger-rounds needs --dagger-labels" in capsys.readouterr().err
+
+
 def test_bad_dagger_settings_are_refused_by_name(tmp_path, tiny_dataset):
     with pytest.raises(ValueError, match="starts"):
         GCNetDAggerConfig(starts=0)

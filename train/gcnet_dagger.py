@@ -31,7 +31,10 @@ on from the last finished round (and from the last epoch of a round in progress)
 the same command with a larger ``--rounds`` extends a finished run. ``--reuse-labels``
 takes an earlier run's labels for a round that asks exactly its states (round 1 of a
 run from the same network, seed and window), so trying other fine-tune settings
-needs no new expert solves there.
+needs no new expert solves there. ``--dagger-labels PREV.labels.parquet [--dagger-rounds N]``
+keeps an earlier run's solved labels (its rounds 1..N) in every fine-tune, at the same
+weight as this run's own: a run that starts from a network trained on them does not
+forget those states.
 """
 
 from __future__ import annotations
@@ -133,12 +136,14 @@ def run_provenance(data: list[Path], init: Path, command: str, bc: BCConfig) -> 
 
 def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
                command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
-               reuse: pd.DataFrame | None = None) -> pd.DataFrame:
+               reuse: pd.DataFrame | None = None, prior: tuple[Path, int | None] | None = None) -> pd.DataFrame:
     """The DAgger loop (see the module docstring); returns the rounds table.
 
     ``reuse``: the labels of an earlier run (its ``OUT.labels.parquet``); a round that
     asks exactly the states that run asked in the same round (the same start network,
     seed and window: always round 1) takes its answers instead of solving again.
+    ``prior``: (an earlier run's labels file, its last round to keep or None for all);
+    those solved labels join this run's own in every fine-tune (:func:`train.bc.dagger_pairs`).
     """
     missing = [str(f) for f in model_files(init) if not f.is_file()]
     if missing:
@@ -157,6 +162,9 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     # Everything but the number of rounds must match to resume: a finished run can be extended.
     settings = {"data": [str(d) for d in data], "init": str(init), "bc": asdict(bc),
                 "dagger": {k: v for k, v in asdict(dagger).items() if k != "rounds"}}
+    if prior is not None:  # only then, so that the settings of runs without it still match on resume
+        settings["dagger_labels"] = {"path": str(prior[0]), "rounds": prior[1]}
+    earlier = None if prior is None else dagger_pairs(pd.read_parquet(prior[0]), prior[1])
     settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
     if settings_path.is_file():
         if json.loads(settings_path.read_text()) != settings:
@@ -193,11 +201,15 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
             labels.to_parquet(tmp, index=False)
             tmp.replace(labels_path)
         extra = dagger_pairs(labels, r)  # every solved label so far
+        if earlier is not None:
+            extra = pd.concat([earlier, extra], ignore_index=True)
         rng = np.random.default_rng(np.random.SeedSequence([dagger.seed, r]))
         base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
             train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
         metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": len(extra)}}
+        if prior is not None:
+            metadata["dagger_labels"] = {**settings["dagger_labels"], "pairs": len(earlier)}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
         model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
                                     checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
@@ -243,6 +255,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--reuse-labels", type=Path, default=None, metavar="LABELS",
                         help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
+    parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
+                        help="an earlier run's OUT.labels.parquet whose solved labels join every fine-tune")
+    parser.add_argument("--dagger-rounds", type=int, default=None,
+                        help="with --dagger-labels: keep its rounds 1..N only (default: all)")
     args = parser.parse_args(argv)
     try:
         dagger = GCNetDAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
@@ -257,9 +273,16 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             parser.error(f"no expert dataset at {folder}")
     if args.reuse_labels is not None and not args.reuse_labels.is_file():
         parser.error(f"--reuse-labels: no labels file at {args.reuse_labels}")
+    if args.dagger_labels is None and args.dagger_rounds is not None:
+        parser.error("--dagger-rounds needs --dagger-labels")
+    if args.dagger_labels is not None and not args.dagger_labels.is_file():
+        parser.error(f"--dagger-labels: no labels file at {args.dagger_labels}")
+    if args.dagger_rounds is not None and args.dagger_rounds < 1:
+        parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
     reuse = None if args.reuse_labels is None else pd.read_parquet(args.reuse_labels)
+    prior = None if args.dagger_labels is None else (args.dagger_labels, args.dagger_rounds)
     command = "python -m train.gcnet_dagger " + " ".join(argv if argv is not None else sys.argv[1:])
-    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command, reuse=reuse)
+    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command, reuse=reuse, prior=prior)
     print(rounds.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return rounds
 
