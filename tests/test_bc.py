@@ -110,6 +110,11 @@ def test_fine_tuning_starts_from_the_given_network_and_keeps_its_normalisation(s
     tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
                                  BCConfig(epochs=1, lr=1e-4, hidden=(32,)), init=first, progress=False)
     assert torch.equal(tuned.input_mean, mean)
+    first_asinh = train_bc(splits, BCConfig(epochs=1, hidden=(16,), asinh_scales=(1.0,) * 6), progress=False)[0]
+    tuned = train_bc(splits, BCConfig(epochs=1), {"bc": {"hidden": [100, 100, 100], "asinh_scales": []}},
+                     init=first_asinh, progress=False)[0]
+    assert tuned.config.metadata["bc"]["hidden"] == [16]  # the record names what was trained
+    assert tuned.config.metadata["bc"]["asinh_scales"] == [1.0] * 6
     fresh = train_bc(splits, BCConfig(epochs=1, hidden=(32,)), progress=False)[1]
     assert history.val_mse.iloc[0] < fresh.val_mse.iloc[0]  # epoch 0 is the given network, not a random one
 

@@ -151,7 +151,11 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         model.set_normalisation(x_train)
     else:
         model = init
-        model.config = dataclasses.replace(model.config, metadata=dict(metadata or {}))
+        metadata = dict(metadata or {})
+        if "bc" in metadata:  # a fine-tune trains the given network's architecture, not the config's defaults
+            metadata["bc"] = {**metadata["bc"], "hidden": list(init.config.hidden),
+                              "activation": init.config.activation, "asinh_scales": list(init.config.asinh_scales)}
+        model.config = dataclasses.replace(model.config, metadata=metadata)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     if config.schedule == "cosine":
