@@ -29,6 +29,21 @@ def _out_of(command: str) -> str | None:
     return words[words.index("--out") + 1] if "--out" in words[:-1] else None
 
 
+def _copied_to(meta: dict, dest: str) -> str:
+    """How the last command's output reached ``dest``: nothing if it wrote there, else the copy,
+    naming the round when a DAgger run's shipped round is not its last (``OUT.roundR``)."""
+    command = str(meta.get("command"))
+    out = _out_of(command)
+    if out is not None and Path(out) == Path(dest):
+        return ""
+    words = shlex.split(command)
+    asked = int(words[words.index("--rounds") + 1]) if "--rounds" in words[:-1] else None
+    r = (meta.get("dagger") or {}).get("round")
+    if out is not None and r is not None and asked is not None and int(r) != asked:
+        return f", its round {r} (`{out}.round{r}.*`) copied to `{dest}.*`"
+    return f", its output copied to `{dest}.*`"
+
+
 def _init_chain(meta: dict) -> list[str]:
     """The commands of the networks a fine-tuned one started from, oldest first, each in backticks.
 
@@ -84,8 +99,7 @@ def main(argv: list[str] | None = None) -> str:
             f"({counts.get('trajectories_solved', '?')} solved)"
             + "".join(f" and {e}" for e in _extra_data(meta)) + ", then "
             + "".join(f"{c}, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`"
-            + ("" if f"--out policies/models/{meta_path.stem}" in str(meta.get("command"))
-               else f", its output copied to `policies/models/{meta_path.stem}.*`"))
+            + _copied_to(meta, f"policies/models/{meta_path.stem}"))
     table = pd.DataFrame(rows)
     stamp = utc_stamp()
     md = "\n".join([

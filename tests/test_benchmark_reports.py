@@ -67,6 +67,16 @@ def test_report_of_a_fine_tuned_network_states_where_a_stage_was_copied(request)
     ]
 
 
+def test_report_of_a_dagger_network_names_the_round_that_was_shipped(request):
+    report = _script(request, "report_models")
+    dagger = "python -m train.gcnet_dagger --init a --out data/d --rounds 2"
+    assert report._copied_to({"command": dagger, "dagger": {"round": 1}}, "policies/models/net") == \
+        ", its round 1 (`data/d.round1.*`) copied to `policies/models/net.*`"
+    assert report._copied_to({"command": dagger, "dagger": {"round": 2}}, "policies/models/net") == \
+        ", its output copied to `policies/models/net.*`"  # the last round is OUT itself
+    assert report._copied_to({"command": "python -m train.bc --out policies/models/net"}, "policies/models/net") == ""
+
+
 @pytest.fixture
 def mae_profile(request):
     return _script(request, "mae_profile")
