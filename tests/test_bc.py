@@ -61,7 +61,43 @@ def test_early_stopping_keeps_the_best_epoch(splits):
     np.testing.assert_allclose(val_mae, best, rtol=1e-5)
 
 
+def test_bf16_training_learns_as_fp32_does_and_keeps_float32_weights(splits):
+    runs = {p: train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0, precision=p), progress=False)
+            for p in ("fp32", "bf16")}
+    model, history, report = runs["bf16"]
+    assert all(p.dtype == torch.float32 for p in model.mlp.parameters())
+    assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
+    fp32_mae = runs["fp32"][2].set_index("split").loc["test"]
+    bf16_mae = report.set_index("split").loc["test"]
+    assert (bf16_mae[["mae_u1", "mae_u2"]] < 2 * fp32_mae[["mae_u1", "mae_u2"]]).all()
+    a = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, precision="bf16"), progress=False)[0]
+    b = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, precision="bf16"), progress=False)[0]
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k  # the same seed, the same network
+
+
+def test_a_checkpoint_from_before_a_new_setting_resumes_with_its_default(splits, tmp_path):
+    ckpt = tmp_path / "run.checkpoint.pt"
+    config = BCConfig(epochs=2, hidden=(16,), seed=1)
+
+    def crash(row):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
+    old = torch.load(ckpt, weights_only=False)
+    del old["config"]["precision"]  # as written before BCConfig.precision existed
+    torch.save(old, ckpt)
+    history = train_bc(splits, config, progress=False, checkpoint=ckpt)[1]
+    assert history.epoch.tolist() == [0, 1, 2]
+    with pytest.raises(ValueError, match="other settings"):
+        torch.save(old, ckpt)
+        train_bc(splits, BCConfig(epochs=2, hidden=(16,), seed=1, precision="bf16"), progress=False, checkpoint=ckpt)
+
+
 def test_bad_training_input_is_refused(splits):
+    with pytest.raises(ValueError, match="precision"):
+        BCConfig(precision="fp8")
     with pytest.raises(ValueError, match="schedule"):
         BCConfig(schedule="warp")
     with pytest.raises(ValueError, match="missing columns"):

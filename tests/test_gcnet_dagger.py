@@ -108,6 +108,20 @@ def test_an_earlier_runs_labels_join_every_fine_tune_and_are_part_of_the_setting
         run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False)
 
 
+def test_a_run_made_before_a_new_training_setting_can_still_be_extended(tiny_dataset, tmp_path):
+    import json
+
+    dagger = GCNetDAggerConfig(rounds=1, starts=2, last=0.2, label_every=5, dataset_rows=40, label_weight=2, workers=1)
+    run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC, dagger, progress=False)
+    settings = tmp_path / "a.settings.json"
+    old = json.loads(settings.read_text())
+    del old["bc"]["precision"]  # as written before BCConfig.precision existed
+    settings.write_text(json.dumps(old))
+    longer = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC,
+                        GCNetDAggerConfig(**{**dagger.__dict__, "rounds": 2}), progress=False)
+    assert longer["round"].tolist() == [1, 2]
+
+
 def test_dagger_cli_refuses_missing_earlier_labels_by_name(tiny_dataset, tmp_path, capsys):
     from train.gcnet_dagger import main
 

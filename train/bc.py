@@ -63,6 +63,10 @@ class BCConfig:
     activation: str = "softplus"
     asinh_scales: tuple[float, ...] = ()
     """Per-state scales of the optional asinh input features (see GCNetConfig); empty: the paper's inputs."""
+    precision: str = "fp32"
+    """"fp32", or "bf16": the training forward and backward passes under ``torch.autocast`` in
+    bfloat16 (weights, Adam and every reported error stay float32). Faster where the CPU has
+    AMX/AVX-512 bf16 units; see BENCHMARKS.md "Training speed" for what it does to the MAE."""
     threads: int = 1
     """CPU threads for torch; the paper's small MLP at minibatch 256 trains fastest on one
     (thread synchronisation costs more than it saves); raise it for wide nets or big batches."""
@@ -76,6 +80,8 @@ class BCConfig:
             raise ValueError(f"BCConfig.schedule must be none, cosine or plateau, got {self.schedule!r}")
         if self.device not in ("cpu", "cuda", "auto"):
             raise ValueError(f"BCConfig.device must be cpu, cuda or auto, got {self.device!r}")
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"BCConfig.precision must be fp32 or bf16, got {self.precision!r}")
 
 
 def _device(name: str) -> torch.device:
@@ -181,7 +187,8 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         checkpoint.parent.mkdir(parents=True, exist_ok=True)
     if checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location=device, weights_only=False)
-        if ck["config"] != asdict(config):
+        # A setting added after the checkpoint was written takes its default there.
+        if {**asdict(BCConfig()), **ck["config"]} != asdict(config):
             raise ValueError(f"{checkpoint} was written by a run with other settings {ck['config']}; "
                              "delete it to start afresh")
         model.load_state_dict(ck["model"])
@@ -198,6 +205,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
                     "lr": config.lr}]
         best, best_state, stale, first = math.inf, None, 0, 0
     steps_per_epoch = math.ceil(len(zt) / config.batch_size)
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bf16")
     bar = tqdm(range(first, config.epochs), desc="behaviour cloning", unit="epoch", disable=not progress,
                initial=first, total=config.epochs)
     for epoch in bar:
@@ -209,7 +217,9 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         total = 0.0
         for k in range(steps_per_epoch):
             idx = perm[k * config.batch_size:(k + 1) * config.batch_size]
-            err = torch.sigmoid(model.mlp(zt[idx])) - ut[idx]
+            with autocast:
+                logits = model.mlp(zt[idx])
+            err = torch.sigmoid(logits.float()) - ut[idx]
             loss = torch.mean(err**2) if config.loss == "mse" else torch.mean(torch.abs(err))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -331,6 +341,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each; "
                              "with --init, the loaded network gets these features with zero weights")
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
+    parser.add_argument("--precision", default=BCConfig.precision, choices=["fp32", "bf16"],
+                        help="bf16: train under torch.autocast in bfloat16 (weights stay float32)")
     parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
                         help="also train on the expert's answers in a python -m train.gcnet_dagger run's"
                              " OUT.labels.parquet (solved states only)")
@@ -353,7 +365,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     hidden = tuple(args.hidden) if args.hidden else (init.config.hidden if init is not None else BCConfig.hidden)
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=hidden,
-                      activation=args.activation, threads=args.threads,
+                      activation=args.activation, threads=args.threads, precision=args.precision,
                       asinh_scales=tuple(args.asinh_scales or ()))
     loaded = [load_splits(path) for path in args.data]
     splits = loaded[0][0]

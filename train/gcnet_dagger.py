@@ -167,7 +167,10 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     earlier = None if prior is None else dagger_pairs(pd.read_parquet(prior[0]), prior[1])
     settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
     if settings_path.is_file():
-        if json.loads(settings_path.read_text()) != settings:
+        stored = json.loads(settings_path.read_text())
+        # A training setting added after the run was made takes its default there, so the run can be extended.
+        stored["bc"] = {**json.loads(json.dumps(asdict(BCConfig()))), **stored.get("bc", {})}
+        if stored != settings:
             raise ValueError(f"{settings_path} holds another run's settings; delete {out}.* to start afresh")
     else:
         settings_path.write_text(json.dumps(settings, indent=1))
@@ -253,6 +256,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
+                        help="bf16: fine-tune under torch.autocast in bfloat16 (weights stay float32)")
     parser.add_argument("--reuse-labels", type=Path, default=None, metavar="LABELS",
                         help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
     parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
@@ -265,7 +270,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                               dataset_rows=args.dataset_rows, label_weight=args.label_weight, workers=args.workers,
                               seed=args.seed)
         bc = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss,
-                      schedule=args.schedule, seed=args.seed, device=args.device, threads=args.threads)
+                      schedule=args.schedule, seed=args.seed, device=args.device, threads=args.threads,
+                      precision=args.precision)
     except ValueError as exc:
         parser.error(str(exc))
     for folder in args.data:
