@@ -1,22 +1,27 @@
-"""Training speed: behaviour-cloning epochs per precision, batch size and architecture.
+"""Training speed: behaviour-cloning epochs per precision, denormal mode and network.
 
     python benchmarks/bench_training.py [--rows 200000] [--rounds 3] [--threads 2] [--write]
 
 Times ``train.bc.train_bc``'s own epoch loop (the ``seconds`` of its history: the
-minibatch steps, without validation) on generated state-control pairs, for the
-paper's 3 x 100 G&CNet and the shipped eps = 0.2 architecture, in float32 and in
-bfloat16 autocast (``BCConfig.precision``). Every figure is the median over
-``--rounds`` interleaved rounds in this one process, and the speed-up is against
-float32 at the same batch size and architecture, so the ratios compare like with
-like on a noisy machine. What bf16 does to the fitted MAE is a separate, real-data
-measurement, written beside the table in BENCHMARKS.md. ``--write`` replaces the
-"Training speed" section of BENCHMARKS.md.
+minibatch steps, without validation) on generated state-control pairs, fine-tuning
+each shipped G&CNet from its own weights (as every later training run here does:
+a trained network, whose saturated softplus units produce denormal floats), in
+float32 and bfloat16 autocast (``BCConfig.precision``), with denormals kept or
+flushed to zero (``BCConfig.flush_denormal``). Each measurement runs in a fresh
+process, since torch's worker threads take the denormal mode when they start.
+Every figure is the median over ``--rounds`` interleaved rounds, and the speed-up is
+against float32 with denormals kept, for the same network and batch, so the ratios
+compare like with like on a noisy machine. What each mode does to the fitted MAE is
+a separate, real-data measurement written beside the table in BENCHMARKS.md.
+``--write`` replaces the "Training speed" section of BENCHMARKS.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
+import subprocess
 import sys
 from pathlib import Path
 
@@ -48,13 +53,21 @@ def generated_pairs(n: int, seed: int = 0) -> pd.DataFrame:
     return frame
 
 
-def epoch_seconds(splits: dict, hidden: tuple[int, ...], asinh: tuple[float, ...], precision: str,
-                  batch: int, threads: int) -> float:
-    """Seconds of one training epoch (train_bc's history), for a fresh network of that architecture."""
-    config = BCConfig(epochs=1, batch_size=batch, lr=1e-4, loss="l1", hidden=hidden, asinh_scales=asinh,
-                      precision=precision, threads=threads, seed=0)
-    history = train_bc(splits, config, progress=False)[1]
-    return float(history["seconds"].iloc[-1])
+def epoch_seconds(model: str, rows: int, precision: str, flush: bool, batch: int, threads: int) -> float:
+    """Seconds of one fine-tune epoch of ``policies/models/MODEL`` (train_bc's history), in this process."""
+    if flush:  # before any parallel torch work: the worker threads inherit it
+        torch.set_flush_denormal(True)
+    splits = {"train": generated_pairs(rows, 0), "val": generated_pairs(1000, 1)}
+    config = BCConfig(epochs=1, batch_size=batch, lr=1e-5, loss="l1", precision=precision, flush_denormal=flush,
+                      threads=threads, seed=0)
+    init = load_gcnet(ROOT / "policies" / "models" / model)
+    return float(train_bc(splits, config, progress=False, init=init)[1]["seconds"].iloc[-1])
+
+
+def _in_fresh_process(*args) -> float:
+    out = subprocess.run([sys.executable, __file__, "--one", *map(str, args)], capture_output=True, text=True,
+                         check=True).stdout
+    return float(json.loads(out.strip().splitlines()[-1])["seconds"])
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -62,34 +75,41 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--rows", type=int, default=200_000, help="training pairs per epoch")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[512, 2048])
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[512])
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "training_speed.csv")
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    parser.add_argument("--one", nargs=6, metavar=("MODEL", "ROWS", "PRECISION", "FLUSH", "BATCH", "THREADS"),
+                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.one:
+        model, rows, precision, flush, batch, threads = args.one
+        print(json.dumps({"seconds": epoch_seconds(model, int(rows), precision, flush == "True", int(batch),
+                                                   int(threads))}))
+        return pd.DataFrame()
     if args.rows < 1 or args.rounds < 1 or args.threads < 1 or min(args.batch_sizes) < 1:
         parser.error("--rows, --rounds, --threads and --batch-sizes must be >= 1")
-    shipped = load_gcnet(ROOT / "policies" / "models" / "gcnet_eps0.2").config
-    archs = {"paper 3 x 100": ((100, 100, 100), ()),
-             f"shipped eps 0.2 ({' x '.join(map(str, shipped.hidden))}, asinh inputs)":
-                 (tuple(shipped.hidden), tuple(shipped.asinh_scales))}
-    splits = {"train": generated_pairs(args.rows, 0), "val": generated_pairs(1000, 1)}
-    epoch_seconds(splits, (16,), (), "bf16", 512, args.threads)  # warm-up: thread pool, oneDNN kernels
+    networks = {}
+    for name in ("gcnet_eps0.5", "gcnet_eps0.2"):
+        cfg = load_gcnet(ROOT / "policies" / "models" / name).config
+        networks[name] = f"{name} ({' x '.join(map(str, cfg.hidden))}{', asinh inputs' if cfg.asinh_scales else ''})"
+    modes = [("fp32", False), ("fp32", True), ("bf16", False), ("bf16", True)]
     samples: dict[tuple, list[float]] = {}
     for _ in range(args.rounds):
-        for arch, (hidden, asinh) in archs.items():
+        for name in networks:
             for batch in args.batch_sizes:
-                for precision in ("fp32", "bf16"):
-                    samples.setdefault((arch, batch, precision), []).append(
-                        epoch_seconds(splits, hidden, asinh, precision, batch, args.threads))
+                for precision, flush in modes:
+                    samples.setdefault((name, batch, precision, flush), []).append(
+                        _in_fresh_process(name, args.rows, precision, flush, batch, args.threads))
     rows = []
-    for (arch, batch, precision), secs in samples.items():
-        base = float(np.median(samples[(arch, batch, "fp32")]))
+    for (name, batch, precision, flush), secs in samples.items():
+        base = float(np.median(samples[(name, batch, "fp32", False)]))
         med = float(np.median(secs))
-        rows.append({"network": arch, "batch": batch, "precision": precision, "epoch s (median)": med,
-                     "pairs / s": args.rows / med, "speed-up vs fp32": base / med})
+        rows.append({"network (fine-tuned from its weights)": networks[name], "batch": batch, "precision": precision,
+                     "denormals": "flushed" if flush else "kept", "epoch s (median)": med,
+                     "pairs / s": args.rows / med, "speed-up": base / med})
     table = pd.DataFrame(rows)
-    out = ROOT / "benchmarks" / "results" / "training_speed.csv"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out, index=False)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(args.out, index=False)
     command = "python benchmarks/bench_training.py" + "".join(f" {a}" for a in (argv or sys.argv[1:]) if a != "--write")
     cpu = platform.processor() or "unknown CPU"
     try:
@@ -101,7 +121,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         "## Training speed", "",
         f"Measured {utc_stamp()} on {cpu}, {args.threads} torch threads, torch {torch.__version__}, with `{command}`"
         f" ({args.rows} generated pairs an epoch, median of {args.rounds} interleaved rounds; results also in"
-        " `benchmarks/results/training_speed.csv`). Epoch: `train.bc`'s minibatch loop (L1, Adam), without validation.",
+        " `benchmarks/results/training_speed.csv`). Epoch: `train.bc`'s minibatch loop (L1, Adam, lr 1e-5), without"
+        " validation; speed-up: against fp32 with denormals kept, same network and batch.",
         "", table.to_markdown(index=False, floatfmt=".3g"), ""])
     publish(md, BEGIN, END, args.write)
     return table

@@ -76,6 +76,16 @@ def test_bf16_training_learns_as_fp32_does_and_keeps_float32_weights(splits):
         assert torch.equal(va, vb), k  # the same seed, the same network
 
 
+def test_flushing_denormals_trains_the_same_network_for_a_seed(splits):
+    a = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, flush_denormal=True), progress=False)[0]
+    b = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, flush_denormal=True), progress=False)[0]
+    assert (torch.tensor([1e-40]) * 1.0).item() == 0.0  # denormals now compute as zero
+    torch.set_flush_denormal(False)  # the process-wide mode the option sets, back as the other tests expect
+    assert (torch.tensor([1e-40]) * 1.0).item() > 0.0
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+
+
 def test_a_checkpoint_from_before_a_new_setting_resumes_with_its_default(splits, tmp_path):
     ckpt = tmp_path / "run.checkpoint.pt"
     config = BCConfig(epochs=2, hidden=(16,), seed=1)

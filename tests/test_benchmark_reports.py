@@ -192,3 +192,15 @@ def test_candidate_flight_test_gap_is_its_slowest_paper_flight_against_the_exper
     assert flights["success"].all() and np.isfinite(optimal).all()
     expected = 100 * np.max(flights["arrival_time"].to_numpy() / optimal - 1)
     assert table.iloc[0]["flight-test worst gap %"] == pytest.approx(expected)
+
+
+def test_training_speed_compares_each_mode_with_float32_on_the_same_network(request, tmp_path):
+    bench = _script(request, "bench_training")
+    table = bench.main(["--rows", "2000", "--rounds", "1", "--batch-sizes", "256", "--threads", "1",
+                        "--out", str(tmp_path / "speed.csv")])
+    assert len(table) == 8 and set(table["precision"]) == {"fp32", "bf16"}  # two networks, four modes
+    base = (table["precision"] == "fp32") & (table["denormals"] == "kept")
+    assert (table.loc[base, "speed-up"] == 1).all() and (table["pairs / s"] > 0).all()
+    assert (tmp_path / "speed.csv").is_file()
+    with pytest.raises(SystemExit):
+        bench.main(["--rows", "0"])

@@ -67,6 +67,13 @@ class BCConfig:
     """"fp32", or "bf16": the training forward and backward passes under ``torch.autocast`` in
     bfloat16 (weights, Adam and every reported error stay float32). Faster where the CPU has
     AMX/AVX-512 bf16 units; see BENCHMARKS.md "Training speed" for what it does to the MAE."""
+    flush_denormal: bool = False
+    """Treat denormal floats as zero on the CPU (``torch.set_flush_denormal``). A trained
+    network's saturated softplus units produce denormals, which x86 cores compute tens of
+    times slower, so fine-tunes run several times faster with it (BENCHMARKS.md "Training
+    speed"). Off by default so that the shipped networks' commands reproduce as they ran.
+    Worker threads inherit the mode when torch starts its thread pool, so the commands set it
+    first thing; a caller of :func:`train_bc` that ran parallel torch work before should too."""
     threads: int = 1
     """CPU threads for torch; the paper's small MLP at minibatch 256 trains fastest on one
     (thread synchronisation costs more than it saves); raise it for wide nets or big batches."""
@@ -144,6 +151,8 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     if "train" not in splits or "val" not in splits:
         raise ValueError("train_bc needs 'train' and 'val' splits")
     torch.manual_seed(config.seed)
+    if config.flush_denormal:
+        torch.set_flush_denormal(True)
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     device = _device(config.device)
@@ -343,6 +352,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
     parser.add_argument("--precision", default=BCConfig.precision, choices=["fp32", "bf16"],
                         help="bf16: train under torch.autocast in bfloat16 (weights stay float32)")
+    parser.add_argument("--flush-denormal", action="store_true",
+                        help="treat denormal floats as zero: several times faster fine-tunes of trained networks")
     parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
                         help="also train on the expert's answers in a python -m train.gcnet_dagger run's"
                              " OUT.labels.parquet (solved states only)")
@@ -351,6 +362,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--label-weight", type=int, default=1,
                         help="with --dagger-labels: each label is repeated this many times in the training split")
     args = parser.parse_args(argv)
+    if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
+        torch.set_flush_denormal(True)
     if args.dagger_labels is None and (args.dagger_rounds is not None or args.label_weight != 1):
         parser.error("--dagger-rounds and --label-weight need --dagger-labels")
     if args.dagger_labels is not None and not args.dagger_labels.is_file():
@@ -366,6 +379,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=hidden,
                       activation=args.activation, threads=args.threads, precision=args.precision,
+                      flush_denormal=args.flush_denormal,
                       asinh_scales=tuple(args.asinh_scales or ()))
     loaded = [load_splits(path) for path in args.data]
     splits = loaded[0][0]

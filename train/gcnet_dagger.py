@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
 
 from evaluate.references import expert_tf
 from evaluate.rollout import fly_batch
@@ -258,6 +259,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                         help="bf16: fine-tune under torch.autocast in bfloat16 (weights stay float32)")
+    parser.add_argument("--flush-denormal", action="store_true",
+                        help="treat denormal floats as zero: several times faster fine-tunes")
     parser.add_argument("--reuse-labels", type=Path, default=None, metavar="LABELS",
                         help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
     parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
@@ -265,13 +268,15 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--dagger-rounds", type=int, default=None,
                         help="with --dagger-labels: keep its rounds 1..N only (default: all)")
     args = parser.parse_args(argv)
+    if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
+        torch.set_flush_denormal(True)
     try:
         dagger = GCNetDAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
                               dataset_rows=args.dataset_rows, label_weight=args.label_weight, workers=args.workers,
                               seed=args.seed)
         bc = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss,
                       schedule=args.schedule, seed=args.seed, device=args.device, threads=args.threads,
-                      precision=args.precision)
+                      precision=args.precision, flush_denormal=args.flush_denormal)
     except ValueError as exc:
         parser.error(str(exc))
     for folder in args.data:
