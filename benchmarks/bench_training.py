@@ -65,9 +65,10 @@ def epoch_seconds(model: str, rows: int, precision: str, flush: bool, batch: int
 
 
 def _in_fresh_process(*args) -> float:
-    out = subprocess.run([sys.executable, __file__, "--one", *map(str, args)], capture_output=True, text=True,
-                         check=True).stdout
-    return float(json.loads(out.strip().splitlines()[-1])["seconds"])
+    run = subprocess.run([sys.executable, __file__, "--one", *map(str, args)], capture_output=True, text=True)
+    if run.returncode != 0:
+        raise RuntimeError(f"the timing run {args} failed:\n{run.stderr[-2000:]}")
+    return float(json.loads(run.stdout.strip().splitlines()[-1])["seconds"])
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
