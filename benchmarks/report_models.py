@@ -29,19 +29,19 @@ def _out_of(command: str) -> str | None:
     return words[words.index("--out") + 1] if "--out" in words[:-1] else None
 
 
-def _copied_to(meta: dict, dest: str) -> str:
+def _copied_to(meta: dict, dest: str, files: str = ".*") -> str:
     """How the last command's output reached ``dest``: nothing if it wrote there, else the copy,
     naming the round when a DAgger run's shipped round is not its last (``OUT.roundR``)."""
     command = str(meta.get("command"))
     out = _out_of(command)
-    if out is not None and Path(out) == Path(dest):
+    if out is None or Path(out) == Path(dest):
         return ""
     words = shlex.split(command)
     asked = int(words[words.index("--rounds") + 1]) if "--rounds" in words[:-1] else None
     r = (meta.get("dagger") or {}).get("round")
-    if out is not None and r is not None and asked is not None and int(r) != asked:
-        return f", its round {r} (`{out}.round{r}.*`) copied to `{dest}.*`"
-    return f", its output copied to `{dest}.*`"
+    if r is not None and asked is not None and int(r) != asked:
+        return f", its round {r} (`{out}.round{r}.*`) copied to `{dest}{files}`"
+    return f", its output copied to `{dest}{files}`"
 
 
 def _init_chain(meta: dict) -> list[str]:
@@ -53,9 +53,7 @@ def _init_chain(meta: dict) -> list[str]:
     chain, init = [], meta.get("init")
     while init:
         if init.get("command"):
-            out = _out_of(init["command"])
-            copied = f", its output copied to `{init['path']}`" if out and init.get("path") and \
-                Path(out) != Path(init["path"]) else ""
+            copied = _copied_to(init, init["path"], files="") if init.get("path") else ""
             chain.insert(0, f"`{init['command']}`{copied}")
         init = init.get("init")
     return chain

@@ -75,6 +75,9 @@ def test_report_of_a_dagger_network_names_the_round_that_was_shipped(request):
     assert report._copied_to({"command": dagger, "dagger": {"round": 2}}, "policies/models/net") == \
         ", its output copied to `policies/models/net.*`"  # the last round is OUT itself
     assert report._copied_to({"command": "python -m train.bc --out policies/models/net"}, "policies/models/net") == ""
+    meta = {"command": "python -m train.bc --out data/e --init shipped/net",
+            "init": {"path": "shipped/net", "command": dagger, "dagger": {"round": 1}}}
+    assert report._init_chain(meta) == [f"`{dagger}`, its round 1 (`data/d.round1.*`) copied to `shipped/net`"]
 
 
 @pytest.fixture

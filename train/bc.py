@@ -322,6 +322,8 @@ def training_metadata(data: list[Path], manifests: list[dict], command: str, con
         path, start = init
         meta["init"] = {"path": str(path), "command": start.get("command"), "init": start.get("init"),
                         "extra_datasets": start.get("extra_datasets", [])}
+        if start.get("dagger"):  # which round of its DAgger run it was (the run's OUT is its last round)
+            meta["init"]["dagger"] = {"round": start["dagger"].get("round")}
     meta["final_node"] = False
     return meta
 
