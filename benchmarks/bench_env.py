@@ -25,7 +25,7 @@ import pandas as pd
 import quad2d_env
 from quad2d_env.simulator import Simulator
 from quad2d_env.vector import BatchedTask, Quad2DTargetVectorEnv
-from sections import replace_section, utc_stamp
+from sections import cpu_model, replace_section, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- bench_env:begin -->", "<!-- bench_env:end -->"
@@ -86,15 +86,7 @@ def kernel_rate_with(policy: str, n: int, min_env_steps: int) -> float:
 
 
 def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, gymnasium {gym.__version__}, numpy {np.__version__}"
+    return f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, gymnasium {gym.__version__}, numpy {np.__version__}"
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:

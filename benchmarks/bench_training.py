@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -28,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from sections import publish, utc_stamp
+from sections import cpu_model, publish, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -112,15 +111,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out, index=False)
     command = "python benchmarks/bench_training.py" + "".join(f" {a}" for a in (argv or sys.argv[1:]) if a != "--write")
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     md = "\n".join([
         "## Training speed", "",
-        f"Measured {utc_stamp()} on {cpu}, {args.threads} torch threads, torch {torch.__version__}, with `{command}`"
+        f"Measured {utc_stamp()} on {cpu_model()}, {args.threads} torch threads, torch {torch.__version__}, with `{command}`"
         f" ({args.rows} generated pairs an epoch, median of {args.rounds} interleaved rounds; results also in"
         " `benchmarks/results/training_speed.csv`). Epoch: `train.bc`'s minibatch loop (L1, Adam, lr 1e-5), without"
         " validation; speed-up: against fp32 with denormals kept, same network and batch.",

@@ -32,6 +32,7 @@ from sections import publish, utc_stamp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from evaluate.metrics import optimality_gap  # noqa: E402
 from evaluate.references import expert_tf, optimal_tf_for_box, relative_start  # noqa: E402
 from evaluate.stability import policy_delay_margin  # noqa: E402
 from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS, flight_test, paper_box  # noqa: E402
@@ -82,7 +83,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
     starts = np.array([relative_start(FLIGHT_TEST_START, target) for target in FLIGHT_TEST_TARGETS])
     for name, m in flight_test(policies, config).groupby("policy", sort=False):
         optimal = expert_tf(starts, float(rows[name]["eps"]), config=config, progress=False)["arrival"].to_numpy()
-        gap = 100 * (m["arrival_time"].to_numpy(float) / optimal - 1)
+        gap = 100 * optimality_gap(m["arrival_time"].to_numpy(float), optimal)
         rows[name]["flight-test worst gap %"] = float(np.max(gap)) if m["success"].all() else float("nan")
     table = pd.DataFrame(list(rows.values()))
     first = [c for c in table.columns if c in ("candidate", "path", "eps", "MAE over") or c.endswith("MAE")]

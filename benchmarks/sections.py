@@ -18,6 +18,19 @@ def replace_section(path: Path, begin: str, end: str, body: str, heading: str = 
     path.write_text(text)
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), for the machine line of a timing table."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def utc_stamp() -> str:
     """The date line every generated figure carries: ``YYYY-MM-DD HH:MM UTC``."""
     return dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")

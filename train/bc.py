@@ -40,7 +40,7 @@ from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 __all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
-           "dagger_pairs"]
+           "dagger_pairs", "bc_settings"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,12 @@ class BCConfig:
             raise ValueError(f"BCConfig.device must be cpu, cuda or auto, got {self.device!r}")
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"BCConfig.precision must be fp32 or bf16, got {self.precision!r}")
+
+
+def bc_settings(stored: Mapping) -> dict:
+    """``asdict`` of the BCConfig a run recorded in ``stored``: a field added after the run
+    was written takes its default, so the run still resumes (checkpoints, DAgger settings)."""
+    return {**asdict(BCConfig()), **stored}
 
 
 def _device(name: str) -> torch.device:
@@ -196,8 +202,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
         checkpoint.parent.mkdir(parents=True, exist_ok=True)
     if checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location=device, weights_only=False)
-        # A setting added after the checkpoint was written takes its default there.
-        if {**asdict(BCConfig()), **ck["config"]} != asdict(config):
+        if bc_settings(ck["config"]) != asdict(config):
             raise ValueError(f"{checkpoint} was written by a run with other settings {ck['config']}; "
                              "delete it to start afresh")
         model.load_state_dict(ck["model"])

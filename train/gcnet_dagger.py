@@ -59,7 +59,7 @@ from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .bc import BCConfig, dagger_pairs, load_splits, train_bc, training_metadata
+from .bc import BCConfig, bc_settings, dagger_pairs, load_splits, train_bc, training_metadata
 
 __all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
@@ -169,8 +169,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
     if settings_path.is_file():
         stored = json.loads(settings_path.read_text())
-        # A training setting added after the run was made takes its default there, so the run can be extended.
-        stored["bc"] = {**json.loads(json.dumps(asdict(BCConfig()))), **stored.get("bc", {})}
+        stored["bc"] = json.loads(json.dumps(bc_settings(stored.get("bc", {}))))  # as the file holds them
         if stored != settings:
             raise ValueError(f"{settings_path} holds another run's settings; delete {out}.* to start afresh")
     else:
