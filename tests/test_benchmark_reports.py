@@ -207,3 +207,40 @@ def test_training_speed_compares_each_mode_with_float32_on_the_same_network(requ
     assert (tmp_path / "speed.csv").is_file()
     with pytest.raises(SystemExit):
         bench.main(["--rows", "0"])
+
+
+def test_a_regenerated_dataset_reproduces_the_stored_mae_and_a_changed_one_is_flagged(request, tmp_path):
+    import shutil
+
+    from expert.dataset import DatasetSpec, generate
+    from quad2d_env import PAPER_INITIAL_BOX
+    from train.bc import main as train
+
+    verify_datasets = _script(request, "verify_datasets")
+    near = ((-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-0.3, 0.3), (-1.0, 1.0))
+    for name, box in (("box", PAPER_INITIAL_BOX), ("near", near)):
+        generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=box),
+                 tmp_path / name, workers=1, progress=False, log=lambda m: None)
+    train(["--data", str(tmp_path / "box"), str(tmp_path / "near"), "--out", str(tmp_path / "net"),
+           "--epochs", "1", "--hidden", "8"])
+    table = verify_datasets.verify(tmp_path / "net")
+    assert table.split.tolist() == ["train", "val", "test", "test:near"]
+    assert (table.status == "same").all() and (table.pairs == table["stored pairs"]).all()
+    # The same command again gives the same solves: the check passes on a dataset made anew.
+    shutil.rmtree(tmp_path / "near")
+    generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=near),
+             tmp_path / "near", workers=2, progress=False, log=lambda m: None)
+    assert (verify_datasets.verify(tmp_path / "net").status == "same").all()
+    # Another seed is other solves: flagged, and a missing folder is named, not skipped.
+    shutil.rmtree(tmp_path / "near")
+    generate(DatasetSpec(n=10, eps=0.2, seed=4, K=21, shard_size=5, library_size=0, box=near),
+             tmp_path / "near", workers=1, progress=False, log=lambda m: None)
+    assert verify_datasets.verify(tmp_path / "net").set_index("split").loc["test:near", "status"] == "differs"
+    shutil.rmtree(tmp_path / "near")
+    assert verify_datasets.verify(tmp_path / "net").set_index("split").loc["test:near", "status"] == (
+        "dataset not on this machine")
+
+
+def test_verifying_a_missing_network_is_a_usage_error_naming_its_file(request, tmp_path, capsys):
+    verify_datasets = _script(request, "verify_datasets")
+    assert "ghost.safetensors" in _usage_error(verify_datasets.main, [str(tmp_path / "ghost")], capsys)
