@@ -39,6 +39,8 @@ def _copied_to(meta: dict, dest: str, files: str = ".*") -> str:
     words = shlex.split(command)
     asked = int(words[words.index("--rounds") + 1]) if "--rounds" in words[:-1] else None
     r = (meta.get("dagger") or {}).get("round")
+    if r is not None and Path(dest) == Path(f"{out}.round{r}"):  # the next stage read the round's own files
+        return ""
     if r is not None and asked is not None and int(r) != asked:
         return f", its round {r} (`{out}.round{r}.*`) copied to `{dest}{files}`"
     return f", its output copied to `{dest}{files}`"

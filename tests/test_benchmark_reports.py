@@ -78,6 +78,8 @@ def test_report_of_a_dagger_network_names_the_round_that_was_shipped(request):
     meta = {"command": "python -m train.bc --out data/e --init shipped/net",
             "init": {"path": "shipped/net", "command": dagger, "dagger": {"round": 1}}}
     assert report._init_chain(meta) == [f"`{dagger}`, its round 1 (`data/d.round1.*`) copied to `shipped/net`"]
+    # A stage that starts from a round's own files (--init OUT.roundR) was not copied anywhere.
+    assert report._copied_to({"command": dagger, "dagger": {"round": 2}}, "data/d.round2") == ""
 
 
 @pytest.fixture
