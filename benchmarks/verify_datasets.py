@@ -23,6 +23,7 @@ import shlex
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from sections import publish, utc_stamp
 
@@ -40,32 +41,30 @@ def verify(model_path: Path) -> pd.DataFrame:
     """One row per stored MAE record of the network at ``model_path``: stored and recomputed MAE, their difference."""
     model = load_gcnet(model_path)
     meta = model.config.metadata
-    stored = {rec["split"]: rec for rec in meta.get("mae", [])}
-    if not stored:
+    if not meta.get("mae"):
         raise ValueError(f"{model_path}: the network stores no MAE table (not trained by python -m train.bc)")
+    recorded = pd.DataFrame(meta["mae"]).set_index("split")  # mae_by_split's own table, as train.bc stored it
     # train.bc's report: the first dataset's three splits, then each further dataset's test split as test:NAME.
     folders = [Path(meta["dataset"]), *(Path(e["dataset"]) for e in meta.get("extra_datasets", []))]
-    rows = []
+    parts = []
     for i, folder in enumerate(folders):
-        names = ("train", "val", "test") if i == 0 else (f"test:{folder.name}",)
+        names = [s for s in (("train", "val", "test") if i == 0 else (f"test:{folder.name}",)) if s in recorded.index]
         base = {"model": str(model_path), "dataset": str(folder)}
         if not (ROOT / folder / "manifest.json").is_file():
-            rows += [{**base, "split": s, "status": "dataset not on this machine"} for s in names if s in stored]
+            parts.append(pd.DataFrame([{**base, "split": s, "status": "dataset not on this machine"} for s in names]))
             continue
         splits = load_splits(ROOT / folder)[0]
-        wanted = {s: splits["test" if s.startswith("test:") else s] for s in names if s in stored}
-        fresh = mae_by_split(model, wanted).set_index("split")
-        for split in wanted:
-            rec = stored[split]
-            diff = max(abs(fresh.loc[split, "mae_u1"] - rec["mae_u1"]), abs(fresh.loc[split, "mae_u2"] - rec["mae_u2"]))
-            rows.append({**base, "split": split, "pairs": int(fresh.loc[split, "pairs"]),
-                         "stored pairs": int(rec["pairs"]),
-                         "stored MAE u1": rec["mae_u1"], "stored MAE u2": rec["mae_u2"],
-                         "MAE u1 here": float(fresh.loc[split, "mae_u1"]), "MAE u2 here": float(fresh.loc[split, "mae_u2"]),
-                         "largest difference": float(diff),
-                         "status": "same" if diff < 1e-7 and int(fresh.loc[split, "pairs"]) == int(rec["pairs"])
-                         else "differs"})
-    return pd.DataFrame(rows)
+        here = mae_by_split(model, {s: splits["test" if s.startswith("test:") else s] for s in names}).set_index("split")
+        old = recorded.loc[names]
+        diff = (here[["mae_u1", "mae_u2"]] - old[["mae_u1", "mae_u2"]]).abs().max(axis=1)
+        same = (diff < 1e-7) & (here["pairs"] == old["pairs"])
+        parts.append(pd.DataFrame({**base, "split": names, "pairs": here["pairs"].to_numpy(int),
+                                   "stored pairs": old["pairs"].to_numpy(int),
+                                   "stored MAE u1": old["mae_u1"].to_numpy(), "stored MAE u2": old["mae_u2"].to_numpy(),
+                                   "MAE u1 here": here["mae_u1"].to_numpy(), "MAE u2 here": here["mae_u2"].to_numpy(),
+                                   "largest difference": diff.to_numpy(),
+                                   "status": np.where(same.to_numpy(), "same", "differs")}))
+    return pd.concat(parts, ignore_index=True)
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -85,8 +84,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         " against its MAE on the dataset folders of this machine, made again with the commands in \"Shipped"
         " G&CNets\" (same splits: seed 0, last node left out). \"same\": equal pair counts and a difference"
         " below 1e-7.", "",
-        table.drop(columns="model").to_markdown(index=False, floatfmt=".6g") if len(args.models) == 1
-        else table.to_markdown(index=False, floatfmt=".6g"), ""])
+        table.to_markdown(index=False, floatfmt=".6g"), ""])
     publish(md, BEGIN, END, args.write)
     return table
 
