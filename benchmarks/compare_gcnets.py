@@ -1,6 +1,6 @@
 """Which G&CNet to ship: candidate networks side by side on validation and leaderboard starts.
 
-    python benchmarks/compare_gcnets.py NAME=PATH [NAME=PATH ...] [--seeds 7 1] [--n 1000] [--write]
+    python benchmarks/compare_gcnets.py NAME=PATH [NAME=PATH ...] [--seeds 7 1] [--n 1000] [--robust-n 200] [--write]
 
 Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
 written by ``python -m train.bc``); candidates of different eps may be mixed, each
@@ -13,6 +13,11 @@ that reports the result. The defaults, 1000 starts of seeds 7 and 1, are the rul
 the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The
 gap is the leaderboard's (arrival against the expert's arrival, same criterion),
 computed by the same functions.
+
+It also reports the worst case of the leaderboard's robustness suite (model mismatch
+the networks never saw: mass, thrust, motor lag, pitch bias, delay), ``--robust-n``
+starts per case on the first choice seed, and which case that was. It is not part of
+the rule: it shows what a candidate that wins on the MAE costs in robustness.
 
 The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
 "Choosing a G&CNet" section of BENCHMARKS.md with it, the command and the date.
@@ -35,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 from evaluate.metrics import optimality_gap  # noqa: E402
 from evaluate.references import expert_tf, optimal_tf_for_box, relative_start  # noqa: E402
 from evaluate.stability import policy_delay_margin  # noqa: E402
-from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS, flight_test, paper_box  # noqa: E402
+from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS, flight_test, paper_box, robustness  # noqa: E402
 from policies.gcnet import GCNetPolicy, model_files  # noqa: E402
 from quad2d_env.config import Quad2DConfig  # noqa: E402
 
@@ -56,9 +61,10 @@ def parse_candidate(text: str) -> tuple[str, Path]:
 
 
 def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
-            config: Quad2DConfig = Quad2DConfig()) -> pd.DataFrame:
+            config: Quad2DConfig = Quad2DConfig(), robust_n: int = 0) -> pd.DataFrame:
     """One row per candidate: stored test MAE, box success / median / p95 gap per seed, delay margin,
-    and the worst arrival gap of the paper's three flight-test flights (nan if one fails)."""
+    the worst arrival gap of the paper's three flight-test flights (nan if one fails), and with
+    ``robust_n`` > 0 the worst robustness case over ``robust_n`` starts of the first non-zero seed."""
     policies = {name: (lambda cfg, path=path, name=name: GCNetPolicy.load(path, name)) for name, path in candidates}
     rows = {name: {"candidate": name, "path": str(path)} for name, path in candidates}
     for name, make in policies.items():
@@ -85,6 +91,13 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
         optimal = expert_tf(starts, float(rows[name]["eps"]), config=config, progress=False)["arrival"].to_numpy()
         gap = 100 * optimality_gap(m["arrival_time"].to_numpy(float), optimal)
         rows[name]["flight-test worst gap %"] = float(np.max(gap)) if m["success"].all() else float("nan")
+    if robust_n > 0:
+        robust_seed = next((s for s in seeds if s != 0), 0)
+        flown = robustness(policies, config, n=robust_n, seed=robust_seed)
+        for name, m in flown.groupby("policy", sort=False):
+            per_case = 100 * m.groupby("case", sort=False)["success"].mean()
+            rows[name][f"robustness worst success % (seed {robust_seed})"] = float(per_case.min())
+            rows[name]["robustness worst case"] = str(per_case.idxmin())
     table = pd.DataFrame(list(rows.values()))
     first = [c for c in table.columns if c in ("candidate", "path", "eps", "MAE over") or c.endswith("MAE")]
     return table[first + [c for c in table.columns if c not in first]]
@@ -96,12 +109,16 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--seeds", type=int, nargs="+", default=[7, 1],
                         help="box seeds, chosen on all but the leaderboard's 0 (default: 7 1)")
     parser.add_argument("--n", type=int, default=1000, help="box starts per seed")
+    parser.add_argument("--robust-n", type=int, default=200,
+                        help="starts per robustness case, on the first choice seed (0: leave the suite out)")
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "compare_gcnets.csv")
     parser.add_argument("--write", action="store_true", help="replace the section of BENCHMARKS.md")
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error(f"--n must be >= 1, got {args.n}")
-    table = compare(args.candidates, args.seeds, args.n)
+    if args.robust_n < 0:
+        parser.error(f"--robust-n must be >= 0, got {args.robust_n}")
+    table = compare(args.candidates, args.seeds, args.n, robust_n=args.robust_n)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out, index=False)
     stamp = utc_stamp()
@@ -112,7 +129,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
         + f", {args.n} box starts each; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
         " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
-        " flights. MAE: the larger of u1 and u2, stored with the model at training.", "",
+        " flights. MAE: the larger of u1 and u2, stored with the model at training."
+        + (f" Robustness worst: the lowest box success over the leaderboard's robustness cases, {args.robust_n}"
+           " starts each; it is shown, not part of the rule." if args.robust_n > 0 else ""), "",
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
         "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
     ])

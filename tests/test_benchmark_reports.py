@@ -33,7 +33,8 @@ def compare_gcnets(request):
 
 def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets, tmp_path, config):
     path = shipped_gcnet(0.2)
-    table = compare_gcnets.main([f"shipped={path}", "--n", "6", "--seeds", "3", "--out", str(tmp_path / "c.csv")])
+    table = compare_gcnets.main([f"shipped={path}", "--n", "6", "--seeds", "3", "--robust-n", "0",
+                                 "--out", str(tmp_path / "c.csv")])
     make = {"shipped": lambda cfg: GCNetPolicy.load(path, "shipped")}
     box = paper_box(make, config, n=6, seed=3, optimal_tf=optimal_tf_for_box(make, 6, 3, config))
     row = table.iloc[0]
@@ -41,6 +42,24 @@ def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets
     assert row["success % (seed 3)"] == 100 * box["success"].mean()
     assert row["test MAE"] > 0 and row["delay margin [ms]"] > 0
     assert (tmp_path / "c.csv").stat().st_size > 0
+    assert not any(c.startswith("robustness") for c in table.columns)
+
+
+def test_candidate_robustness_is_its_worst_leaderboard_robustness_case_on_the_choice_seed(compare_gcnets, config):
+    from evaluate.suites import robustness
+
+    path = shipped_gcnet(0.2)
+    table = compare_gcnets.compare([("shipped", path)], seeds=[0, 5], n=1, config=config, robust_n=4)
+    flown = robustness({"shipped": lambda cfg: GCNetPolicy.load(path, "shipped")}, config, n=4, seed=5)
+    per_case = 100 * flown.groupby("case", sort=False)["success"].mean()
+    row = table.iloc[0]
+    assert row["robustness worst success % (seed 5)"] == per_case.min()
+    assert row["robustness worst case"] == per_case.idxmin()
+
+
+def test_negative_robust_n_is_a_usage_error(compare_gcnets, capsys):
+    assert "--robust-n" in _usage_error(compare_gcnets.main, [f"shipped={shipped_gcnet(0.2)}", "--robust-n", "-1"],
+                                        capsys)
 
 
 def _usage_error(main, argv, capsys) -> str:
