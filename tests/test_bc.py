@@ -274,3 +274,26 @@ def test_training_command_widens_its_init_and_adds_dagger_labels(tmp_path):
         main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"), "--label-weight", "2"])
     with pytest.raises(SystemExit):
         main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"), "--dagger-labels", str(tmp_path / "no")])
+
+
+def test_training_command_takes_the_labels_of_several_dagger_runs(tmp_path, capsys):
+    import json as _json
+    import shutil
+
+    from expert.dataset import DatasetSpec, generate
+    from train.bc import main
+
+    generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
+             tmp_path / "box", workers=1, progress=False, log=lambda m: None)
+    _, first = _labels_table(tmp_path)
+    second = tmp_path / "other.labels.parquet"
+    shutil.copy(first, second)
+    main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "both"), "--epochs", "1", "--hidden", "8",
+          "--dagger-labels", str(first), str(second), "--dagger-rounds", "1"])
+    meta = _json.loads((tmp_path / "both.json").read_text())["config"]["metadata"]
+    assert meta["dagger_labels"] == {"paths": [str(first), str(second)], "labels_per_file": [2, 2],
+                                     "rounds": 1, "weight": 1, "labels": 4}
+    with pytest.raises(SystemExit):
+        main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"),
+              "--dagger-labels", str(first), str(tmp_path / "missing.parquet")])
+    assert "no labels file at " + str(tmp_path / "missing.parquet") in capsys.readouterr().err

@@ -361,11 +361,12 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="bf16: train under torch.autocast in bfloat16 (weights stay float32)")
     parser.add_argument("--flush-denormal", action="store_true",
                         help="treat denormal floats as zero: several times faster fine-tunes of trained networks")
-    parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
-                        help="also train on the expert's answers in a python -m train.gcnet_dagger run's"
-                             " OUT.labels.parquet (solved states only)")
+    parser.add_argument("--dagger-labels", type=Path, nargs="+", default=None, metavar="LABELS",
+                        help="also train on the expert's answers in one or more python -m train.gcnet_dagger"
+                             " runs' OUT.labels.parquet (solved states only)")
     parser.add_argument("--dagger-rounds", type=int, default=None,
-                        help="with --dagger-labels: only the states asked in rounds 1..N (default: all)")
+                        help="with --dagger-labels: only the states asked in rounds 1..N of each file"
+                             " (default: all)")
     parser.add_argument("--label-weight", type=int, default=1,
                         help="with --dagger-labels: each label is repeated this many times in the training split")
     args = parser.parse_args(argv)
@@ -373,8 +374,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         torch.set_flush_denormal(True)
     if args.dagger_labels is None and (args.dagger_rounds is not None or args.label_weight != 1):
         parser.error("--dagger-rounds and --label-weight need --dagger-labels")
-    if args.dagger_labels is not None and not args.dagger_labels.is_file():
-        parser.error(f"--dagger-labels: no labels file at {args.dagger_labels}")
+    for labels_path in args.dagger_labels or ():
+        if not labels_path.is_file():
+            parser.error(f"--dagger-labels: no labels file at {labels_path}")
+    if args.dagger_rounds is not None and args.dagger_rounds < 1:
+        parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
     if args.label_weight < 1:
         parser.error(f"--label-weight must be >= 1, got {args.label_weight}")
     init = None
@@ -399,7 +403,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             report_splits[f"test:{path.name}"] = extra["test"]
         splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
     if args.dagger_labels is not None:
-        labelled = dagger_pairs(pd.read_parquet(args.dagger_labels), args.dagger_rounds)
+        per_file = [dagger_pairs(pd.read_parquet(path), args.dagger_rounds) for path in args.dagger_labels]
+        labelled = pd.concat(per_file, ignore_index=True)
         splits["train"] = pd.concat([splits["train"], *[labelled] * args.label_weight], ignore_index=True)
     command = "python -m train.bc " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
     if init is not None:
@@ -413,7 +418,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     metadata = training_metadata(args.data, [m for _, m in loaded], command, config,
                                  None if init is None else (args.init, meta0))
     if args.dagger_labels is not None:
-        metadata["dagger_labels"] = {"path": str(args.dagger_labels), "rounds": args.dagger_rounds,
+        # One file keeps the single "path" that networks trained before several files were allowed record.
+        where = ({"path": str(args.dagger_labels[0])} if len(args.dagger_labels) == 1 else
+                 {"paths": [str(p) for p in args.dagger_labels], "labels_per_file": [len(f) for f in per_file]})
+        metadata["dagger_labels"] = {**where, "rounds": args.dagger_rounds,
                                      "weight": args.label_weight, "labels": len(labelled)}
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
     model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
