@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from evaluate.references import optimal_tf_for_box
@@ -265,3 +266,24 @@ def test_a_regenerated_dataset_reproduces_the_stored_mae_and_a_changed_one_is_fl
 def test_verifying_a_missing_network_is_a_usage_error_naming_its_file(request, tmp_path, capsys):
     verify_datasets = _script(request, "verify_datasets")
     assert "ghost.safetensors" in _usage_error(verify_datasets.main, [str(tmp_path / "ghost")], capsys)
+
+
+def test_test_mae_error_is_the_stored_mae_with_a_standard_error_over_trajectories(request, tmp_path):
+    from expert.dataset import DatasetSpec, generate
+    from policies.gcnet import load_gcnet
+    from train.bc import action_errors, load_splits, main as train_main
+
+    error_script = _script(request, "mae_error")
+    generate(DatasetSpec(n=20, eps=0.2, seed=4, K=21, shard_size=10, library_size=0),
+             tmp_path / "box", workers=1, progress=False, log=lambda m: None)
+    report = train_main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "net"), "--epochs", "1",
+                         "--hidden", "8"])
+    table = error_script.main([str(tmp_path / "net"), str(tmp_path / "box")])
+    stored = report.set_index("split").loc["test"]
+    row = table.iloc[0]
+    assert row["pairs"] == stored["pairs"] and row["MAE u1"] == pytest.approx(stored["mae_u1"])
+    test = load_splits(tmp_path / "box")[0]["test"]
+    per_traj = pd.DataFrame(action_errors(load_gcnet(tmp_path / "net"), test, "cpu"), columns=["u1", "u2"])
+    per_traj = per_traj.groupby(test["traj_id"].to_numpy()).mean()
+    assert row["trajectories"] == len(per_traj) == 2
+    assert row["SE u2"] == pytest.approx(per_traj["u2"].std() / np.sqrt(len(per_traj)))
