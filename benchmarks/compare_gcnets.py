@@ -37,6 +37,7 @@ from sections import publish, utc_stamp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from evaluate.leaderboard import robustness_table  # noqa: E402
 from evaluate.metrics import optimality_gap  # noqa: E402
 from evaluate.references import expert_tf, optimal_tf_for_box, relative_start  # noqa: E402
 from evaluate.stability import policy_delay_margin  # noqa: E402
@@ -93,11 +94,11 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
         rows[name]["flight-test worst gap %"] = float(np.max(gap)) if m["success"].all() else float("nan")
     if robust_n > 0:
         robust_seed = next((s for s in seeds if s != 0), 0)
-        flown = robustness(policies, config, n=robust_n, seed=robust_seed)
-        for name, m in flown.groupby("policy", sort=False):
-            per_case = 100 * m.groupby("case", sort=False)["success"].mean()
-            rows[name][f"robustness worst success % (seed {robust_seed})"] = float(per_case.min())
-            rows[name]["robustness worst case"] = str(per_case.idxmin())
+        # The leaderboard's own policy x case success table, so the worst case is read the same way.
+        per_case = robustness_table(robustness(policies, config, n=robust_n, seed=robust_seed)).set_index("policy")
+        for name, success in per_case.iterrows():
+            rows[name][f"robustness worst success % (seed {robust_seed})"] = float(success.min())
+            rows[name]["robustness worst case"] = str(success.idxmin())
     table = pd.DataFrame(list(rows.values()))
     first = [c for c in table.columns if c in ("candidate", "path", "eps", "MAE over") or c.endswith("MAE")]
     return table[first + [c for c in table.columns if c not in first]]
