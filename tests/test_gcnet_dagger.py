@@ -108,6 +108,25 @@ def test_an_earlier_runs_labels_join_every_fine_tune_and_are_part_of_the_setting
         run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False)
 
 
+def test_the_labels_of_several_earlier_runs_all_join_every_fine_tune(tiny_dataset, tmp_path):
+    import shutil
+
+    dagger = GCNetDAggerConfig(rounds=1, starts=2, last=0.2, label_every=5, dataset_rows=40, label_weight=2, workers=1)
+    run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC, dagger, progress=False)
+    first_path = tmp_path / "a.labels.parquet"
+    second_path = tmp_path / "copy.labels.parquet"
+    shutil.copy(first_path, second_path)
+    first = pd.read_parquet(first_path)
+    solved = int(first["solved"].sum())
+    # Both earlier files and this run's own (reused) answers: each solved label counted three times.
+    rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False,
+                        reuse=first, prior=([first_path, second_path], 1))
+    meta = load_gcnet(tmp_path / "b").config.metadata
+    assert meta["dagger"]["labels"] == rounds.iloc[0]["labels so far"] == 3 * solved
+    assert meta["dagger_labels"] == {"paths": [str(first_path), str(second_path)], "rounds": 1,
+                                     "pairs_per_file": [solved, solved], "pairs": 2 * solved}
+
+
 def test_a_run_made_before_a_new_training_setting_can_still_be_extended(tiny_dataset, tmp_path):
     import json
 
@@ -129,6 +148,10 @@ def test_dagger_cli_refuses_missing_earlier_labels_by_name(tiny_dataset, tmp_pat
     with pytest.raises(SystemExit):
         main([*base, "--dagger-labels", str(tmp_path / "nothing.parquet")])
     assert "--dagger-labels: no labels file" in capsys.readouterr().err
+    (tmp_path / "there.parquet").write_bytes(b"")
+    with pytest.raises(SystemExit):  # the second of two files is missing: that one is named
+        main([*base, "--dagger-labels", str(tmp_path / "there.parquet"), str(tmp_path / "second.parquet")])
+    assert f"no labels file at {tmp_path / 'second.parquet'}" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*base, "--dagger-rounds", "2"])
     assert "--dagger-rounds needs --dagger-labels" in capsys.readouterr().err

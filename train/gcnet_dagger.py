@@ -31,10 +31,10 @@ on from the last finished round (and from the last epoch of a round in progress)
 the same command with a larger ``--rounds`` extends a finished run. ``--reuse-labels``
 takes an earlier run's labels for a round that asks exactly its states (round 1 of a
 run from the same network, seed and window), so trying other fine-tune settings
-needs no new expert solves there. ``--dagger-labels PREV.labels.parquet [--dagger-rounds N]``
-keeps an earlier run's solved labels (its rounds 1..N) in every fine-tune, at the same
-weight as this run's own: a run that starts from a network trained on them does not
-forget those states.
+needs no new expert solves there. ``--dagger-labels PREV.labels.parquet ... [--dagger-rounds N]``
+keeps one or more earlier runs' solved labels (rounds 1..N of each) in every fine-tune, at
+the same weight as this run's own: a run that starts from a network trained on them does
+not forget those states.
 """
 
 from __future__ import annotations
@@ -137,14 +137,16 @@ def run_provenance(data: list[Path], init: Path, command: str, bc: BCConfig) -> 
 
 def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
                command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
-               reuse: pd.DataFrame | None = None, prior: tuple[Path, int | None] | None = None) -> pd.DataFrame:
+               reuse: pd.DataFrame | None = None,
+               prior: tuple[Path | list[Path], int | None] | None = None) -> pd.DataFrame:
     """The DAgger loop (see the module docstring); returns the rounds table.
 
     ``reuse``: the labels of an earlier run (its ``OUT.labels.parquet``); a round that
     asks exactly the states that run asked in the same round (the same start network,
     seed and window: always round 1) takes its answers instead of solving again.
-    ``prior``: (an earlier run's labels file, its last round to keep or None for all);
-    those solved labels join this run's own in every fine-tune (:func:`train.bc.dagger_pairs`).
+    ``prior``: (an earlier run's labels file or a list of several, the last round of each to keep
+    or None for all); those solved labels join this run's own in every fine-tune
+    (:func:`train.bc.dagger_pairs`).
     """
     missing = [str(f) for f in model_files(init) if not f.is_file()]
     if missing:
@@ -163,9 +165,14 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     # Everything but the number of rounds must match to resume: a finished run can be extended.
     settings = {"data": [str(d) for d in data], "init": str(init), "bc": asdict(bc),
                 "dagger": {k: v for k, v in asdict(dagger).items() if k != "rounds"}}
+    earlier = None
     if prior is not None:  # only then, so that the settings of runs without it still match on resume
-        settings["dagger_labels"] = {"path": str(prior[0]), "rounds": prior[1]}
-    earlier = None if prior is None else dagger_pairs(pd.read_parquet(prior[0]), prior[1])
+        files = [prior[0]] if isinstance(prior[0], (str, Path)) else list(prior[0])
+        # One file is recorded as before several could be given, so that such runs still resume.
+        where = {"path": str(files[0])} if len(files) == 1 else {"paths": [str(f) for f in files]}
+        settings["dagger_labels"] = {**where, "rounds": prior[1]}
+        per_file = [dagger_pairs(pd.read_parquet(f), prior[1]) for f in files]
+        earlier = pd.concat(per_file, ignore_index=True)
     settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
     if settings_path.is_file():
         stored = json.loads(settings_path.read_text())
@@ -212,7 +219,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
         metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": len(extra)}}
         if prior is not None:
-            metadata["dagger_labels"] = {**settings["dagger_labels"], "pairs": len(earlier)}
+            per = {} if len(per_file) == 1 else {"pairs_per_file": [len(f) for f in per_file]}
+            metadata["dagger_labels"] = {**settings["dagger_labels"], **per, "pairs": len(earlier)}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
         model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
                                     checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
@@ -262,10 +270,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="treat denormal floats as zero: several times faster fine-tunes")
     parser.add_argument("--reuse-labels", type=Path, default=None, metavar="LABELS",
                         help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
-    parser.add_argument("--dagger-labels", type=Path, default=None, metavar="LABELS",
-                        help="an earlier run's OUT.labels.parquet whose solved labels join every fine-tune")
+    parser.add_argument("--dagger-labels", type=Path, nargs="+", default=None, metavar="LABELS",
+                        help="one or more earlier runs' OUT.labels.parquet whose solved labels join every fine-tune")
     parser.add_argument("--dagger-rounds", type=int, default=None,
-                        help="with --dagger-labels: keep its rounds 1..N only (default: all)")
+                        help="with --dagger-labels: keep rounds 1..N of each only (default: all)")
     args = parser.parse_args(argv)
     if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
         torch.set_flush_denormal(True)
@@ -285,8 +293,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error(f"--reuse-labels: no labels file at {args.reuse_labels}")
     if args.dagger_labels is None and args.dagger_rounds is not None:
         parser.error("--dagger-rounds needs --dagger-labels")
-    if args.dagger_labels is not None and not args.dagger_labels.is_file():
-        parser.error(f"--dagger-labels: no labels file at {args.dagger_labels}")
+    for labels_path in args.dagger_labels or ():
+        if not labels_path.is_file():
+            parser.error(f"--dagger-labels: no labels file at {labels_path}")
     if args.dagger_rounds is not None and args.dagger_rounds < 1:
         parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
     reuse = None if args.reuse_labels is None else pd.read_parquet(args.reuse_labels)
