@@ -4,15 +4,17 @@
 
 Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
 written by ``python -m train.bc``); candidates of different eps may be mixed, each
-gap is against the expert of its own eps. For each one this reports the test MAE stored
-with it, box success and the median and p95 optimality gap over ``--n`` starts of
+gap is against the expert of its own eps. For each one this reports the validation and
+test MAE stored with it, box success and the median and p95 optimality gap over ``--n`` starts of
 the paper's box for each of ``--seeds``, the delay margin at hover, and the largest
 arrival gap of the paper's three flight-test flights (start [0, -1.5]). The choice
 is made on every seed but 0, the leaderboard's: choosing on it would fit the table
 that reports the result. The defaults, 1000 starts of seeds 7 and 1, are the rule
 the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The
 gap is the leaderboard's (arrival against the expert's arrival, same criterion),
-computed by the same functions.
+computed by the same functions. Of the candidates that pass, the one with the lowest
+validation MAE is shipped; the test MAE is what is reported, and choosing on it would
+bias it low, as choosing on seed 0 would bias the leaderboard.
 
 It also reports the worst case of the leaderboard's robustness suite (model mismatch
 the networks never saw: mass, thrust, motor lag, pitch bias, delay), ``--robust-n``
@@ -63,7 +65,7 @@ def parse_candidate(text: str) -> tuple[str, Path]:
 
 def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             config: Quad2DConfig = Quad2DConfig(), robust_n: int = 0) -> pd.DataFrame:
-    """One row per candidate: stored test MAE, box success / median / p95 gap per seed, delay margin,
+    """One row per candidate: stored validation and test MAE, box success / median / p95 gap per seed, delay margin,
     the worst arrival gap of the paper's three flight-test flights (nan if one fails), and with
     ``robust_n`` > 0 the worst robustness case over ``robust_n`` starts of the first non-zero seed."""
     policies = {name: (lambda cfg, path=path, name=name: GCNetPolicy.load(path, name)) for name, path in candidates}
@@ -75,7 +77,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
         mae = {rec["split"]: rec for rec in meta.get("mae", [])}
         # Networks trained before train.bc left out each trajectory's last node were scored on it too.
         rows[name]["MAE over"] = "nodes 0-79" if meta.get("final_node") is False else "all nodes"
-        for split in ("test", *sorted(s for s in mae if s.startswith("test:"))):
+        for split in ("val", "test", *sorted(s for s in mae if s.startswith("test:"))):
             if split in mae:
                 rows[name][f"{split} MAE"] = max(mae[split]["mae_u1"], mae[split]["mae_u2"])
         rows[name]["delay margin [ms]"] = 1e3 * policy_delay_margin(policy, config.params)
@@ -130,7 +132,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
         + f", {args.n} box starts each; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
         " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
-        " flights. MAE: the larger of u1 and u2, stored with the model at training."
+        " flights. MAE: the larger of u1 and u2, stored with the model at training; of the candidates that pass,"
+        " the lowest val MAE is shipped (the test MAE is reported, not chosen on)."
         + (f" Robustness worst: the lowest box success over the leaderboard's robustness cases, {args.robust_n}"
            " starts each; it is shown, not part of the rule." if args.robust_n > 0 else ""), "",
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",

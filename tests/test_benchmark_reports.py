@@ -10,7 +10,7 @@ import pytest
 from evaluate.references import optimal_tf_for_box
 from evaluate.registry import shipped_gcnet
 from evaluate.suites import paper_box
-from policies.gcnet import GCNetPolicy
+from policies.gcnet import GCNetPolicy, load_gcnet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,6 +42,8 @@ def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets
     assert row["p95 gap % (seed 3)"] == pytest.approx(np.nanpercentile(100 * box["gap"], 95))
     assert row["success % (seed 3)"] == 100 * box["success"].mean()
     assert row["test MAE"] > 0 and row["delay margin [ms]"] > 0
+    stored = {rec["split"]: rec for rec in load_gcnet(path).config.metadata["mae"]}
+    assert row["val MAE"] == max(stored["val"]["mae_u1"], stored["val"]["mae_u2"])  # what the choice reads
     assert (tmp_path / "c.csv").stat().st_size > 0
     assert not any(c.startswith("robustness") for c in table.columns)
 
