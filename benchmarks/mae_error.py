@@ -7,6 +7,7 @@ the network places late spoils several nodes), so the independent samples are th
 trajectories, not the pairs. Per dataset this prints the test split's MAE of u1 and
 u2 (the figure ``train.bc`` stores), and its standard error: the standard deviation
 of the per-trajectory mean error over the square root of the number of trajectories.
+With several datasets a last row pools their test splits (every trajectory of all of them).
 """
 
 from __future__ import annotations
@@ -25,21 +26,32 @@ from policies.gcnet import load_gcnet  # noqa: E402
 from train.bc import action_errors, load_splits  # noqa: E402
 
 
+def _row(name: str, err: np.ndarray, traj: np.ndarray) -> dict:
+    """MAE of each output over the pairs, and its standard error over the trajectories ``traj`` (0..T-1)."""
+    nodes = np.bincount(traj)
+    row = {"dataset": name, "trajectories": len(nodes), "pairs": len(err)}
+    for k, output in enumerate(("u1", "u2")):
+        per_traj = np.bincount(traj, weights=err[:, k]) / nodes
+        row[f"MAE {output}"] = float(err[:, k].mean())
+        row[f"SE {output}"] = float(per_traj.std(ddof=1) / np.sqrt(len(nodes)))
+    return row
+
+
 def mae_error(model_path: Path, datasets: list[Path]) -> pd.DataFrame:
-    """One row per dataset: trajectories, pairs, and the test MAE of u1 and u2 with its standard error."""
+    """One row per dataset: trajectories, pairs, and the test MAE of u1 and u2 with its standard error;
+    with several datasets, a last row pooling them."""
     model = load_gcnet(model_path)
-    rows = []
+    rows, errs, trajs = [], [], []
     for path in datasets:
         test = load_splits(path)[0]["test"]
         err = action_errors(model, test, "cpu")
         traj, _ = pd.factorize(test["traj_id"])
-        nodes = np.bincount(traj)
-        row = {"dataset": str(path), "trajectories": len(nodes), "pairs": len(err)}
-        for k, name in enumerate(("u1", "u2")):
-            per_traj = np.bincount(traj, weights=err[:, k]) / nodes
-            row[f"MAE {name}"] = float(err[:, k].mean())
-            row[f"SE {name}"] = float(per_traj.std(ddof=1) / np.sqrt(len(nodes)))
-        rows.append(row)
+        rows.append(_row(str(path), err, traj))
+        # Trajectory ids restart in each dataset: offset them so that the pooled row keeps them apart.
+        trajs.append(traj + sum(len(np.unique(t)) for t in trajs))
+        errs.append(err)
+    if len(datasets) > 1:
+        rows.append(_row(f"pooled ({len(datasets)} datasets)", np.concatenate(errs), np.concatenate(trajs)))
     return pd.DataFrame(rows)
 
 

@@ -289,3 +289,27 @@ def test_test_mae_error_is_the_stored_mae_with_a_standard_error_over_trajectorie
     per_traj = per_traj.groupby(test["traj_id"].to_numpy()).mean()
     assert row["trajectories"] == len(per_traj) == 2
     assert row["SE u2"] == pytest.approx(per_traj["u2"].std() / np.sqrt(len(per_traj)))
+
+
+def test_pooled_test_mae_counts_each_datasets_trajectories_apart(request, tmp_path):
+    from expert.dataset import DatasetSpec, generate
+    from policies.gcnet import load_gcnet
+    from train.bc import action_errors, load_splits, main as train_main
+
+    error_script = _script(request, "mae_error")
+    for name, seed in (("a", 5), ("b", 6)):
+        generate(DatasetSpec(n=20, eps=0.2, seed=seed, K=21, shard_size=10, library_size=0),
+                 tmp_path / name, workers=1, progress=False, log=lambda m: None)
+    train_main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "net"), "--epochs", "1", "--hidden", "8"])
+    table = error_script.main([str(tmp_path / "net"), str(tmp_path / "a"), str(tmp_path / "b")])
+    a, b, pooled = (table.iloc[i] for i in range(3))
+    assert pooled["dataset"] == "pooled (2 datasets)"
+    assert pooled["trajectories"] == a["trajectories"] + b["trajectories"]  # ids restart per dataset, kept apart
+    assert pooled["MAE u1"] == pytest.approx((a["pairs"] * a["MAE u1"] + b["pairs"] * b["MAE u1"]) / pooled["pairs"])
+    means = []
+    for name in ("a", "b"):
+        test = load_splits(tmp_path / name)[0]["test"]
+        err = pd.DataFrame(action_errors(load_gcnet(tmp_path / "net"), test, "cpu"), columns=["u1", "u2"])
+        means.append(err.groupby(test["traj_id"].to_numpy()).mean())
+    means = pd.concat(means, ignore_index=True)
+    assert pooled["SE u2"] == pytest.approx(means["u2"].std() / np.sqrt(len(means)))
