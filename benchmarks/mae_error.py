@@ -41,14 +41,15 @@ def mae_error(model_path: Path, datasets: list[Path]) -> pd.DataFrame:
     """One row per dataset: trajectories, pairs, and the test MAE of u1 and u2 with its standard error;
     with several datasets, a last row pooling them."""
     model = load_gcnet(model_path)
-    rows, errs, trajs = [], [], []
+    rows, errs, trajs, offset = [], [], [], 0
     for path in datasets:
         test = load_splits(path)[0]["test"]
         err = action_errors(model, test, "cpu")
-        traj, _ = pd.factorize(test["traj_id"])
+        traj, ids = pd.factorize(test["traj_id"])
         rows.append(_row(str(path), err, traj))
         # Trajectory ids restart in each dataset: offset them so that the pooled row keeps them apart.
-        trajs.append(traj + sum(len(np.unique(t)) for t in trajs))
+        trajs.append(traj + offset)
+        offset += len(ids)
         errs.append(err)
     if len(datasets) > 1:
         rows.append(_row(f"pooled ({len(datasets)} datasets)", np.concatenate(errs), np.concatenate(trajs)))
