@@ -29,22 +29,32 @@ another CPU may differ in the last digits, within the solver tolerance.
 Parallelism: ``--workers`` processes (default: all cores), or ``--backend ray``
 on an existing cluster (``--ray-address``) or a local one. Ray re-runs a task
 whose worker dies; shards are written by the driver, so workers need no shared disk.
+
+Interrupts: Ctrl-C (SIGINT) stops the run after the trajectory being solved,
+with a message and exit status 130; the rerun resumes exactly. CasADi would
+turn a SIGINT that lands inside IPOPT into a failed solve, which the retry
+ladder then answers with another rung, so a process that solves (the command
+itself with ``--workers 1``, every local worker) only records the signal and
+stops between trajectories (see :func:`_deferred_sigint`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import pandas as pd
@@ -57,7 +67,7 @@ from .warmstart import SolutionLibrary, Trajectory
 
 __all__ = [
     "DatasetSpec", "initial_state", "solve_trajectories", "generate", "load_dataset", "load_failures",
-    "load_manifest", "split_ids", "main", "FORMAT",
+    "load_manifest", "split_ids", "main", "FORMAT", "Interrupted", "check_out",
 ]
 
 FORMAT = "quad2d-expert-dataset/1"
@@ -155,6 +165,59 @@ def initial_state(seed: int, traj_id: int, box: Sequence[Sequence[float]] = PAPE
 
 
 # ---------------------------------------------------------------------------
+# Interrupts
+# ---------------------------------------------------------------------------
+class Interrupted(KeyboardInterrupt):
+    """The run was stopped by SIGINT; the shards written so far are kept and a rerun resumes."""
+
+
+_SIGINT_SEEN = False
+_STOP_EVENT: Any = None
+"""In a local worker: the driver's ``multiprocessing.Event``, set when the run stops."""
+
+
+def _record_sigint(signum: int, frame: Any) -> None:
+    global _SIGINT_SEEN
+    _SIGINT_SEEN = True
+
+
+@contextlib.contextmanager
+def _deferred_sigint() -> Iterator[None]:
+    """While solving: SIGINT only sets a flag that :func:`_check_interrupt` turns into ``KeyboardInterrupt``.
+
+    CasADi runs Python's signal handlers from inside IPOPT and, if one raises,
+    reports the solve as failed instead of propagating; the ladder would then try
+    another rung and the trajectory would come out differently. A handler that
+    does not raise leaves the solve untouched. Only the main thread can set one.
+    """
+    global _SIGINT_SEEN
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _SIGINT_SEEN = False
+    previous = signal.signal(signal.SIGINT, _record_sigint)
+    try:
+        yield
+    finally:
+        # A SIGINT after the last check changed nothing: every shard was written whole.
+        signal.signal(signal.SIGINT, previous)
+        _SIGINT_SEEN = False
+
+
+def _check_interrupt() -> None:
+    """Raise ``KeyboardInterrupt`` between two solves if this run was interrupted."""
+    if _SIGINT_SEEN or (_STOP_EVENT is not None and _STOP_EVENT.is_set()):
+        raise KeyboardInterrupt
+
+
+def _worker_init(stop_event: Any) -> None:
+    """A local worker defers SIGINT (a terminal's Ctrl-C reaches the whole process group)."""
+    global _STOP_EVENT
+    _STOP_EVENT = stop_event
+    signal.signal(signal.SIGINT, _record_sigint)
+
+
+# ---------------------------------------------------------------------------
 # Worker side
 # ---------------------------------------------------------------------------
 _LIBRARY_CACHE: dict[str, SolutionLibrary | None] = {}
@@ -203,6 +266,7 @@ def solve_trajectories(ids: Sequence[int], states: np.ndarray, spec: DatasetSpec
     blocks, failures = [], []
     states = np.asarray(states, dtype=float)
     for count, (tid, x0) in enumerate(zip(ids, states)):
+        _check_interrupt()
         tid = int(tid)
         fail = None
         try:
@@ -271,6 +335,7 @@ def _run_library_block(spec_json: dict, ids: list[int], lib_key: str | None, lib
     config = spec.config()
     out = []
     for j in ids:
+        _check_interrupt()
         x0 = initial_state(spec.seed, j, spec.box, stream=_LIBRARY_STREAM)
         try:
             r = solve_one(x0, spec.eps, spec.K, config=config, library=library, tf_bounds=spec.tf_bounds,
@@ -291,12 +356,16 @@ class _Executor:
     def __init__(self, backend: str, workers: int, ray_address: str | None) -> None:
         self.backend, self.workers = backend, workers
         self._pool = None
+        self._stop = None
         self._ray_started = False
         if backend == "local" and workers > 1:
             import multiprocessing as mp
 
             # spawn: no state (CasADi, threads) copied from the parent.
-            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+            ctx = mp.get_context("spawn")
+            self._stop = ctx.Event()
+            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                             initargs=(self._stop,))
         elif backend == "ray":
             import ray
 
@@ -310,6 +379,16 @@ class _Executor:
             self._remote = {}
         elif backend not in ("local",):
             raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+
+    @property
+    def in_process(self) -> bool:
+        """Whether the tasks run in this process (which then solves, so defers SIGINT)."""
+        return self.backend == "local" and self._pool is None
+
+    def stop(self) -> None:
+        """Ask the local workers to stop after their current trajectory (a SIGINT may reach only the driver)."""
+        if self._stop is not None:
+            self._stop.set()
 
     def put(self, obj: Any) -> Any:
         return self._ray.put(obj) if self.backend == "ray" else obj
@@ -448,6 +527,17 @@ def _build_library(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[s
     return key, source(SolutionLibrary.load(path), path)
 
 
+def check_out(out: str | Path, spec: DatasetSpec) -> None:
+    """``ValueError`` unless ``out`` is a new directory or holds (part of) the dataset ``spec``."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is a file, not a dataset directory")
+    if (out / "manifest.json").is_file():
+        old = load_manifest(out)
+        if old.get("content_key") != spec.content_key():
+            raise ValueError(f"{out} holds a different dataset ({old.get('spec')}); choose another --out")
+
+
 def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, backend: str = "local",
              ray_address: str | None = None, progress: bool = True, log: Callable[[str], None] | None = None
              ) -> dict:
@@ -455,20 +545,15 @@ def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, bac
 
     Raises:
         ValueError: ``out`` holds a dataset with a different content (eps, seed, K, box, ...).
+        Interrupted: SIGINT stopped the run; the manifest says ``complete: false`` and a rerun resumes.
     """
-    from tqdm import tqdm
-
     out = Path(out)
+    check_out(out, spec)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     log = log or (lambda msg: print(msg, file=sys.stderr))
     workers = int(workers or os.cpu_count() or 1)
     for stale in (out / "shards").glob(".*.tmp"):
         stale.unlink()
-    mpath = out / "manifest.json"
-    if mpath.exists():
-        old = load_manifest(out)
-        if old.get("content_key") != spec.content_key():
-            raise ValueError(f"{out} holds a different dataset ({old.get('spec')}); choose another --out")
     manifest = {
         "format": FORMAT, "package_version": _package_version(), "spec": spec.to_json(),
         "content_key": spec.content_key(), "eps": spec.eps, "seed": spec.seed, "K": spec.K,
@@ -487,25 +572,15 @@ def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, bac
     ex = _Executor(backend, workers, ray_address)
     started = time.perf_counter()
     try:
-        lib_key, lib_src = _build_library(out, spec, ex, log)
-        library_s = time.perf_counter() - started
-        todo = [s for s in range(spec.n_shards) if not _shard_paths(out, s)[0].exists()]
-        done_before = spec.n - sum(len(spec.shard_ids(s)) for s in todo)
-        bar = tqdm(total=spec.n, initial=done_before, unit="traj", disable=not progress, dynamic_ncols=True,
-                   desc=f"eps={spec.eps:g}")
-        t0, solved_now, ok_now = time.perf_counter(), 0, 0
-        for _, shard, rows, fails, n_ids, _secs in ex.map_unordered(
-                _run_shard, [(spec.to_json(), s, lib_key, lib_src) for s in todo]):
-            data_path, fail_path = _shard_paths(out, shard)
-            _write_parquet(fail_path, fails)  # failures first: the data file marks the shard done
-            _write_parquet(data_path, rows)
-            solved_now += n_ids
-            ok_now += n_ids - len(fails)
-            rate = solved_now / max(time.perf_counter() - t0, 1e-9)
-            bar.set_postfix({"solves/s": f"{rate:.1f}", "converged": f"{100 * ok_now / solved_now:.2f}%"})
-            bar.update(n_ids)
-        bar.close()
-        solve_s, solved_in_run = time.perf_counter() - t0, solved_now
+        with _deferred_sigint() if ex.in_process else contextlib.nullcontext():
+            library_s, solve_s, solved_in_run = _solve_all(out, spec, ex, log, progress, started)
+    except KeyboardInterrupt:
+        ex.stop()
+        manifest["counts"] = _count(out, spec)
+        _write_manifest(out, manifest)  # complete: false, with what is on disk
+        c = manifest["counts"]
+        raise Interrupted(f"interrupted: {c['shards_done']} of {c['n_shards']} shards are written in {out}; "
+                          "run the same command again to resume") from None
     finally:
         ex.close()
     manifest["counts"] = _count(out, spec)
@@ -520,6 +595,32 @@ def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, bac
                             "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     _write_manifest(out, manifest)
     return manifest
+
+
+def _solve_all(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str], None], progress: bool,
+               started: float) -> tuple:
+    """The library, then every missing shard; returns (library seconds, shard seconds, trajectories solved)."""
+    from tqdm import tqdm
+
+    lib_key, lib_src = _build_library(out, spec, ex, log)
+    library_s = time.perf_counter() - started
+    todo = [s for s in range(spec.n_shards) if not _shard_paths(out, s)[0].exists()]
+    done_before = spec.n - sum(len(spec.shard_ids(s)) for s in todo)
+    bar = tqdm(total=spec.n, initial=done_before, unit="traj", disable=not progress, dynamic_ncols=True,
+               desc=f"eps={spec.eps:g}")
+    t0, solved_now, ok_now = time.perf_counter(), 0, 0
+    for _, shard, rows, fails, n_ids, _secs in ex.map_unordered(
+            _run_shard, [(spec.to_json(), s, lib_key, lib_src) for s in todo]):
+        data_path, fail_path = _shard_paths(out, shard)
+        _write_parquet(fail_path, fails)  # failures first: the data file marks the shard done
+        _write_parquet(data_path, rows)
+        solved_now += n_ids
+        ok_now += n_ids - len(fails)
+        rate = solved_now / max(time.perf_counter() - t0, 1e-9)
+        bar.set_postfix({"solves/s": f"{rate:.1f}", "converged": f"{100 * ok_now / solved_now:.2f}%"})
+        bar.update(n_ids)
+    bar.close()
+    return library_s, time.perf_counter() - t0, solved_now
 
 
 def _count(out: Path, spec: DatasetSpec) -> dict:
@@ -627,8 +728,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                            box=_parse_box(a.box), tf_bounds=tuple(a.tf_bounds), library_size=a.library_size)
     except (ValueError, TypeError, json.JSONDecodeError) as exc:
         p.error(str(exc))
-    manifest = generate(spec, a.out, workers=a.workers, backend=a.backend, ray_address=a.ray_address,
-                        progress=not a.no_progress)
+    if a.workers is not None and a.workers < 1:
+        p.error(f"--workers must be >= 1, got {a.workers}")
+    try:  # before any work: the command's own errors name the option
+        check_out(a.out, spec)
+    except (ValueError, json.JSONDecodeError) as exc:
+        p.error(f"--out: {exc}")
+    try:
+        manifest = generate(spec, a.out, workers=a.workers, backend=a.backend, ray_address=a.ray_address,
+                            progress=not a.no_progress)
+    except Interrupted as exc:
+        print(f"{p.prog}: {exc}", file=sys.stderr)
+        return 130  # the shell's status for a SIGINT
     print(json.dumps(manifest["counts"], indent=2))
     return 0 if manifest["complete"] else 1
 

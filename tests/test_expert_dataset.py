@@ -182,3 +182,80 @@ def test_resuming_into_a_directory_of_another_dataset_is_refused(reference):
     with pytest.raises(ValueError, match="different dataset"):
         generate(_spec(eps=0.5), reference, workers=1, progress=False)
     assert json.loads((reference / "manifest.json").read_text())["eps"] == 0.2
+
+
+# Ctrl-C: a SIGINT to the whole process group (what a terminal sends), landing while
+# IPOPT solves; CasADi must not turn it into a failed attempt answered by another rung.
+INTERRUPT_N, INTERRUPT = 48, dict(eps=0.5, seed=3, K=21, shard_size=6, library_size=48)
+
+
+def _interrupt_cli(out, workers):
+    s = INTERRUPT
+    return [sys.executable, "-m", "expert.dataset", "--n", str(INTERRUPT_N), "--eps", str(s["eps"]),
+            "--seed", str(s["seed"]), "--K", str(s["K"]), "--shard-size", str(s["shard_size"]),
+            "--library-size", str(s["library_size"]), "--out", str(out), "--workers", str(workers),
+            "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("uninterrupted")
+    generate(DatasetSpec(n=INTERRUPT_N, **INTERRUPT), out, workers=1, progress=False, log=lambda m: None)
+    return out
+
+
+@pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "workers"])
+@pytest.mark.parametrize("stage", ["library", "shards"])
+def test_sigint_stops_the_run_with_a_message_and_the_rerun_resumes_to_the_uninterrupted_dataset(
+        uninterrupted, tmp_path, workers, stage):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(_interrupt_cli(tmp_path, workers), cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    shards = tmp_path / "shards"
+    deadline = time.time() + 60
+    if stage == "library":  # the manifest is written just before the library's solves start
+        while time.time() < deadline and not (tmp_path / "manifest.json").exists():
+            time.sleep(0.02)
+        time.sleep(1.0 + workers)  # the library takes seconds; spawned workers first import
+    else:
+        while time.time() < deadline and len(list(shards.glob("shard-*.parquet"))) < 2:
+            time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "interrupted" in err and "run the same command again to resume" in err, err
+    done = len(list(shards.glob("shard-*.parquet")))
+    n_shards = INTERRUPT_N // INTERRUPT["shard_size"]
+    if stage == "library":
+        assert not (tmp_path / "library.npz").exists() and done == 0, "the interrupt must land in the library"
+    else:
+        assert 2 <= done < n_shards, "the interrupt must land mid-run"
+    manifest = load_manifest(tmp_path)
+    assert not manifest["complete"] and manifest["counts"]["shards_done"] == done
+    rerun = subprocess.run(_interrupt_cli(tmp_path, workers), cwd=ROOT, env=env, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
+    assert load_manifest(tmp_path)["complete"]
+    pd.testing.assert_frame_equal(load_dataset(tmp_path), load_dataset(uninterrupted))
+    pd.testing.assert_frame_equal(load_failures(tmp_path), load_failures(uninterrupted))
+    with np.load(tmp_path / "library.npz") as a, np.load(uninterrupted / "library.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_cli_refuses_an_out_that_is_a_file_or_another_dataset_before_any_work(reference, tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    base = ["--n", "24", "--eps", "0.5", "--K", "21", "--workers", "1", "--no-progress"]
+    for out, phrase in ((f, "is a file"), (reference, "holds a different dataset")):
+        before = sorted(p.stat().st_mtime_ns for p in Path(out).rglob("*")) if Path(out).is_dir() else None
+        with pytest.raises(SystemExit) as exc:
+            main([*base, "--out", str(out)])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and phrase in err
+        if before is not None:  # nothing written
+            assert sorted(p.stat().st_mtime_ns for p in Path(out).rglob("*")) == before
+    with pytest.raises(SystemExit):
+        main([*base, "--out", str(tmp_path / "new"), "--workers", "0"])
+    assert "--workers must be >= 1" in capsys.readouterr().err and not (tmp_path / "new").exists()
