@@ -24,7 +24,8 @@ import pandas as pd
 
 import quad2d_env
 from quad2d_env.simulator import Simulator
-from quad2d_env.vector import BatchedTask, Quad2DTargetVectorEnv
+from quad2d_env.episode import Episodes
+from quad2d_env.vector import Quad2DTargetVectorEnv
 from sections import cpu_model, replace_section, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,9 +59,9 @@ def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0) -> float:
         sim.reset(slice(None), rng.uniform(box[:, 0], box[:, 1], (n, 6)), np.zeros((n, 2)))
         step = sim.step
     elif kind == "task":
-        task = BatchedTask(cfg, n)
-        task.seed(seed)
-        task.reset(np.arange(n))
+        task = Episodes(cfg, n, autoreset=True)
+        task.seed([seed + i for i in range(n)])
+        task.reset()
         step = task.step
     else:
         venv = Quad2DTargetVectorEnv(num_envs=n)
@@ -106,7 +107,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         for env_id in ("Quad2DTarget-v0", "CartPole-v1"):
             samples.setdefault(f"single|gymnasium.make('{env_id}')|1", []).append(
                 single_env_rate(env_id, args.single_steps))
-        for kind, label in (("kernel", "Simulator.step"), ("task", "BatchedTask.step (autoreset)"),
+        for kind, label in (("kernel", "Simulator.step"), ("task", "Episodes.step (autoreset)"),
                             ("vector", "make_vec VectorEnv.step")):
             for n in (1, 64, 4096):
                 budget = args.batch_env_steps if n > 1 else args.single_steps * 4

@@ -11,7 +11,7 @@ import pandas as pd
 
 from quad2d_env.config import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
-from quad2d_env.simulator import ARRIVED, FAILED, Simulator
+from quad2d_env.episode import Episodes
 
 __all__ = ["fly", "fly_batch", "Flights"]
 
@@ -22,7 +22,7 @@ def fly(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed: int | No
 
     Columns: ``t``, the absolute state ``x z vx vz theta q``, the action issued
     at that time ``u1 u2``, the reward received for it, and ``arrived`` /
-    ``failed`` / ``terminated`` / ``truncated`` after it.
+    ``failed`` / ``held`` / ``terminated`` / ``truncated`` after it.
     """
     obs, info = env.reset(seed=seed, options=options)
     if hasattr(policy, "reset"):
@@ -32,7 +32,7 @@ def fly(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed: int | No
         action = np.asarray(policy(obs), dtype=np.float32)
         row = {"t": info["t"], **dict(zip(STATE_NAMES, info["state"])), **dict(zip(CONTROL_NAMES, action))}
         obs, reward, terminated, truncated, info = env.step(action)
-        row.update(reward=reward, arrived=info["arrived"], failed=info["failed"],
+        row.update(reward=reward, arrived=info["arrived"], failed=info["failed"], held=info["held"],
                    terminated=terminated, truncated=truncated)
         rows.append(row)
         if terminated or truncated:
@@ -49,7 +49,10 @@ class Flights:
 
     ``states[i, k]`` is drone i's absolute state at ``t[k]``; ``controls[i, k]``
     the throttles it was sent over ``[t[k], t[k+1])``; ``end[i]`` the index of
-    the sample where its episode ended (arrival, failure or the time limit).
+    the sample where its episode ended (held, failure or the time limit).
+    ``arrived``: reached the arrival region at least once (the environment's
+    flag, also when the drone failed in the same step); ``held``: stayed there
+    for the config's ``hold_time``; ``arrival_time``: the first arrival (nan if none).
     """
 
     t: np.ndarray
@@ -59,9 +62,21 @@ class Flights:
     arrived: np.ndarray
     failed: np.ndarray
     end: np.ndarray
+    held: np.ndarray
+    arrival_time: np.ndarray
 
     def __len__(self) -> int:
         return len(self.targets)
+
+    @property
+    def success(self) -> np.ndarray:
+        """Arrived and held without failing."""
+        return self.held & ~self.failed
+
+    @property
+    def reached(self) -> np.ndarray:
+        """Arrived at least once without failing (success before arrive-and-hold)."""
+        return self.arrived & ~self.failed
 
     def flight(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, states, controls) of drone i up to the end of its episode."""
@@ -74,15 +89,16 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
     """Fly ``policy`` from every (state, target) pair at once in the native batch.
 
     The policy is called on the batch of observations (``policy((n, 6))``) and is
-    reset first. All drones step together until each has arrived, failed or
-    hit ``config.max_episode_time``; a finished drone's later samples are not
-    part of its flight. ``params`` optionally gives each drone its own
-    :class:`QuadParams` (model mismatch).
+    reset first. All drones step together in one :class:`~quad2d_env.episode.Episodes`
+    until each episode has ended (held, failed, or ``config.max_episode_time``); a
+    finished drone's later samples are not part of its flight. ``params``
+    optionally gives each drone its own :class:`QuadParams` (model mismatch).
     """
     states = np.atleast_2d(np.asarray(states, dtype=float))
     n = len(states)
     targets = np.broadcast_to(np.asarray(targets, dtype=float), (n, 2)).copy()
-    sim = Simulator(config, n)
+    episodes = Episodes(config, n)
+    sim = episodes.sim
     sim.reset(slice(None), states, targets, params)
     if hasattr(policy, "reset"):
         policy.reset()
@@ -93,22 +109,29 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
     end = np.full(n, steps)
     arrived = np.zeros(n, dtype=bool)
     failed = np.zeros(n, dtype=bool)
+    held = np.zeros(n, dtype=bool)
+    arrival_time = np.full(n, np.nan)
     live = np.ones(n, dtype=bool)
     for k in range(steps):
         action = np.asarray(policy(sim.obs.copy()), dtype=np.float32).reshape(n, 2)
         rec_controls[:, k] = action
-        sim.step(action)
+        _, _, terminated, truncated, info = episodes.step(action)
         rec_states[:, k + 1] = sim.states
-        flags = sim.flags
-        now_arrived = live & ((flags & ARRIVED) != 0)
-        now_failed = live & ((flags & FAILED) != 0)
-        finished = now_failed | (now_arrived if config.terminate_on_arrival else False)
-        arrived |= now_arrived & ~now_failed if config.terminate_on_arrival else now_arrived
-        failed |= now_failed
-        end[finished] = k + 1
+        finished = live & (terminated | truncated)
+        idx = np.flatnonzero(finished)
+        end[idx] = k + 1
+        failed[idx] = info["failed"][idx]
+        held[idx] = info["held"][idx]
+        arrival_time[idx] = info["arrival_time"][idx]
         live &= ~finished
         if not live.any():
             rec_states, rec_controls = rec_states[:, : k + 2], rec_controls[:, : k + 1]
             break
+    # A drone still live at the loop's end was truncated; its record is read where it stands.
+    rest = np.flatnonzero(live)
+    if len(rest):
+        info = episodes.outcome()
+        held[rest], arrival_time[rest] = info["held"][rest], info["arrival_time"][rest]
+    arrived = ~np.isnan(arrival_time)
     t = np.arange(rec_states.shape[1]) * config.dt
-    return Flights(t, rec_states, rec_controls, targets, arrived, failed, end)
+    return Flights(t, rec_states, rec_controls, targets, arrived, failed, end, held, arrival_time)

@@ -49,7 +49,8 @@ ENV_ID = "Quad2DTarget-v0"
 if ENV_ID not in gym.registry:
     gym.register(
         id=ENV_ID,
-        entry_point="quad2d_env.quad2d_target:Quad2DTargetEnv",
+        entry_point="quad2d_env.quad2d_target:make_registered",
+        max_episode_steps=2000,  # Quad2DConfig.max_episode_time / dt
         vector_entry_point="quad2d_env.vector:Quad2DTargetVectorEnv",
     )
 

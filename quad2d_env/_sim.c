@@ -15,6 +15,14 @@
  * a_i is the command issued `delay` physics steps earlier (a ring buffer per
  * drone).  Arrays are structure-of-arrays so the loop over drones vectorises.
  * Python owns every array; this file only reads and writes them.
+ *
+ * The kernel also owns the episode bookkeeping, so that every view of the
+ * task (single env, vector envs, batch rollouts) reads the same outcome:
+ * per drone a step counter, the step of first arrival and the number of
+ * consecutive steps inside the arrival region (the hold clock), and from them
+ * the flags HELD (inside for hold_steps periods after entering), TERMINATED
+ * (failed, or held when arrival ends the episode) and TRUNCATED (the step
+ * limit, unless terminated).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -27,7 +35,7 @@
 
 enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
 enum { C_THR, C_BASE, C_ROT, C_DRAG, C_G, NC };             /* coefficient rows */
-enum { F_ARRIVED = 1, F_FAILED = 2 };
+enum { F_ARRIVED = 1, F_FAILED = 2, F_HELD = 4, F_TERMINATED = 8, F_TRUNCATED = 16 };
 
 typedef struct {
     double dt, h;
@@ -36,16 +44,19 @@ typedef struct {
     double w_time, w_power, fail_penalty, shaping, shaping_speed, shaping_near, shaping_discount, arrive_r;
     double obs_bias[6];  /* sensor bias: added to what the policy sees, never to the state */
     double arrive_r2, arrive_v2, box_x, box_z, max_pitch;
+    int32_t max_steps, hold_steps;
+    int term_arrival;
 } Task;
 
 typedef struct {
     PyObject_HEAD
     Task task;
     Py_ssize_t n, head;
-    Py_buffer views[7];
+    Py_buffer views[10];
     double *state, *coef, *ring, *target, *reward;
     float *obs;
     uint8_t *flags;
+    int32_t *steps, *arrival, *inside; /* episode clocks, see the header */
     double *cmd; /* scratch: clipped commands, 2 x n */
     int nviews;
 } Kernel;
@@ -202,7 +213,19 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
             failed |= !is_finite_bits(S[r * n + i]);
         k->reward[i] = -T->w_time * T->dt * (arrived ? 0.0 : 1.0) - T->w_power * energy[j]
                        - (failed ? T->fail_penalty : 0.0) + (T->shaping != 0.0 ? T->shaping * (dist0[j] - T->shaping_discount * potential(T, sqrt(d2), sqrt(v2))) : 0.0);
-        k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0));
+        const int32_t step = ++k->steps[i];
+        if (arrived) {
+            k->inside[i] += 1;
+            if (k->arrival[i] < 0)
+                k->arrival[i] = step;
+        } else {
+            k->inside[i] = 0;
+        }
+        const int held = k->inside[i] > T->hold_steps;
+        const int terminated = failed || (T->term_arrival && held);
+        const int truncated = !terminated && step >= T->max_steps;
+        k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0) | (held ? F_HELD : 0) |
+                                (terminated ? F_TERMINATED : 0) | (truncated ? F_TRUNCATED : 0));
     }
     observe_range(k, i0, i1);
 }
@@ -235,14 +258,15 @@ static int take_view(Kernel *self, PyObject *obj, const char *name, char fmt, Py
 
 static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
 {
-    static char *kwlist[] = {"task", "state", "coef", "ring", "target", "obs", "reward", "flags", NULL};
-    PyObject *task, *st, *co, *ri, *tg, *ob, *rw, *fl;
+    static char *kwlist[] = {"task", "state", "coef", "ring", "target", "obs", "reward", "flags",
+                             "steps", "arrival", "inside", NULL};
+    PyObject *task, *st, *co, *ri, *tg, *ob, *rw, *fl, *sp, *ar, *in;
     if (self->nviews) {
         PyErr_SetString(PyExc_RuntimeError, "Kernel is already initialised");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOO", kwlist, &PyDict_Type, &task,
-                                     &st, &co, &ri, &tg, &ob, &rw, &fl))
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOOOOO", kwlist, &PyDict_Type, &task,
+                                     &st, &co, &ri, &tg, &ob, &rw, &fl, &sp, &ar, &in))
         return -1;
     Task *T = &self->task;
 #define GETF(key, dst)                                                                      \
@@ -260,6 +284,11 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     GETF("box_x", T->box_x); GETF("box_z", T->box_z); GETF("max_pitch", T->max_pitch);
     GETF("shaping_speed", T->shaping_speed); GETF("shaping_near", T->shaping_near);
     GETF("shaping_discount", T->shaping_discount);
+    double max_steps_d, hold_steps_d, term_d;
+    GETF("max_steps", max_steps_d); GETF("hold_steps", hold_steps_d); GETF("terminate_on_arrival", term_d);
+    T->max_steps = (int32_t)max_steps_d;
+    T->hold_steps = (int32_t)hold_steps_d;
+    T->term_arrival = term_d != 0.0;
     GETF("bias_x", T->obs_bias[0]); GETF("bias_z", T->obs_bias[1]); GETF("bias_vx", T->obs_bias[2]);
     GETF("bias_vz", T->obs_bias[3]); GETF("bias_theta", T->obs_bias[4]); GETF("bias_q", T->obs_bias[5]);
 #undef GETF
@@ -269,8 +298,9 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     T->delay = (int)delay_d;
     T->lag = lag_d != 0.0;
     T->h = T->dt / T->nsub;
-    if (self->n < 1 || T->nsub < 1 || T->delay < 0) {
-        PyErr_SetString(PyExc_ValueError, "Kernel: need n >= 1, substeps >= 1, delay_steps >= 0");
+    if (self->n < 1 || T->nsub < 1 || T->delay < 0 || T->max_steps < 1 || T->hold_steps < 0) {
+        PyErr_SetString(PyExc_ValueError, "Kernel: need n >= 1, substeps >= 1, delay_steps >= 0, max_steps >= 1, "
+                        "hold_steps >= 0");
         return -1;
     }
     const Py_ssize_t n = self->n, d = T->delay > 0 ? T->delay : 1;
@@ -280,7 +310,10 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
         take_view(self, tg, "target", 'd', 2 * n, (void **)&self->target) < 0 ||
         take_view(self, ob, "obs", 'f', 6 * n, (void **)&self->obs) < 0 ||
         take_view(self, rw, "reward", 'd', n, (void **)&self->reward) < 0 ||
-        take_view(self, fl, "flags", 'B', n, (void **)&self->flags) < 0)
+        take_view(self, fl, "flags", 'B', n, (void **)&self->flags) < 0 ||
+        take_view(self, sp, "steps", 'i', n, (void **)&self->steps) < 0 ||
+        take_view(self, ar, "arrival", 'i', n, (void **)&self->arrival) < 0 ||
+        take_view(self, in, "inside", 'i', n, (void **)&self->inside) < 0)
         return -1;
     self->cmd = malloc(2 * n * sizeof(double));
     if (!self->cmd) {

@@ -142,7 +142,12 @@ class Quad2DConfig:
     down points the thrust sideways or below the horizon, and many optimal trajectories
     tilt past 90 degrees (about a fifth at eps = 0.2, up to 3.9 rad)."""
     max_episode_time: float = 20.0
-    """Truncation after this much simulated time, s."""
+    """Truncation after this much simulated time, s (``gymnasium.make``'s ``max_episode_steps``
+    sets it to ``max_episode_steps * dt``, so that there is one limit)."""
+    hold_time: float = 0.0
+    """Arrival ends the episode only once the drone has stayed inside the arrival region this
+    long, s (rounded up to whole control periods); leaving the region restarts the clock.
+    0: the episode ends at the first arrival."""
 
     # --- reward ----------------------------------------------------------
     power_weight: float = 0.0
@@ -182,7 +187,7 @@ class Quad2DConfig:
         if not isinstance(self.params, QuadParams):
             raise ValueError(f"{owner}.params must be a QuadParams, got {type(self.params).__name__}")
         for name in ("dt", "delay", "motor_time_constant", "arrival_radius", "arrival_speed",
-                     "max_pitch", "max_episode_time", "power_weight", "failure_penalty",
+                     "max_pitch", "max_episode_time", "hold_time", "power_weight", "failure_penalty",
                      "shaping", "shaping_speed", "shaping_near", "shaping_discount", "throttle_limits", "target", "initial_box", "flight_box",
                      "observation_bias"):
             _check_finite(owner, name, getattr(self, name))
@@ -192,7 +197,8 @@ class Quad2DConfig:
         if self.delay < 0:
             raise ValueError(f"{owner}.delay must be >= 0 s, got {self.delay!r}")
         ratio = self.delay / self.physics_dt
-        if abs(ratio - round(ratio)) > 1e-6:
+        # float32 inputs (np.float32(0.036)) are off by ~1e-7 relative: tolerate that, not more.
+        if abs(ratio - round(ratio)) > 1e-4:
             raise ValueError(
                 f"{owner}.delay={self.delay!r} s is not a whole number of physics steps "
                 f"(dt / substeps = {self.physics_dt!r} s); change delay or substeps"
@@ -219,6 +225,8 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.flight_box must be two positive half-widths, got {self.flight_box!r}")
         if np.any(np.abs(box[:2]).max(axis=1) > np.asarray(self.flight_box)):
             raise ValueError(f"{owner}.initial_box reaches outside flight_box={self.flight_box!r}")
+        if self.hold_time < 0:
+            raise ValueError(f"{owner}.hold_time must be >= 0 s, got {self.hold_time!r}")
         if not 0.0 <= self.power_weight <= 1.0:
             raise ValueError(f"{owner}.power_weight (epsilon) must lie in [0, 1], got {self.power_weight!r}")
         if min(self.failure_penalty, self.shaping, self.shaping_speed, self.shaping_near) < 0:
@@ -255,7 +263,13 @@ class Quad2DConfig:
 
     @property
     def max_episode_steps(self) -> int:
+        """The step limit: ``max_episode_time`` in control periods."""
         return int(math.ceil(self.max_episode_time / self.dt - 1e-9))
+
+    @property
+    def hold_steps(self) -> int:
+        """``hold_time`` in control periods (rounded up)."""
+        return int(math.ceil(self.hold_time / self.dt - 1e-9))
 
     @property
     def hover_throttle(self) -> float:

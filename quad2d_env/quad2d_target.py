@@ -6,12 +6,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from .config import Quad2DConfig, QuadParams, make_config
-from .simulator import ARRIVED, FAILED, Simulator
+from .episode import Episodes, action_space, check_actions, observation_space, parse_reset_options
+from .simulator import ARRIVED, FAILED, HELD, TERMINATED, TRUNCATED
 
-__all__ = ["Quad2DTargetEnv"]
+__all__ = ["Quad2DTargetEnv", "make_registered"]
+
+_NO_LIMIT = 2**31 - 1
 
 
 class Quad2DTargetEnv(gym.Env):
@@ -74,7 +76,9 @@ class Quad2DTargetEnv(gym.Env):
     paper's box: x, z in [-10, 10] m, v_x, v_z in [-5, 5] m/s, theta in
     [-pi/3, pi/3] rad, q in [-0.01, 0.01] rad/s) around ``target``.
     ``reset(options={"state": s, "target": t})`` places the drone exactly at the
-    absolute state ``s`` with target ``t`` (either key alone is allowed). The
+    absolute state ``s`` with target ``t``; ``target`` alone draws the relative
+    state from the box around it. A state outside ``flight_box`` around its
+    target, or with ``abs(theta) > max_pitch``, is refused (``ValueError``). The
     delay line and motors start at ``initial_throttle`` (hover by default). With
     ``param_noise`` the physical parameters are redrawn at every reset.
 
@@ -82,14 +86,20 @@ class Quad2DTargetEnv(gym.Env):
 
     | Condition   | Kind        | When                                                              |
     |-------------|-------------|-------------------------------------------------------------------|
-    | arrival     | terminated  | distance <= ``arrival_radius`` and speed <= ``arrival_speed`` (only if ``terminate_on_arrival``) |
+    | arrival     | terminated  | inside the arrival region (distance <= ``arrival_radius``, speed <= ``arrival_speed``) for ``hold_time`` since entering it; with ``hold_time = 0``, at entry (only if ``terminate_on_arrival``) |
     | failure     | terminated  | abs(x - x_t) > flight_box[0], abs(z - z_t) > flight_box[1], abs(theta) > max_pitch, or a non-finite state |
-    | time limit  | truncated   | ``max_episode_time`` of simulated time has passed                 |
+    | time limit  | truncated   | ``max_episode_time`` of simulated time has passed (``gymnasium.make(..., max_episode_steps=k)`` sets it to ``k * dt``: one limit) |
+
+    Leaving the arrival region restarts the hold clock. The episode clocks and
+    flags are kept by the native kernel (:mod:`quad2d_env.episode`), the same for
+    the single, vector and SB3 views.
 
     ## Info
 
     ``state`` (absolute state, float64), ``target``, ``t`` (s), ``arrived`` and
-    ``failed`` (this step), ``arrival_time`` (first arrival in this episode, or None).
+    ``failed`` (this step), ``held`` (the hold is complete), ``arrival_time``
+    (first arrival in this episode, or None) and ``hold`` (seconds inside the
+    arrival region since entering it, 0 outside).
 
     ## Arguments
 
@@ -101,19 +111,18 @@ class Quad2DTargetEnv(gym.Env):
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
     def __init__(self, render_mode: str | None = None, config: Quad2DConfig | None = None,
-                 **overrides: Any) -> None:
+                 outer_time_limit: bool = False, **overrides: Any) -> None:
         self.config = make_config(config, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
-        self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float32)
+        self.action_space = action_space()
+        self.observation_space = observation_space()
         self.metadata = dict(self.metadata, render_fps=int(round(1.0 / self.config.dt)))
-        self._sim = Simulator(self.config, 1)
-        self._steps = 0
-        self._arrival_time: float | None = None
-        self._max_steps = self.config.max_episode_steps
-        self._terminate_on_arrival = self.config.terminate_on_arrival
+        # Made by gymnasium.make, the TimeLimit wrapper (max_episode_steps) is the one limit.
+        self._episodes = Episodes(self.config, 1, max_steps=_NO_LIMIT if outer_time_limit else None)
+        self._sim = self._episodes.sim
+        self._dt = self.config.dt
         self._renderer = None
         self._trail: list[tuple[float, float]] = []
 
@@ -141,61 +150,46 @@ class Quad2DTargetEnv(gym.Env):
     @property
     def t(self) -> float:
         """Simulated time since reset, s."""
-        return self._steps * self.config.dt
+        return int(self._sim.steps[0]) * self._dt
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        states, targets = parse_reset_options(options, self.config, 1)
         super().reset(seed=seed)
-        options = {} if options is None else dict(options)
-        unknown = set(options) - {"state", "target"}
-        if unknown:
-            raise ValueError(f"reset options may hold 'state' and 'target', got unknown {sorted(unknown)}")
-        target = np.asarray(options.get("target", self.config.target), dtype=float)
-        if target.shape != (2,) or not np.all(np.isfinite(target)):
-            raise ValueError(f"reset option 'target' must be 2 finite numbers (x_t, z_t), got {options.get('target')!r}")
-        if "state" in options:
-            state = np.asarray(options["state"], dtype=float)
-            if state.shape != (6,) or not np.all(np.isfinite(state)):
-                raise ValueError(
-                    "reset option 'state' must be 6 finite numbers [x, z, vx, vz, theta, q], "
-                    f"got {options['state']!r}"
-                )
-        else:
-            box = np.asarray(self.config.initial_box)
-            state = self.np_random.uniform(box[:, 0], box[:, 1])
-            state[:2] += target
-        params = [self.config.sample_params(self.np_random)] if self.config.param_noise else None
-        self._sim.reset(0, state, target, params)
-        self._steps = 0
-        self._arrival_time = None
-        self._trail = [(state[0], state[1])]
+        self._episodes.rngs[0] = self.np_random
+        self._episodes.reset(None, states, targets)
+        s = self._sim.state0
+        self._trail = [(float(s[0]), float(s[1]))]
         if self.render_mode == "human":
             self.render()
-        return self._sim.obs0.copy(), self._info(False, False)
+        return self._sim.obs0.copy(), self._info(0)
 
     def step(self, action):
+        if not (isinstance(action, np.ndarray) and action.shape == (2,)
+                and (action.dtype == np.float32 or action.dtype == np.float64) and action.flags.c_contiguous):
+            action = check_actions(action, 1)
         reward, flags = self._sim.step(action)
-        self._steps += 1
-        arrived = bool(flags & ARRIVED)
-        failed = bool(flags & FAILED)
-        if arrived and self._arrival_time is None:
-            self._arrival_time = self._steps * self.config.dt
-        terminated = failed or (arrived and self._terminate_on_arrival)
-        truncated = not terminated and self._steps >= self._max_steps
+        terminated = bool(flags & TERMINATED)
+        truncated = bool(flags & TRUNCATED)
         if self.render_mode is not None:
             s = self._sim.state0
             self._trail.append((float(s[0]), float(s[1])))
             if self.render_mode == "human":
                 self.render()
-        return self._sim.obs0.copy(), reward, terminated, truncated, self._info(arrived, failed)
+        return self._sim.obs0.copy(), reward, terminated, truncated, self._info(flags)
 
-    def _info(self, arrived: bool, failed: bool) -> dict:
+    def _info(self, flags: int) -> dict:
+        sim = self._sim
+        arrival = int(sim.arrival_step[0])
+        inside = int(sim.inside[0])
         return {
-            "state": self._sim.state0.copy(),
-            "target": self._sim.target0.copy(),
-            "t": self._steps * self.config.dt,
-            "arrived": arrived,
-            "failed": failed,
-            "arrival_time": self._arrival_time,
+            "state": sim.state0.copy(),
+            "target": sim.target0.copy(),
+            "t": int(sim.steps[0]) * self._dt,
+            "arrived": bool(flags & ARRIVED),
+            "failed": bool(flags & FAILED),
+            "held": bool(flags & HELD),
+            "arrival_time": arrival * self._dt if arrival >= 0 else None,
+            "hold": (inside - 1) * self._dt if inside > 0 else 0.0,
         }
 
     # ------------------------------------------------------------------
@@ -217,3 +211,13 @@ class Quad2DTargetEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def make_registered(**kwargs: Any) -> Quad2DTargetEnv:
+    """``gymnasium.make("Quad2DTarget-v0")``'s entry point: the episode limit is gymnasium's
+    ``max_episode_steps`` (its ``TimeLimit`` wrapper, 2000 steps = 20 s by default), so that
+    ``env.spec`` reports the limit in force."""
+    if "max_episode_time" in kwargs:
+        raise ValueError("gymnasium.make('Quad2DTarget-v0') takes the episode limit as max_episode_steps "
+                         f"(control periods of dt), not max_episode_time={kwargs['max_episode_time']!r}")
+    return Quad2DTargetEnv(outer_time_limit=True, **kwargs)

@@ -16,12 +16,18 @@ from . import _sim
 from .config import Quad2DConfig, QuadParams
 from .dynamics import STATE_NAMES
 
-__all__ = ["Simulator", "ARRIVED", "FAILED", "carry_forward"]
+__all__ = ["Simulator", "ARRIVED", "FAILED", "HELD", "TERMINATED", "TRUNCATED", "carry_forward"]
 
 ARRIVED = 1
 """Bit of :attr:`Simulator.flags`: within arrival radius and speed tolerance."""
 FAILED = 2
 """Bit of :attr:`Simulator.flags`: left the flight box, exceeded max pitch, or diverged."""
+HELD = 4
+"""Bit of :attr:`Simulator.flags`: inside the arrival region for ``hold_time`` since entering it."""
+TERMINATED = 8
+"""Bit of :attr:`Simulator.flags`: the episode ended (failed, or held with ``terminate_on_arrival``)."""
+TRUNCATED = 16
+"""Bit of :attr:`Simulator.flags`: the step limit was reached without termination."""
 
 _COEF_ROWS = 5  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
 
@@ -44,13 +50,17 @@ class Simulator:
     Args:
         config: the environment configuration (physics, delay, task, reward).
         num_envs: number of drones stepped together.
+        max_steps: the step limit of an episode (``config.max_episode_steps`` by default).
 
     After :meth:`step`, :attr:`obs` (float32, ``(n, 6)``: state relative to the
-    target), :attr:`reward` and :attr:`flags` (bit :data:`ARRIVED`, bit
-    :data:`FAILED`) hold the outcome for every drone.
+    target), :attr:`reward` and :attr:`flags` (bits :data:`ARRIVED`, :data:`FAILED`,
+    :data:`HELD`, :data:`TERMINATED`, :data:`TRUNCATED`) hold the outcome for every
+    drone; :attr:`steps` (control periods since reset), :attr:`arrival_step` (the
+    step of first arrival, -1 before it) and :attr:`inside` (consecutive steps in
+    the arrival region: the hold clock) are the episode's clocks, kept by the kernel.
     """
 
-    def __init__(self, config: Quad2DConfig, num_envs: int = 1) -> None:
+    def __init__(self, config: Quad2DConfig, num_envs: int = 1, max_steps: int | None = None) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.config = config
@@ -62,6 +72,9 @@ class Simulator:
         self.obs = np.zeros((n, 6), dtype=np.float32)
         self.reward = np.zeros(n)
         self.flags = np.zeros(n, dtype=np.uint8)
+        self.steps = np.zeros(n, dtype=np.int32)
+        self.arrival_step = np.full(n, -1, dtype=np.int32)
+        self.inside = np.zeros(n, dtype=np.int32)
         self.params: list[QuadParams] = [config.params] * n
         self._coef[:] = np.asarray(coefficients(config.params))[:, None]
         lo, hi = config.throttle_limits
@@ -88,9 +101,12 @@ class Simulator:
             "box_x": config.flight_box[0],
             "box_z": config.flight_box[1],
             "max_pitch": config.max_pitch,
+            "max_steps": config.max_episode_steps if max_steps is None else max_steps,
+            "hold_steps": config.hold_steps,
+            "terminate_on_arrival": float(config.terminate_on_arrival),
         }
         self._kernel = _sim.Kernel(task, self._state, self._coef, self._ring, self._target,
-                                   self.obs, self.reward, self.flags)
+                                   self.obs, self.reward, self.flags, self.steps, self.arrival_step, self.inside)
         # Views the single environment reads every step without indexing cost.
         self.state0 = self._state[:6, 0]
         self.target0 = self._target[:, 0]
@@ -148,6 +164,10 @@ class Simulator:
         self._state[6:, idx] = self.config.reset_throttle
         self._target[:, idx] = targets.T
         self._ring[:, :, idx] = self.config.reset_throttle
+        self.steps[idx] = 0
+        self.arrival_step[idx] = -1
+        self.inside[idx] = 0
+        self.flags[idx] = 0
         if params is not None:
             if len(params) != len(idx):
                 raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")

@@ -102,7 +102,7 @@ def test_arrival_terminates_and_records_the_arrival_time():
 
 
 def test_hover_mode_keeps_the_episode_going_after_arrival():
-    env = gym.make("Quad2DTarget-v0", terminate_on_arrival=False, max_episode_time=0.5)
+    env = gym.make("Quad2DTarget-v0", terminate_on_arrival=False, max_episode_steps=50)
     env.reset(options={"state": hover_state(), "target": (0.0, 0.0)})
     u = env.unwrapped.config.hover_throttle
     for k in range(50):
@@ -127,7 +127,7 @@ def test_exceeding_the_pitch_limit_fails():
 
 
 def test_time_limit_truncates():
-    env = gym.make("Quad2DTarget-v0", max_episode_time=0.1)
+    env = gym.make("Quad2DTarget-v0", max_episode_steps=10)
     env.reset(options={"state": hover_state(5.0, 0.0)})
     u = env.unwrapped.config.hover_throttle
     flags = [env.step(np.array([u, u], dtype=np.float32))[2:4] for _ in range(10)]

@@ -388,7 +388,7 @@ def test_delay_aware_labels_answer_for_the_state_the_delayed_command_lands_on(da
     policy = make_policy(*spaces, frame_to_transitions(frame).obs, TrainConfig(seed=1))
     manifest = load_manifest(dataset)
     labeler = _RecordingLabeler(ExpertPolicy(eps=manifest["eps"], K=manifest["K"]))
-    make = lambda: gym.make("Quad2DTarget-v0", delay=0.036, max_episode_time=0.06)  # noqa: E731
+    make = lambda: gym.make("Quad2DTarget-v0", delay=0.036, max_episode_steps=6)  # noqa: E731
     config = DAggerConfig(label_every=2, delay_aware=True, rollout_env={"delay": 0.036})
     collect_round(policy, DummyVecEnv([make] * 2), labeler, config, 0.0, np.random.default_rng(0), 7)
     # Fly the same deterministic episodes again and carry each labelled state through the delay line.
@@ -435,7 +435,7 @@ def test_round_labels_only_successful_expert_answers_and_records_the_rest(datase
     policy = make_policy(*spaces, trans.obs, TrainConfig(seed=1))
     manifest = load_manifest(dataset)
     labeler = ExpertLabeler(ExpertPolicy(eps=manifest["eps"], K=manifest["K"]))
-    venv = DummyVecEnv([lambda: gym.make("Quad2DTarget-v0", max_episode_time=3.0)] * 2)
+    venv = DummyVecEnv([lambda: gym.make("Quad2DTarget-v0", max_episode_steps=300)] * 2)
     data = collect_round(policy, venv, labeler, DAggerConfig(label_every=30), 0.0, np.random.default_rng(0), 4)
     acts = np.concatenate([t.acts for t in data.trajectories]) if data.trajectories else np.zeros((0, 2))
     assert data.failed and data.samples  # both kinds of answer occur from these tumbling flights

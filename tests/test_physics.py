@@ -87,7 +87,7 @@ def test_motor_lag_matches_high_accuracy_integration():
 
 def test_hover_throttle_is_an_equilibrium(config):
     np.testing.assert_allclose(dynamics(hover_state(), np.full(2, config.hover_throttle)), 0, atol=1e-12)
-    env = gym.make("Quad2DTarget-v0", max_episode_time=100.0)
+    env = gym.make("Quad2DTarget-v0", max_episode_steps=10000)
     env.reset(options={"state": hover_state(3.0, -2.0), "target": (3.0, -2.0)})
     for _ in range(1000):  # 10 s
         obs, reward, terminated, truncated, info = env.step(np.full(2, config.hover_throttle))

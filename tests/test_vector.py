@@ -7,7 +7,8 @@ import pytest
 import quad2d_env
 from quad2d_env import Quad2DConfig, Simulator, make_config
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
-from quad2d_env.vector import GYMNASIUM_1, BatchedTask, Quad2DTargetVectorEnv
+from quad2d_env.episode import Episodes
+from quad2d_env.vector import GYMNASIUM_1, Quad2DTargetVectorEnv
 
 
 @pytest.mark.parametrize("overrides", [{}, {"delay": 0.018}, {"motor_time_constant": 0.02, "drag": 0.2}])
@@ -74,7 +75,7 @@ def test_vector_env_autoresets_finished_drones_in_the_same_step():
     key = "final_obs" if GYMNASIUM_1 else "final_observation"
     assert info["_" + key].all()
     assert not np.allclose(info[key], obs)  # obs already belongs to the next episode
-    assert (venv.task.steps == 0).all()
+    assert (venv.episodes.sim.steps == 0).all()
 
 
 def test_vector_env_reset_options_place_every_drone():
@@ -121,9 +122,9 @@ def test_sb3_vecenv_reports_terminal_observation_and_time_limit():
     assert all(info["terminal_observation"].shape == (6,) for info in infos)
 
 
-def test_batched_task_draws_parameters_per_drone():
-    task = BatchedTask(Quad2DConfig(param_noise={"inertia": 0.3}), 50)
-    task.seed(0)
-    task.reset(np.arange(50))
+def test_batched_episodes_draw_parameters_per_drone():
+    task = Episodes(Quad2DConfig(param_noise={"inertia": 0.3}), 50)
+    task.seed(list(range(50)))
+    task.reset()
     inertias = {p.inertia for p in task.sim.params}
     assert len(inertias) == 50

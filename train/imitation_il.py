@@ -89,6 +89,7 @@ from tqdm.auto import tqdm
 
 import quad2d_env  # noqa: F401  (registers Quad2DTarget-v0)
 from policies.imitation_policy import save_mlp_policy
+from quad2d_env.config import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 from .imitation_data import frame_to_trajectories, subset_ids
@@ -412,7 +413,8 @@ def _flat(trajectories: Sequence[types.Trajectory]) -> tuple[np.ndarray, np.ndar
 def _make_env(max_episode_time: float | None = None, overrides: Mapping[str, Any] | None = None) -> gym.Env:
     kwargs = dict(overrides or {})
     if max_episode_time is not None:
-        kwargs["max_episode_time"] = max_episode_time
+        # gymnasium.make's own limit is the one in force (see quad2d_env.quad2d_target.make_registered).
+        kwargs["max_episode_steps"] = max(1, int(math.ceil(max_episode_time / Quad2DConfig().dt - 1e-9)))
     return gym.make(ENV_ID, **kwargs)
 
 
