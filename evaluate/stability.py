@@ -6,6 +6,13 @@ policy's Jacobian). It loses stability at the smallest tau for which a
 characteristic root reaches the imaginary axis, s = j w:
 ``det(I - e^{-j w tau} G(j w)) = 0`` with ``G = K (j w I - A)^{-1} B``, i.e.
 when an eigenvalue of G(j w) has modulus 1 and ``w tau`` equals its phase.
+
+K and the equilibrium come from central differences (step 1e-6), so the
+policy must be smooth to far below that step: a float32 network's rounding
+(about 1e-7) would be amplified to a few per cent of K, and differ with the
+machine's float32 kernels. A policy with a ``float64()`` method (SB3's, see
+:class:`policies.base.SB3Policy`) is therefore linearised through its float64
+copy; the NumPy networks already compute in float64.
 """
 
 from __future__ import annotations
@@ -81,7 +88,12 @@ def hover_equilibrium(policy: Callable[[np.ndarray], np.ndarray], params: QuadPa
 
 
 def policy_delay_margin(policy: Callable[[np.ndarray], np.ndarray], params: QuadParams = QuadParams()) -> float:
-    """Delay margin (s) of ``policy`` at its hover equilibrium on the paper's model."""
+    """Delay margin (s) of ``policy`` at its hover equilibrium on the paper's model.
+
+    Uses ``policy.float64()`` instead of ``policy`` where it exists and returns a policy.
+    """
+    exact = getattr(policy, "float64", None)
+    policy = (exact() if callable(exact) else None) or policy
     x_eq = hover_equilibrium(policy, params)
     u_eq = np.asarray(policy(x_eq), dtype=float)
     f = casadi_dynamics(params)

@@ -8,6 +8,8 @@ A policy maps observations (the state relative to the target, as returned by
 * ``policy.name``: a short label for tables and plots.
 
 ``policy(obs)`` is ``policy.act(obs)``, so a policy is also a plain callable.
+:func:`check_observation` is the input check the network policies share: a NaN,
+an inf or a wrong shape is a ``ValueError``, never NaN throttles.
 """
 
 from __future__ import annotations
@@ -18,7 +20,27 @@ import numpy as np
 
 from quad2d_env.config import QuadParams
 
-__all__ = ["Policy", "FunctionPolicy", "SB3Policy", "allocate_throttles"]
+__all__ = ["Policy", "FunctionPolicy", "SB3Policy", "allocate_throttles", "check_observation"]
+
+
+def check_observation(obs, inputs: int = 6) -> np.ndarray:
+    """``obs`` as a float64 array of shape ``(inputs,)`` or ``(n, inputs)``, or ``ValueError`` saying why not.
+
+    A network would turn a NaN into NaN throttles and broadcast a wrong shape
+    into some other answer, so neither reaches it.
+    """
+    expected = f"an array of shape ({inputs},) or (n, {inputs})"
+    arr = None if obs is None else np.asarray(obs)
+    if arr is None or arr.dtype.kind not in "biuf":
+        what = "None" if arr is None else f"dtype {arr.dtype}"
+        raise ValueError(f"observation must be {expected} of real numbers, got {what}")
+    if arr.ndim not in (1, 2) or arr.shape[-1] != inputs:
+        raise ValueError(f"observation must be {expected}, got shape {arr.shape}")
+    arr = arr.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(arr)):
+        rows = np.flatnonzero(~np.isfinite(arr.reshape(-1, inputs)).all(axis=1))
+        raise ValueError(f"observation must be finite, got NaN or inf in row(s) {rows[:10].tolist()}")
+    return arr
 
 
 class Policy:
@@ -75,13 +97,63 @@ class SB3Policy(Policy):
         self.obs_std = None if obs_var is None else np.sqrt(np.asarray(obs_var, dtype=np.float64).reshape(6) + epsilon)
         self.clip_obs = float(clip_obs)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
+    def _scale_obs(self, obs: np.ndarray) -> np.ndarray:
+        obs = check_observation(obs)
         if self.obs_mean is not None:
             obs = np.clip((obs - self.obs_mean) / self.obs_std, -self.clip_obs, self.clip_obs)
-        action, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
+        return obs
+
+    def _throttles(self, action: np.ndarray) -> np.ndarray:
         u = (np.asarray(action, dtype=np.float64) - self.low) / (self.high - self.low)
         return np.clip(u, 0.0, 1.0)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        action, _ = self.model.predict(self._scale_obs(obs).astype(np.float32), deterministic=True)
+        return self._throttles(action)
+
+    def float64(self) -> "Policy | None":
+        """This policy with its network evaluated in float64 (a copy), or None for a model it cannot read.
+
+        SB3 computes in float32, whose rounding (about 1e-7 of a throttle) a
+        finite-difference Jacobian divides by its step; a linearisation (the delay
+        margin, :mod:`evaluate.stability`) needs the smooth function, and the same
+        number on every machine. Reads the deterministic action of an
+        ``ActorCriticPolicy`` (PPO, A2C: the Gaussian's mean) and of SAC's actor
+        (tanh of the mean), then clips or rescales it to the action space as
+        ``predict(deterministic=True)`` does.
+        """
+        import copy
+
+        import torch
+
+        policy = getattr(self.model, "policy", None)
+        if policy is None:
+            return None
+        net = copy.deepcopy(policy).to("cpu").double().eval()
+        space = net.action_space
+        low, high = (torch.as_tensor(np.asarray(b, dtype=np.float64)) for b in (space.low, space.high))
+        if hasattr(net, "mlp_extractor") and hasattr(net, "action_net"):  # ActorCriticPolicy
+            def mean(x: torch.Tensor) -> torch.Tensor:
+                return net.action_net(net.mlp_extractor.forward_actor(net.pi_features_extractor(x)))
+            squash = bool(getattr(net, "squash_output", False))
+        elif hasattr(getattr(net, "actor", None), "mu"):  # SAC
+            def mean(x: torch.Tensor) -> torch.Tensor:
+                actor = net.actor
+                return torch.tanh(actor.mu(actor.latent_pi(actor.features_extractor(x))))
+            squash = True
+        else:
+            return None
+
+        @torch.no_grad()
+        def act(obs: np.ndarray) -> np.ndarray:
+            x = torch.from_numpy(np.atleast_2d(self._scale_obs(obs)))
+            a = mean(x)
+            # predict(): a squashed action in [-1, 1] is rescaled to the space, any other clipped to it
+            a = low + 0.5 * (a + 1.0) * (high - low) if squash else torch.clamp(a, low, high)
+            a = a.numpy()
+            return self._throttles(a[0] if np.ndim(obs) == 1 else a)
+
+        return FunctionPolicy(act, f"{self.name} (float64)")
 
 
 def allocate_throttles(thrust: np.ndarray, qdot: np.ndarray, params: QuadParams) -> np.ndarray:

@@ -17,7 +17,6 @@ control (no torch call per step).
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,8 +25,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .base import Policy
-from .model_files import model_files, read_model
+from .base import Policy, check_observation
+from .model_files import model_files, read_model, write_model
 
 __all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
            "expand_inputs", "add_asinh_features", "widen_gcnet"]
@@ -168,18 +167,15 @@ def widen_gcnet(model: GCNet, hidden: tuple[int, ...], seed: int = 0) -> GCNet:
 
 
 def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
-    """Write ``path.safetensors`` and ``path.json``; returns both paths."""
+    """Write ``path.safetensors`` and ``path.json`` (with the weights' sha256); returns both paths."""
     from safetensors.torch import save_file
 
-    weights, meta = model_files(path)
-    weights.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(tensors, str(weights))
     cfg = asdict(model.config)
     cfg["hidden"] = list(cfg["hidden"])
     cfg["asinh_scales"] = list(cfg["asinh_scales"])
-    meta.write_text(json.dumps({"format": "quad2d-gcnet", "version": FORMAT_VERSION, "config": cfg}, indent=2))
-    return weights, meta
+    return write_model(path, lambda f: save_file(tensors, f),
+                       {"format": "quad2d-gcnet", "version": FORMAT_VERSION, "config": cfg})
 
 
 def load_gcnet(path: str | Path) -> GCNet:
@@ -230,7 +226,7 @@ class GCNetPolicy(Policy):
         return cls(load_gcnet(path), name)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        h = (expand_inputs(np.asarray(obs, dtype=np.float64), self._asinh) - self._mean) / self._scale
+        h = (expand_inputs(check_observation(obs, self.model.config.inputs), self._asinh) - self._mean) / self._scale
         for W, b in self._layers[:-1]:
             h = self._act(h @ W + b)
         W, b = self._layers[-1]

@@ -11,7 +11,7 @@ mean-action network (input standardisation, ``mlp_extractor.policy_net``,
   (out, in) and ``layers.{i}.bias`` (out,) for every linear layer in order, and
   optionally ``log_std`` (the Gaussian's learned log standard deviation, not used
   to act);
-* ``NAME.json``: ``{"format": "quad2d-imitation-mlp", "version": 1, "config": {...},
+* ``NAME.json``: ``{"format": "quad2d-imitation-mlp", "version": 1, "config": {...}, "weights_sha256": ...,
   "metadata": {...}}`` with the activation and layer widths, and the provenance
   (algorithm, command, seeds, samples, expert queries).
 
@@ -22,14 +22,13 @@ This module needs only NumPy and safetensors.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .base import Policy
-from .model_files import model_files, read_model
+from .base import Policy, check_observation
+from .model_files import model_files, read_model, write_model
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "ACTIVATIONS", "ImitationPolicy", "save_mlp_policy", "load_mlp_policy",
            "model_files"]
@@ -87,14 +86,10 @@ def save_mlp_policy(path: str | Path, layers: Sequence[tuple[np.ndarray, np.ndar
         tensors[f"layers.{i}.weight"], tensors[f"layers.{i}.bias"] = np.ascontiguousarray(w), b
     if log_std is not None:
         tensors["log_std"] = np.asarray(log_std, dtype=np.float32).reshape(outputs)
-    weights, meta = model_files(path)
-    weights.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(weights))
     config = {"inputs": int(inputs), "outputs": int(outputs), "hidden": [int(w.shape[0]) for w, _ in layers[:-1]],
               "activation": activation, "action_low": [0.0] * outputs, "action_high": [1.0] * outputs}
     header = {"format": FORMAT, "version": FORMAT_VERSION, "config": config, "metadata": dict(metadata or {})}
-    meta.write_text(json.dumps(header, indent=2, default=_json_default))
-    return weights, meta
+    return write_model(path, lambda f: save_file(tensors, f), header, default=_json_default)
 
 
 def _json_default(value: Any) -> Any:
@@ -175,10 +170,7 @@ class ImitationPolicy(Policy):
         return cls(header, tensors, name)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.ndim not in (1, 2) or obs.shape[-1] != self._inputs:
-            raise ValueError(f"observation must be ({self._inputs},) or (n, {self._inputs}), got shape {obs.shape}")
-        h = (obs - self._mean) / self._scale
+        h = (check_observation(obs, self._inputs) - self._mean) / self._scale
         for W, b in self._layers[:-1]:
             h = self._act(h @ W + b)
         W, b = self._layers[-1]

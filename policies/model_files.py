@@ -1,16 +1,26 @@
 """A saved network is two files, ``NAME.json`` (what it is) and ``NAME.safetensors`` (its tensors).
 
 Both the G&CNet and the exported imitation policies are stored this way; loading
-reads JSON and safetensors only, never a pickle.
+reads JSON and safetensors only, never a pickle. The description records the
+sha256 of the weights file (``weights_sha256``); loading refuses weights whose
+bytes do not match it, and weights that are not finite.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
+import os
 from pathlib import Path
 from typing import Any, Callable, Mapping, TypeVar
 
-__all__ = ["model_files", "read_model"]
+import numpy as np
+
+__all__ = ["model_files", "read_model", "write_model", "sha256_file", "json_safe", "HASH_KEY"]
+
+HASH_KEY = "weights_sha256"
+"""The description's field holding the sha256 (hex) of the ``.safetensors`` file's bytes."""
 
 T = TypeVar("T")
 
@@ -26,6 +36,56 @@ def model_files(path: str | Path) -> tuple[Path, Path]:
     return path.with_name(path.name + ".safetensors"), path.with_name(path.name + ".json")
 
 
+def sha256_file(path: str | Path) -> str:
+    """The sha256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None: JSON has no NaN (an empty split's MAE)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def _file_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def write_model(path: str | Path, save: Callable[[str], None], header: dict,
+                default: Callable[[Any], Any] | None = None) -> tuple[Path, Path]:
+    """Write the weights (``save(weights_path)``), then the description ``header`` with their sha256.
+
+    safetensors writes its file with mode 0600; it gets the usual mode for a new
+    file (0644 under umask 022), as the description does.
+    """
+    weights, meta = model_files(path)
+    weights.parent.mkdir(parents=True, exist_ok=True)
+    save(str(weights))
+    os.chmod(weights, _file_mode())
+    text = json.dumps(json_safe({**header, HASH_KEY: sha256_file(weights)}), indent=2, allow_nan=False,
+                      default=default)
+    meta.write_text(text)
+    return weights, meta
+
+
+def _finite(tensor: Any) -> bool:
+    if hasattr(tensor, "is_floating_point"):  # torch
+        return bool(not tensor.is_floating_point() or tensor.isfinite().all())
+    arr = np.asarray(tensor)
+    return bool(arr.dtype.kind not in "fc" or np.isfinite(arr).all())
+
+
 def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
                load: Callable[[str], Mapping[str, Any]]) -> tuple[T, dict, Mapping[str, Any], Path, Path]:
     """(parsed description, raw description, tensors, weights path, description path) of the model at ``path``.
@@ -33,7 +93,9 @@ def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
     ``parse`` turns the description's JSON object into the loader's config and
     raises ``KeyError``/``TypeError``/``ValueError`` for one it cannot read;
     ``load`` is a safetensors ``load_file``. Raises ``FileNotFoundError`` naming a
-    missing file and ``ValueError`` naming a corrupt one (``kind`` says what it is).
+    missing file and ``ValueError`` naming a corrupt one (``kind`` says what it is):
+    unreadable, not matching the recorded sha256, or holding NaN or inf. A description
+    without a sha256 (none is shipped so) is read without that check.
     """
     from safetensors import SafetensorError
 
@@ -52,4 +114,11 @@ def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
         tensors = load(str(weights))
     except (SafetensorError, OSError, ValueError) as exc:
         raise ValueError(f"corrupt {kind} weights file {weights}: {exc}") from exc
+    bad = sorted(name for name, t in tensors.items() if not _finite(t))
+    if bad:
+        raise ValueError(f"{kind} weights file {weights} holds non-finite weights (NaN or inf) in {bad}")
+    recorded = header.get(HASH_KEY)
+    if recorded is not None and sha256_file(weights) != recorded:
+        raise ValueError(f"{kind} weights file {weights} does not match the sha256 recorded in {meta} "
+                         "(the file was changed or replaced)")
     return config, header, tensors, weights, meta

@@ -1,12 +1,18 @@
 """The G&CNet model: paper architecture, safe files, NumPy path equal to torch."""
 
+import hashlib
 import json
+import os
+import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from policies.gcnet import GCNet, GCNetConfig, GCNetPolicy, load_gcnet, save_gcnet
+from policies.gcnet import GCNet, GCNetConfig, GCNetPolicy, load_gcnet, model_files, save_gcnet
+
+MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
 
 
 def _states(n, seed):
@@ -145,3 +151,63 @@ def test_models_saved_before_asinh_features_still_load(tmp_path):
 def test_bad_asinh_scales_are_refused(scales):
     with pytest.raises(ValueError, match="asinh_scales"):
         GCNetConfig(asinh_scales=scales)
+
+
+def test_weights_with_nan_are_refused_on_load(tmp_path):
+    model = _model()
+    with torch.no_grad():
+        model.mlp[-1].bias[1] = float("nan")
+    save_gcnet(model, tmp_path / "net")  # the recorded hash is of these very bytes
+    with pytest.raises(ValueError, match=r"non-finite weights .*mlp\.6\.bias"):
+        GCNetPolicy.load(tmp_path / "net")
+
+
+def test_weights_edited_in_place_with_the_same_size_are_refused_by_the_recorded_hash(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    weights, meta = save_gcnet(_model(), tmp_path / "net")
+    assert json.loads(meta.read_text())["weights_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
+    size = weights.stat().st_size
+    tensors = load_file(str(weights))
+    tensors["mlp.6.bias"] = torch.full_like(tensors["mlp.6.bias"], 20.0)  # flies [1, 1]
+    save_file(tensors, str(weights))
+    assert weights.stat().st_size == size
+    with pytest.raises(ValueError, match="does not match the sha256 recorded in"):
+        GCNetPolicy.load(tmp_path / "net")
+
+
+def test_saved_files_have_the_usual_mode_not_0600(tmp_path):
+    old = os.umask(0o022)
+    try:
+        weights, meta = save_gcnet(_model(), tmp_path / "net")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(weights.stat().st_mode) == 0o644 and stat.S_IMODE(meta.stat().st_mode) == 0o644
+
+
+def test_nan_metadata_is_written_as_json_null():
+    from policies.model_files import json_safe
+
+    assert json.loads(json.dumps(json_safe({"mae": [{"mae_u1": float("nan"), "pairs": 0}], "x": float("inf")}),
+                                 allow_nan=False)) == {"mae": [{"mae_u1": None, "pairs": 0}], "x": None}
+
+
+@pytest.mark.parametrize("name", ["gcnet_eps0.2", "gcnet_eps0.5"])
+def test_shipped_gcnets_record_the_hash_of_their_weights_and_load(name):
+    weights, meta = model_files(MODELS / name)
+    assert json.loads(meta.read_text())["weights_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
+    GCNetPolicy.load(MODELS / name)
+
+
+@pytest.mark.parametrize("bad, phrase", [
+    (np.array([1.0, np.nan, 0, 0, 0, 0]), "must be finite"),
+    (np.array([[0.0] * 6, [np.inf, 0, 0, 0, 0, 0]]), r"row\(s\) \[1\]"),
+    (np.zeros(5), r"shape \(6,\) or \(n, 6\), got shape \(5,\)"),
+    (None, r"shape \(6,\) or \(n, 6\) of real numbers, got None"),
+    (np.zeros((2, 3, 6)), r"got shape \(2, 3, 6\)"),
+    (np.zeros(6, dtype=complex), "real numbers, got dtype complex128"),
+])
+def test_gcnet_policy_refuses_nan_inf_and_wrong_shapes_naming_the_expected_shape(bad, phrase):
+    net = GCNetPolicy(_model())
+    with pytest.raises(ValueError, match=phrase):
+        net(bad)

@@ -179,3 +179,31 @@ def test_loading_a_policy_imports_neither_imitation_nor_stable_baselines3():
             "bad = [m for m in ('imitation', 'stable_baselines3') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True)
+
+
+@pytest.mark.parametrize("name", ["bc_imitation_eps0.2", "dagger_eps0.2", "dagger_robust_eps0.2",
+                                  "dagger_delay_eps0.2"])
+def test_every_shipped_imitation_policy_records_the_hash_of_its_weights(name):
+    import hashlib
+
+    weights, meta = model_files(ROOT / "policies" / "models" / name)
+    assert json.loads(meta.read_text())["weights_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
+
+
+def test_weights_changed_after_saving_are_refused_by_the_recorded_hash(tmp_path):
+    from safetensors.numpy import load_file, save_file
+
+    path, _ = _saved(tmp_path)
+    weights = model_files(path)[0]
+    tensors = load_file(str(weights))
+    tensors["layers.2.bias"] = tensors["layers.2.bias"] + 1.0  # finite, same size
+    save_file(tensors, str(weights))
+    with pytest.raises(ValueError, match="does not match the sha256 recorded in"):
+        ImitationPolicy.load(path)
+
+
+def test_nan_or_inf_observations_are_refused_instead_of_giving_nan_throttles(tmp_path):
+    policy = ImitationPolicy.load(_saved(tmp_path)[0])
+    for bad in ([0.0, np.nan, 0, 0, 0, 0], np.array([[0.0] * 6, [0, 0, 0, 0, 0, -np.inf]]), None):
+        with pytest.raises(ValueError, match="observation must be"):
+            policy.act(bad)

@@ -1,5 +1,9 @@
 """The delay margin from the linearised closed loop."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -45,3 +49,41 @@ def test_margin_separates_decaying_from_growing_oscillations_in_the_simulator():
     above = round(1.4 * tau / 0.002) * 0.002
     assert _perturbation_growth(below) < 0.5
     assert _perturbation_growth(above) > 2.0
+
+
+PPO = Path(__file__).resolve().parents[1] / "policies" / "models" / "ppo"
+_PPO_MARGIN = ("import sys, torch; torch.set_num_threads(int(sys.argv[1])); "
+               "from train.rl import load_rl_policy; from evaluate.stability import policy_delay_margin; "
+               f"print(repr(policy_delay_margin(load_rl_policy({str(PPO)!r}))))")
+
+
+def test_ppo_delay_margin_is_the_same_in_two_fresh_processes():
+    pytest.importorskip("stable_baselines3")
+    # Different torch thread counts: float32 kernels may then round differently; the margin must not move.
+    margins = [float(subprocess.run([sys.executable, "-c", _PPO_MARGIN, str(threads)], check=True,
+                                    capture_output=True, text=True).stdout.strip().splitlines()[-1])
+               for threads in (1, 2)]
+    assert margins[0] == pytest.approx(margins[1], rel=1e-9)
+    assert round(1e3 * margins[0], 1) == round(1e3 * margins[1], 1)
+
+
+def test_ppo_delay_margin_is_the_float64_networks_and_a_float32_appropriate_step_agrees():
+    pytest.importorskip("stable_baselines3")
+    import casadi as ca
+
+    from evaluate.stability import _jacobian
+    from quad2d_env.config import QuadParams
+    from quad2d_env.dynamics import casadi_dynamics
+    from train.rl import load_rl_policy
+
+    policy = load_rl_policy(PPO)
+    exact = policy.float64()
+    x = np.random.default_rng(0).normal(size=(50, 6))
+    np.testing.assert_allclose(exact(x), policy(x), atol=1e-6)  # the same network, in float64
+    margin = policy_delay_margin(policy)
+    # Independently: the float32 policy itself, differentiated with a step its rounding allows.
+    x_eq = hover_equilibrium(exact)
+    f, s, u = casadi_dynamics(QuadParams()), ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    A, B = (np.asarray(M) for M in ca.Function("lin", [s, u], [ca.jacobian(f(s, u), s),
+                                                               ca.jacobian(f(s, u), u)])(x_eq, exact(x_eq)))
+    assert delay_margin_linear(A, B, _jacobian(policy, x_eq, h=1e-3)) == pytest.approx(margin, rel=1e-3)
