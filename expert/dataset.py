@@ -67,7 +67,7 @@ from .warmstart import SolutionLibrary, Trajectory
 
 __all__ = [
     "DatasetSpec", "initial_state", "solve_trajectories", "generate", "load_dataset", "load_failures",
-    "load_manifest", "split_ids", "main", "FORMAT", "Interrupted", "check_out",
+    "load_manifest", "split_ids", "main", "FORMAT", "Interrupted", "check_out", "dataset_status",
 ]
 
 FORMAT = "quad2d-expert-dataset/1"
@@ -639,6 +639,29 @@ def _count(out: Path, spec: DatasetSpec) -> dict:
             "trajectories_solved": rows // spec.K, "trajectories_failed": len(fails), "rows": rows,
             "convergence": (rows // spec.K) / done if done else None,
             "failures_by_cause": {str(k): int(v) for k, v in by_cause.items()}}
+
+
+def dataset_status(out: str | Path) -> tuple[dict, dict, list[str]]:
+    """(manifest, counts of what is on disk, problems) of the dataset at ``out``.
+
+    ``problems`` is empty for a finished dataset whose shards all exist and agree with the
+    manifest's counts; otherwise it says what is wrong (a stopped run, missing shards,
+    counts that differ), so that a consumer can refuse to train on it.
+    """
+    out = Path(out)
+    manifest = load_manifest(out)
+    counts = _count(out, DatasetSpec.from_json(manifest["spec"]))
+    problems = []
+    if not manifest.get("complete"):
+        problems.append("its manifest says complete: false (the run that writes it was stopped or is running)")
+    if counts["shards_done"] < counts["n_shards"]:
+        problems.append(f"{counts['n_shards'] - counts['shards_done']} of its {counts['n_shards']} shards are missing")
+    recorded = manifest.get("counts") or {}
+    differ = [k for k in ("rows", "trajectories_done", "trajectories_failed") if recorded.get(k) != counts[k]]
+    if manifest.get("complete") and differ:
+        problems.append("its shards disagree with the manifest's counts: "
+                        + ", ".join(f"{k} {counts[k]} on disk, {recorded.get(k)} recorded" for k in differ))
+    return manifest, counts, problems
 
 
 def _cause_kind(cause: str) -> str:

@@ -297,3 +297,157 @@ def test_training_command_takes_the_labels_of_several_dagger_runs(tmp_path, caps
         main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"),
               "--dagger-labels", str(first), str(tmp_path / "missing.parquet")])
     assert "no labels file at " + str(tmp_path / "missing.parquet") in capsys.readouterr().err
+
+
+# The command's refusals: each on a tiny real dataset (K = 21), nothing written when refused.
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    from expert.dataset import DatasetSpec, generate
+
+    root = tmp_path_factory.mktemp("datasets")
+    for name, seed in (("a", 3), ("b", 4)):
+        generate(DatasetSpec(n=10, eps=0.2, seed=seed, K=21, shard_size=5, library_size=0), root / name,
+                 workers=1, progress=False, log=lambda m: None)
+    return root
+
+
+def _bc(*args):
+    from train.bc import main
+
+    return main([str(a) for a in args])
+
+
+def _refused(capsys, *args):
+    with pytest.raises(SystemExit) as exc:
+        _bc(*args)
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
+def _meta(path):
+    import json as _json
+
+    return _json.loads(path.with_name(path.name + ".json").read_text())["config"]["metadata"]
+
+
+def test_resume_on_other_data_is_refused_and_restart_starts_afresh(datasets, tmp_path, capsys):
+    from train.bc import data_key, load_splits
+
+    out = tmp_path / "net"
+    splits_a, manifest_a = load_splits(datasets / "a")
+    first_epoch = []
+
+    def killed(row):  # the run dies after its first epoch, leaving the checkpoint
+        first_epoch.append(row)
+        raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError, match="killed"):
+        train_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
+                 checkpoint=tmp_path / "net.checkpoint.pt",
+                 data=data_key([manifest_a], [], {"dagger_rounds": None, "label_weight": 1}))
+    err = _refused(capsys, "--data", datasets / "b", "--out", out, "--epochs", 3, "--hidden", 8)
+    assert "trained on other data" in err and "--restart" in err and not (tmp_path / "net.json").exists()
+    _bc("--data", datasets / "a", "--out", out, "--epochs", 3, "--hidden", 8)  # the same data resumes
+    history = pd.read_csv(tmp_path / "net.history.csv")
+    assert history.epoch.tolist() == [0, 1, 2, 3]
+    assert history.train_loss.iloc[1] == pytest.approx(first_epoch[0]["train_loss"], rel=1e-12)
+    assert _meta(out)["dataset"] == str(datasets / "a") and len(_meta(out)["data_sha256"]) == 64
+    with pytest.raises(RuntimeError, match="killed"):  # again, then rerun on b with --restart
+        train_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
+                 checkpoint=tmp_path / "other.checkpoint.pt", data="a-key")
+    _bc("--data", datasets / "b", "--out", tmp_path / "other", "--epochs", 1, "--hidden", 8, "--restart")
+    assert pd.read_csv(tmp_path / "other.history.csv").epoch.tolist() == [0, 1]
+    assert _meta(tmp_path / "other")["dataset"] == str(datasets / "b")
+
+
+def test_incomplete_dataset_is_refused_unless_allow_incomplete_which_records_the_true_counts(
+        datasets, tmp_path, capsys):
+    import json as _json
+    import shutil
+
+    lost = tmp_path / "lost"
+    shutil.copytree(datasets / "a", lost)
+    (lost / "shards" / "shard-00001.parquet").unlink()
+    err = _refused(capsys, "--data", lost, "--out", tmp_path / "net", "--epochs", 1, "--hidden", 8)
+    assert "--data" in err and "1 of its 2 shards are missing" in err and "--allow-incomplete" in err
+    assert not list(tmp_path.glob("net*"))
+    stopped = tmp_path / "stopped"
+    shutil.copytree(datasets / "a", stopped)
+    manifest = _json.loads((stopped / "manifest.json").read_text())
+    (stopped / "manifest.json").write_text(_json.dumps({**manifest, "complete": False}))
+    assert "complete: false" in _refused(capsys, "--data", stopped, "--out", tmp_path / "net", "--epochs", 1)
+    _bc("--data", lost, "--out", tmp_path / "net", "--epochs", 1, "--hidden", 8, "--allow-incomplete")
+    meta = _meta(tmp_path / "net")
+    assert meta["trajectories"]["trajectories_done"] == 5 and meta["trajectories"]["shards_done"] == 1
+    assert meta["trajectories"]["rows"] == 5 * 21 and "shards are missing" in meta["incomplete_datasets"][str(lost)][0]
+
+
+def test_existing_model_at_out_is_refused_unless_overwrite_and_files_keep_the_usual_mode(
+        datasets, tmp_path, capsys):
+    import os
+    import stat
+
+    out = tmp_path / "net"
+    old = os.umask(0o022)
+    try:
+        _bc("--data", datasets / "a", "--out", out, "--epochs", 1, "--hidden", 8)
+        before = {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()}
+        err = _refused(capsys, "--data", datasets / "a", "--out", out, "--epochs", 1, "--hidden", 8)
+        assert "--out" in err and "--overwrite" in err
+        assert {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == before
+        _bc("--data", datasets / "a", "--out", out, "--epochs", 1, "--hidden", 8, "--overwrite")
+    finally:
+        os.umask(old)
+    for name in ("net.safetensors", "net.json", "net.history.csv", "net.mae.csv"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
+
+
+def test_fine_tuning_a_network_of_another_eps_is_refused_unless_allow_mixed_eps(datasets, tmp_path, capsys):
+    from policies.gcnet import GCNet, GCNetConfig
+
+    other = GCNet(GCNetConfig(hidden=(8,), metadata={"eps": 0.5}))
+    save_gcnet(other, tmp_path / "eps0.5")
+    err = _refused(capsys, "--data", datasets / "a", "--init", tmp_path / "eps0.5", "--out", tmp_path / "net",
+                   "--epochs", 1)
+    assert "eps = 0.5" in err and "eps = 0.2" in err and "--allow-mixed-eps" in err
+    assert not list(tmp_path.glob("net*"))
+    _bc("--data", datasets / "a", "--init", tmp_path / "eps0.5", "--out", tmp_path / "net", "--epochs", 1,
+        "--allow-mixed-eps")
+    assert _meta(tmp_path / "net")["mixed_eps"] == {"init": 0.5, "data": 0.2}
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["--epochs", "0"], "--epochs must be >= 1, got 0"),
+    (["--lr", "nan"], "--lr must be a positive number, got nan"),
+    (["--lr=-1e-3"], "--lr must be a positive number"),
+    (["--batch-size", "0"], "--batch-size must be >= 1"),
+    (["--threads", "0"], "--threads must be >= 1"),
+    (["--patience", "-1"], "--patience must be >= 0"),
+    (["--hidden", "0"], "--hidden widths must be >= 1"),
+    (["--init", "{tmp}/nowhere"], "--init: G&CNet file missing"),
+    (["--data", "{tmp}/nowhere"], "--data: no expert dataset at"),
+    (["--out", "{tmp}"], "is a directory"),
+])
+def test_user_errors_are_argparse_errors_naming_the_option(datasets, tmp_path, capsys, args, phrase):
+    args = [a.format(tmp=tmp_path) for a in args]
+    base = {"--data": str(datasets / "a"), "--out": str(tmp_path / "net")}
+    for opt in list(base):
+        if opt in args:
+            base.pop(opt)
+    err = _refused(capsys, *[x for kv in base.items() for x in kv], "--hidden", "8", *args)
+    assert phrase in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_empty_split_of_a_tiny_dataset_writes_its_mae_as_json_null(tmp_path):
+    import json as _json
+
+    from expert.dataset import DatasetSpec, generate
+
+    generate(DatasetSpec(n=2, eps=0.2, seed=3, K=21, shard_size=5, library_size=0), tmp_path / "tiny",
+             workers=1, progress=False, log=lambda m: None)
+    _bc("--data", tmp_path / "tiny", "--out", tmp_path / "net", "--epochs", 1, "--hidden", 8)
+    text = (tmp_path / "net.json").read_text()
+    assert "NaN" not in text
+    mae = {row["split"]: row for row in _json.loads(text)["config"]["metadata"]["mae"]}
+    assert mae["val"]["pairs"] == 0 and mae["val"]["mae_u1"] is None and mae["train"]["mae_u1"] is not None

@@ -164,3 +164,37 @@ def test_bad_dagger_settings_are_refused_by_name(tmp_path, tiny_dataset):
         GCNetDAggerConfig(last=-1.0)
     with pytest.raises(FileNotFoundError, match="no G&CNet to start from"):
         run_dagger([tiny_dataset], tmp_path / "missing", tmp_path / "out", TINY_BC, GCNetDAggerConfig(), progress=False)
+
+
+def test_dagger_refuses_a_network_of_another_eps_unless_allow_mixed_eps_before_writing_anything(
+        tiny_dataset, tmp_path, capsys):
+    from train.gcnet_dagger import main
+
+    base = ["--data", str(tiny_dataset), "--init", str(shipped_gcnet(0.5)), "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit) as exc:
+        main(base)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "eps = 0.5" in err and "eps = 0.2" in err and "--allow-mixed-eps" in err
+    assert not list(tmp_path.iterdir())  # no settings file to refuse the corrected retry
+    with pytest.raises(ValueError, match="--allow-mixed-eps"):
+        run_dagger([tiny_dataset], shipped_gcnet(0.5), tmp_path / "x", TINY_BC, GCNetDAggerConfig(), progress=False)
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["--epochs", "0"], "--epochs must be >= 1"),
+    (["--lr", "nan"], "--lr must be a positive number"),
+    (["--data", "{tmp}/nowhere"], "--data: no expert dataset at"),
+    (["--init", "{tmp}/nowhere"], "--init: G&CNet file missing"),
+    (["--out", "{tmp}"], "is a directory"),
+])
+def test_dagger_user_errors_are_argparse_errors_naming_the_option(tiny_dataset, tmp_path, capsys, args, phrase):
+    from train.gcnet_dagger import main
+
+    args = [a.format(tmp=tmp_path) for a in args]
+    base = {"--data": str(tiny_dataset), "--init": str(shipped_gcnet(0.2)), "--out": str(tmp_path / "x")}
+    base = [x for k, v in base.items() if k not in args for x in (k, v)]
+    with pytest.raises(SystemExit) as exc:
+        main([*base, *args])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and phrase in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())

@@ -15,7 +15,13 @@ a third of its whole-dataset MAE). The flying drone never asks for it: the
 episode ends on arrival.
 
 A checkpoint is written after every epoch (``OUT.checkpoint.pt``); rerunning
-the same command after a crash or kill resumes from it.
+the same command after a crash or kill resumes from it. The checkpoint records
+a hash of the data (the datasets' manifests, the DAgger labels files, the
+``--init`` weights): a rerun on other data is refused (``--restart`` starts
+afresh instead). Refused unless a flag says otherwise: an incomplete dataset
+(``--allow-incomplete``, which records the true counts), an existing model at
+``--out`` (``--overwrite``), and an ``--init`` network made for another eps
+than the data's (``--allow-mixed-eps``).
 
     python -m train.bc --data data/eps0.2 --out policies/models/gcnet_eps0.2 --epochs 30 --seed 0
 """
@@ -24,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -36,11 +43,15 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from policies.gcnet import GCNet, GCNetConfig, save_gcnet
+from policies.gcnet import GCNet, GCNetConfig, model_files, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 __all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
-           "dagger_pairs", "bc_settings"]
+           "dagger_pairs", "bc_settings", "data_key", "CheckpointMismatch", "check_eps"]
+
+
+class CheckpointMismatch(ValueError):
+    """A checkpoint exists but was written by a run with other settings or on other data."""
 
 
 @dataclass(frozen=True)
@@ -134,15 +145,16 @@ def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str =
     rows = []
     for name, frame in splits.items():
         err = action_errors(model, frame, device)
-        rows.append({"split": name, "pairs": len(err), "mae_u1": float(err[:, 0].mean()),
-                     "mae_u2": float(err[:, 1].mean())})
+        mae = err.mean(axis=0) if len(err) else [math.nan] * 2  # an empty split (a tiny dataset): NaN
+        rows.append({"split": name, "pairs": len(err), "mae_u1": float(mae[0]), "mae_u2": float(mae[1])})
     return pd.DataFrame(rows)
 
 
 def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
              metadata: dict | None = None, progress: bool = True, init: GCNet | None = None,
              checkpoint: str | Path | None = None, on_epoch: Callable[[dict], None] | None = None,
-             report_splits: Mapping[str, pd.DataFrame] | None = None) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
+             report_splits: Mapping[str, pd.DataFrame] | None = None,
+             data: str | None = None) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
     """Train a G&CNet on ``splits["train"]``, validating on ``splits["val"]``.
 
     ``init``: start from this network (its architecture and input normalisation
@@ -150,6 +162,8 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     epoch; if it exists when training starts, training resumes from it.
     ``on_epoch``: called with each epoch's history row, after the checkpoint.
     ``report_splits``: the splits the final MAE table covers (default: ``splits``).
+    ``data``: a key of the training data (:func:`data_key`), recorded in the checkpoint;
+    a checkpoint with another key is refused (``CheckpointMismatch``), as one with other settings.
 
     Returns the model (best validation epoch), the per-epoch history and the
     MAE table over every split given.
@@ -203,8 +217,11 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     if checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location=device, weights_only=False)
         if bc_settings(ck["config"]) != asdict(config):
-            raise ValueError(f"{checkpoint} was written by a run with other settings {ck['config']}; "
-                             "delete it to start afresh")
+            raise CheckpointMismatch(f"{checkpoint} was written by a run with other settings {ck['config']}; "
+                                     "delete it to start afresh")
+        if ck.get("data") != data:
+            raise CheckpointMismatch(f"{checkpoint} was trained on other data (data key {ck.get('data')}, this run's"
+                                     f" {data}); rerun with the data it was made with, or delete it to start afresh")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         if sched is not None:
@@ -261,7 +278,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
             torch.save({"config": asdict(config), "model": model.state_dict(), "opt": opt.state_dict(),
                         "sched": None if sched is None else sched.state_dict(), "rng": rng.bit_generator.state,
                         "torch_rng": torch.get_rng_state(), "history": history, "best": best,
-                        "best_state": best_state, "stale": stale, "epoch": epoch + 1}, tmp)
+                        "best_state": best_state, "stale": stale, "epoch": epoch + 1, "data": data}, tmp)
             tmp.replace(checkpoint)
         if on_epoch is not None:
             on_epoch(history[-1])
@@ -272,18 +289,26 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     return model.cpu(), pd.DataFrame(history), report
 
 
-def load_splits(path: str | Path, seed: int = 0, final_node: bool = False) -> tuple[dict[str, pd.DataFrame], dict]:
+def load_splits(path: str | Path, seed: int = 0, final_node: bool = False,
+                allow_incomplete: bool = False) -> tuple[dict[str, pd.DataFrame], dict]:
     """The expert dataset at ``path`` as the paper's 80/10/10 split by trajectory, and its manifest.
 
     ``final_node=False`` leaves out each trajectory's last node, where the control
-    is not a function of the state (see the module docstring).
+    is not a function of the state (see the module docstring). An incomplete dataset
+    (a stopped run, missing shards, counts that disagree with the manifest) is a
+    ``ValueError`` unless ``allow_incomplete``; the manifest returned then holds the
+    counts of what is on disk, and its problems under ``"incomplete"``.
     """
-    from expert.dataset import load_dataset, load_manifest, split_ids
+    from expert.dataset import dataset_status, load_dataset, split_ids
 
     path = Path(path)
     if not (path / "manifest.json").is_file():
         raise FileNotFoundError(f"no expert dataset at {path} (expected {path / 'manifest.json'}); "
                                 "make one with python -m expert.dataset")
+    manifest, counts, problems = dataset_status(path)
+    if problems and not allow_incomplete:
+        raise ValueError(f"the expert dataset at {path} is incomplete: {'; '.join(problems)}")
+    manifest = {**manifest, "counts": counts, **({"incomplete": problems} if problems else {})}
     frame = load_dataset(path)
     if frame.empty:
         raise ValueError(f"the expert dataset at {path} holds no solved trajectory")
@@ -291,7 +316,28 @@ def load_splits(path: str | Path, seed: int = 0, final_node: bool = False) -> tu
         frame = frame[frame["node"] < frame.groupby("traj_id")["node"].transform("max")]
     ids = split_ids(frame["traj_id"].unique(), seed=seed)
     splits = {name: frame[frame["traj_id"].isin(part)].reset_index(drop=True) for name, part in ids.items()}
-    return splits, load_manifest(path)
+    return splits, manifest
+
+
+def data_key(manifests: list[dict], files: list[Path] = (), options: Mapping | None = None) -> str:
+    """A sha256 of what a run trains on: each dataset's content key and counts, the bytes of ``files``
+    (DAgger labels, the ``--init`` weights) and the data ``options``; paths do not count, so a moved
+    dataset still resumes."""
+    from policies.model_files import sha256_file
+
+    content = {"datasets": [{"content_key": m.get("content_key"), "counts": m.get("counts")} for m in manifests],
+               "files": [sha256_file(f) for f in files], "options": dict(options or {})}
+    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def check_eps(init_eps: float | None, data_eps: float | None, allow_mixed: bool, what: str) -> bool:
+    """Whether a network made for ``init_eps`` is trained on ``data_eps`` data: ``ValueError`` unless allowed."""
+    if init_eps is None or data_eps is None or math.isclose(init_eps, data_eps):
+        return False
+    if allow_mixed:
+        return True
+    raise ValueError(f"{what} was trained for eps = {init_eps:g} but the data were solved with eps = {data_eps:g}; "
+                     "pass --allow-mixed-eps to fine-tune across eps")
 
 
 def dagger_pairs(labels: pd.DataFrame, rounds: int | None = None) -> pd.DataFrame:
@@ -329,8 +375,40 @@ def training_metadata(data: list[Path], manifests: list[dict], command: str, con
                         "extra_datasets": start.get("extra_datasets", [])}
         if start.get("dagger"):  # which round of its DAgger run it was (the run's OUT is its last round)
             meta["init"]["dagger"] = {"round": start["dagger"].get("round")}
+    incomplete = {str(d): m["incomplete"] for d, m in zip(data, manifests) if m.get("incomplete")}
+    if incomplete:  # trained with --allow-incomplete: "trajectories" are the counts on disk
+        meta["incomplete_datasets"] = incomplete
     meta["final_node"] = False
     return meta
+
+
+def check_common_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The options ``train.bc`` and ``train.gcnet_dagger`` share, checked before any work (``parser.error``)."""
+    checks = [("--epochs", args.epochs, args.epochs >= 1, ">= 1"),
+              ("--batch-size", args.batch_size, args.batch_size >= 1, ">= 1"),
+              ("--lr", args.lr, math.isfinite(args.lr) and args.lr > 0, "a positive number"),
+              ("--threads", args.threads, args.threads >= 1, ">= 1")]
+    for name, value, ok, need in checks:
+        if not ok:
+            parser.error(f"{name} must be {need}, got {value}")
+    for folder in args.data:
+        if not (folder / "manifest.json").is_file():
+            parser.error(f"--data: no expert dataset at {folder} (expected {folder / 'manifest.json'})")
+    for labels_path in args.dagger_labels or ():
+        if not labels_path.is_file():
+            parser.error(f"--dagger-labels: no labels file at {labels_path}")
+    if args.dagger_rounds is not None and args.dagger_rounds < 1:
+        parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
+
+
+def load_init(parser: argparse.ArgumentParser, path: Path) -> GCNet:
+    """The ``--init`` network, or ``parser.error`` naming the option and what is wrong with the files."""
+    from policies.gcnet import load_gcnet
+
+    try:
+        return load_gcnet(path)
+    except (FileNotFoundError, ValueError) as exc:
+        parser.error(f"--init: {exc}")
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -369,34 +447,54 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                              " (default: all)")
     parser.add_argument("--label-weight", type=int, default=1,
                         help="with --dagger-labels: each label is repeated this many times in the training split")
+    parser.add_argument("--allow-incomplete", action="store_true",
+                        help="train on a dataset whose run was stopped or lost shards (the metadata records the"
+                             " counts on disk)")
+    parser.add_argument("--overwrite", action="store_true", help="replace a finished model at --out")
+    parser.add_argument("--restart", action="store_true",
+                        help="delete OUT.checkpoint.pt and start afresh (a checkpoint of other settings or data"
+                             " is refused otherwise)")
+    parser.add_argument("--allow-mixed-eps", action="store_true",
+                        help="with --init: fine-tune a network made for another eps than the data's")
     args = parser.parse_args(argv)
+    check_common_args(parser, args)
     if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
         torch.set_flush_denormal(True)
+    for name, value, ok, need in (("--patience", args.patience, args.patience >= 0, ">= 0"),
+                                  ("--label-weight", args.label_weight, args.label_weight >= 1, ">= 1")):
+        if not ok:
+            parser.error(f"{name} must be {need}, got {value}")
+    if args.hidden is not None and min(args.hidden) < 1:
+        parser.error(f"--hidden widths must be >= 1, got {args.hidden}")
+    if args.asinh_scales is not None and not all(math.isfinite(c) and c > 0 for c in args.asinh_scales):
+        parser.error(f"--asinh-scales must be positive numbers, got {args.asinh_scales}")
     if args.dagger_labels is None and (args.dagger_rounds is not None or args.label_weight != 1):
         parser.error("--dagger-rounds and --label-weight need --dagger-labels")
-    for labels_path in args.dagger_labels or ():
-        if not labels_path.is_file():
-            parser.error(f"--dagger-labels: no labels file at {labels_path}")
-    if args.dagger_rounds is not None and args.dagger_rounds < 1:
-        parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
-    if args.label_weight < 1:
-        parser.error(f"--label-weight must be >= 1, got {args.label_weight}")
-    init = None
-    if args.init is not None:
-        from policies.gcnet import load_gcnet
-
-        init = load_gcnet(args.init)
+    weights_out, meta_out = model_files(args.out)
+    if args.out.is_dir():
+        parser.error(f"--out {args.out} is a directory; give a model path prefix such as {args.out / 'gcnet'}")
+    if (weights_out.exists() or meta_out.exists()) and not args.overwrite:
+        parser.error(f"--out: a model exists at {weights_out}; pass --overwrite to replace it")
+    init = None if args.init is None else load_init(parser, args.init)
     hidden = tuple(args.hidden) if args.hidden else (init.config.hidden if init is not None else BCConfig.hidden)
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=hidden,
                       activation=args.activation, threads=args.threads, precision=args.precision,
                       flush_denormal=args.flush_denormal,
                       asinh_scales=tuple(args.asinh_scales or ()))
-    loaded = [load_splits(path) for path in args.data]
+    try:
+        loaded = [load_splits(path, allow_incomplete=args.allow_incomplete) for path in args.data]
+    except ValueError as exc:
+        parser.error(f"--data: {exc}; pass --allow-incomplete to train on what is there")
     splits = loaded[0][0]
     eps = {m.get("eps") for _, m in loaded}
     if len(eps) > 1:
-        raise ValueError(f"the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps)}")
+        parser.error(f"--data: the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps)}")
+    init_eps, data_eps = None if init is None else init.config.metadata.get("eps"), loaded[0][1].get("eps")
+    try:
+        mixed = check_eps(init_eps, data_eps, args.allow_mixed_eps, f"--init {args.init}")
+    except ValueError as exc:
+        parser.error(str(exc))
     report_splits = dict(splits)
     if len(loaded) > 1:
         for path, (extra, _) in zip(args.data[1:], loaded[1:]):
@@ -423,9 +521,19 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                  {"paths": [str(p) for p in args.dagger_labels], "labels_per_file": [len(f) for f in per_file]})
         metadata["dagger_labels"] = {**where, "rounds": args.dagger_rounds,
                                      "weight": args.label_weight, "labels": len(labelled)}
+    if mixed:  # --allow-mixed-eps
+        metadata["mixed_eps"] = {"init": init_eps, "data": data_eps}
+    key = data_key([m for _, m in loaded], [*(args.dagger_labels or ()), *([model_files(args.init)[0]] if init else [])],
+                   {"dagger_rounds": args.dagger_rounds, "label_weight": args.label_weight})
+    metadata["data_sha256"] = key
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
-    model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
-                                      report_splits=report_splits)
+    if args.restart:
+        checkpoint.unlink(missing_ok=True)
+    try:
+        model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
+                                          report_splits=report_splits, data=key)
+    except CheckpointMismatch as exc:
+        parser.error(f"{exc} (or pass --restart)")
     model.config.metadata["mae"] = report.to_dict(orient="records")
     weights, _ = save_gcnet(model, args.out)
     checkpoint.unlink(missing_ok=True)

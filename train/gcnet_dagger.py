@@ -53,13 +53,14 @@ import torch
 from evaluate.references import expert_tf
 from evaluate.rollout import fly_batch
 from evaluate.suites import box_metrics, box_starts
-from expert.dataset import DatasetSpec, load_manifest
+from expert.dataset import DatasetSpec, dataset_status, load_manifest
 from expert.relabel import RELABEL_COLUMNS, solve_states
 from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .bc import BCConfig, bc_settings, dagger_pairs, load_splits, train_bc, training_metadata
+from .bc import (BCConfig, bc_settings, check_common_args, check_eps, dagger_pairs, load_init, load_splits, train_bc,
+                 training_metadata)
 
 __all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
@@ -138,7 +139,8 @@ def run_provenance(data: list[Path], init: Path, command: str, bc: BCConfig) -> 
 def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
                command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
                reuse: pd.DataFrame | None = None,
-               prior: tuple[Path | list[Path], int | None] | None = None) -> pd.DataFrame:
+               prior: tuple[Path | list[Path], int | None] | None = None,
+               allow_mixed_eps: bool = False) -> pd.DataFrame:
     """The DAgger loop (see the module docstring); returns the rounds table.
 
     ``reuse``: the labels of an earlier run (its ``OUT.labels.parquet``); a round that
@@ -146,7 +148,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     seed and window: always round 1) takes its answers instead of solving again.
     ``prior``: (an earlier run's labels file or a list of several, the last round of each to keep
     or None for all); those solved labels join this run's own in every fine-tune
-    (:func:`train.bc.dagger_pairs`).
+    (:func:`train.bc.dagger_pairs`). A network ``init`` made for another eps than the data's is
+    refused (``ValueError``) unless ``allow_mixed_eps``: the gaps would be against the other eps's expert.
     """
     missing = [str(f) for f in model_files(init) if not f.is_file()]
     if missing:
@@ -156,6 +159,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     eps = spec.eps
     if any(load_manifest(d).get("eps") != eps for d in data[1:]):
         raise ValueError(f"the datasets {[str(d) for d in data]} were solved with different eps")
+    mixed = check_eps(load_gcnet(init).config.metadata.get("eps"), eps, allow_mixed_eps, f"the G&CNet {init}")
     library = data[0] / "library.npz"
     library = library if library.is_file() else None
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -171,6 +175,8 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         # One file is recorded as before several could be given, so that such runs still resume.
         where = {"path": str(files[0])} if len(files) == 1 else {"paths": [str(f) for f in files]}
         settings["dagger_labels"] = {**where, "rounds": prior[1]}
+    if mixed:  # only then, as for prior: runs without it still resume
+        settings["allow_mixed_eps"] = True
         per_file = [dagger_pairs(pd.read_parquet(f), prior[1]) for f in files]
         earlier = pd.concat(per_file, ignore_index=True)
     settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
@@ -274,7 +280,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="one or more earlier runs' OUT.labels.parquet whose solved labels join every fine-tune")
     parser.add_argument("--dagger-rounds", type=int, default=None,
                         help="with --dagger-labels: keep rounds 1..N of each only (default: all)")
+    parser.add_argument("--allow-mixed-eps", action="store_true",
+                        help="fine-tune an --init network made for another eps than the data's")
     args = parser.parse_args(argv)
+    check_common_args(parser, args)
     if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
         torch.set_flush_denormal(True)
     try:
@@ -286,22 +295,27 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                       precision=args.precision, flush_denormal=args.flush_denormal)
     except ValueError as exc:
         parser.error(str(exc))
-    for folder in args.data:
-        if not (folder / "manifest.json").is_file():
-            parser.error(f"no expert dataset at {folder}")
     if args.reuse_labels is not None and not args.reuse_labels.is_file():
         parser.error(f"--reuse-labels: no labels file at {args.reuse_labels}")
     if args.dagger_labels is None and args.dagger_rounds is not None:
         parser.error("--dagger-rounds needs --dagger-labels")
-    for labels_path in args.dagger_labels or ():
-        if not labels_path.is_file():
-            parser.error(f"--dagger-labels: no labels file at {labels_path}")
-    if args.dagger_rounds is not None and args.dagger_rounds < 1:
-        parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out} is a directory; give a model path prefix such as {args.out / 'gcnet'}")
+    # Before run_dagger writes its settings file: the data and the network it starts from.
+    for folder in args.data:
+        problems = dataset_status(folder)[2]
+        if problems:
+            parser.error(f"--data: the expert dataset at {folder} is incomplete: {'; '.join(problems)}")
+    try:
+        check_eps(load_init(parser, args.init).config.metadata.get("eps"), load_manifest(args.data[0]).get("eps"),
+                  args.allow_mixed_eps, f"--init {args.init}")
+    except ValueError as exc:
+        parser.error(str(exc))
     reuse = None if args.reuse_labels is None else pd.read_parquet(args.reuse_labels)
     prior = None if args.dagger_labels is None else (args.dagger_labels, args.dagger_rounds)
     command = "python -m train.gcnet_dagger " + " ".join(argv if argv is not None else sys.argv[1:])
-    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command, reuse=reuse, prior=prior)
+    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command, reuse=reuse, prior=prior,
+                        allow_mixed_eps=args.allow_mixed_eps)
     print(rounds.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return rounds
 
