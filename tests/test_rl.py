@@ -89,3 +89,22 @@ def test_the_shipped_model_is_the_checkpoint_that_flew_best_on_validation_starts
     best = table.sort_values(["success_rate", "median_arrival_time_s"], ascending=[False, True], kind="stable").iloc[0]
     assert summary["selected_checkpoint_steps"] == best.timesteps
     assert "validation box starts" in summary["selection"]
+
+
+@pytest.mark.parametrize("args, phrase", [
+    (["--steps", "0"], "--steps must be >= 1, got 0"),
+    (["--eval-n", "0"], "--eval-n must be >= 1, got 0"),
+    (["--envs", "0"], "--envs must be >= 1"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
+    (["--threads", "0"], "--threads must be >= 1"),
+    (["--shaping", "nan"], "--shaping must be a finite number"),
+    (["--out", "{tmp}/a_file"], "is a file"),
+])
+def test_rl_user_errors_are_argparse_errors_before_any_training(tmp_path, capsys, args, phrase):
+    (tmp_path / "a_file").write_text("x")
+    args = [a.format(tmp=tmp_path) for a in args]
+    with pytest.raises(SystemExit) as exc:  # the last of a repeated option wins
+        main(["--algo", "ppo", "--envs", "4", "--steps", "512", "--out", str(tmp_path / "run"), *args])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and phrase in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]  # nothing trained, nothing written

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 import time
@@ -303,6 +304,19 @@ def _plot(table: pd.DataFrame, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Every option checked before any work: a bad one used to fail only after training (--eval-n 0)."""
+    for name in ("steps", "envs", "eval_n", "checkpoint_every", "threads"):
+        value = getattr(args, name)
+        if value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    for name in ("shaping", "shaping_speed", "shaping_near"):
+        if not math.isfinite(getattr(args, name)):
+            parser.error(f"--{name.replace('_', '-')} must be a finite number, got {getattr(args, name)}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out} is a file; give a run directory")
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=sorted(HYPERPARAMETERS), required=True)
@@ -320,6 +334,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--last", action="store_true", help="keep the last update instead of the best checkpoint")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    _check_args(parser, args)
     command = "python -m train.rl " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = train_rl(args.algo, args.steps, args.out, args.envs, args.seed, args.shaping, args.shaping_speed,
                        args.shaping_near, not args.no_normalize, args.device, args.eval_n, checkpoint_every=args.checkpoint_every,
