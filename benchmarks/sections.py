@@ -6,6 +6,8 @@ import datetime as dt
 import re
 from pathlib import Path
 
+from evaluate.machine import cpu_model  # noqa: F401  (re-exported for the timing benches)
+
 
 def replace_section(path: Path, begin: str, end: str, body: str, heading: str = "") -> None:
     """Put ``begin + body + end`` in place of the old section, or append it (after ``heading``)."""
@@ -16,19 +18,6 @@ def replace_section(path: Path, begin: str, end: str, body: str, heading: str = 
     else:
         text = text.rstrip() + "\n\n" + (heading + "\n\n" if heading else "") + block + "\n"
     path.write_text(text)
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), for the machine line of a timing table."""
-    import platform
-
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def utc_stamp() -> str:

@@ -1,16 +1,19 @@
 """Leaderboard: chosen policies over chosen suites, with fixed seeds, ranked.
 
-    python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay robustness]
+    python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay delay-sweep robustness]
                                    [--box-n 1000] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
-                                   [--out outputs/leaderboard] [--write]
+                                   [--hold 2.0] [--out outputs/leaderboard] [--write]
 
 Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
 suite, and plots into ``--out``; ``--write`` also replaces LEADERBOARD.md at the
-top of the repository with the table, the command and the date.
+top of the repository with the table, the command, the date and the machine
+(only the default full run may: every policy, every suite, the default sizes).
 
-Ranking: success rate on the paper's box (higher first), then the median
-arrival time there (lower first); with the box suite off, the mean flight-test
-arrival time.
+Success is arrive and hold: the drone reaches the arrival region and stays in
+it for ``--hold`` seconds (``evaluate.suites.HOLD``); "reached once" is the
+arrival alone. Ranking: held success on the paper's box (higher first), then
+the median arrival time there (lower first); with the box suite off, the mean
+flight-test arrival time.
 """
 
 from __future__ import annotations
@@ -29,12 +32,13 @@ from quad2d_env.config import Quad2DConfig
 
 from . import suites as S
 from .registry import make_factories
+from .machine import machine_line
 from .stability import policy_delay_margin
 
 __all__ = ["run_leaderboard", "rank", "SUITES"]
 
 ROOT = Path(__file__).resolve().parents[1]
-SUITES = ("flight-test", "sigma-grid", "box", "delay", "robustness")
+SUITES = ("flight-test", "sigma-grid", "box", "delay", "delay-sweep", "robustness")
 BOX_N = 1000
 """Box starts by default: the p95 gap of 200 starts rests on ten flights and moved by up to three points
 between seeds."""
@@ -51,6 +55,7 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
         for name, g in results["box"].groupby("policy", sort=False):
             r = row(name)
             r["box success %"] = 100.0 * g.success.mean()
+            r["box reached once %"] = 100.0 * g.reached.mean() if "reached" in g else np.nan
             r["box median t [s]"] = g.arrival_time.median()
             gaps = g.gap.dropna()
             r["box median gap %"] = 100.0 * gaps.median() if len(gaps) else np.nan
@@ -73,6 +78,9 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
         d = results["delay"]
         for (name, tau), g in d[d.suite == "box"].groupby(["policy", "delay_ms"], sort=False):
             row(name)[f"delay suite: box success % @{tau} ms"] = 100.0 * g.success.mean()
+    if "delay-sweep" in results:
+        for name, g in results["delay-sweep"].groupby("policy", sort=False):
+            row(name)["sweep: held >= 98 % up to [ms]"] = sweep_limit(g)
     if "robustness" in results:
         for name, g in results["robustness"].groupby("policy", sort=False):
             per_case = g.groupby("case", sort=False).success.mean() * 100.0
@@ -90,11 +98,20 @@ def rank(results: Mapping[str, pd.DataFrame], margins: Mapping[str, float] | Non
     return table.reset_index(drop=True)
 
 
+def sweep_limit(sweep: pd.DataFrame, level: float = 0.98) -> float:
+    """The largest swept delay [ms] such that held success is >= ``level`` at it and every smaller one."""
+    held = sweep.groupby("delay_ms").success.mean().sort_index()
+    failing = np.flatnonzero(held.to_numpy() < level)
+    last = len(held) if len(failing) == 0 else failing[0]
+    return float(held.index[last - 1]) if last > 0 else np.nan
+
+
 def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
                     config: Quad2DConfig = Quad2DConfig(), box_n: int = BOX_N, delay_n: int = 100,
                     grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None, robust_n: int = 100,
-                    optimal_tf: Mapping[str, np.ndarray] | None = None, log=print) -> tuple[pd.DataFrame, dict]:
-    """Run the suites and return (ranked table, {suite: per-case table})."""
+                    optimal_tf: Mapping[str, np.ndarray] | None = None, log=print,
+                    hold: float = S.HOLD) -> tuple[pd.DataFrame, dict]:
+    """Run the suites and return (ranked table, {suite: per-case table}); margins in ``table.attrs``."""
     unknown = set(suites) - set(SUITES)
     if unknown:
         raise ValueError(f"unknown suites {sorted(unknown)}; available: {list(SUITES)}")
@@ -105,22 +122,24 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
         policies = {n: f for n, f in everything.items() if suite in getattr(f, "suites", SUITES)}
         start = time.perf_counter()
         if suite == "flight-test":
-            results[suite] = S.flight_test(policies, config, reference)
+            results[suite] = S.flight_test(policies, config, reference, hold=hold)
         elif suite == "sigma-grid":
             pol = dict(policies)
             if "DiffG&C" not in pol:
                 pol["DiffG&C"] = make_factories(["DiffG&C"])["DiffG&C"]
-            results[suite] = S.sigma_grid(pol, config, *grid)
+            results[suite] = S.sigma_grid(pol, config, *grid, hold=hold)
         elif suite == "box":
             tf = optimal_tf(box_n, seed) if callable(optimal_tf) else optimal_tf
-            results[suite] = S.paper_box(policies, config, box_n, seed, tf)
+            results[suite] = S.paper_box(policies, config, box_n, seed, tf, hold=hold)
         elif suite == "delay":
-            results[suite] = S.delays(policies, config, n=delay_n, seed=seed, reference=reference)
+            results[suite] = S.delays(policies, config, n=delay_n, seed=seed, reference=reference, hold=hold)
+        elif suite == "delay-sweep":
+            results[suite] = S.delay_sweep(policies, config, n=delay_n, seed=seed, hold=hold)
         elif suite == "robustness":
-            results[suite] = S.robustness(policies, config, n=robust_n, seed=seed)
+            results[suite] = S.robustness(policies, config, n=robust_n, seed=seed, hold=hold)
         log(f"  {suite}: {time.perf_counter() - start:.1f} s")
     margins = {}
-    if "delay" in suites:
+    if "delay" in suites or "delay-sweep" in suites:
         for name, make in everything.items():
             if "delay" not in getattr(make, "suites", SUITES):
                 continue
@@ -128,12 +147,15 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
                 margins[name] = policy_delay_margin(make(config), config.params)
             except ValueError:
                 margins[name] = np.nan  # unstable at hover without delay, or no smooth Jacobian
-    return rank(results, margins), results
+    table = rank(results, margins)
+    table.attrs["margins"] = margins
+    return table, results
 
 
 def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Callable], config: Quad2DConfig,
-                 out: Path) -> list[Path]:
-    """Figures: sigma heatmaps, flight-test paths, box arrival-time CDFs, success against delay."""
+                 out: Path, margins: Mapping[str, float] | None = None) -> list[Path]:
+    """Figures: sigma heatmaps, flight-test paths, box arrival-time CDFs, success against delay,
+    the delay sweep with each policy's hover delay margin marked on its curve."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -207,6 +229,25 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
         written.append(out / "delay.png")
         fig.savefig(written[-1], dpi=120)
         plt.close(fig)
+    if "delay-sweep" in results:
+        fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+        for name, g in results["delay-sweep"].groupby("policy", sort=False):
+            s = g.groupby("delay_ms").success.mean() * 100
+            line, = ax.plot(s.index, s.to_numpy(), "o-", ms=3, label=name)
+            tau = 1000.0 * (margins or {}).get(name, np.nan)
+            if np.isfinite(tau) and tau <= s.index.max():
+                ax.plot([tau], [np.interp(tau, s.index, s.to_numpy())], "D", ms=8, mfc="none",
+                        color=line.get_color())
+            elif np.isfinite(tau):
+                ax.annotate(f"{tau:.0f} ms", (s.index.max(), s.iloc[-1]), fontsize=7, color=line.get_color(),
+                            textcoords="offset points", xytext=(4, 0))
+        ax.set(xlabel="actuation delay [ms]", ylabel="box held success [%]",
+               title="arrive and hold against delay (diamond: hover delay margin)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        written.append(out / "delay_sweep.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
     if "robustness" in results:
         table = robustness_table(results["robustness"])
         fig, ax = plt.subplots(figsize=(3.0 + 0.9 * (table.shape[1] - 1), 3.0 + 0.45 * len(table)),
@@ -261,11 +302,31 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--out", type=Path, default=Path("outputs/leaderboard"))
     parser.add_argument("--models", type=Path, default=None, help="folder of G&CNet files (default: the shipped ones)")
     parser.add_argument("--no-expert", action="store_true", help="skip the expert's references and optimal times")
-    parser.add_argument("--write", action="store_true", help="replace LEADERBOARD.md with this run")
+    parser.add_argument("--hold", type=float, default=S.HOLD,
+                        help="hold window [s]: success is arriving and staying this long (default %(default)s)")
+    parser.add_argument("--write", action="store_true",
+                        help="replace LEADERBOARD.md with this run (only the default full run may)")
     args = parser.parse_args(argv)
     if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1:
         parser.error("--box-n, --delay-n, --robust-n and --grid must be positive")
-    policies = make_factories(args.policies) if args.models is None else make_factories(args.policies, args.models)
+    if not (np.isfinite(args.hold) and args.hold >= 0):
+        parser.error(f"--hold must be a finite number of seconds >= 0, got {args.hold}")
+    if args.models is not None and not args.models.is_dir():
+        parser.error(f"--models {args.models}: no such folder")
+    if args.write:
+        defaults = parser.parse_args([])
+        changed = [f"--{k.replace('_', '-')}" for k in ("policies", "suites", "box_n", "delay_n", "robust_n", "grid",
+                                                        "seed", "models", "no_expert", "hold")
+                   if getattr(args, k) != getattr(defaults, k) and not (k == "grid" and list(args.grid) == list(defaults.grid))]
+        if changed:
+            parser.error(f"--write replaces LEADERBOARD.md, which holds the default full run only; drop {changed} "
+                         "(or leave out --write and read the tables in --out)")
+    try:
+        policies = make_factories(args.policies) if args.models is None else make_factories(args.policies, args.models)
+    except ValueError as err:
+        parser.error(str(err))
+    if args.models is not None and not any(n.startswith("G&CNet") for n in policies) and args.policies is None:
+        parser.error(f"--models {args.models}: no G&CNet files (gcnet_eps0.2 / gcnet_eps0.5 .safetensors) in it")
     reference = optimal_tf = None
     if not args.no_expert:
         from .references import optimal_tf_for_box, reference_trajectory
@@ -274,13 +335,13 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     print(f"leaderboard: {list(policies)} on {args.suites}")
     table, results = run_leaderboard(policies, tuple(args.suites), box_n=args.box_n, delay_n=args.delay_n,
                                      grid=tuple(args.grid), seed=args.seed, reference=reference,
-                                     optimal_tf=optimal_tf, robust_n=args.robust_n)
+                                     optimal_tf=optimal_tf, robust_n=args.robust_n, hold=args.hold)
     args.out.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out / "leaderboard.csv", index=False)
     (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")
     for suite, frame in results.items():
         frame.to_csv(args.out / f"{suite}.csv", index=False)
-    plots = plot_results(results, policies, Quad2DConfig(), args.out)
+    plots = plot_results(results, policies, Quad2DConfig(), args.out, table.attrs.get("margins"))
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"\ntables and plots in {args.out}/: " + ", ".join(p.name for p in plots))
@@ -312,10 +373,15 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
         text = "\n".join([
             "# Leaderboard", "",
-            f"Produced {stamp} on this machine (2 cores, no GPU) by `{command.strip()}`"
+            f"Produced {stamp} on {machine_line()} by `{command.strip()}`"
             f" (seed {args.seed}; per-case tables and plots in `{args.out}/`). Do not edit by hand.", "",
+            f"Policies evaluated: {', '.join(table.policy)}.", "",
             "Arrival: within 0.1 m of the target at most 0.1 m/s (the environment defaults), the same for every"
-            " policy. Success: arrived without leaving the flight box or exceeding the pitch limit within 20 s."
+            f" policy. Success: arrived, then stayed inside that region for {args.hold:g} s (arrive and hold;"
+            " leaving restarts the clock), without leaving the flight box or exceeding the pitch limit, within"
+            f" 20 s + {args.hold:g} s. Reached once: arrived at least once without failing. Arrival time: the first"
+            " arrival. Sweep: the largest delay of the 0-60 ms sweep up to which held success stays >= 98 %;"
+            " delay margin: the hover delay margin of the linearised loop."
             " Gap: arrival time over the arrival time of the expert's optimal trajectory (same criterion) minus one;"
             " gap to t_f: over the optimal final time. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
             f" the paper's grid. Box: {args.box_n} random starts from the paper's box; delay suite: {args.delay_n}."

@@ -13,9 +13,17 @@ every policy alike; see :mod:`evaluate.metrics`.
 * :func:`paper_box`: random initial states from the paper's box; success and
   the optimality gap against the expert.
 * :func:`delays`: the box and the flight test again at 0, 18 and 36 ms.
+* :func:`delay_sweep`: the box at 0 to 60 ms of delay in 6 ms steps.
 * :func:`robustness`: the box under model mismatch the policies do not know
   about: mass and thrust errors, motor lag, a pitch-estimate bias, delay
   (:data:`ROBUSTNESS_CASES`).
+
+Arrive and hold: every suite flies each episode past its first arrival, and
+success means the drone stayed inside the arrival region for ``hold`` seconds
+(:data:`HOLD`, 2 s, by default; leaving restarts the clock, see
+``Quad2DConfig.hold_time``). The time limit grows by ``hold`` so that a late
+arrival still gets its whole window. ``reached`` is the old measure: arrived
+at least once without failing. The arrival time is always the first arrival.
 """
 
 from __future__ import annotations
@@ -28,11 +36,11 @@ import pandas as pd
 
 from quad2d_env.config import Quad2DConfig
 
-from .metrics import arrival_time, control_effort, optimality_gap, sigma, tracking_error
+from .metrics import control_effort, optimality_gap, sigma, tracking_error
 from .rollout import Flights, fly_batch
 
 __all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays", "robustness",
-           "ROBUSTNESS_CASES", "perturbed",
+           "ROBUSTNESS_CASES", "perturbed", "HOLD", "SWEEP_DELAYS", "delay_sweep", "with_hold",
            "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics",
            "box_metrics"]
 
@@ -43,28 +51,41 @@ ReferenceFn = Callable[[str, object, np.ndarray, np.ndarray], "tuple[np.ndarray,
 FLIGHT_TEST_START = np.array([0.0, -1.5, 0.0, 0.0, 0.0, 0.0])
 FLIGHT_TEST_TARGETS = np.array([[5.0, 2.5], [5.0, 1.5], [5.0, 0.5]])
 SIGMA_START = np.array([0.0, 2.5, 0.0, 0.0, 0.0, 0.0])
+HOLD = 2.0
+"""The hold window of every suite, s: success is arriving and then staying in the arrival region this long."""
+SWEEP_DELAYS = tuple(round(0.006 * k, 3) for k in range(11))
+"""The delay sweep: 0 to 60 ms in 6 ms steps (whole physics steps at the default 2 ms)."""
+
+
+def with_hold(config: Quad2DConfig, hold: float) -> Quad2DConfig:
+    """``config`` flown for arrive-and-hold: ``hold_time = hold``, time limit extended by ``hold``."""
+    if not np.isfinite(hold) or hold < 0:
+        raise ValueError(f"hold must be a finite number of seconds >= 0, got {hold!r}")
+    return dataclasses.replace(config, hold_time=float(hold), max_episode_time=config.max_episode_time + hold)
 
 
 def flight_metrics(flights: Flights, config: Quad2DConfig) -> pd.DataFrame:
-    """Per-flight success, arrival time and control effort (up to arrival)."""
+    """Per-flight success (arrived and held), reached (arrived once), first arrival time and
+    control effort up to it (both for successful flights only)."""
     rows = []
     for i in range(len(flights)):
-        t, states, controls = flights.flight(i)
-        t_arr = arrival_time(t, states, flights.targets[i], config.arrival_radius, config.arrival_speed)
-        success = bool(flights.arrived[i] and not flights.failed[i])
-        rows.append({"success": success, "arrival_time": t_arr if success else np.nan,
+        t, _, controls = flights.flight(i)
+        success = bool(flights.success[i])
+        t_arr = float(flights.arrival_time[i]) if success else np.nan
+        rows.append({"success": success, "reached": bool(flights.reached[i]), "arrival_time": t_arr,
                      "effort": control_effort(t, controls, until=t_arr) if success else np.nan,
                      "failed": bool(flights.failed[i])})
     return pd.DataFrame(rows)
 
 
-def _fly(make: PolicyFactory, config: Quad2DConfig, starts, targets, policy_config: Quad2DConfig | None = None):
+def _fly(make: PolicyFactory, config: Quad2DConfig, starts, targets, hold: float,
+         policy_config: Quad2DConfig | None = None):
     policy = make(policy_config or config)
-    return policy, fly_batch(policy, config, starts, targets)
+    return policy, fly_batch(policy, with_hold(config, hold), starts, targets)
 
 
 def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-               nx: int = 10, nz: int = 6, baseline: str = "DiffG&C") -> pd.DataFrame:
+               nx: int = 10, nz: int = 6, baseline: str = "DiffG&C", hold: float = HOLD) -> pd.DataFrame:
     """Arrival times over the paper's target grid and sigma against ``baseline`` (which must be in ``policies``)."""
     if baseline not in policies:
         raise ValueError(f"sigma needs the baseline {baseline!r} among the policies, got {sorted(policies)}")
@@ -73,7 +94,7 @@ def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qua
     starts = np.tile(SIGMA_START, (len(targets), 1))
     frames = []
     for name, make in policies.items():
-        _, flights = _fly(make, config, starts, targets)
+        _, flights = _fly(make, config, starts, targets, hold)
         m = flight_metrics(flights, config)
         m.insert(0, "policy", name)
         m.insert(1, "x_f", targets[:, 0])
@@ -87,7 +108,7 @@ def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qua
 
 
 def flight_test(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                reference: ReferenceFn | None = None, repeats: int = 1) -> pd.DataFrame:
+                reference: ReferenceFn | None = None, repeats: int = 1, hold: float = HOLD) -> pd.DataFrame:
     """The paper's real-flight scenario in simulation: arrival time and tracking error per target.
 
     ``reference`` supplies each policy's reference trajectory (the expert's
@@ -97,7 +118,7 @@ def flight_test(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qu
     targets = np.tile(FLIGHT_TEST_TARGETS, (repeats, 1))
     frames = []
     for name, make in policies.items():
-        policy, flights = _fly(make, config, starts, targets)
+        policy, flights = _fly(make, config, starts, targets, hold)
         m = flight_metrics(flights, config)
         errors = []
         for i in range(len(flights)):
@@ -131,7 +152,8 @@ def box_metrics(flights: Flights, config: Quad2DConfig, optimal_tf: pd.DataFrame
 
 
 def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
-              seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None) -> pd.DataFrame:
+              seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None,
+              hold: float = HOLD) -> pd.DataFrame:
     """Random starts from the paper's box: success, arrival time, optimality gap.
 
     ``optimal_tf[name]`` holds, for each start, the expert's ``tf`` and its
@@ -145,7 +167,7 @@ def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad
     targets = np.zeros((n, 2))
     frames = []
     for name, make in policies.items():
-        _, flights = _fly(make, config, starts, targets)
+        _, flights = _fly(make, config, starts, targets, hold)
         m = box_metrics(flights, config, None if optimal_tf is None else optimal_tf.get(name))
         m.insert(0, "policy", name)
         m.insert(1, "start", np.arange(n))
@@ -153,25 +175,46 @@ def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad
     return pd.concat(frames, ignore_index=True)
 
 
+def _nominal(policies: Mapping[str, PolicyFactory], config: Quad2DConfig) -> dict[str, PolicyFactory]:
+    """Factories that build every policy for ``config``, whatever configuration is flown."""
+    return {name: (lambda cfg, make=make: make(config)) for name, make in policies.items()}
+
+
 def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
            taus: tuple[float, ...] = (0.0, 0.018, 0.036), n: int = 100, seed: int = 0,
-           reference: ReferenceFn | None = None) -> pd.DataFrame:
+           reference: ReferenceFn | None = None, hold: float = HOLD) -> pd.DataFrame:
     """The box and the flight test with the actuation delayed by each tau.
 
     The policies are built for the nominal (undelayed) configuration: they do
     not know about the delay, as on the real drone.
     """
     frames = []
+    nominal = _nominal(policies, config)
     for tau in taus:
         delayed = dataclasses.replace(config, delay=tau)
-        nominal = {name: (lambda cfg, make=make: make(config)) for name, make in policies.items()}
-        box = paper_box(nominal, delayed, n=n, seed=seed)
+        box = paper_box(nominal, delayed, n=n, seed=seed, hold=hold)
         box.insert(1, "suite", "box")
-        ft = flight_test(nominal, delayed, reference)
+        ft = flight_test(nominal, delayed, reference, hold=hold)
         ft.insert(1, "suite", "flight-test")
         for frame in (box, ft):
             frame.insert(1, "delay_ms", round(tau * 1000))
             frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+def delay_sweep(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+                taus: tuple[float, ...] = SWEEP_DELAYS, n: int = 100, seed: int = 0,
+                hold: float = HOLD) -> pd.DataFrame:
+    """The box's starts at each delay of ``taus`` (0 to 60 ms by default), policies built nominal.
+
+    One row per (policy, delay, start): ``success`` (arrived and held), ``reached``, arrival time.
+    """
+    frames = []
+    nominal = _nominal(policies, config)
+    for tau in taus:
+        box = paper_box(nominal, dataclasses.replace(config, delay=tau), n=n, seed=seed, hold=hold)
+        box.insert(1, "delay_ms", round(tau * 1000))
+        frames.append(box.drop(columns=["optimal_tf", "optimal_arrival", "gap", "gap_tf"]))
     return pd.concat(frames, ignore_index=True)
 
 
@@ -210,7 +253,7 @@ def perturbed(config: Quad2DConfig, case: Mapping) -> Quad2DConfig:
 
 
 def robustness(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 100,
-               seed: int = 0, cases: Mapping[str, Mapping] | None = None) -> pd.DataFrame:
+               seed: int = 0, cases: Mapping[str, Mapping] | None = None, hold: float = HOLD) -> pd.DataFrame:
     """The box's starts flown under each case of ``cases`` (default :data:`ROBUSTNESS_CASES`).
 
     The policies are built for the nominal ``config`` and never learn the case:
@@ -218,10 +261,10 @@ def robustness(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qua
     """
     cases = ROBUSTNESS_CASES if cases is None else cases
     frames = []
-    nominal = {name: (lambda cfg, make=make: make(config)) for name, make in policies.items()}
+    nominal = _nominal(policies, config)
     for label, case in cases.items():
         flown = perturbed(config, case)
-        box = paper_box(nominal, flown, n=n, seed=seed)
+        box = paper_box(nominal, flown, n=n, seed=seed, hold=hold)
         box.insert(1, "case", label)
         frames.append(box.drop(columns=["optimal_tf", "optimal_arrival", "gap", "gap_tf"]))
     return pd.concat(frames, ignore_index=True)

@@ -26,7 +26,8 @@ def test_the_labelled_states_are_the_last_seconds_of_each_flight_relative_to_its
     states = np.arange(2 * 11 * 6, dtype=float).reshape(2, 11, 6)
     flights = Flights(t=np.arange(11) * 0.02, states=states, controls=np.zeros((2, 10, 2)),
                       targets=np.array([[1.0, 2.0], [0.0, 0.0]]), arrived=np.array([True, True]),
-                      failed=np.array([False, False]), end=np.array([10, 4]))
+                      failed=np.array([False, False]), end=np.array([10, 4]), held=np.array([True, True]),
+                      arrival_time=np.array([0.2, 0.08]))
     asked = visited_states(flights, dt=0.02, last=0.1, every=2)
     assert asked[asked.flight == 0]["step"].tolist() == [5, 7, 9]  # the final sample (10) is not acted on
     assert asked[asked.flight == 1]["step"].tolist() == [1, 3]  # a short flight: all of it

@@ -87,3 +87,47 @@ def test_a_ppo_run_in_the_models_folder_joins_the_board(tmp_path):
     assert "PPO" in factories
     policy = factories["PPO"](Quad2DConfig())
     assert policy.name == "PPO" and policy(np.zeros((3, 6))).shape == (3, 2)
+
+
+def test_the_delay_sweep_and_held_columns_on_a_tiny_suite(tmp_path):
+    from evaluate.leaderboard import run_leaderboard, sweep_limit
+    from evaluate.suites import SWEEP_DELAYS
+    from policies.cascaded_pd import CascadedPD
+
+    policies = {"cascaded-PD": lambda cfg: CascadedPD(cfg.params)}
+    table, results = run_leaderboard(policies, ("box", "delay-sweep"), box_n=3, delay_n=2, seed=0, log=lambda *_: None)
+    sweep = results["delay-sweep"]
+    assert sorted(sweep.delay_ms.unique()) == [round(1000 * t) for t in SWEEP_DELAYS] == list(range(0, 61, 6))
+    assert {"success", "reached"} <= set(sweep.columns) and (sweep.success <= sweep.reached).all()
+    row = table.iloc[0]
+    assert row["box success %"] <= row["box reached once %"]
+    assert row["sweep: held >= 98 % up to [ms]"] == sweep_limit(sweep)
+    assert np.isfinite(table.attrs["margins"]["cascaded-PD"])
+
+
+def test_sweep_limit_is_the_last_delay_before_held_success_first_drops():
+    import pandas as pd
+
+    from evaluate.leaderboard import sweep_limit
+
+    frame = pd.DataFrame({"delay_ms": [0, 0, 6, 6, 12, 12, 18, 18],
+                          "success": [True, True, True, True, True, False, True, True]})
+    assert sweep_limit(frame) == 6.0  # 12 ms drops to 50 %; 18 ms recovering does not count
+    assert np.isnan(sweep_limit(frame.assign(success=False)))
+
+
+def test_write_is_refused_for_anything_but_the_default_full_run(tmp_path, capsys):
+    for argv, option in ((["--box-n", "5"], "--box-n"), (["--policies", "DiffG&C"], "--policies"),
+                         (["--hold", "1"], "--hold")):
+        with pytest.raises(SystemExit):
+            main(argv + ["--write", "--out", str(tmp_path)])
+        err = capsys.readouterr().err
+        assert "--write" in err and option in err
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_missing_models_folder_is_an_error(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--models", str(tmp_path / "nope"), "--out", str(tmp_path / "out")])
+    assert "--models" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

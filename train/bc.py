@@ -45,6 +45,7 @@ from tqdm.auto import tqdm
 
 from policies.gcnet import GCNet, GCNetConfig, model_files, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
+from train.hold_labels import HoldLabels, HoverRegulator, hold_pairs, relabel
 
 __all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
            "dagger_pairs", "bc_settings", "data_key", "CheckpointMismatch", "check_eps"]
@@ -456,6 +457,16 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                              " is refused otherwise)")
     parser.add_argument("--allow-mixed-eps", action="store_true",
                         help="with --init: fine-tune a network made for another eps than the data's")
+    parser.add_argument("--hold-labels", action="store_true",
+                        help="near hover, blend the labels into a delay-robust LQR regulator (train/hold_labels.py)")
+    parser.add_argument("--hold-synthetic", type=int, default=0, metavar="N",
+                        help="with --hold-labels: N regulator-labelled states drawn in the hold region")
+    parser.add_argument("--hold-r", type=float, default=HoldLabels.r,
+                        help="with --hold-labels: the regulator's control weight (default %(default)s)")
+    parser.add_argument("--hold-radii", type=float, nargs=2, default=(HoldLabels.inner, HoldLabels.outer),
+                        metavar=("INNER", "OUTER"),
+                        help="with --hold-labels: normalised radii where the regulator alone / the expert alone"
+                             " label (default %(default)s)")
     args = parser.parse_args(argv)
     check_common_args(parser, args)
     if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
@@ -500,6 +511,20 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         for path, (extra, _) in zip(args.data[1:], loaded[1:]):
             report_splits[f"test:{path.name}"] = extra["test"]
         splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
+    hold = None
+    if args.hold_labels:
+        try:
+            hold = HoldLabels(r=args.hold_r, synthetic=args.hold_synthetic, inner=args.hold_radii[0],
+                              outer=args.hold_radii[1])
+        except ValueError as exc:
+            parser.error(f"--hold-r / --hold-radii / --hold-synthetic: {exc}")
+        regulator = HoverRegulator(hold)
+        extra = [hold_pairs(hold, regulator, config.seed)] if hold.synthetic else []
+        splits["train"] = pd.concat([relabel(splits["train"], hold, regulator), *extra], ignore_index=True)
+        splits["val"] = relabel(splits["val"], hold, regulator)
+    elif args.hold_synthetic or args.hold_r != HoldLabels.r or tuple(args.hold_radii) != (HoldLabels.inner,
+                                                                                          HoldLabels.outer):
+        parser.error("--hold-synthetic, --hold-r and --hold-radii need --hold-labels")
     if args.dagger_labels is not None:
         per_file = [dagger_pairs(pd.read_parquet(path), args.dagger_rounds) for path in args.dagger_labels]
         labelled = pd.concat(per_file, ignore_index=True)
@@ -524,8 +549,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if mixed:  # --allow-mixed-eps
         metadata["mixed_eps"] = {"init": init_eps, "data": data_eps}
     key = data_key([m for _, m in loaded], [*(args.dagger_labels or ()), *([model_files(args.init)[0]] if init else [])],
-                   {"dagger_rounds": args.dagger_rounds, "label_weight": args.label_weight})
+                   {"dagger_rounds": args.dagger_rounds, "label_weight": args.label_weight,
+                    **({"hold_labels": hold.as_dict()} if hold is not None else {})})
     metadata["data_sha256"] = key
+    if hold is not None:  # the training and validation labels near hover; the test MAE is against the expert's
+        metadata["hold_labels"] = {**hold.as_dict(), "K": regulator.K.tolist()}
     checkpoint = args.out.with_name(args.out.name + ".checkpoint.pt")
     if args.restart:
         checkpoint.unlink(missing_ok=True)

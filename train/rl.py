@@ -169,9 +169,10 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
     from evaluate.suites import box_starts
 
     flights = fly_batch(policy, config, box_starts(config, n, seed), np.zeros((n, 2)))
-    t = np.where(flights.arrived, flights.end * config.dt, np.nan)
-    return {"eval_starts": n, "success_rate": float(flights.arrived.mean()),
-            "median_arrival_time_s": float(np.nanmedian(t)) if flights.arrived.any() else None}
+    ok = flights.success
+    t = np.where(ok, flights.arrival_time, np.nan)
+    return {"eval_starts": n, "success_rate": float(ok.mean()),
+            "median_arrival_time_s": float(np.nanmedian(t)) if ok.any() else None}
 
 
 VALIDATION_SEED = 12345
