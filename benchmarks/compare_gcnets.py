@@ -4,22 +4,21 @@
 
 Each candidate is a G&CNet path prefix (``PATH.safetensors`` + ``PATH.json``, as
 written by ``python -m train.bc``); candidates of different eps may be mixed, each
-gap is against the expert of its own eps. For each one this reports the validation and
-test MAE stored with it, box success and the median and p95 optimality gap over ``--n`` starts of
-the paper's box for each of ``--seeds``, the delay margin at hover, and the largest
-arrival gap of the paper's three flight-test flights (start [0, -1.5]). The choice
-is made on every seed but 0, the leaderboard's: choosing on it would fit the table
-that reports the result. The defaults, 1000 starts of seeds 7 and 1, are the rule
-the shipped networks are chosen by: the p95 of 200 starts rests on ten flights. The
-gap is the leaderboard's (arrival against the expert's arrival, same criterion),
-computed by the same functions. Of the candidates that pass, the one with the lowest
-validation MAE is shipped; the test MAE is what is reported, and choosing on it would
-bias it low, as choosing on seed 0 would bias the leaderboard.
+gap is against the expert of its own eps. The closed loop chooses. For each candidate
+this reports, over ``--n`` starts of the paper's box for each of ``--seeds``, held
+success (arrive, then stay in the arrival region for the suites' hold window) at 0, 18
+and 36 ms of actuation delay, the median and p95 optimality gap; the hover delay margin;
+the worst case of the leaderboard's robustness suite (``--robust-n`` starts per case on
+the first choice seed); the largest arrival gap of the paper's three flight-test flights;
+and, as diagnostics, the validation and test MAE stored with it. The choice is made on
+every seed but 0, the leaderboard's: choosing on it would fit the table that reports the
+result.
 
-It also reports the worst case of the leaderboard's robustness suite (model mismatch
-the networks never saw: mass, thrust, motor lag, pitch bias, delay), ``--robust-n``
-starts per case on the first choice seed, and which case that was. It is not part of
-the rule: it shows what a candidate that wins on the MAE costs in robustness.
+The rule (:func:`choose`) counts the targets of the arrive-and-hold issue each candidate
+meets (:data:`TARGETS`: held 100 % at 0 and 18 ms, >= 98 % at 36 ms, delay margin >= 64 ms,
+median gap <= 0.5 % and p95 gap <= 3 % for eps = 0.2, robustness worst >= 95 %) and ships the
+one that meets the most; ties go to the lower p95 gap. The misses, and by how much, are in
+the table.
 
 The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
 "Choosing a G&CNet" section of BENCHMARKS.md with it, the command and the date.
@@ -28,6 +27,7 @@ The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
@@ -63,6 +63,53 @@ def parse_candidate(text: str) -> tuple[str, Path]:
     return name, path
 
 
+TARGETS: tuple[tuple[str, str, float], ...] = (
+    ("held % @0 ms", ">=", 100.0),
+    ("held % @18 ms", ">=", 100.0),
+    ("held % @36 ms", ">=", 98.0),
+    ("delay margin [ms]", ">=", 64.0),
+    ("median gap %", "<=", 0.5),
+    ("p95 gap %", "<=", 3.0),
+    ("robustness worst %", ">=", 95.0),
+)
+"""(measure, direction, target); seed-wise measures take the worst over the choice seeds."""
+
+
+def _worst(row: pd.Series, measure: str, direction: str, seeds: list[int]) -> float:
+    cols = [f"{measure} (seed {s})" for s in seeds if f"{measure} (seed {s})" in row.index]
+    cols = cols or [c for c in row.index if c.startswith(measure)]
+    values = row[cols].to_numpy(float) if cols else np.array([np.nan])
+    return float(np.nanmin(values) if direction == ">=" else np.nanmax(values)) if np.isfinite(values).any() else np.nan
+
+
+def choose(table: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
+    """``table`` with ``targets met`` and ``misses`` (what is missed, by how much) per candidate, and
+    ``ship`` marking the candidate that meets the most targets (ties: the lower p95 gap). The gap targets
+    apply to eps = 0.2 only, as in the issue; a measure that is missing counts as missed."""
+    choice = [s for s in seeds if s != 0] or seeds
+    met, misses, p95 = [], [], []
+    for _, row in table.iterrows():
+        count, missed = 0, []
+        for measure, direction, target in TARGETS:
+            if "gap" in measure and abs(float(row.get("eps", 0.2)) - 0.2) > 1e-9:
+                continue
+            value = _worst(row, measure, direction, choice)
+            ok = np.isfinite(value) and (value >= target if direction == ">=" else value <= target)
+            count += ok
+            if not ok:
+                missed.append(f"{measure} {value:.3g} (target {direction} {target:g})")
+        met.append(count)
+        misses.append("; ".join(missed) or "none")
+        p95.append(_worst(row, "p95 gap %", "<=", choice))
+    out = table.copy()
+    out["targets met"], out["misses"] = met, misses
+    order = sorted(range(len(out)), key=lambda i: (-met[i], p95[i] if np.isfinite(p95[i]) else np.inf))
+    out["ship"] = False
+    if len(out):
+        out.loc[out.index[order[0]], "ship"] = True
+    return out
+
+
 def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
             config: Quad2DConfig = Quad2DConfig(), robust_n: int = 0) -> pd.DataFrame:
     """One row per candidate: stored validation and test MAE, box success / median / p95 gap per seed, delay margin,
@@ -85,9 +132,13 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
         box = paper_box(policies, config, n=n, seed=seed, optimal_tf=optimal_tf_for_box(policies, n, seed, config))
         for name, m in box.groupby("policy", sort=False):
             gap = 100 * m["gap"].to_numpy(float)
-            rows[name][f"success % (seed {seed})"] = 100 * m["success"].mean()
+            rows[name][f"held % @0 ms (seed {seed})"] = 100 * m["success"].mean()
             rows[name][f"median gap % (seed {seed})"] = float(np.nanmedian(gap))
             rows[name][f"p95 gap % (seed {seed})"] = float(np.nanpercentile(gap, 95))
+        for tau in (0.018, 0.036):
+            delayed = paper_box(policies, dataclasses.replace(config, delay=tau), n=n, seed=seed)
+            for name, m in delayed.groupby("policy", sort=False):
+                rows[name][f"held % @{round(1000 * tau)} ms (seed {seed})"] = 100 * m["success"].mean()
     # The paper's flight-test scenario: three fixed flights, the slowest against the expert's optimal arrival.
     starts = np.array([relative_start(FLIGHT_TEST_START, target) for target in FLIGHT_TEST_TARGETS])
     for name, m in flight_test(policies, config).groupby("policy", sort=False):
@@ -99,11 +150,12 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
         # The leaderboard's own policy x case success table, so the worst case is read the same way.
         per_case = robustness_table(robustness(policies, config, n=robust_n, seed=robust_seed)).set_index("policy")
         for name, success in per_case.iterrows():
-            rows[name][f"robustness worst success % (seed {robust_seed})"] = float(success.min())
+            rows[name][f"robustness worst % (seed {robust_seed})"] = float(success.min())
             rows[name]["robustness worst case"] = str(success.idxmin())
     table = pd.DataFrame(list(rows.values()))
-    first = [c for c in table.columns if c in ("candidate", "path", "eps", "MAE over") or c.endswith("MAE")]
-    return table[first + [c for c in table.columns if c not in first]]
+    first = [c for c in table.columns if c in ("candidate", "path", "eps")]
+    last = [c for c in table.columns if c == "MAE over" or c.endswith("MAE")]
+    return choose(table[first + [c for c in table.columns if c not in first + last] + last], seeds)
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -130,12 +182,13 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         "## Choosing a G&CNet", "",
         f"Produced {stamp} on this machine by `{command}`. The choice is made on "
         + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
-        + f", {args.n} box starts each; seed 0 is the leaderboard's. Gap: arrival time over the expert's arrival time"
+        + f", {args.n} box starts each; seed 0 is the leaderboard's. Held: arrived, then stayed in the arrival"
+        " region for the suites' hold window. Gap: arrival time over the expert's arrival time"
         " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
-        " flights. MAE: the larger of u1 and u2, stored with the model at training; of the candidates that pass,"
-        " the lowest val MAE is shipped (the test MAE is reported, not chosen on)."
-        + (f" Robustness worst: the lowest box success over the leaderboard's robustness cases, {args.robust_n}"
-           " starts each; it is shown, not part of the rule." if args.robust_n > 0 else ""), "",
+        " flights. Robustness worst: the lowest held success over the leaderboard's robustness cases"
+        f" ({args.robust_n} starts each). The rule ships the candidate that meets the most of the"
+        " arrive-and-hold targets (`TARGETS` in the script), ties to the lower p95 gap; MAE (the larger of u1"
+        " and u2, stored at training) is a diagnostic, not part of the rule.", "",
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
         "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
     ])

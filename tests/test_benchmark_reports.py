@@ -40,7 +40,8 @@ def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets
     box = paper_box(make, config, n=6, seed=3, optimal_tf=optimal_tf_for_box(make, 6, 3, config))
     row = table.iloc[0]
     assert row["p95 gap % (seed 3)"] == pytest.approx(np.nanpercentile(100 * box["gap"], 95))
-    assert row["success % (seed 3)"] == 100 * box["success"].mean()
+    assert row["held % @0 ms (seed 3)"] == 100 * box["success"].mean()
+    assert 0 <= row["held % @36 ms (seed 3)"] <= 100 and row["targets met"] >= 0 and bool(row["ship"])
     assert row["test MAE"] > 0 and row["delay margin [ms]"] > 0
     stored = {rec["split"]: rec for rec in load_gcnet(path).config.metadata["mae"]}
     assert row["val MAE"] == max(stored["val"]["mae_u1"], stored["val"]["mae_u2"])  # what the choice reads
@@ -56,8 +57,28 @@ def test_candidate_robustness_is_its_worst_leaderboard_robustness_case_on_the_ch
     flown = robustness({"shipped": lambda cfg: GCNetPolicy.load(path, "shipped")}, config, n=4, seed=5)
     per_case = 100 * flown.groupby("case", sort=False)["success"].mean()
     row = table.iloc[0]
-    assert row["robustness worst success % (seed 5)"] == per_case.min()
+    assert row["robustness worst % (seed 5)"] == per_case.min()
     assert row["robustness worst case"] == per_case.idxmin()
+
+
+def test_the_choice_ships_the_candidate_meeting_most_targets_and_names_each_miss(compare_gcnets):
+    def candidate(name, eps, held36, margin, p95, worst=99.0):
+        return {"candidate": name, "eps": eps, "held % @0 ms (seed 7)": 100.0, "held % @18 ms (seed 7)": 100.0,
+                "held % @36 ms (seed 7)": held36, "delay margin [ms]": margin, "median gap % (seed 7)": 0.1,
+                "p95 gap % (seed 7)": p95, "robustness worst % (seed 7)": worst}
+
+    table = pd.DataFrame([candidate("fast but shaky", 0.2, 40.0, 6.3, 0.9),
+                          candidate("holds", 0.2, 99.0, 80.0, 2.5),
+                          candidate("holds, slower", 0.2, 99.0, 90.0, 2.9),
+                          candidate("eps 0.5, gap not a target", 0.5, 99.0, 70.0, 9.0, worst=90.0)])
+    out = compare_gcnets.choose(table, seeds=[0, 7])
+    assert list(out["targets met"]) == [5, 7, 7, 4]  # eps 0.5: five targets apply, robustness missed
+    assert out.set_index("candidate").ship.to_dict() == {"fast but shaky": False, "holds": True,
+                                                          "holds, slower": False, "eps 0.5, gap not a target": False}
+    misses = out.set_index("candidate").misses
+    assert "held % @36 ms 40 (target >= 98)" in misses["fast but shaky"] and "delay margin [ms] 6.3" in misses[
+        "fast but shaky"]
+    assert misses["holds"] == "none" and misses["eps 0.5, gap not a target"].startswith("robustness worst % 90")
 
 
 def test_negative_robust_n_is_a_usage_error(compare_gcnets, capsys):
