@@ -11,14 +11,13 @@
 
 from __future__ import annotations
 
-import os
-
-# The native kernel splits large batches over OpenMP threads. Idle OpenMP threads spin by
-# default, which steals a core from the caller (the learner, the solver) between steps;
-# passive waiting costs little here. Set OMP_WAIT_POLICY yourself to override.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import gymnasium as gym  # noqa: E402
+# Threading: the native kernel chooses its thread count per call. Batches below
+# quad2d_env._sim.PAR_MIN drones (2048) run on the calling thread alone, so they never
+# start or wake an OpenMP team that would spin on a core the learner needs between steps;
+# larger batches use OpenMP's default team (OMP_NUM_THREADS, or Simulator.max_threads).
+# The process-wide OpenMP settings (OMP_WAIT_POLICY, ...) are left to the user: libgomp is
+# shared with torch, so setting them here would change torch's threading too.
+import gymnasium as gym
 
 from .config import PAPER_INITIAL_BOX, Quad2DConfig, QuadParams, make_config
 from .dynamics import CONTROL_NAMES, STATE_NAMES, casadi_dynamics, dynamics, hover_state

@@ -27,11 +27,16 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <omp.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define BLOCK 256
+/* Threads pay off only when a step has enough work to hide the fork/join; below this many
+ * drones the step runs on the calling thread alone and never wakes (or keeps spinning) an
+ * OpenMP team, so a learner sharing the cores keeps them between steps. */
+#define PAR_MIN 2048
 
 enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
 enum { C_THR, C_BASE, C_ROT, C_DRAG, C_G, NC };             /* coefficient rows */
@@ -52,12 +57,17 @@ typedef struct {
     PyObject_HEAD
     Task task;
     Py_ssize_t n, head;
-    Py_buffer views[10];
+    Py_buffer views[18];
     double *state, *coef, *ring, *target, *reward;
     float *obs;
     uint8_t *flags;
     int32_t *steps, *arrival, *inside; /* episode clocks, see the header */
+    /* The outcome of the last step, unpacked per drone for the Python views (numpy bool and float64). */
+    uint8_t *o_term, *o_trunc, *o_arrived, *o_failed, *o_held;
+    double *o_t, *o_arrival_t, *o_hold;
     double *cmd; /* scratch: clipped commands, 2 x n */
+    Py_ssize_t ndone; /* drones terminated or truncated by the last step */
+    int max_threads; /* 0: omp_get_max_threads() at each call */
     int nviews;
 } Kernel;
 
@@ -162,7 +172,7 @@ static void observe_range(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
     }
 }
 
-static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
+static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
 {
     const Task *T = &k->task;
     const Py_ssize_t n = k->n, m = i1 - i0;
@@ -172,6 +182,10 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
     const double h = T->h, inv_tau = T->inv_tau;
     const int lag = T->lag;
     double a1[BLOCK], a2[BLOCK], energy[BLOCK], dist0[BLOCK];
+    Py_ssize_t ndone = 0;
+    uint64_t nan_bits = 0x7ff8000000000000ULL;
+    double nan_v;
+    memcpy(&nan_v, &nan_bits, sizeof nan_v);
 
     for (Py_ssize_t j = 0; j < m; ++j) {
         const Py_ssize_t i = i0 + j;
@@ -226,8 +240,18 @@ static void step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         const int truncated = !terminated && step >= T->max_steps;
         k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0) | (held ? F_HELD : 0) |
                                 (terminated ? F_TERMINATED : 0) | (truncated ? F_TRUNCATED : 0));
+        k->o_term[i] = (uint8_t)terminated;
+        k->o_trunc[i] = (uint8_t)truncated;
+        k->o_arrived[i] = (uint8_t)arrived;
+        k->o_failed[i] = (uint8_t)failed;
+        k->o_held[i] = (uint8_t)held;
+        k->o_t[i] = (double)step * T->dt;
+        k->o_arrival_t[i] = k->arrival[i] >= 0 ? (double)k->arrival[i] * T->dt : nan_v;
+        k->o_hold[i] = (double)(k->inside[i] > 0 ? k->inside[i] - 1 : 0) * T->dt;
+        ndone += terminated || truncated;
     }
     observe_range(k, i0, i1);
+    return ndone;
 }
 
 /* ---- Python glue ------------------------------------------------------- */
@@ -248,7 +272,8 @@ static int take_view(Kernel *self, PyObject *obj, const char *name, char fmt, Py
     self->nviews++;
     const char *f = b->format ? b->format : "B";
     if (*f == '<' || *f == '=' || *f == '@') f++;
-    if (f[0] != fmt || f[1] != '\0' || b->len != count * b->itemsize) {
+    const int same = f[0] == fmt || (fmt == 'B' && f[0] == '?');
+    if (!same || f[1] != '\0' || b->len != count * b->itemsize) {
         PyErr_Format(PyExc_ValueError, "Kernel: array '%s' must be C-contiguous '%c' with %zd items", name, fmt, count);
         return -1;
     }
@@ -259,14 +284,17 @@ static int take_view(Kernel *self, PyObject *obj, const char *name, char fmt, Py
 static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
 {
     static char *kwlist[] = {"task", "state", "coef", "ring", "target", "obs", "reward", "flags",
-                             "steps", "arrival", "inside", NULL};
+                             "steps", "arrival", "inside", "terminated", "truncated", "arrived", "failed",
+                             "held", "t", "arrival_time", "hold", NULL};
     PyObject *task, *st, *co, *ri, *tg, *ob, *rw, *fl, *sp, *ar, *in;
+    PyObject *oterm, *otrunc, *oarr, *ofail, *oheld, *ot, *oat, *ohold;
     if (self->nviews) {
         PyErr_SetString(PyExc_RuntimeError, "Kernel is already initialised");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOOOOO", kwlist, &PyDict_Type, &task,
-                                     &st, &co, &ri, &tg, &ob, &rw, &fl, &sp, &ar, &in))
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOOOOOOOOOOOOO", kwlist, &PyDict_Type, &task,
+                                     &st, &co, &ri, &tg, &ob, &rw, &fl, &sp, &ar, &in, &oterm, &otrunc,
+                                     &oarr, &ofail, &oheld, &ot, &oat, &ohold))
         return -1;
     Task *T = &self->task;
 #define GETF(key, dst)                                                                      \
@@ -313,7 +341,15 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
         take_view(self, fl, "flags", 'B', n, (void **)&self->flags) < 0 ||
         take_view(self, sp, "steps", 'i', n, (void **)&self->steps) < 0 ||
         take_view(self, ar, "arrival", 'i', n, (void **)&self->arrival) < 0 ||
-        take_view(self, in, "inside", 'i', n, (void **)&self->inside) < 0)
+        take_view(self, in, "inside", 'i', n, (void **)&self->inside) < 0 ||
+        take_view(self, oterm, "terminated", 'B', n, (void **)&self->o_term) < 0 ||
+        take_view(self, otrunc, "truncated", 'B', n, (void **)&self->o_trunc) < 0 ||
+        take_view(self, oarr, "arrived", 'B', n, (void **)&self->o_arrived) < 0 ||
+        take_view(self, ofail, "failed", 'B', n, (void **)&self->o_failed) < 0 ||
+        take_view(self, oheld, "held", 'B', n, (void **)&self->o_held) < 0 ||
+        take_view(self, ot, "t", 'd', n, (void **)&self->o_t) < 0 ||
+        take_view(self, oat, "arrival_time", 'd', n, (void **)&self->o_arrival_t) < 0 ||
+        take_view(self, ohold, "hold", 'd', n, (void **)&self->o_hold) < 0)
         return -1;
     self->cmd = malloc(2 * n * sizeof(double));
     if (!self->cmd) {
@@ -363,13 +399,28 @@ static PyObject *Kernel_step(Kernel *self, PyObject *action)
     PyBuffer_Release(&b);
 
     const Py_ssize_t nblocks = (n + BLOCK - 1) / BLOCK;
-    Py_BEGIN_ALLOW_THREADS
-#pragma omp parallel for schedule(static) if (n >= 4 * BLOCK)
-    for (Py_ssize_t blk = 0; blk < nblocks; ++blk) {
-        const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
-        step_block(self, i0, i1);
+    Py_ssize_t ndone = 0;
+    int nt = 1;
+    if (n >= PAR_MIN) {
+        nt = self->max_threads > 0 ? self->max_threads : omp_get_max_threads();
+        if (nt > nblocks) nt = (int)nblocks;
     }
-    Py_END_ALLOW_THREADS
+    if (nt <= 1) {
+        /* One thread: no OpenMP region at all, so no team is woken or left spinning. */
+        for (Py_ssize_t blk = 0; blk < nblocks; ++blk) {
+            const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
+            ndone += step_block(self, i0, i1);
+        }
+    } else {
+        Py_BEGIN_ALLOW_THREADS
+#pragma omp parallel for schedule(static) num_threads(nt) reduction(+ : ndone)
+        for (Py_ssize_t blk = 0; blk < nblocks; ++blk) {
+            const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
+            ndone += step_block(self, i0, i1);
+        }
+        Py_END_ALLOW_THREADS
+    }
+    self->ndone = ndone;
     if (T->delay > 0)
         self->head = (self->head + T->nsub) % T->delay;
     /* Drone 0's outcome, so the single environment needs no array indexing. */
@@ -391,6 +442,28 @@ static PyObject *Kernel_get_head(Kernel *self, void *Py_UNUSED(closure))
     return PyLong_FromSsize_t(self->head);
 }
 
+static PyObject *Kernel_get_ndone(Kernel *self, void *Py_UNUSED(closure))
+{
+    return PyLong_FromSsize_t(self->ndone);
+}
+
+static PyObject *Kernel_get_max_threads(Kernel *self, void *Py_UNUSED(closure))
+{
+    return PyLong_FromLong(self->max_threads);
+}
+
+static int Kernel_set_max_threads(Kernel *self, PyObject *value, void *Py_UNUSED(closure))
+{
+    long v = value ? PyLong_AsLong(value) : -1;
+    if (v == -1 && PyErr_Occurred()) return -1;
+    if (v < 0) {
+        PyErr_SetString(PyExc_ValueError, "max_threads must be >= 0 (0: OpenMP's default)");
+        return -1;
+    }
+    self->max_threads = (int)v;
+    return 0;
+}
+
 static PyMethodDef Kernel_methods[] = {
     {"step", (PyCFunction)Kernel_step, METH_O,
      "step(action): advance every drone by one control period.\n\n"
@@ -402,6 +475,10 @@ static PyMethodDef Kernel_methods[] = {
 
 static PyGetSetDef Kernel_getset[] = {
     {"head", (getter)Kernel_get_head, NULL, "Read position of the delay ring buffer.", NULL},
+    {"ndone", (getter)Kernel_get_ndone, NULL, "Drones terminated or truncated by the last step.", NULL},
+    {"max_threads", (getter)Kernel_get_max_threads, (setter)Kernel_set_max_threads,
+     "Threads for a step of at least PAR_MIN drones (0, the default: omp_get_max_threads()); "
+     "smaller steps always run on the calling thread.", NULL},
     {NULL, NULL, NULL, NULL, NULL}};
 
 static PyTypeObject KernelType = {
@@ -433,5 +510,6 @@ PyMODINIT_FUNC PyInit__sim(void)
         return NULL;
     }
     PyModule_AddIntConstant(m, "BLOCK", BLOCK);
+    PyModule_AddIntConstant(m, "PAR_MIN", PAR_MIN);
     return m;
 }

@@ -24,7 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 
 from .config import Quad2DConfig, QuadParams
-from .simulator import ARRIVED, FAILED, HELD, TERMINATED, TRUNCATED, Simulator
+from .simulator import Simulator
 
 __all__ = ["Episodes", "DroneView", "observation_space", "action_space", "parse_reset_options", "seed_list",
            "check_actions"]
@@ -120,9 +120,12 @@ class Episodes:
         self.autoreset = autoreset
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         self._box = np.asarray(config.initial_box)
+        self._lo = self._box[:, 0].astype(float)
+        self._span = self._box[:, 1] - self._box[:, 0]
         self._target = np.asarray(config.target, dtype=float)
         self._all = np.arange(n)
-        self._zero_obs = np.zeros((n, 6), dtype=np.float32)
+        self._action_shapes = ((n, 2), (2,)) if n == 1 else ((n, 2),)
+        self._kernel_step = self.sim._kernel.step
 
     # -- seeding and reset -------------------------------------------------
     def seed(self, seeds: Sequence[int | None]) -> None:
@@ -141,11 +144,17 @@ class Episodes:
         targets = np.broadcast_to(self._target, (k, 2)) if targets is None else np.asarray(targets, float)
         params: list[QuadParams] | None = [] if self.config.param_noise else None
         if states is None:
+            # lo + span * U is exactly what Generator.uniform(lo, hi) computes (same draws,
+            # same rounding), without its argument handling: this loop is the per-reset cost.
             states = np.empty((k, 6))
-            for j, i in enumerate(idx):
-                states[j] = self.rngs[i].uniform(self._box[:, 0], self._box[:, 1])
+            lo, span, rngs = self._lo, self._span, self.rngs
+            for j, i in enumerate(idx.tolist()):
+                rng = rngs[i]
+                states[j] = rng.random(6)
                 if params is not None:
-                    params.append(self.config.sample_params(self.rngs[i]))
+                    params.append(self.config.sample_params(rng))
+            states *= span
+            states += lo
             states[:, :2] += targets
         elif params is not None:
             params = [self.config.sample_params(self.rngs[i]) for i in idx]
@@ -162,39 +171,43 @@ class Episodes:
         ``final_obs`` and ``final_state`` hold the last observation and absolute
         state of the episodes that ended (zero rows elsewhere) and ``done`` their mask.
         """
-        self.sim.step(check_actions(actions, self.num_envs))
+        sim = self.sim
+        if not (type(actions) is np.ndarray and actions.shape in self._action_shapes
+                and (actions.dtype == np.float32 or actions.dtype == np.float64) and actions.flags.c_contiguous):
+            actions = check_actions(actions, self.num_envs)
+        self._kernel_step(actions)
+        # Fresh arrays every step: nothing returned aliases a buffer the next step overwrites.
+        obs = sim.obs.copy()
+        reward = sim.reward.copy()
+        terminated = sim.terminated.copy()
+        truncated = sim.truncated.copy()
         info = self.outcome()
-        flags = self.sim.flags
-        terminated = (flags & TERMINATED) != 0
-        truncated = (flags & TRUNCATED) != 0
-        obs = self.sim.obs.copy()
-        reward = self.sim.reward.copy()
         if self.autoreset:
-            done = terminated | truncated
-            info["done"] = done
-            if done.any():
+            if sim.ndone:
+                done = terminated | truncated
                 idx = np.flatnonzero(done)
-                final_obs = self._zero_obs.copy()
+                final_obs = np.zeros((self.num_envs, 6), dtype=np.float32)
                 final_obs[idx] = obs[idx]
                 final_state = np.zeros((self.num_envs, 6))
-                final_state[idx] = self.sim.states_of(idx)
+                final_state[idx] = sim.states_of(idx)
                 info["final_obs"], info["final_state"] = final_obs, final_state
                 self.reset(idx)
-                obs[idx] = self.sim.obs[idx]
+                obs[idx] = sim.obs[idx]
+            else:
+                done = np.zeros(self.num_envs, dtype=bool)
+            info["done"] = done
         return obs, reward, terminated, truncated, info
 
     def outcome(self) -> dict[str, np.ndarray]:
         """The per-drone flags and clocks of the last step (see :meth:`step`)."""
-        sim, dt = self.sim, self.config.dt
-        flags = sim.flags
-        arrival = sim.arrival_step
+        sim = self.sim
         return {
-            "t": sim.steps * dt,
-            "arrived": (flags & ARRIVED) != 0,
-            "failed": (flags & FAILED) != 0,
-            "held": (flags & HELD) != 0,
-            "arrival_time": np.where(arrival >= 0, arrival * dt, np.nan),
-            "hold": np.maximum(sim.inside - 1, 0) * dt,
+            "t": sim.t.copy(),
+            "arrived": sim.arrived.copy(),
+            "failed": sim.failed.copy(),
+            "held": sim.held.copy(),
+            "arrival_time": sim.arrival_time.copy(),
+            "hold": sim.hold.copy(),
         }
 
     def view(self, i: int) -> DroneView:

@@ -122,6 +122,11 @@ class Quad2DTargetEnv(gym.Env):
         # Made by gymnasium.make, the TimeLimit wrapper (max_episode_steps) is the one limit.
         self._episodes = Episodes(self.config, 1, max_steps=_NO_LIMIT if outer_time_limit else None)
         self._sim = self._episodes.sim
+        self._kernel_step = self._sim._kernel.step
+        # Drone 0's clocks as memoryviews: indexing one gives a Python int, faster than numpy scalars.
+        self._steps0 = memoryview(self._sim.steps)
+        self._arrival0 = memoryview(self._sim.arrival_step)
+        self._inside0 = memoryview(self._sim.inside)
         self._dt = self.config.dt
         self._renderer = None
         self._trail: list[tuple[float, float]] = []
@@ -150,7 +155,7 @@ class Quad2DTargetEnv(gym.Env):
     @property
     def t(self) -> float:
         """Simulated time since reset, s."""
-        return int(self._sim.steps[0]) * self._dt
+        return self._steps0[0] * self._dt
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         states, targets = parse_reset_options(options, self.config, 1)
@@ -167,9 +172,9 @@ class Quad2DTargetEnv(gym.Env):
         if not (isinstance(action, np.ndarray) and action.shape == (2,)
                 and (action.dtype == np.float32 or action.dtype == np.float64) and action.flags.c_contiguous):
             action = check_actions(action, 1)
-        reward, flags = self._sim.step(action)
-        terminated = bool(flags & TERMINATED)
-        truncated = bool(flags & TRUNCATED)
+        reward, flags = self._kernel_step(action)
+        terminated = (flags & TERMINATED) != 0
+        truncated = (flags & TRUNCATED) != 0
         if self.render_mode is not None:
             s = self._sim.state0
             self._trail.append((float(s[0]), float(s[1])))
@@ -178,18 +183,18 @@ class Quad2DTargetEnv(gym.Env):
         return self._sim.obs0.copy(), reward, terminated, truncated, self._info(flags)
 
     def _info(self, flags: int) -> dict:
-        sim = self._sim
-        arrival = int(sim.arrival_step[0])
-        inside = int(sim.inside[0])
+        sim, dt = self._sim, self._dt
+        arrival = self._arrival0[0]
+        inside = self._inside0[0]
         return {
             "state": sim.state0.copy(),
             "target": sim.target0.copy(),
-            "t": int(sim.steps[0]) * self._dt,
-            "arrived": bool(flags & ARRIVED),
-            "failed": bool(flags & FAILED),
-            "held": bool(flags & HELD),
-            "arrival_time": arrival * self._dt if arrival >= 0 else None,
-            "hold": (inside - 1) * self._dt if inside > 0 else 0.0,
+            "t": self._steps0[0] * dt,
+            "arrived": (flags & ARRIVED) != 0,
+            "failed": (flags & FAILED) != 0,
+            "held": (flags & HELD) != 0,
+            "arrival_time": arrival * dt if arrival >= 0 else None,
+            "hold": (inside - 1) * dt if inside > 0 else 0.0,
         }
 
     # ------------------------------------------------------------------

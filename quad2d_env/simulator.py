@@ -58,6 +58,11 @@ class Simulator:
     drone; :attr:`steps` (control periods since reset), :attr:`arrival_step` (the
     step of first arrival, -1 before it) and :attr:`inside` (consecutive steps in
     the arrival region: the hold clock) are the episode's clocks, kept by the kernel.
+    The kernel also unpacks the outcome per drone into :attr:`terminated`, :attr:`truncated`,
+    :attr:`arrived`, :attr:`failed`, :attr:`held` (bool) and :attr:`t`, :attr:`arrival_time`
+    (nan before the first arrival), :attr:`hold` (s, float64), and counts the finished
+    drones in :attr:`ndone`. All of these are buffers the next step overwrites: copy
+    what you keep.
     """
 
     def __init__(self, config: Quad2DConfig, num_envs: int = 1, max_steps: int | None = None) -> None:
@@ -75,6 +80,14 @@ class Simulator:
         self.steps = np.zeros(n, dtype=np.int32)
         self.arrival_step = np.full(n, -1, dtype=np.int32)
         self.inside = np.zeros(n, dtype=np.int32)
+        self.terminated = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+        self.arrived = np.zeros(n, dtype=bool)
+        self.failed = np.zeros(n, dtype=bool)
+        self.held = np.zeros(n, dtype=bool)
+        self.t = np.zeros(n)
+        self.arrival_time = np.full(n, np.nan)
+        self.hold = np.zeros(n)
         self.params: list[QuadParams] = [config.params] * n
         self._coef[:] = np.asarray(coefficients(config.params))[:, None]
         lo, hi = config.throttle_limits
@@ -106,11 +119,28 @@ class Simulator:
             "terminate_on_arrival": float(config.terminate_on_arrival),
         }
         self._kernel = _sim.Kernel(task, self._state, self._coef, self._ring, self._target,
-                                   self.obs, self.reward, self.flags, self.steps, self.arrival_step, self.inside)
+                                   self.obs, self.reward, self.flags, self.steps, self.arrival_step, self.inside,
+                                   self.terminated, self.truncated, self.arrived, self.failed, self.held,
+                                   self.t, self.arrival_time, self.hold)
         # Views the single environment reads every step without indexing cost.
         self.state0 = self._state[:6, 0]
         self.target0 = self._target[:, 0]
         self.obs0 = self.obs[0]
+
+    @property
+    def ndone(self) -> int:
+        """Drones terminated or truncated by the last :meth:`step`."""
+        return self._kernel.ndone
+
+    @property
+    def max_threads(self) -> int:
+        """Threads for a step of at least ``_sim.PAR_MIN`` drones (0: OpenMP's default,
+        ``OMP_NUM_THREADS`` or the core count); smaller batches always use one thread."""
+        return self._kernel.max_threads
+
+    @max_threads.setter
+    def max_threads(self, value: int) -> None:
+        self._kernel.max_threads = int(value)
 
     # -- state access ----------------------------------------------------
     @property
@@ -154,8 +184,10 @@ class Simulator:
         throttle (hover by default); ``params`` optionally replaces the
         drones' physical parameters (domain randomisation).
         """
-        idx = np.arange(self.num_envs)[index]
-        idx = np.atleast_1d(idx)
+        if isinstance(index, np.ndarray) and index.ndim == 1 and index.dtype.kind in "iu":
+            idx = index  # already drone numbers (Episodes' autoreset): skip the arange
+        else:
+            idx = np.atleast_1d(np.arange(self.num_envs)[index])
         states = np.asarray(states, dtype=float).reshape(len(idx), 6)
         targets = np.asarray(targets, dtype=float).reshape(len(idx), 2)
         if not (np.all(np.isfinite(states)) and np.all(np.isfinite(targets))):
@@ -168,6 +200,9 @@ class Simulator:
         self.arrival_step[idx] = -1
         self.inside[idx] = 0
         self.flags[idx] = 0
+        for out in (self.terminated, self.truncated, self.arrived, self.failed, self.held, self.t, self.hold):
+            out[idx] = 0
+        self.arrival_time[idx] = np.nan
         if params is not None:
             if len(params) != len(idx):
                 raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")

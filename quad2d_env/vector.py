@@ -74,6 +74,8 @@ class Quad2DTargetVectorEnv(_GymVectorEnv):
         self.render_mode = None
         self.closed = False
         self._ones = np.ones(num_envs, dtype=bool)
+        self._ones.flags.writeable = False
+        self._masks = {"_" + key: self._ones for key in ("t", "arrived", "failed", "held", "arrival_time", "hold")}
         if GYMNASIUM_1:
             self.metadata = dict(self.metadata, autoreset_mode=AutoresetMode.SAME_STEP)
         else:
@@ -96,8 +98,8 @@ class Quad2DTargetVectorEnv(_GymVectorEnv):
             info[_FINAL_OBS_KEY] = final_obs
             info["_" + _FINAL_OBS_KEY] = done
             info["_final_state"] = done
-        for key in ("t", "arrived", "failed", "held", "arrival_time", "hold"):
-            info["_" + key] = self._ones
+        # Every per-drone entry is present for every drone: one shared all-True mask (read-only).
+        info.update(self._masks)
         return obs, reward, terminated, truncated, info
 
     def close_extras(self, **kwargs: Any) -> None:
