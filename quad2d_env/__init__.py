@@ -14,9 +14,9 @@ from __future__ import annotations
 # Threading: the native kernel chooses its thread count per call. Batches below
 # quad2d_env._sim.PAR_MIN drones (2048) run on the calling thread alone, so they never
 # start or wake an OpenMP team that would spin on a core the learner needs between steps;
-# larger batches use OpenMP's default team (OMP_NUM_THREADS, or Simulator.max_threads).
-# The process-wide OpenMP settings (OMP_WAIT_POLICY, ...) are left to the user: libgomp is
-# shared with torch, so setting them here would change torch's threading too.
+# larger batches use QUAD2D_NUM_THREADS threads (default 1; 0: OpenMP's default team), or
+# Simulator.max_threads. The process-wide OpenMP settings (OMP_WAIT_POLICY, ...) are left
+# to the user: libgomp is shared with torch, so setting them here would change torch too.
 import gymnasium as gym
 
 from .config import PAPER_INITIAL_BOX, Quad2DConfig, QuadParams, make_config

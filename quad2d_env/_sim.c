@@ -22,7 +22,9 @@
  * consecutive steps inside the arrival region (the hold clock), and from them
  * the flags HELD (inside for hold_steps periods after entering), TERMINATED
  * (failed, or held when arrival ends the episode) and TRUNCATED (the step
- * limit, unless terminated).
+ * limit, unless terminated). It unpacks that outcome per drone into the
+ * bool/float64 arrays the Python views return (copied there), and chooses the
+ * thread count per call: one thread, and no OpenMP region, below PAR_MIN drones.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -437,6 +439,51 @@ static PyObject *Kernel_observe(Kernel *self, PyObject *Py_UNUSED(ignored))
     Py_RETURN_NONE;
 }
 
+/* restart(idx): new episodes for drones idx (int64 buffer): clocks, flags and outcome cleared,
+ * obs recomputed from the state Python has just written. */
+static PyObject *Kernel_restart(Kernel *self, PyObject *index)
+{
+    Py_buffer b;
+    if (!self->cmd) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(index, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return NULL;
+    const char *f = b.format ? b.format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    if (!((f[0] == 'q' || f[0] == 'l') && f[1] == '\0' && b.itemsize == 8)) {
+        PyBuffer_Release(&b);
+        PyErr_SetString(PyExc_TypeError, "restart: index must be a C-contiguous int64 array");
+        return NULL;
+    }
+    const int64_t *idx = (const int64_t *)b.buf;
+    const Py_ssize_t k = b.len / 8;
+    uint64_t nan_bits = 0x7ff8000000000000ULL;
+    double nan_v;
+    memcpy(&nan_v, &nan_bits, sizeof nan_v);
+    for (Py_ssize_t j = 0; j < k; ++j)  /* negative indices count from the end, as in numpy */
+        if (idx[j] < -self->n || idx[j] >= self->n) {
+            PyBuffer_Release(&b);
+            PyErr_Format(PyExc_IndexError, "restart: drone %lld out of range [0, %zd)", (long long)idx[j], self->n);
+            return NULL;
+        }
+    for (Py_ssize_t j = 0; j < k; ++j) {
+        const Py_ssize_t i = (Py_ssize_t)(idx[j] < 0 ? idx[j] + self->n : idx[j]);
+        self->steps[i] = 0;
+        self->arrival[i] = -1;
+        self->inside[i] = 0;
+        self->flags[i] = 0;
+        self->o_term[i] = self->o_trunc[i] = self->o_arrived[i] = self->o_failed[i] = self->o_held[i] = 0;
+        self->o_t[i] = 0.0;
+        self->o_hold[i] = 0.0;
+        self->o_arrival_t[i] = nan_v;
+        observe_range(self, i, i + 1);
+    }
+    PyBuffer_Release(&b);
+    Py_RETURN_NONE;
+}
+
 static PyObject *Kernel_get_head(Kernel *self, void *Py_UNUSED(closure))
 {
     return PyLong_FromSsize_t(self->head);
@@ -471,6 +518,8 @@ static PyMethodDef Kernel_methods[] = {
      "ValueError before anything changes; finite values are clipped to the throttle limits.\n"
      "Returns (reward, flags) of drone 0."},
     {"observe", (PyCFunction)Kernel_observe, METH_NOARGS, "Recompute obs from state (after a reset)."},
+    {"restart", (PyCFunction)Kernel_restart, METH_O,
+     "restart(idx): clear the clocks, flags and outcome of drones idx (int64 array) and recompute their obs."},
     {NULL, NULL, 0, NULL}};
 
 static PyGetSetDef Kernel_getset[] = {

@@ -9,6 +9,7 @@ use the same object with more drones, so both run exactly the same code.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 
@@ -16,7 +17,7 @@ from . import _sim
 from .config import Quad2DConfig, QuadParams
 from .dynamics import STATE_NAMES
 
-__all__ = ["Simulator", "ARRIVED", "FAILED", "HELD", "TERMINATED", "TRUNCATED", "carry_forward"]
+__all__ = ["Simulator", "ARRIVED", "FAILED", "HELD", "TERMINATED", "TRUNCATED", "carry_forward", "default_threads"]
 
 ARRIVED = 1
 """Bit of :attr:`Simulator.flags`: within arrival radius and speed tolerance."""
@@ -29,7 +30,29 @@ TERMINATED = 8
 TRUNCATED = 16
 """Bit of :attr:`Simulator.flags`: the step limit was reached without termination."""
 
-_COEF_ROWS = 5  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
+_COEF_ROWS = 5
+
+THREADS_ENV = "QUAD2D_NUM_THREADS"
+
+
+def default_threads() -> int:
+    """Threads a new Simulator uses for batches of at least ``_sim.PAR_MIN`` drones.
+
+    One unless ``QUAD2D_NUM_THREADS`` says otherwise (0: OpenMP's default team, i.e.
+    ``OMP_NUM_THREADS`` or every core). One is the default because an OpenMP team
+    either spins between steps, taking the core a learner needs (libgomp's default,
+    shared with torch), or waits passively, which needs the process-wide
+    ``OMP_WAIT_POLICY=PASSIVE`` that slows torch too; and on a shared machine a
+    spinning team collapses when a peer thread is descheduled (see BENCHMARKS.md).
+    """
+    raw = os.environ.get(THREADS_ENV, "1")
+    try:
+        value = int(raw)
+    except ValueError:
+        raise ValueError(f"{THREADS_ENV} must be a non-negative integer, got {raw!r}") from None
+    if value < 0:
+        raise ValueError(f"{THREADS_ENV} must be a non-negative integer, got {raw!r}")
+    return value  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
 
 
 def coefficients(params: QuadParams) -> tuple[float, float, float, float, float]:
@@ -122,6 +145,7 @@ class Simulator:
                                    self.obs, self.reward, self.flags, self.steps, self.arrival_step, self.inside,
                                    self.terminated, self.truncated, self.arrived, self.failed, self.held,
                                    self.t, self.arrival_time, self.hold)
+        self._kernel.max_threads = default_threads()
         # Views the single environment reads every step without indexing cost.
         self.state0 = self._state[:6, 0]
         self.target0 = self._target[:, 0]
@@ -135,7 +159,8 @@ class Simulator:
     @property
     def max_threads(self) -> int:
         """Threads for a step of at least ``_sim.PAR_MIN`` drones (0: OpenMP's default,
-        ``OMP_NUM_THREADS`` or the core count); smaller batches always use one thread."""
+        ``OMP_NUM_THREADS`` or the core count; see :func:`default_threads`); smaller
+        batches always run on the calling thread."""
         return self._kernel.max_threads
 
     @max_threads.setter
@@ -190,26 +215,21 @@ class Simulator:
             idx = np.atleast_1d(np.arange(self.num_envs)[index])
         states = np.asarray(states, dtype=float).reshape(len(idx), 6)
         targets = np.asarray(targets, dtype=float).reshape(len(idx), 2)
-        if not (np.all(np.isfinite(states)) and np.all(np.isfinite(targets))):
+        if not (np.isfinite(states).all() and np.isfinite(targets).all()):
             raise ValueError("reset states and targets must be finite")
+        if params is not None and len(params) != len(idx):
+            raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
         self._state[:6, idx] = states.T
         self._state[6:, idx] = self.config.reset_throttle
         self._target[:, idx] = targets.T
         self._ring[:, :, idx] = self.config.reset_throttle
-        self.steps[idx] = 0
-        self.arrival_step[idx] = -1
-        self.inside[idx] = 0
-        self.flags[idx] = 0
-        for out in (self.terminated, self.truncated, self.arrived, self.failed, self.held, self.t, self.hold):
-            out[idx] = 0
-        self.arrival_time[idx] = np.nan
         if params is not None:
-            if len(params) != len(idx):
-                raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")
             for i, p in zip(idx, params):
                 self.params[i] = p
                 self._coef[:, i] = coefficients(p)
-        self._kernel.observe()
+        # Clocks, flags and the outcome arrays cleared, obs of these drones recomputed.
+        self._kernel.restart(idx)
 
     def step(self, action) -> tuple[float, int]:
         """Advance every drone by one control period ``dt``.
