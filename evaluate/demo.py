@@ -1,4 +1,4 @@
-"""The README's main command (for now): fly Quad2DTarget-v0 and show the flights.
+"""A first look: fly Quad2DTarget-v0 with the cascaded PD reference and show the flights.
 
 Flies the cascaded PD reference controller from the paper's flight-test start
 [0, -1.5] to its three targets and from random states of the paper's box,

@@ -10,9 +10,9 @@ and test splits, as in the paper's table (eps = 0.2: 0.0105 / 0.0107 train,
 The pairs are every node of every trajectory except the last: at the final
 node the drone is at rest on the target with no time left, so the optimal
 control there is not defined by the state (the solver returns whatever the
-last interval ended with; the shipped eps = 0.2 net's error there was 0.45,
-a third of its whole-dataset MAE). The flying drone never asks for it: the
-episode ends on arrival.
+last interval ended with). Near hover, ``--hold-labels`` replaces the expert's
+labels by a blend with a delay-robust regulator (:mod:`train.hold_labels`), so
+that the network can stay at the target for the hold window.
 
 A checkpoint is written after every epoch (``OUT.checkpoint.pt``); rerunning
 the same command after a crash or kill resumes from it. The checkpoint records

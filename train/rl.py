@@ -11,27 +11,22 @@ environment's, i.e. the negative of the paper's cost per step (-dt while not
 at the target, ``-eps * int(u^2) dt``), ``-failure_penalty`` on failure, plus
 potential-based shaping ``shaping * (phi - phi')`` with
 ``phi = d + shaping_speed * |v| + shaping_near * log(1 + d / 0.1 m)`` (``--shaping`` 1.0,
-``--shaping-speed`` 0, ``--shaping-near`` 1.0 by default). Trial runs (PPO, seed 0,
-deterministic flights from 200 box starts) chose these:
+``--shaping-speed`` 0, ``--shaping-near`` 1.0 by default). The near-target log term
+keeps the last centimetres worth reaching; the speed term is off because, under
+discounting, it taxes accelerating now and refunds braking later. The shaping is
+not discounted with gamma: the per-step bonus ``(1 - gamma) phi`` for staying away
+would outweigh the time cost. docs/history.md records the runs behind these defaults.
 
-* distance + 0.5 speed: hovered 0.3 m from the target, 21% arrivals after 8.5 M
-  steps (the last 0.2 m were worth too little next to the noise of the returns);
-* distance + 0.5 speed + near log: 100% arrivals at 5 M steps but a median of
-  12 s against the optimum's 3 s: under discounting the speed term taxes
-  accelerating now and refunds braking later, discounted;
-* the same discounted with gamma (``shaping_discount``, exactly policy-invariant):
-  the per-step bonus ``(1 - gamma) phi`` for staying away drowned the time cost,
-  0% arrivals at 2.8 M steps.
+Observations and rewards are normalised by SB3's ``VecNormalize``
+(``--no-normalize`` turns it off); its observation statistics are saved in
+``summary.json`` (key ``obs_norm``) and used by :func:`load_rl_policy`.
 
-Observations and rewards are normalised by SB3's
-``VecNormalize`` (``--no-normalize`` turns it off); its observation statistics
-are saved with the model (``obs_norm.json``) and used by :func:`load_rl_policy`.
-
-Written to ``--out``: ``model.zip`` (SB3's format), ``obs_norm.json``, ``checkpoints/``,
-``learning_curve.csv`` and ``.png`` (episode return, length and arrival rate
-against env steps), ``summary.json`` (env steps, wall time, the command, and
-the deterministic policy's success rate and median arrival time on
-``--eval-n`` starts from the paper's box).
+Written to ``--out``: ``model.zip`` (SB3's format), ``checkpoints/``,
+``checkpoint_selection.csv`` (the checkpoints compared), ``learning_curve.csv`` and ``.png`` (episode return,
+length and arrival rate against env steps), ``summary.json`` (env steps, wall time,
+the selected checkpoint, the command, the settings, the observation statistics, and
+the deterministic policy's success rate and median arrival time on ``--eval-n``
+starts from the paper's box).
 """
 
 from __future__ import annotations
@@ -185,9 +180,8 @@ def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device:
                       progress: bool = True) -> tuple[object, dict | None, pd.DataFrame]:
     """The checkpoint that flies best from ``n`` validation starts of the paper's box.
 
-    Best: highest success rate, then lowest median arrival time. PPO's last update is not always its
-    best (in the shipped run, 99.5% success at 7.5 M steps and 90% at 10 M: a hover 3 mm outside the
-    arrival ball), so the run keeps all checkpoints and picks on starts that no reported number uses.
+    Best: highest success rate, then lowest median arrival time. The last update is not always the
+    best, so the run keeps all checkpoints and picks on starts that no reported number uses.
     Returns (model, observation statistics, one row per checkpoint).
     """
     from policies.base import SB3Policy
