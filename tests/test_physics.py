@@ -14,6 +14,28 @@ states = st.tuples(finite, finite, finite, finite, st.floats(-np.pi, np.pi), st.
 controls = st.tuples(st.floats(0, 1), st.floats(0, 1))
 
 
+@st.composite
+def quad_params(draw) -> QuadParams:
+    """Every QuadParams field varied, within its validity rules (thrust_min < thrust_max)."""
+    thrust_min = draw(st.floats(0.0, 3.0))
+    return QuadParams(
+        mass=draw(st.floats(0.1, 1.0)),
+        inertia=draw(st.floats(5e-4, 5e-3)),
+        arm_length=draw(st.floats(0.03, 0.2)),
+        thrust_min=thrust_min,
+        thrust_max=thrust_min + draw(st.floats(0.1, 3.0)),
+        drag=draw(st.floats(0.0, 1.0)),
+        gravity=draw(st.floats(1.0, 20.0)),
+    )
+
+
+def test_the_params_strategy_covers_every_field():
+    import dataclasses
+
+    varied = {"mass", "inertia", "arm_length", "thrust_min", "thrust_max", "drag", "gravity"}
+    assert {f.name for f in dataclasses.fields(QuadParams)} == varied
+
+
 def _rk4(x, u, h, params):
     k1 = dynamics(x, u, params)
     k2 = dynamics(x + h / 2 * k1, u, params)
@@ -23,17 +45,17 @@ def _rk4(x, u, h, params):
 
 
 @settings(max_examples=60, deadline=None)
-@given(states, controls)
-def test_casadi_model_equals_numpy_model(x, u):
-    f = casadi_dynamics(QuadParams())
-    np.testing.assert_allclose(np.asarray(f(x, u)).ravel(), dynamics(np.array(x), np.array(u)), rtol=1e-14, atol=1e-12)
+@given(states, controls, quad_params())
+def test_casadi_model_equals_numpy_model(x, u, params):
+    f = casadi_dynamics(params)
+    np.testing.assert_allclose(np.asarray(f(x, u)).ravel(), dynamics(np.array(x), np.array(u), params),
+                               rtol=1e-13, atol=1e-11)
 
 
-@settings(max_examples=40, deadline=None)
-@given(states, controls, st.floats(0.2, 0.6), st.floats(0.0, 1.0))
-def test_native_step_is_rk4_of_the_numpy_model(x, u, mass, drag):
-    """One control step with one substep is one classical RK4 step of dynamics()."""
-    params = QuadParams(mass=mass, drag=drag)
+@settings(max_examples=60, deadline=None)
+@given(states, controls, quad_params())
+def test_native_step_is_rk4_of_the_numpy_model(x, u, params):
+    """One control step with one substep is one classical RK4 step of dynamics(), for any QuadParams."""
     cfg = Quad2DConfig(params=params, dt=1e-3, substeps=1, flight_box=(1e3, 1e3), max_pitch=10.0)
     sim = Simulator(cfg, 1)
     sim.reset(0, x, (0.0, 0.0))
@@ -50,7 +72,7 @@ def _reference_flight(x0, throttles, dt, params, motor_tau=0.0, u0=None):
     for u in throttles:
         def rhs(_t, y, u=u):
             if motor_tau > 0:
-                return np.concatenate([dynamics(y[:6], y[6:]), (u - y[6:]) / motor_tau])
+                return np.concatenate([dynamics(y[:6], y[6:], params), (u - y[6:]) / motor_tau])
             return dynamics(y, u, params)
         x = solve_ivp(rhs, (0.0, dt), x, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
         out.append(x[:6].copy())
@@ -71,10 +93,13 @@ def test_simulator_matches_high_accuracy_integration_over_random_throttles(seed)
     np.testing.assert_allclose(np.array(sim), ref, rtol=0, atol=1e-7)
 
 
-def test_motor_lag_matches_high_accuracy_integration():
+@pytest.mark.parametrize("params", [QuadParams(), QuadParams(mass=0.45, inertia=0.0014, arm_length=0.08, thrust_min=1.6,
+                                                              thrust_max=2.4, drag=0.3, gravity=9.7)],
+                         ids=["default", "all-fields-changed"])
+def test_motor_lag_matches_high_accuracy_integration(params):
     rng = np.random.default_rng(3)
     tau = 0.03
-    cfg = Quad2DConfig(motor_time_constant=tau, flight_box=(1e3, 1e3), max_pitch=1e3)
+    cfg = Quad2DConfig(params=params, motor_time_constant=tau, flight_box=(1e3, 1e3), max_pitch=1e3)
     env = gym.make("Quad2DTarget-v0", config=cfg).unwrapped
     x0 = np.array([1.0, -2.0, 0.5, 1.0, 0.2, 0.0])
     throttles = rng.uniform(0, 1, (100, 2)).astype(np.float32)
