@@ -1,0 +1,45 @@
+"""One recipe, one command: a CI-sized recipe replays, then skips what is done."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from train.recipe import load_recipe, run_recipe
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """
+name = "tiny"
+[[stage]]
+kind = "dataset"
+args = ["--n", "12", "--eps", "0.5", "--out", "data/tiny", "--seed", "0", "--workers", "1", "--library-size", "0",
+        "--shard-size", "6", "--no-progress"]
+[[stage]]
+kind = "bc"
+args = ["--data", "data/tiny", "--out", "models/tiny", "--epochs", "1", "--seed", "0", "--hold-labels",
+        "--hold-synthetic", "50"]
+[[stage]]
+kind = "copy"
+from = "models/tiny"
+to = "shipped"
+"""
+
+
+def test_a_recipe_replays_every_stage_then_skips_what_is_done(tmp_path):
+    recipe = tmp_path / "tiny.toml"
+    recipe.write_text(TINY)
+    first = run_recipe(recipe, tmp_path, log=lambda *_: None)
+    assert [line.endswith("ran") for line in first] == [True, True, True]
+    meta = json.loads((tmp_path / "shipped.json").read_text())
+    assert meta["config"]["metadata"]["hold_labels"]["synthetic"] == 50
+    assert (tmp_path / "shipped.safetensors").read_bytes() == (tmp_path / "models/tiny.safetensors").read_bytes()
+    second = run_recipe(recipe, tmp_path, log=lambda *_: None)
+    assert all(line.endswith("skipped") for line in second)
+
+
+def test_a_stage_of_unknown_kind_is_refused_naming_it(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[[stage]]\nkind = "train"\nargs = []\n')
+    with pytest.raises(ValueError, match="stage 1 has kind 'train'"):
+        load_recipe(bad)
