@@ -10,8 +10,8 @@ set -euo pipefail
 flavour=${1:-modern}
 root=$(cd "$(dirname "$0")/.." && pwd)
 case "$flavour" in
-  modern) extras="test" ;;
-  imitation) extras="test,imitation" ;;
+  modern) extras="test,export" ;;
+  imitation) extras="test,imitation,export" ;;
   *) echo "usage: $0 modern|imitation" >&2; exit 2 ;;
 esac
 venv="$root/.venv-$flavour"
