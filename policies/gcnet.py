@@ -17,6 +17,7 @@ control (no torch call per step).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -220,15 +221,40 @@ class GCNetPolicy(Policy):
                         for lin in linear]
         self._act = _np_activation(model.config.activation)
         self._asinh = model.config.asinh_scales
+        # The single-state path (a controller's call) makes as few NumPy calls as it can, each costing
+        # about a microsecond whatever its size: the normalisation folded into the first layer
+        # (the same function, rounded differently by about 1e-16), asinh by a multiplication.
+        W0, b0 = self._layers[0]
+        self._first = (W0 / self._scale[:, None], b0 - (self._mean / self._scale) @ W0)
+        self._inv_asinh = 1.0 / np.asarray(self._asinh) if self._asinh else None
+        self._one_shape = (model.config.inputs,)
 
     @classmethod
     def load(cls, path: str | Path, name: str | None = None) -> "GCNetPolicy":
         return cls(load_gcnet(path), name)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        h = (expand_inputs(check_observation(obs, self.model.config.inputs), self._asinh) - self._mean) / self._scale
+        if (type(obs) is np.ndarray and obs.shape == self._one_shape and obs.dtype == np.float64
+                and math.isfinite(obs @ obs)):  # one finite state, checked in one call (else: the full check)
+            return self._act_one(obs)
+        obs = check_observation(obs, self.model.config.inputs)
+        if obs.ndim == 1:
+            return self._act_one(obs)
+        h = (expand_inputs(obs, self._asinh) - self._mean) / self._scale
         for W, b in self._layers[:-1]:
             h = self._act(h @ W + b)
         W, b = self._layers[-1]
         z = h @ W + b
         return 0.5 * (1.0 + np.tanh(0.5 * z))  # sigmoid, overflow-free (float64)
+
+    def _act_one(self, x: np.ndarray) -> np.ndarray:
+        """``act`` of one checked float64 state."""
+        if self._inv_asinh is not None:
+            x = np.concatenate((x, np.arcsinh(x * self._inv_asinh)))
+        W, b = self._first
+        h = self._act(x @ W + b)
+        for W, b in self._layers[1:-1]:
+            h = self._act(h @ W + b)
+        W, b = self._layers[-1]
+        # sigmoid, overflow-free, on Python floats: two outputs cost less than four NumPy calls
+        return np.array([0.5 * (1.0 + math.tanh(0.5 * z)) for z in (h @ W + b).tolist()])
