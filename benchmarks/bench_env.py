@@ -5,6 +5,8 @@
 Every figure is the median over ``--rounds`` interleaved rounds measured in
 this one process, so the ratios compare like with like on a noisy machine.
 ``--write`` replaces the environment section of BENCHMARKS.md with the table.
+Every returned observation and info array is a fresh array (nothing aliases the
+simulator's buffers), so the vector figures include those copies.
 """
 
 from __future__ import annotations
@@ -74,16 +76,26 @@ def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0) -> float:
     return n * reps / (time.perf_counter() - start)
 
 
-def kernel_rate_with(policy: str, n: int, min_env_steps: int) -> float:
-    """``batch_rate("kernel", n)`` in a fresh process whose OpenMP threads use ``policy``.
+def kernel_rate_with(env_vars: dict[str, str], n: int, min_env_steps: int) -> float:
+    """``batch_rate("kernel", n)`` in a fresh process with ``env_vars`` set before import.
 
-    quad2d_env makes idle OpenMP threads wait passively (friendly to a learner sharing
-    the cores); this measures what spinning threads (OMP_WAIT_POLICY=ACTIVE) give.
+    The package default is one thread (QUAD2D_NUM_THREADS=1); this measures an OpenMP
+    team of 2, with libgomp's default spinning and with passive waiting.
     """
-    env = dict(os.environ, OMP_WAIT_POLICY=policy)
+    env = dict(os.environ, **env_vars)
     out = subprocess.run([sys.executable, __file__, "--kernel-only", str(n), str(min_env_steps)], env=env,
                          capture_output=True, text=True, check=True).stdout
     return float(json.loads(out.strip().splitlines()[-1])["rate"])
+
+
+THREAD_VARIANTS = {
+    "QUAD2D_NUM_THREADS=2": {"QUAD2D_NUM_THREADS": "2"},
+    "QUAD2D_NUM_THREADS=2, OMP_WAIT_POLICY=PASSIVE": {"QUAD2D_NUM_THREADS": "2", "OMP_WAIT_POLICY": "PASSIVE"},
+}
+
+
+def load() -> str:
+    return "load average {:.2f} / {:.2f} / {:.2f} (1 / 5 / 15 min)".format(*os.getloadavg())
 
 
 def machine() -> str:
@@ -103,6 +115,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         return pd.DataFrame()
 
     samples: dict[str, list[float]] = {}
+    load_before = load()
     for _ in range(args.rounds):
         for env_id in ("Quad2DTarget-v0", "CartPole-v1"):
             samples.setdefault(f"single|gymnasium.make('{env_id}')|1", []).append(
@@ -112,8 +125,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             for n in (1, 64, 4096):
                 budget = args.batch_env_steps if n > 1 else args.single_steps * 4
                 samples.setdefault(f"batch|{label}|{n}", []).append(batch_rate(kind, n, budget))
-        samples.setdefault("batch|Simulator.step, OMP_WAIT_POLICY=ACTIVE|4096", []).append(
-            kernel_rate_with("ACTIVE", 4096, args.batch_env_steps))
+        for label, env_vars in THREAD_VARIANTS.items():
+            samples.setdefault(f"batch|Simulator.step, {label}|4096", []).append(
+                kernel_rate_with(env_vars, 4096, args.batch_env_steps))
     rows = []
     for key, values in samples.items():
         group, what, n = key.split("|")
@@ -122,6 +136,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     table = pd.DataFrame(rows)
     quad = table.loc[table.what == "gymnasium.make('Quad2DTarget-v0')", "median steps/s"].item()
     cart = table.loc[table.what == "gymnasium.make('CartPole-v1')", "median steps/s"].item()
+
+    def rate(what: str, n: int) -> float:
+        return table.loc[(table.what == what) & (table.N == n), "median steps/s"].item() / 1e6
     stamp = utc_stamp()
     out_dir = ROOT / "benchmarks" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -132,15 +149,18 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         fmt[col] = fmt[col].map(lambda v: f"{v / 1e6:.2f} M" if v >= 1e6 else f"{v / 1e3:.0f} k")
     md = "\n".join([
         f"Measured {stamp} on {machine()}, with `python benchmarks/bench_env.py --rounds {args.rounds}`"
-        " (results also in `benchmarks/results/env_speed.csv`).",
+        " (results also in `benchmarks/results/env_speed.csv`). Machine load: "
+        f"{load_before} before, {load()} after; other jobs share the cores, so compare figures within this table.",
         "",
         fmt.to_markdown(index=False),
         "",
-        f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 1).  ",
-        f"Batched at N = 4096: **{table.loc[(table.what == 'Simulator.step') & (table.N == 4096), 'median steps/s'].item() / 1e6:.1f} M** "
-        "env-steps/s for the kernel with the package's default passive OpenMP waiting, "
-        f"**{table.loc[table.what.str.contains('ACTIVE'), 'median steps/s'].item() / 1e6:.1f} M** with spinning "
-        "threads (`OMP_WAIT_POLICY=ACTIVE`, set before importing quad2d_env) (target: >= 20 M).",
+        f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 3).  ",
+        f"make_vec VectorEnv.step: **{rate('make_vec VectorEnv.step', 4096):.1f} M** env-steps/s at N = 4096 "
+        f"(target: >= 20 M), **{rate('make_vec VectorEnv.step', 64):.1f} M** at N = 64 (target: >= 6 M).  ",
+        f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default (one thread; "
+        "batches below `_sim.PAR_MIN` = 2048 drones always run on the calling thread), "
+        + ", ".join(f"**{rate('Simulator.step, ' + label, 4096):.1f} M** with `{label}`" for label in THREAD_VARIANTS)
+        + " (target: >= 25 M).",
     ])
     print(md)
     if args.write:
