@@ -463,6 +463,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="with --hold-labels: N regulator-labelled states drawn in the hold region")
     parser.add_argument("--hold-r", type=float, default=HoldLabels.r,
                         help="with --hold-labels: the regulator's control weight (default %(default)s)")
+    parser.add_argument("--hold-q", type=float, nargs=6, default=HoldLabels.q, metavar="Q",
+                        help="with --hold-labels: the regulator's LQR state weights, x z vx vz theta q"
+                             " (default %(default)s)")
     parser.add_argument("--hold-scales", type=float, nargs=6, default=HoldLabels.scales, metavar="S",
                         help="with --hold-labels: per-state scales of the hold radius, x z vx vz theta q"
                              " (default %(default)s)")
@@ -518,16 +521,17 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if args.hold_labels:
         try:
             hold = HoldLabels(r=args.hold_r, synthetic=args.hold_synthetic, inner=args.hold_radii[0],
-                              outer=args.hold_radii[1], scales=tuple(args.hold_scales))
+                              outer=args.hold_radii[1], scales=tuple(args.hold_scales), q=tuple(args.hold_q))
         except ValueError as exc:
-            parser.error(f"--hold-r / --hold-scales / --hold-radii / --hold-synthetic: {exc}")
+            parser.error(f"--hold-q / --hold-r / --hold-scales / --hold-radii / --hold-synthetic: {exc}")
         regulator = HoverRegulator(hold)
         extra = [hold_pairs(hold, regulator, config.seed)] if hold.synthetic else []
         splits["train"] = pd.concat([relabel(splits["train"], hold, regulator), *extra], ignore_index=True)
         splits["val"] = relabel(splits["val"], hold, regulator)
     elif (args.hold_synthetic or args.hold_r != HoldLabels.r or tuple(args.hold_scales) != HoldLabels.scales
+          or tuple(args.hold_q) != HoldLabels.q
           or tuple(args.hold_radii) != (HoldLabels.inner, HoldLabels.outer)):
-        parser.error("--hold-synthetic, --hold-r, --hold-scales and --hold-radii need --hold-labels")
+        parser.error("--hold-synthetic, --hold-q, --hold-r, --hold-scales and --hold-radii need --hold-labels")
     if args.dagger_labels is not None:
         per_file = [dagger_pairs(pd.read_parquet(path), args.dagger_rounds) for path in args.dagger_labels]
         labelled = pd.concat(per_file, ignore_index=True)
