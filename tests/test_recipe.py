@@ -33,9 +33,21 @@ def test_a_recipe_replays_every_stage_then_skips_what_is_done(tmp_path):
     assert [line.endswith("ran") for line in first] == [True, True, True]
     meta = json.loads((tmp_path / "shipped.json").read_text())
     assert meta["config"]["metadata"]["hold_labels"]["synthetic"] == 50
+    made = meta["config"]["metadata"]["provenance"]  # what made it: commit, versions, date, data
+    assert made["versions"]["torch"] and made["date"].endswith("UTC") and len(made["manifest_keys"]) == 1
+    assert made["manifest_keys"][0] == json.loads((tmp_path / "data/tiny/manifest.json").read_text())["content_key"]
     assert (tmp_path / "shipped.safetensors").read_bytes() == (tmp_path / "models/tiny.safetensors").read_bytes()
     second = run_recipe(recipe, tmp_path, log=lambda *_: None)
     assert all(line.endswith("skipped") for line in second)
+
+
+def test_every_shipped_recipe_parses_and_names_its_stages():
+    recipes = sorted((ROOT / "recipes").glob("*.toml"))
+    assert {p.stem for p in recipes} >= {"gcnet_eps0.2", "gcnet_eps0.5"}
+    for path in recipes:
+        recipe = load_recipe(path)
+        assert recipe["stage"][-1]["kind"] == "copy" and recipe["stage"][-1]["to"].startswith("policies/models/")
+
 
 
 def test_a_stage_of_unknown_kind_is_refused_naming_it(tmp_path):

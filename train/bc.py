@@ -380,7 +380,35 @@ def training_metadata(data: list[Path], manifests: list[dict], command: str, con
     if incomplete:  # trained with --allow-incomplete: "trajectories" are the counts on disk
         meta["incomplete_datasets"] = incomplete
     meta["final_node"] = False
+    meta["provenance"] = provenance(manifests)
     return meta
+
+
+def provenance(manifests: list[dict]) -> dict:
+    """The git commit (and whether the tree had changes), package versions, UTC date and each dataset
+    manifest's content key: enough to say what made a network."""
+    import datetime as dt
+    import importlib.metadata as md
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str | None:
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return None
+
+    versions = {}
+    for name in ("quad2d", "numpy", "torch", "casadi", "gymnasium", "stable-baselines3", "pandas"):
+        try:
+            versions[name] = md.version(name)
+        except md.PackageNotFoundError:
+            versions[name] = None
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"git_commit": git("rev-parse", "HEAD"), "git_dirty": None if status is None else bool(status),
+            "versions": versions, "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "manifest_keys": [m.get("content_key") for m in manifests]}
 
 
 def check_common_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
