@@ -14,11 +14,11 @@ and, as diagnostics, the validation and test MAE stored with it. The choice is m
 every seed but 0, the leaderboard's: choosing on it would fit the table that reports the
 result.
 
-The rule (:func:`choose`) counts the targets of the arrive-and-hold issue each candidate
-meets (:data:`TARGETS`: held 100 % at 0 and 18 ms, >= 98 % at 36 ms, delay margin >= 64 ms,
-median gap <= 0.5 % and p95 gap <= 3 % for eps = 0.2, robustness worst >= 95 %) and ships the
-one that meets the most; ties go to the lower p95 gap. The misses, and by how much, are in
-the table.
+The rule (:func:`choose`) measures each candidate against the targets of the arrive-and-hold
+issue (:data:`TARGETS`: held 100 % at 0 and 18 ms, >= 98 % at 36 ms, delay margin >= 64 ms,
+median gap <= 0.5 % and p95 gap <= 3 % for eps = 0.2, robustness worst >= 95 %) and ships, for
+each eps, the one with the smallest total shortfall (each miss relative to its target). The
+targets met, the shortfall and every miss with its value are in the table.
 
 The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
 "Choosing a G&CNet" section of BENCHMARKS.md with it, the command and the date.
@@ -83,13 +83,19 @@ def _worst(row: pd.Series, measure: str, direction: str, seeds: list[int]) -> fl
 
 
 def choose(table: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
-    """``table`` with ``targets met`` and ``misses`` (what is missed, by how much) per candidate, and
-    ``ship`` marking the candidate that meets the most targets (ties: the lower p95 gap). The gap targets
-    apply to eps = 0.2 only, as in the issue; a measure that is missing counts as missed."""
+    """``table`` with, per candidate, ``targets met``, ``shortfall`` and ``misses`` (each missed target with
+    its value), and ``ship`` marking, for each eps, the candidate closest to meeting every target.
+
+    A miss counts by how far it falls short relative to its target, ``|value - target| / target``
+    (held 87 % against 98 % is 0.11; a p95 gap of 3.1 % against 3 % is 0.03); ``shortfall`` is their
+    sum, so a candidate that misses one target by a hair beats one that meets it but misses another by
+    a mile. The lowest shortfall ships; ties go to more targets met, then the lower p95 gap. The gap
+    targets apply to eps = 0.2 only, as in the issue; a measure that is missing is a whole miss (1).
+    """
     choice = [s for s in seeds if s != 0] or seeds
-    met, misses, p95 = [], [], []
+    met, short, misses, p95 = [], [], [], []
     for _, row in table.iterrows():
-        count, missed = 0, []
+        count, total, missed = 0, 0.0, []
         for measure, direction, target in TARGETS:
             if "gap" in measure and abs(float(row.get("eps", 0.2)) - 0.2) > 1e-9:
                 continue
@@ -97,16 +103,20 @@ def choose(table: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
             ok = np.isfinite(value) and (value >= target if direction == ">=" else value <= target)
             count += ok
             if not ok:
+                total += abs(value - target) / target if np.isfinite(value) else 1.0
                 missed.append(f"{measure} {value:.3g} (target {direction} {target:g})")
         met.append(count)
+        short.append(total)
         misses.append("; ".join(missed) or "none")
         p95.append(_worst(row, "p95 gap %", "<=", choice))
     out = table.copy()
-    out["targets met"], out["misses"] = met, misses
-    order = sorted(range(len(out)), key=lambda i: (-met[i], p95[i] if np.isfinite(p95[i]) else np.inf))
+    out["targets met"], out["shortfall"], out["misses"] = met, np.round(short, 4), misses
     out["ship"] = False
-    if len(out):
-        out.loc[out.index[order[0]], "ship"] = True
+    eps = out["eps"] if "eps" in out else pd.Series(0.2, index=out.index)
+    for _, group in out.groupby(eps, sort=False):
+        best = min(group.index, key=lambda i: (short[out.index.get_loc(i)], -met[out.index.get_loc(i)],
+                                               np.nan_to_num(p95[out.index.get_loc(i)], nan=np.inf)))
+        out.loc[best, "ship"] = True
     return out
 
 
@@ -186,9 +196,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         " region for the suites' hold window. Gap: arrival time over the expert's arrival time"
         " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
         " flights. Robustness worst: the lowest held success over the leaderboard's robustness cases"
-        f" ({args.robust_n} starts each). The rule ships the candidate that meets the most of the"
-        " arrive-and-hold targets (`TARGETS` in the script), ties to the lower p95 gap; MAE (the larger of u1"
-        " and u2, stored at training) is a diagnostic, not part of the rule.", "",
+        f" ({args.robust_n} starts each). The rule ships, per eps, the candidate with the smallest total"
+        " shortfall against the arrive-and-hold targets (`TARGETS` in the script; each miss relative to its"
+        " target); MAE (the larger of u1 and u2, stored at training) is a diagnostic, not part of the rule.", "",
         table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
         "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
     ])

@@ -61,7 +61,7 @@ def test_candidate_robustness_is_its_worst_leaderboard_robustness_case_on_the_ch
     assert row["robustness worst case"] == per_case.idxmin()
 
 
-def test_the_choice_ships_the_candidate_meeting_most_targets_and_names_each_miss(compare_gcnets):
+def test_the_choice_ships_per_eps_the_candidate_closest_to_every_target_and_names_each_miss(compare_gcnets):
     def candidate(name, eps, held36, margin, p95, worst=99.0):
         return {"candidate": name, "eps": eps, "held % @0 ms (seed 7)": 100.0, "held % @18 ms (seed 7)": 100.0,
                 "held % @36 ms (seed 7)": held36, "delay margin [ms]": margin, "median gap % (seed 7)": 0.1,
@@ -70,11 +70,15 @@ def test_the_choice_ships_the_candidate_meeting_most_targets_and_names_each_miss
     table = pd.DataFrame([candidate("fast but shaky", 0.2, 40.0, 6.3, 0.9),
                           candidate("holds", 0.2, 99.0, 80.0, 2.5),
                           candidate("holds, slower", 0.2, 99.0, 90.0, 2.9),
+                          candidate("meets more, misses one by a mile", 0.2, 99.0, 80.0, 2.5, worst=0.0),
+                          candidate("close on three", 0.2, 97.0, 62.0, 3.1),
                           candidate("eps 0.5, gap not a target", 0.5, 99.0, 70.0, 9.0, worst=90.0)])
     out = compare_gcnets.choose(table, seeds=[0, 7])
-    assert list(out["targets met"]) == [5, 7, 7, 4]  # eps 0.5: five targets apply, robustness missed
-    assert out.set_index("candidate").ship.to_dict() == {"fast but shaky": False, "holds": True,
-                                                          "holds, slower": False, "eps 0.5, gap not a target": False}
+    assert list(out["targets met"]) == [5, 7, 7, 6, 4, 4]  # eps 0.5: five targets apply, robustness missed
+    ship = out.set_index("candidate").ship
+    assert ship[ship].index.tolist() == ["holds", "eps 0.5, gap not a target"]  # one per eps
+    short = out.set_index("candidate").shortfall
+    assert short["close on three"] < short["meets more, misses one by a mile"]  # 0.01 + 0.03 + 0.03 < 1
     misses = out.set_index("candidate").misses
     assert "held % @36 ms 40 (target >= 98)" in misses["fast but shaky"] and "delay margin [ms] 6.3" in misses[
         "fast but shaky"]
