@@ -16,20 +16,32 @@ from quad2d_env.episode import Episodes
 __all__ = ["fly", "fly_batch", "Flights"]
 
 
-def fly(env: gym.Env, policy: Callable[[np.ndarray], np.ndarray], seed: int | None = None,
-        options: dict | None = None) -> pd.DataFrame:
+def _act(policy) -> Callable[[np.ndarray], np.ndarray]:
+    """The policy's ``act`` (the interface of ``policies.base``: any object with ``act``), or the callable itself."""
+    act = getattr(policy, "act", None)
+    if callable(act):
+        return act
+    if callable(policy):
+        return policy
+    raise TypeError(f"a policy needs an act(obs) method or must be callable; got {type(policy).__name__}")
+
+
+def fly(env: gym.Env, policy, seed: int | None = None, options: dict | None = None) -> pd.DataFrame:
     """Run one episode; one row per time step (the last row has no action).
+
+    ``policy``: any object with ``act(obs)`` (and optionally ``reset()``), or a plain callable.
 
     Columns: ``t``, the absolute state ``x z vx vz theta q``, the action issued
     at that time ``u1 u2``, the reward received for it, and ``arrived`` /
     ``failed`` / ``held`` / ``terminated`` / ``truncated`` after it.
     """
+    act = _act(policy)
     obs, info = env.reset(seed=seed, options=options)
     if hasattr(policy, "reset"):
         policy.reset()
     rows = []
     while True:
-        action = np.asarray(policy(obs), dtype=np.float32)
+        action = np.asarray(act(obs), dtype=np.float32)
         row = {"t": info["t"], **dict(zip(STATE_NAMES, info["state"])), **dict(zip(CONTROL_NAMES, action))}
         obs, reward, terminated, truncated, info = env.step(action)
         row.update(reward=reward, arrived=info["arrived"], failed=info["failed"], held=info["held"],
@@ -97,6 +109,7 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
     states = np.atleast_2d(np.asarray(states, dtype=float))
     n = len(states)
     targets = np.broadcast_to(np.asarray(targets, dtype=float), (n, 2)).copy()
+    act = _act(policy)
     episodes = Episodes(config, n)
     sim = episodes.sim
     sim.reset(slice(None), states, targets, params)
@@ -113,7 +126,7 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
     arrival_time = np.full(n, np.nan)
     live = np.ones(n, dtype=bool)
     for k in range(steps):
-        action = np.asarray(policy(sim.obs.copy()), dtype=np.float32).reshape(n, 2)
+        action = np.asarray(act(sim.obs.copy()), dtype=np.float32).reshape(n, 2)
         rec_controls[:, k] = action
         _, _, terminated, truncated, info = episodes.step(action)
         rec_states[:, k + 1] = sim.states

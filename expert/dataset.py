@@ -747,9 +747,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     try:
-        spec = DatasetSpec(n=a.n, eps=a.eps, seed=a.seed, K=a.K, shard_size=a.shard_size,
-                           box=_parse_box(a.box), tf_bounds=tuple(a.tf_bounds), library_size=a.library_size)
+        box = _parse_box(a.box)
     except (ValueError, TypeError, json.JSONDecodeError) as exc:
+        p.error(f"--box must be JSON of 6 [low, high] pairs, e.g. '[[-1, 1], ...]': {exc}")
+    try:
+        spec = DatasetSpec(n=a.n, eps=a.eps, seed=a.seed, K=a.K, shard_size=a.shard_size,
+                           box=box, tf_bounds=tuple(a.tf_bounds), library_size=a.library_size)
+    except (ValueError, TypeError) as exc:
         p.error(str(exc))
     if a.workers is not None and a.workers < 1:
         p.error(f"--workers must be >= 1, got {a.workers}")

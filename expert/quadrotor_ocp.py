@@ -346,12 +346,14 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
         rungs: try only these retry-ladder rungs (see :data:`expert.retry.RUNGS`).
 
     Raises:
-        ValueError: ``x0`` not 6 finite numbers (or outside ``box``), ``eps``
+        ValueError: ``K`` < 3, ``x0`` not 6 finite numbers (or outside ``box``), ``eps``
             outside [0, 1], ``tf_bounds`` not ``0 < tf_min <= tf_max < inf``.
     """
     from .retry import solve_with_ladder
 
     start = time.perf_counter()
+    if isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 3:
+        raise ValueError(f"solve_one: K (Hermite-Simpson nodes) must be an integer >= 3, got {K!r}")
     x0 = check_initial_state(x0, box)
     eps = _check_eps(eps)
     config = Quad2DConfig() if config is None else config

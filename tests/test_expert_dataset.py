@@ -259,3 +259,12 @@ def test_cli_refuses_an_out_that_is_a_file_or_another_dataset_before_any_work(re
     with pytest.raises(SystemExit):
         main([*base, "--out", str(tmp_path / "new"), "--workers", "0"])
     assert "--workers must be >= 1" in capsys.readouterr().err and not (tmp_path / "new").exists()
+
+
+def test_a_bad_box_is_an_argparse_error_naming_box(tmp_path, capsys):
+    from expert.dataset import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--n", "2", "--eps", "0.2", "--out", str(tmp_path / "d"), "--box", "[[0, 1], oops"])
+    assert exc.value.code == 2 and "--box" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

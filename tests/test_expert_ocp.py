@@ -237,3 +237,10 @@ def test_default_time_bounds_cover_the_paper_box():
     lo, hi = DEFAULT_TF_BOUNDS
     r = solve_one([10.0, 10.0, 5.0, 5.0, np.pi / 3, 0.01], 0.2, K=41)  # a far corner
     assert r.success and lo < r.tf < hi
+
+
+def test_solve_one_refuses_fewer_than_three_nodes():
+    from expert.quadrotor_ocp import solve_one
+
+    with pytest.raises(ValueError, match="K .* >= 3"):
+        solve_one([1.0, 0, 0, 0, 0, 0], eps=0.2, K=2)

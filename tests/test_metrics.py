@@ -76,3 +76,28 @@ def test_batched_rollout_records_failures():
                         np.array([[0.0, 0.0, 0, 0, 0, 0]]), np.array([[0.0, 5.0]]))
     assert flights.failed[0] and not flights.arrived[0]  # falls out of the box
     assert flights.end[0] < cfg.max_episode_steps
+
+
+def test_fly_takes_any_object_with_the_policy_interface():
+    import gymnasium as gym
+
+    from quad2d_env import Quad2DConfig
+
+    class Hover:  # not a Policy subclass, not callable: only act / reset / name
+        name = "hover"
+
+        def __init__(self):
+            self.resets = 0
+
+        def reset(self):
+            self.resets += 1
+
+        def act(self, obs):
+            obs = np.asarray(obs)
+            return np.full(obs.shape[:-1] + (2,), Quad2DConfig().hover_throttle, np.float32)
+
+    hover = Hover()
+    frame = fly(gym.make("Quad2DTarget-v0"), hover, options={"state": np.zeros(6)})
+    assert bool(frame.arrived.iloc[-2]) and hover.resets == 1
+    flights = fly_batch(hover, Quad2DConfig(), np.zeros((2, 6)), np.zeros(2))
+    assert flights.arrived.all() and hover.resets == 2
