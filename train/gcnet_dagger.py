@@ -175,10 +175,10 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         # One file is recorded as before several could be given, so that such runs still resume.
         where = {"path": str(files[0])} if len(files) == 1 else {"paths": [str(f) for f in files]}
         settings["dagger_labels"] = {**where, "rounds": prior[1]}
-    if mixed:  # only then, as for prior: runs without it still resume
-        settings["allow_mixed_eps"] = True
         per_file = [dagger_pairs(pd.read_parquet(f), prior[1]) for f in files]
         earlier = pd.concat(per_file, ignore_index=True)
+    if mixed:  # only then, as for prior: runs without it still resume
+        settings["allow_mixed_eps"] = True
     settings = json.loads(json.dumps(settings))  # tuples as the file holds them: lists
     if settings_path.is_file():
         stored = json.loads(settings_path.read_text())
