@@ -186,7 +186,8 @@ def test_resuming_into_a_directory_of_another_dataset_is_refused(reference):
 
 # Ctrl-C: a SIGINT to the whole process group (what a terminal sends), landing while
 # IPOPT solves; CasADi must not turn it into a failed attempt answered by another rung.
-INTERRUPT_N, INTERRUPT = 48, dict(eps=0.5, seed=3, K=21, shard_size=6, library_size=48)
+# The library is large enough (96 solves) to outlast the wait below on a quiet machine too.
+INTERRUPT_N, INTERRUPT = 96, dict(eps=0.5, seed=3, K=21, shard_size=6, library_size=96)
 
 
 def _interrupt_cli(out, workers):
@@ -216,7 +217,7 @@ def test_sigint_stops_the_run_with_a_message_and_the_rerun_resumes_to_the_uninte
     if stage == "library":  # the manifest is written just before the library's solves start
         while time.time() < deadline and not (tmp_path / "manifest.json").exists():
             time.sleep(0.02)
-        time.sleep(1.0 + workers)  # the library takes seconds; spawned workers first import
+        time.sleep(0.5 + 0.5 * workers)  # inside the library's solves; spawned workers first import
     else:
         while time.time() < deadline and len(list(shards.glob("shard-*.parquet"))) < 2:
             time.sleep(0.02)
