@@ -106,6 +106,11 @@ class Quad2DTargetEnv(gym.Env):
     ``gymnasium.make("Quad2DTarget-v0", render_mode=None, config=None, **overrides)``
     where ``overrides`` name fields of ``Quad2DConfig`` or ``QuadParams``, e.g.
     ``delay=0.018, drag=0.3, throttle_limits=(0.05, 0.95)``.
+
+    A known Gymnasium 1.4 checker bug (upstream; ``CartPole-v1`` does the same): after a
+    ``reset(options=...)`` that the environment refused, ``reset(seed=...)`` and then ``step``
+    raise ``TypeError`` inside ``PassiveEnvChecker``. Make a new environment after a refused
+    reset, or pass ``disable_env_checker=True``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -11,6 +12,22 @@ import numpy as np
 from .config import Quad2DConfig
 
 __all__ = ["FrameRenderer", "plot_trajectory"]
+
+
+_WARNED_HEADLESS = False
+
+
+def _headless_fallback() -> None:
+    """Without a display, say so once per process and draw into SDL's dummy driver instead of failing."""
+    global _WARNED_HEADLESS
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("SDL_VIDEODRIVER"):
+        return
+    os.environ["SDL_VIDEODRIVER"] = "dummy"
+    if not _WARNED_HEADLESS:
+        _WARNED_HEADLESS = True
+        warnings.warn("render_mode='human' but there is no display (DISPLAY is unset): frames go to SDL's dummy "
+                      "driver and nothing is shown; use render_mode='rgb_array' to get the frames",
+                      RuntimeWarning, stacklevel=3)
 
 
 class FrameRenderer:
@@ -29,8 +46,9 @@ class FrameRenderer:
         self.fps = fps
         # The view spans the flight box around the target.
         self.half_width = max(config.flight_box) * 0.5
-        pygame.init()
+        # Only the display: pygame.init() would also open the audio device (ALSA noise on servers).
         if human:
+            _headless_fallback()
             pygame.display.init()
             self.window = pygame.display.set_mode((self.size, self.size))
             pygame.display.set_caption("Quad2DTarget-v0")

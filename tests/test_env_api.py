@@ -247,3 +247,23 @@ def test_plot_trajectory_draws_path_pitch_and_throttles(tmp_path):
     assert len(fig.axes) == 3 and (tmp_path / "flight.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="states"):
         quad2d_env.plot_trajectory(frame.t, frame[["x", "z"]])
+
+
+def test_human_rendering_without_a_display_warns_once_and_still_steps(monkeypatch):
+    import warnings
+
+    from quad2d_env import rendering
+
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER"):
+        monkeypatch.setenv(var, "")  # recorded, so that teardown restores what the fallback sets
+        monkeypatch.delenv(var)
+    monkeypatch.setattr(rendering, "_WARNED_HEADLESS", False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(2):
+            env = gym.make("Quad2DTarget-v0", render_mode="human", disable_env_checker=True)
+            env.reset(seed=0)
+            env.step(np.full(2, 0.25, np.float32))
+            env.close()
+    ours = [w for w in caught if "no display" in str(w.message)]
+    assert len(ours) == 1 and "rgb_array" in str(ours[0].message)
