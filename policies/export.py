@@ -50,7 +50,7 @@ from typing import Sequence
 import numpy as np
 
 from .base import Policy, check_observation
-from .model_files import HASH_KEY, model_files
+from .model_files import HASH_KEY, model_files, read_description
 
 __all__ = ["ONNX_OPSET", "C_FLAGS", "REALS", "Network", "load_network", "c_name", "c_sources", "write_c", "onnx_model",
            "write_onnx", "compile_c", "CPolicy"]
@@ -175,15 +175,8 @@ def load_network(path: str | Path) -> Network:
     finiteness) and for a model the export cannot express (not 6 inputs and 2
     outputs, an unknown format or activation).
     """
-    weights, meta = model_files(path)
-    for f in (meta, weights):
-        if not f.is_file():
-            raise FileNotFoundError(f"model file missing: {f} (a model is a .json and a .safetensors file)")
-    try:
-        header = json.loads(meta.read_text())
-        fmt = header.get("format") if isinstance(header, dict) else None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"corrupt model description {meta}: {exc}") from exc
+    _, meta, header = read_description(path, "model")
+    fmt = header.get("format")
     if fmt not in FORMATS:
         raise _refuse(meta, f"format {fmt!r} is none of {sorted(FORMATS)}")
     if fmt == "quad2d-gcnet":

@@ -86,6 +86,23 @@ def _finite(tensor: Any) -> bool:
     return bool(arr.dtype.kind not in "fc" or np.isfinite(arr).all())
 
 
+def read_description(path: str | Path, kind: str) -> tuple[Path, Path, dict]:
+    """(weights path, description path, description) of the model at ``path``: both files must exist
+    (``FileNotFoundError`` naming the missing one) and the description must be a JSON object
+    (``ValueError`` naming the file)."""
+    weights, meta = model_files(path)
+    for f in (meta, weights):
+        if not f.is_file():
+            raise FileNotFoundError(f"{kind} file missing: {f} (a model is a .json and a .safetensors file)")
+    try:
+        header = json.loads(meta.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"corrupt {kind} description {meta}: {exc}") from exc
+    if not isinstance(header, dict):
+        raise ValueError(f"corrupt {kind} description {meta}: the description is not a JSON object")
+    return weights, meta, header
+
+
 def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
                load: Callable[[str], Mapping[str, Any]]) -> tuple[T, dict, Mapping[str, Any], Path, Path]:
     """(parsed description, raw description, tensors, weights path, description path) of the model at ``path``.
@@ -99,16 +116,10 @@ def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
     """
     from safetensors import SafetensorError
 
-    weights, meta = model_files(path)
-    for f in (meta, weights):
-        if not f.is_file():
-            raise FileNotFoundError(f"{kind} file missing: {f} (a model is a .json and a .safetensors file)")
+    weights, meta, header = read_description(path, kind)
     try:
-        header = json.loads(meta.read_text())
-        if not isinstance(header, dict):
-            raise ValueError("the description is not a JSON object")
         config = parse(header)
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"corrupt {kind} description {meta}: {exc}") from exc
     try:
         tensors = load(str(weights))
