@@ -604,6 +604,7 @@ def _solve_all(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str],
 
     lib_key, lib_src = _build_library(out, spec, ex, log)
     library_s = time.perf_counter() - started
+    _discard_unreadable_shards(out, spec, log)
     todo = [s for s in range(spec.n_shards) if not _shard_paths(out, s)[0].exists()]
     done_before = spec.n - sum(len(spec.shard_ids(s)) for s in todo)
     bar = tqdm(total=spec.n, initial=done_before, unit="traj", disable=not progress, dynamic_ncols=True,
@@ -623,6 +624,41 @@ def _solve_all(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str],
     return library_s, time.perf_counter() - t0, solved_now
 
 
+def _unreadable(path: Path) -> str | None:
+    """Why the Parquet file at ``path`` cannot be read (truncated, not Parquet), or None."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        pq.ParquetFile(path).metadata  # footer and schema: what a cut-off write loses
+    except (pa.ArrowException, OSError) as err:
+        return f"{type(err).__name__}: {err}"
+    return None
+
+
+def _discard_unreadable_shards(out: Path, spec: DatasetSpec, log: Callable[[str], None]) -> None:
+    """Move every shard whose data or failure file is unreadable aside, so the run redoes it.
+
+    Shards are written atomically, so an unreadable one was damaged after the fact (a cut
+    copy, a full disk). Its pair is renamed ``*.unreadable`` rather than deleted, and the
+    log names it.
+    """
+    for shard in range(spec.n_shards):
+        data_path, fail_path = _shard_paths(out, shard)
+        if not data_path.exists():
+            continue
+        bad = [(p, why) for p in (data_path, fail_path) if p.exists() and (why := _unreadable(p))]
+        if not fail_path.exists():
+            bad.append((fail_path, "missing"))
+        if not bad:
+            continue
+        for p, why in bad:
+            log(f"shard {shard}: {p} is unreadable ({why}); the shard is solved again")
+        for p in (data_path, fail_path):
+            if p.exists():
+                os.replace(p, p.with_name(p.name + ".unreadable"))
+
+
 def _count(out: Path, spec: DatasetSpec) -> dict:
     import pyarrow.parquet as pq
 
@@ -631,7 +667,11 @@ def _count(out: Path, spec: DatasetSpec) -> dict:
         data_path, _ = _shard_paths(out, s)
         if data_path.exists():
             shards += 1
-            rows += pq.ParquetFile(data_path).metadata.num_rows
+            try:
+                rows += pq.ParquetFile(data_path).metadata.num_rows
+            except Exception as err:
+                raise ValueError(f"shard file {data_path} is unreadable ({type(err).__name__}: {err}); "
+                                 "rerun the dataset command to solve it again") from None
     fails = load_failures(out)
     by_cause = fails["cause"].map(_cause_kind).value_counts().to_dict() if len(fails) else {}
     done = sum(len(spec.shard_ids(s)) for s in range(spec.n_shards) if _shard_paths(out, s)[0].exists())
@@ -677,7 +717,13 @@ def _read(out: Path, pattern: str, empty: Callable[[], pd.DataFrame], columns: l
     files = sorted((Path(out) / "shards").glob(pattern))
     if not files:
         return empty() if columns is None else empty()[columns]
-    return pd.concat([pd.read_parquet(f, columns=columns) for f in files], ignore_index=True)
+    frames = []
+    for f in files:
+        if why := _unreadable(f):
+            raise ValueError(f"shard file {f} is unreadable ({why}); "
+                             "rerun the dataset command on this folder to solve it again")
+        frames.append(pd.read_parquet(f, columns=columns))
+    return pd.concat(frames, ignore_index=True)
 
 
 def load_dataset(out: str | Path, split: str | None = None, seed: int = 0,

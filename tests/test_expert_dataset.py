@@ -269,3 +269,21 @@ def test_a_bad_box_is_an_argparse_error_naming_box(tmp_path, capsys):
         main(["--n", "2", "--eps", "0.2", "--out", str(tmp_path / "d"), "--box", "[[0, 1], oops"])
     assert exc.value.code == 2 and "--box" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_a_truncated_shard_is_named_on_load_and_solved_again_on_resume(reference, tmp_path):
+    import shutil
+
+    shutil.copytree(reference, tmp_path / "d", dirs_exist_ok=True)
+    out = tmp_path / "d"
+    shard = out / "shards" / "shard-00002.parquet"
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    with pytest.raises(ValueError, match="shard-00002.parquet is unreadable"):
+        load_dataset(out)
+    messages = []
+    generate(_spec(), out, workers=1, progress=False, log=messages.append)
+    assert any("shard 2" in m and "shard-00002.parquet" in m and "solved again" in m for m in messages)
+    assert (out / "shards" / "shard-00002.parquet.unreadable").exists()
+    pd.testing.assert_frame_equal(load_dataset(out), load_dataset(reference))
+    pd.testing.assert_frame_equal(load_failures(out), load_failures(reference))
+    assert load_manifest(out)["complete"]
