@@ -1,5 +1,7 @@
 """DAgger for the G&CNet: the states it flies through are labelled by the real expert and trained on."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -199,3 +201,22 @@ def test_dagger_user_errors_are_argparse_errors_naming_the_option(tiny_dataset, 
     err = capsys.readouterr().err
     assert exc.value.code == 2 and phrase in err and "Traceback" not in err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_start_stopped_before_its_first_labels_leaves_nothing_that_refuses_the_corrected_retry(
+        tiny_dataset, tmp_path, monkeypatch):
+    import train.gcnet_dagger as gd
+
+    def ctrl_c(*args, **kwargs):  # the user's Ctrl-C while the first round's states are being solved
+        raise KeyboardInterrupt
+
+    dagger = GCNetDAggerConfig(rounds=1, starts=2, last=0.2, label_every=10, dataset_rows=20, workers=1)
+    with monkeypatch.context() as m:
+        m.setattr(gd, "solve_states", ctrl_c)
+        with pytest.raises(KeyboardInterrupt):
+            run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "net", TINY_BC, dagger, progress=False)
+    assert not (tmp_path / "net.settings.json").exists()
+    corrected = GCNetDAggerConfig(**{**dagger.__dict__, "label_weight": 3})
+    rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "net", TINY_BC, corrected, progress=False)
+    assert len(rounds) == 1
+    assert json.loads((tmp_path / "net.settings.json").read_text())["dagger"]["label_weight"] == 3

@@ -185,8 +185,13 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         stored["bc"] = json.loads(json.dumps(bc_settings(stored.get("bc", {}))))  # as the file holds them
         if stored != settings:
             raise ValueError(f"{settings_path} holds another run's settings; delete {out}.* to start afresh")
-    else:
-        settings_path.write_text(json.dumps(settings, indent=1))
+
+    def keep_settings() -> None:
+        # Written with the run's first result, not before: a start that fails earlier
+        # (a bad flag, Ctrl-C in the first solve) leaves nothing to refuse its corrected retry.
+        if not settings_path.is_file():
+            settings_path.write_text(json.dumps(settings, indent=1))
+
     labels = pd.read_parquet(labels_path) if labels_path.is_file() else pd.DataFrame()
     rounds = pd.read_csv(rounds_path) if rounds_path.is_file() else pd.DataFrame()
     done = len(rounds)
@@ -213,6 +218,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
                 answers = solve_states(states, spec, library, dagger.workers, progress)
             new = pd.concat([asked.assign(round=r), answers], axis=1)
             labels = pd.concat([labels, new], ignore_index=True)
+            keep_settings()
             tmp = labels_path.with_name(labels_path.name + ".tmp")
             labels.to_parquet(tmp, index=False)
             tmp.replace(labels_path)
