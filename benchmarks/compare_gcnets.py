@@ -130,7 +130,7 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
     for name, make in policies.items():
         policy = make(config)
         rows[name]["eps"] = policy.eps
-        meta = policy.model.config.metadata
+        meta = policy.config.metadata
         mae = {rec["split"]: rec for rec in meta.get("mae", [])}
         # Networks trained before train.bc left out each trajectory's last node were scored on it too.
         rows[name]["MAE over"] = "nodes 0-79" if meta.get("final_node") is False else "all nodes"

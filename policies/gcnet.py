@@ -10,8 +10,11 @@ control changes fastest, get as much input range as the first metres.
 
 Files: ``NAME.safetensors`` holds the tensors, ``NAME.json`` the architecture
 and provenance. Loading reads only tensors and JSON, never a pickle.
-:class:`GCNetPolicy` runs the same network in NumPy for fast single-state
-control (no torch call per step).
+:class:`GCNetPolicy` runs the network in NumPy, and this module does not import
+torch: flying a network needs only NumPy. The torch module that trains it,
+:class:`~policies.gcnet_torch.GCNet`, with :func:`save_gcnet` and :func:`load_gcnet`,
+is in :mod:`policies.gcnet_torch`; its names are importable from here too, and
+import torch only when first used.
 """
 
 from __future__ import annotations
@@ -23,17 +26,26 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from torch import nn
 
 from .base import Policy, check_observation
-from .model_files import model_files, read_model, write_model
+from .model_files import model_files, read_model
 
 __all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
-           "expand_inputs", "add_asinh_features", "widen_gcnet"]
+           "ACTIVATION_NAMES", "expand_inputs", "add_asinh_features", "widen_gcnet", "parse_description"]
 
-ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
+ACTIVATION_NAMES = ("softplus", "relu", "tanh", "elu", "silu")
 FORMAT_VERSION = 1
+DESCRIPTION_FORMAT = "quad2d-gcnet"
+_TORCH_NAMES = ("GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "widen_gcnet")
+
+
+def __getattr__(name: str) -> Any:
+    # The training side, imported (with torch) only when asked for.
+    if name in _TORCH_NAMES:
+        from . import gcnet_torch
+
+        return getattr(gcnet_torch, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _np_activation(name: str):
@@ -61,8 +73,9 @@ class GCNetConfig:
     """Provenance: eps, dataset, command, seed, metrics. Saved in the JSON file."""
 
     def __post_init__(self) -> None:
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"GCNetConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if self.activation not in ACTIVATION_NAMES:
+            raise ValueError(f"GCNetConfig.activation must be one of {sorted(ACTIVATION_NAMES)}, "
+                             f"got {self.activation!r}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ValueError(f"GCNetConfig.hidden must be positive layer widths, got {self.hidden!r}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -78,166 +91,108 @@ class GCNetConfig:
         return self.inputs * (2 if self.asinh_scales else 1)
 
 
-def expand_inputs(obs, asinh_scales: tuple[float, ...]):
-    """The network's raw features of ``obs`` (NumPy array or torch tensor, ``(..., inputs)``)."""
+def expand_inputs(obs: np.ndarray, asinh_scales: tuple[float, ...]) -> np.ndarray:
+    """The network's raw features of ``obs`` (``(..., inputs)``): the state, then its asinh features if any."""
     if not asinh_scales:
         return obs
-    if isinstance(obs, torch.Tensor):
-        return torch.cat([obs, torch.asinh(obs / obs.new_tensor(asinh_scales))], dim=-1)
     return np.concatenate([obs, np.arcsinh(obs / np.asarray(asinh_scales))], axis=-1)
 
 
-class GCNet(nn.Module):
-    """``u = sigmoid(MLP((features(obs) - mean) / scale))``."""
-
-    def __init__(self, config: GCNetConfig = GCNetConfig()) -> None:
-        super().__init__()
-        self.config = config
-        widths = (config.features, *config.hidden)
-        layers: list[nn.Module] = []
-        for a, b in zip(widths[:-1], widths[1:]):
-            layers += [nn.Linear(a, b), ACTIVATIONS[config.activation]()]
-        layers.append(nn.Linear(widths[-1], config.outputs))
-        self.mlp = nn.Sequential(*layers)
-        self.register_buffer("input_mean", torch.zeros(config.features, dtype=torch.float64))
-        self.register_buffer("input_scale", torch.ones(config.features, dtype=torch.float64))
-
-    def set_normalisation(self, states: np.ndarray) -> None:
-        """Standardise the features with their mean and standard deviation over training states."""
-        feats = expand_inputs(np.asarray(states, dtype=np.float64), self.config.asinh_scales)
-        scale = feats.std(axis=0)
-        self.input_mean.copy_(torch.from_numpy(feats.mean(axis=0)))
-        self.input_scale.copy_(torch.from_numpy(np.where(scale > 1e-12, scale, 1.0)))
-
-    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
-        """The standardised features of ``obs``, float64."""
-        return (expand_inputs(obs.to(torch.float64), self.config.asinh_scales) - self.input_mean) / self.input_scale
-
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.mlp(self.normalise(obs).to(self.mlp[0].weight.dtype))
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.logits(obs))
+def parse_description(header: dict) -> GCNetConfig:
+    """The architecture recorded in a G&CNet's JSON description."""
+    if header.get("format") != DESCRIPTION_FORMAT:
+        raise ValueError("not a quad2d G&CNet description")
+    cfg = dict(header["config"])
+    cfg["hidden"] = tuple(cfg["hidden"])
+    cfg["asinh_scales"] = tuple(cfg.get("asinh_scales", ()))  # absent in models saved before the option
+    return GCNetConfig(**cfg)
 
 
-@torch.no_grad()
-def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np.ndarray) -> GCNet:
-    """``model`` with asinh input features added, computing exactly the same function.
-
-    The new features get zero weights (so fine-tuning starts from ``model`` itself) and
-    are standardised over ``states``; the state features keep their normalisation.
-    """
-    if model.config.asinh_scales:
-        raise ValueError("this G&CNet already has asinh features")
-    new = GCNet(dataclasses.replace(model.config, asinh_scales=tuple(asinh_scales)))
-    old_state, n = model.state_dict(), model.config.inputs
-    new.load_state_dict({k: v for k, v in old_state.items() if k not in ("input_mean", "input_scale", "mlp.0.weight")},
-                        strict=False)
-    new.set_normalisation(states)
-    new.input_mean[:n], new.input_scale[:n] = old_state["input_mean"], old_state["input_scale"]
-    new.mlp[0].weight.zero_()
-    new.mlp[0].weight[:, :n] = old_state["mlp.0.weight"]
-    return new.to(old_state["mlp.0.weight"].device)
-
-
-@torch.no_grad()
-def widen_gcnet(model: GCNet, hidden: tuple[int, ...], seed: int = 0) -> GCNet:
-    """``model`` with wider hidden layers (same depth), computing exactly the same function.
-
-    Each new unit gets fresh incoming weights (PyTorch's default initialisation,
-    seeded by ``seed``) and zero weights into every old unit and the output, so
-    fine-tuning starts from ``model`` itself with room to fit what it could not.
-    """
-    old = model.config.hidden
-    hidden = tuple(int(h) for h in hidden)
-    if len(hidden) != len(old) or any(h < o for h, o in zip(hidden, old)):
-        raise ValueError(f"widen_gcnet: the new widths {hidden} must keep the depth of {old} and be no narrower")
-    with torch.random.fork_rng(devices=[]):  # seeded, without touching the caller's generator
-        torch.manual_seed(seed)
-        new = GCNet(dataclasses.replace(model.config, hidden=hidden)).to(model.input_mean.device)
-    new.input_mean.copy_(model.input_mean)
-    new.input_scale.copy_(model.input_scale)
-    olds = [m for m in model.mlp if isinstance(m, nn.Linear)]
-    news = [m for m in new.mlp if isinstance(m, nn.Linear)]
-    for a, b in zip(olds, news):
-        out_old, in_old = a.weight.shape
-        b.weight[:out_old, :] = 0.0  # old units (and the outputs) ignore the new units below them
-        b.weight[:out_old, :in_old] = a.weight
-        b.bias[:out_old] = a.bias
-    return new
-
-
-def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
-    """Write ``path.safetensors`` and ``path.json`` (with the weights' sha256); returns both paths."""
-    from safetensors.torch import save_file
-
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    cfg = asdict(model.config)
-    cfg["hidden"] = list(cfg["hidden"])
-    cfg["asinh_scales"] = list(cfg["asinh_scales"])
-    return write_model(path, lambda f: save_file(tensors, f),
-                       {"format": "quad2d-gcnet", "version": FORMAT_VERSION, "config": cfg})
-
-
-def load_gcnet(path: str | Path) -> GCNet:
-    """Load a G&CNet saved by :func:`save_gcnet` (``path`` with or without suffix).
-
-    Raises ``FileNotFoundError`` naming the missing file and ``ValueError`` for a
-    corrupt or mismatched one.
-    """
-    from safetensors.torch import load_file
-
-    def parse(header: dict) -> GCNetConfig:
-        if header.get("format") != "quad2d-gcnet":
-            raise ValueError("not a quad2d G&CNet description")
-        cfg = dict(header["config"])
-        cfg["hidden"] = tuple(cfg["hidden"])
-        cfg["asinh_scales"] = tuple(cfg.get("asinh_scales", ()))  # absent in models saved before the option
-        return GCNetConfig(**cfg)
-
-    config, _, tensors, weights, meta = read_model(path, "G&CNet", parse, load_file)
-    model = GCNet(config)
-    try:
-        model.load_state_dict(tensors, strict=True)
-    except RuntimeError as exc:
-        raise ValueError(f"G&CNet weights {weights} do not match the architecture in {meta}: {exc}") from exc
-    model.eval()
-    return model
+def _layers(tensors: dict[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(W as in x @ W, b) of each linear layer of a G&CNet ``state_dict``, in order."""
+    index = sorted(int(k.split(".")[1]) for k in tensors if k.startswith("mlp.") and k.endswith(".weight"))
+    return [(np.asarray(tensors[f"mlp.{i}.weight"], np.float64).T.copy(),
+             np.asarray(tensors[f"mlp.{i}.bias"], np.float64).copy()) for i in index]
 
 
 class GCNetPolicy(Policy):
-    """A G&CNet as a policy, evaluated in NumPy (float64) for single states and batches."""
+    """A G&CNet as a policy, evaluated in NumPy (float64) for single states and batches.
 
-    def __init__(self, model: GCNet, name: str | None = None) -> None:
-        self.model = model
-        eps = model.config.metadata.get("eps")
+    Built from a trained torch :class:`~policies.gcnet_torch.GCNet`, or by :meth:`load`
+    from its files without torch.
+    """
+
+    def __init__(self, model: Any, name: str | None = None) -> None:
+        state = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
+        self._setup(model.config, state, name)
+        self._model = model
+
+    @classmethod
+    def from_tensors(cls, config: GCNetConfig, tensors: dict[str, np.ndarray], name: str | None = None
+                     ) -> "GCNetPolicy":
+        """The policy of the network with architecture ``config`` and ``state_dict`` ``tensors`` (NumPy)."""
+        policy = cls.__new__(cls)
+        policy._setup(config, tensors, name)
+        policy._model = None
+        return policy
+
+    def _setup(self, config: GCNetConfig, tensors: dict[str, np.ndarray], name: str | None) -> None:
+        self.config = config
+        """The architecture and provenance (``metadata``) of the network."""
+        eps = config.metadata.get("eps")
         self.eps: float | None = eps
         """The cost weight of the expert it imitates (from the model's metadata)."""
         self.name = name or (f"G&CNet(eps={eps:g})" if eps is not None else "G&CNet")
-        sd = {k: v.detach().cpu().double().numpy() for k, v in model.state_dict().items()}
-        self._mean, self._scale = sd["input_mean"], sd["input_scale"]
-        linear = [m for m in model.mlp if isinstance(m, nn.Linear)]
-        self._layers = [(lin.weight.detach().double().numpy().T.copy(), lin.bias.detach().double().numpy().copy())
-                        for lin in linear]
-        self._act = _np_activation(model.config.activation)
-        self._asinh = model.config.asinh_scales
+        self._mean = np.asarray(tensors["input_mean"], np.float64)
+        self._scale = np.asarray(tensors["input_scale"], np.float64)
+        self._layers = _layers(tensors)
+        self._act = _np_activation(config.activation)
+        self._asinh = config.asinh_scales
         # The single-state path (a controller's call) makes as few NumPy calls as it can, each costing
         # about a microsecond whatever its size: the normalisation folded into the first layer
         # (the same function, rounded differently by about 1e-16), asinh by a multiplication.
         W0, b0 = self._layers[0]
         self._first = (W0 / self._scale[:, None], b0 - (self._mean / self._scale) @ W0)
         self._inv_asinh = 1.0 / np.asarray(self._asinh) if self._asinh else None
-        self._one_shape = (model.config.inputs,)
+        self._one_shape = (config.inputs,)
+
+    @property
+    def model(self) -> Any:
+        """The torch :class:`~policies.gcnet_torch.GCNet` of this policy (built, with torch, when first asked for)."""
+        if self._model is None:
+            import torch
+
+            from .gcnet_torch import GCNet
+
+            model = GCNet(self.config)
+            linear = [m for m in model.mlp if isinstance(m, torch.nn.Linear)]
+            with torch.no_grad():
+                model.input_mean.copy_(torch.from_numpy(self._mean))
+                model.input_scale.copy_(torch.from_numpy(self._scale))
+                for lin, (W, b) in zip(linear, self._layers):
+                    lin.weight.copy_(torch.from_numpy(W.T))
+                    lin.bias.copy_(torch.from_numpy(b))
+            self._model = model.eval()
+        return self._model
 
     @classmethod
     def load(cls, path: str | Path, name: str | None = None) -> "GCNetPolicy":
-        return cls(load_gcnet(path), name)
+        """The network saved at ``path`` (with or without suffix), read with NumPy alone.
+
+        Raises ``FileNotFoundError`` naming a missing file and ``ValueError`` for a corrupt
+        or mismatched one, as :func:`~policies.gcnet_torch.load_gcnet` does.
+        """
+        from safetensors.numpy import load_file
+
+        config, _, tensors, weights, meta = read_model(path, "G&CNet", parse_description, load_file)
+        _check_shapes(config, tensors, weights, meta)
+        return cls.from_tensors(config, tensors, name)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         if (type(obs) is np.ndarray and obs.shape == self._one_shape and obs.dtype == np.float64
                 and math.isfinite(obs @ obs)):  # one finite state, checked in one call (else: the full check)
             return self._act_one(obs)
-        obs = check_observation(obs, self.model.config.inputs)
+        obs = check_observation(obs, self.config.inputs)
         if obs.ndim == 1:
             return self._act_one(obs)
         h = (expand_inputs(obs, self._asinh) - self._mean) / self._scale
@@ -258,3 +213,17 @@ class GCNetPolicy(Policy):
         W, b = self._layers[-1]
         # sigmoid, overflow-free, on Python floats: two outputs cost less than four NumPy calls
         return np.array([0.5 * (1.0 + math.tanh(0.5 * z)) for z in (h @ W + b).tolist()])
+
+
+def _check_shapes(config: GCNetConfig, tensors: dict[str, np.ndarray], weights: Path, meta: Path) -> None:
+    """Refuse weights whose names or shapes are not those of ``config``'s network (as torch's strict load does)."""
+    widths = (config.features, *config.hidden, config.outputs)
+    expected = {"input_mean": (config.features,), "input_scale": (config.features,)}
+    for layer, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
+        expected[f"mlp.{2 * layer}.weight"] = (b, a)
+        expected[f"mlp.{2 * layer}.bias"] = (b,)
+    found = {k: tuple(np.shape(v)) for k, v in tensors.items()}
+    if found != expected:
+        wrong = sorted(set(found) ^ set(expected)) or sorted(k for k in found if found[k] != expected[k])
+        raise ValueError(f"G&CNet weights {weights} do not match the architecture in {meta}: "
+                         f"{', '.join(wrong)} differ")

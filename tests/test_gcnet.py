@@ -4,6 +4,8 @@ import hashlib
 import json
 import os
 import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +81,35 @@ def test_weights_that_do_not_fit_the_architecture_are_refused(tmp_path):
     (tmp_path / "net.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="do not match"):
         load_gcnet(tmp_path / "net")
+    with pytest.raises(ValueError, match="do not match"):
+        GCNetPolicy.load(tmp_path / "net")
+
+
+def test_the_numpy_loader_flies_the_same_network_as_the_torch_model(tmp_path):
+    model = _model(metadata={"eps": 0.5})
+    save_gcnet(model, tmp_path / "net")
+    obs = np.random.default_rng(3).normal(size=(32, 6))
+    policy = GCNetPolicy.load(tmp_path / "net")
+    np.testing.assert_array_equal(policy.act(obs), GCNetPolicy(model).act(obs))
+    assert policy.name == "G&CNet(eps=0.5)" and policy.config == model.config
+    with torch.no_grad():  # and the torch model it rebuilds on request is that network
+        np.testing.assert_allclose(policy.model(torch.from_numpy(obs)).numpy(), model(torch.from_numpy(obs)).numpy(),
+                                   rtol=0, atol=1e-15)
+
+
+def test_flying_a_shipped_gcnet_needs_numpy_but_never_imports_torch():
+    code = ("import sys, numpy as np, gymnasium as gym, quad2d_env\n"
+            "from policies.gcnet import GCNetPolicy\n"
+            "from evaluate.registry import shipped_gcnet\n"
+            "policy = GCNetPolicy.load(shipped_gcnet(0.2))\n"
+            "env = gym.make('Quad2DTarget-v0')\n"
+            "obs, _ = env.reset(seed=0)\n"
+            "for _ in range(50):\n"
+            "    obs, *_ = env.step(policy.act(np.asarray(obs, np.float64)))\n"
+            "print('torch' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.stdout.strip().splitlines()[-1] == "False", out.stderr
 
 
 def test_loading_never_unpickles(tmp_path):

@@ -1,0 +1,142 @@
+"""The G&CNet as a torch module, for training; :mod:`policies.gcnet` flies it without torch.
+
+``NAME.safetensors`` keeps the module's ``state_dict``; the description and the NumPy
+evaluator are in :mod:`policies.gcnet`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .gcnet import DESCRIPTION_FORMAT, FORMAT_VERSION, GCNetConfig, expand_inputs, parse_description
+from .model_files import read_model, write_model
+
+__all__ = ["GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "widen_gcnet",
+           "torch_features"]
+
+ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
+
+
+def torch_features(obs: torch.Tensor, asinh_scales: tuple[float, ...]) -> torch.Tensor:
+    """:func:`policies.gcnet.expand_inputs` of a tensor."""
+    if not asinh_scales:
+        return obs
+    return torch.cat([obs, torch.asinh(obs / obs.new_tensor(asinh_scales))], dim=-1)
+
+
+class GCNet(nn.Module):
+    """``u = sigmoid(MLP((features(obs) - mean) / scale))``."""
+
+    def __init__(self, config: GCNetConfig = GCNetConfig()) -> None:
+        super().__init__()
+        self.config = config
+        widths = (config.features, *config.hidden)
+        layers: list[nn.Module] = []
+        for a, b in zip(widths[:-1], widths[1:]):
+            layers += [nn.Linear(a, b), ACTIVATIONS[config.activation]()]
+        layers.append(nn.Linear(widths[-1], config.outputs))
+        self.mlp = nn.Sequential(*layers)
+        self.register_buffer("input_mean", torch.zeros(config.features, dtype=torch.float64))
+        self.register_buffer("input_scale", torch.ones(config.features, dtype=torch.float64))
+
+    def set_normalisation(self, states: np.ndarray) -> None:
+        """Standardise the features with their mean and standard deviation over training states."""
+        feats = expand_inputs(np.asarray(states, dtype=np.float64), self.config.asinh_scales)
+        scale = feats.std(axis=0)
+        self.input_mean.copy_(torch.from_numpy(feats.mean(axis=0)))
+        self.input_scale.copy_(torch.from_numpy(np.where(scale > 1e-12, scale, 1.0)))
+
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        """The standardised features of ``obs``, float64."""
+        return (torch_features(obs.to(torch.float64), self.config.asinh_scales) - self.input_mean) / self.input_scale
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.normalise(obs).to(self.mlp[0].weight.dtype))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(obs))
+
+
+@torch.no_grad()
+def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np.ndarray) -> GCNet:
+    """``model`` with asinh input features added, computing exactly the same function.
+
+    The new features get zero weights (so fine-tuning starts from ``model`` itself) and
+    are standardised over ``states``; the state features keep their normalisation.
+    """
+    if model.config.asinh_scales:
+        raise ValueError("this G&CNet already has asinh features")
+    new = GCNet(dataclasses.replace(model.config, asinh_scales=tuple(asinh_scales)))
+    old_state, n = model.state_dict(), model.config.inputs
+    new.load_state_dict({k: v for k, v in old_state.items() if k not in ("input_mean", "input_scale", "mlp.0.weight")},
+                        strict=False)
+    new.set_normalisation(states)
+    new.input_mean[:n], new.input_scale[:n] = old_state["input_mean"], old_state["input_scale"]
+    new.mlp[0].weight.zero_()
+    new.mlp[0].weight[:, :n] = old_state["mlp.0.weight"]
+    return new.to(old_state["mlp.0.weight"].device)
+
+
+@torch.no_grad()
+def widen_gcnet(model: GCNet, hidden: tuple[int, ...], seed: int = 0) -> GCNet:
+    """``model`` with wider hidden layers (same depth), computing exactly the same function.
+
+    Each new unit gets fresh incoming weights (PyTorch's default initialisation,
+    seeded by ``seed``) and zero weights into every old unit and the output, so
+    fine-tuning starts from ``model`` itself with room to fit what it could not.
+    """
+    old = model.config.hidden
+    hidden = tuple(int(h) for h in hidden)
+    if len(hidden) != len(old) or any(h < o for h, o in zip(hidden, old)):
+        raise ValueError(f"widen_gcnet: the new widths {hidden} must keep the depth of {old} and be no narrower")
+    with torch.random.fork_rng(devices=[]):  # seeded, without touching the caller's generator
+        torch.manual_seed(seed)
+        new = GCNet(dataclasses.replace(model.config, hidden=hidden)).to(model.input_mean.device)
+    new.input_mean.copy_(model.input_mean)
+    new.input_scale.copy_(model.input_scale)
+    olds = [m for m in model.mlp if isinstance(m, nn.Linear)]
+    news = [m for m in new.mlp if isinstance(m, nn.Linear)]
+    for a, b in zip(olds, news):
+        out_old, in_old = a.weight.shape
+        b.weight[:out_old, :] = 0.0  # old units (and the outputs) ignore the new units below them
+        b.weight[:out_old, :in_old] = a.weight
+        b.bias[:out_old] = a.bias
+    return new
+
+
+def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
+    """Write ``path.safetensors`` and ``path.json`` (with the weights' sha256); returns both paths."""
+    from safetensors.torch import save_file
+
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    cfg = asdict(model.config)
+    cfg["hidden"] = list(cfg["hidden"])
+    cfg["asinh_scales"] = list(cfg["asinh_scales"])
+    return write_model(path, lambda f: save_file(tensors, f),
+                       {"format": DESCRIPTION_FORMAT, "version": FORMAT_VERSION, "config": cfg})
+
+
+def load_gcnet(path: str | Path) -> GCNet:
+    """Load a G&CNet saved by :func:`save_gcnet` (``path`` with or without suffix).
+
+    Raises ``FileNotFoundError`` naming the missing file and ``ValueError`` for a
+    corrupt or mismatched one.
+    """
+    from safetensors.torch import load_file
+
+    config, _, tensors, weights, meta = read_model(path, "G&CNet", parse_description, load_file)
+    model = GCNet(config)
+    try:
+        model.load_state_dict(tensors, strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"G&CNet weights {weights} do not match the architecture in {meta}: {exc}") from exc
+    model.eval()
+    return model
+
+
