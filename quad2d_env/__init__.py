@@ -53,6 +53,16 @@ if ENV_ID not in gym.registry:
         vector_entry_point="quad2d_env.vector:Quad2DTargetVectorEnv",
     )
 
+WAYPOINTS_ENV_ID = "Quad2DWaypoints-v0"
+
+if WAYPOINTS_ENV_ID not in gym.registry:
+    gym.register(
+        id=WAYPOINTS_ENV_ID,
+        entry_point="quad2d_env.quad2d_waypoints:make_registered",
+        max_episode_steps=Quad2DConfig().max_episode_steps,
+        vector_entry_point="quad2d_env.waypoints_vector:Quad2DWaypointsVectorEnv",
+    )
+
 
 def make_vec(num_envs: int, config: Quad2DConfig | None = None, **overrides):
     """The native batched environment on any installed gymnasium (0.29 or 1.x)."""
