@@ -10,6 +10,18 @@ Layout of ``--out``::
     shards/shard-00000.parquet    every state-control pair of trajectories [0, S)
     shards/failures-00000.parquet the failed trajectories of that range, with cause
 
+Consecutive manoeuvres: ``--final-speed MAX`` (or ``MIN MAX``) ends trajectory ``i``
+at a velocity of speed uniform in [MIN, MAX] (MIN defaults to 0) and direction
+uniform in [0, 2 pi) (from +x towards +z), drawn from ``SeedSequence(seed,
+spawn_key=(3, 0, i))``, a stream of its own, so the initial states are those of
+the same seed without the option; ``--free-attitude`` leaves the final pitch and
+rate free. Both are recorded in the manifest's spec (and so in its content key),
+and the shards gain the columns ``vx_f`` and ``vz_f``. Not every velocity in the
+box can be reached: with the paper's thrust and drag the drone cannot climb faster
+than ``(2 F_max / m - g) / beta`` (4.55 m/s), so such problems are recorded failures.
+Without the options the spec, the manifest and the shards are what they were before
+the options existed.
+
 Trajectory ``i``'s initial state is drawn from ``SeedSequence(seed, spawn_key=(0, i))``,
 so it does not depend on which worker solves it or when. Shard ``j`` holds the
 ids ``[S j, S (j + 1))``; it is written to a temporary file, flushed and
@@ -68,6 +80,7 @@ from .warmstart import SolutionLibrary, Trajectory
 __all__ = [
     "DatasetSpec", "initial_state", "solve_trajectories", "generate", "load_dataset", "load_failures",
     "load_manifest", "split_ids", "main", "FORMAT", "Interrupted", "check_out", "dataset_status",
+    "final_velocity", "data_columns",
 ]
 
 FORMAT = "quad2d-expert-dataset/1"
@@ -77,6 +90,7 @@ CRASH_ENV = "QUAD2D_EXPERT_CRASH_ONCE"
 task creates it and kills its own process half-way through the shard."""
 
 _DATA_STREAM, _LIBRARY_STREAM = 0, 1
+_FINAL_VELOCITY_STREAM = 3  # 2 is split_ids' permutation
 
 
 @dataclass(frozen=True)
@@ -93,6 +107,10 @@ class DatasetSpec:
     library_size: int = 4096
     params: QuadParams = field(default_factory=QuadParams)
     tolerance: Tolerance = field(default_factory=Tolerance)
+    final_speed: tuple[float, float] | None = None
+    """Final speed range ``(min, max)``, m/s (a single number is ``(0, max)``); None: at rest."""
+    free_attitude: bool = False
+    """Leave the final pitch and rate free."""
 
     def __post_init__(self) -> None:
         for name in ("n", "seed", "K", "shard_size", "library_size"):
@@ -115,6 +133,10 @@ class DatasetSpec:
             raise ValueError(f"tf_bounds must satisfy 0 < tf_min <= tf_max < inf, got {self.tf_bounds!r}")
         # Validates the box (6 finite pairs, low <= high) with the environment's own rules.
         cfg = Quad2DConfig(params=self.params, initial_box=self.box, flight_box=(1e9, 1e9))
+        object.__setattr__(self, "final_speed", _check_final_speed(self.final_speed))
+        if not isinstance(self.free_attitude, (bool, np.bool_)):
+            raise ValueError(f"free_attitude must be True or False, got {self.free_attitude!r}")
+        object.__setattr__(self, "free_attitude", bool(self.free_attitude))
         object.__setattr__(self, "eps", eps)
         object.__setattr__(self, "box", cfg.initial_box)
         object.__setattr__(self, "tf_bounds", (lo, hi))
@@ -136,24 +158,69 @@ class DatasetSpec:
         return Quad2DConfig(params=self.params, initial_box=self.box, flight_box=(1e9, 1e9))
 
     def to_json(self) -> dict:
-        return {
+        d = {
             "n": self.n, "eps": self.eps, "seed": self.seed, "K": self.K, "shard_size": self.shard_size,
             "box": [list(b) for b in self.box], "tf_bounds": list(self.tf_bounds),
             "library_size": self.library_size, "params": dataclasses.asdict(self.params),
             "tolerance": dataclasses.asdict(self.tolerance),
         }
+        # Only when set: a dataset at rest keeps the spec (and content key) it had before these options.
+        if self.final_speed is not None:
+            d["final_speed"] = list(self.final_speed)
+        if self.free_attitude:
+            d["free_attitude"] = True
+        return d
 
     @classmethod
     def from_json(cls, d: dict) -> "DatasetSpec":
+        fs = d.get("final_speed")
         return cls(n=d["n"], eps=d["eps"], seed=d["seed"], K=d["K"], shard_size=d["shard_size"],
                    box=tuple(tuple(b) for b in d["box"]), tf_bounds=tuple(d["tf_bounds"]),
                    library_size=d["library_size"], params=QuadParams(**d["params"]),
-                   tolerance=Tolerance(**d["tolerance"]))
+                   tolerance=Tolerance(**d["tolerance"]), final_speed=None if fs is None else tuple(fs),
+                   free_attitude=bool(d.get("free_attitude", False)))
+
+    @property
+    def has_final_velocity(self) -> bool:
+        """Whether trajectories end at a sampled velocity (the shards then have ``vx_f``, ``vz_f``)."""
+        return self.final_speed is not None
 
     def content_key(self) -> str:
         """A hash of the whole spec: a directory holds exactly one dataset."""
         d = self.to_json()
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _check_final_speed(value: Any) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    try:
+        arr = np.asarray(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        arr = np.array([np.nan])
+    if arr.size == 1:
+        arr = np.array([0.0, arr[0]])
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or arr[0] < 0 or arr[0] > arr[1]:
+        raise ValueError(f"final_speed must be MAX or (MIN, MAX) with 0 <= MIN <= MAX finite, m/s, got {value!r}")
+    return float(arr[0]), float(arr[1])
+
+
+def final_velocity(seed: int, traj_id: int, speed: Sequence[float], stream: int = _DATA_STREAM) -> np.ndarray:
+    """The final velocity ``(vx_f, vz_f)`` of trajectory ``traj_id``, from ``(seed, id)`` alone.
+
+    Speed uniform in ``speed = (min, max)``, direction uniform in [0, 2 pi) from +x towards +z.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(
+        int(seed), spawn_key=(_FINAL_VELOCITY_STREAM, int(stream), int(traj_id))))
+    v = rng.uniform(float(speed[0]), float(speed[1]))
+    a = rng.uniform(0.0, 2 * math.pi)
+    return np.array([v * math.cos(a), v * math.sin(a)])
+
+
+def _final_velocities(spec: "DatasetSpec", ids: Sequence[int], stream: int = _DATA_STREAM) -> np.ndarray | None:
+    if spec.final_speed is None:
+        return None
+    return np.stack([final_velocity(spec.seed, i, spec.final_speed, stream) for i in ids]).reshape(-1, 2)
 
 
 def initial_state(seed: int, traj_id: int, box: Sequence[Sequence[float]] = PAPER_INITIAL_BOX,
@@ -241,8 +308,20 @@ DATA_COLUMNS = ["traj_id", "node", "t", *STATE_NAMES, *CONTROL_NAMES, "tf", "eps
 FAILURE_COLUMNS = ["traj_id", *(f"{n}0" for n in STATE_NAMES), "eps", "cause", "status", "attempts", "rungs"]
 
 
-def _empty_data() -> pd.DataFrame:
-    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in _dtypes(DATA_COLUMNS).items()})
+FINAL_VELOCITY_COLUMNS = ["vx_f", "vz_f"]
+
+
+def data_columns(spec: "DatasetSpec") -> list[str]:
+    """The columns of ``spec``'s data shards: :data:`DATA_COLUMNS`, then ``vx_f, vz_f`` if it has them."""
+    return DATA_COLUMNS + FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else DATA_COLUMNS
+
+
+def _failure_columns(spec: "DatasetSpec") -> list[str]:
+    return FAILURE_COLUMNS + FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else FAILURE_COLUMNS
+
+
+def _empty_data(columns: list[str] = DATA_COLUMNS) -> pd.DataFrame:
+    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in _dtypes(columns).items()})
 
 
 def _dtypes(cols: list[str]) -> dict[str, str]:
@@ -253,30 +332,49 @@ def _dtypes(cols: list[str]) -> dict[str, str]:
 
 def solve_trajectories(ids: Sequence[int], states: np.ndarray, spec: DatasetSpec,
                        library: SolutionLibrary | None = None,
-                       on_solved: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+                       on_solved: Callable[[int], None] | None = None,
+                       final_velocities: np.ndarray | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Solve trajectories ``ids`` from ``states``; never raises for one bad problem.
 
     Returns ``(rows, failures)``: ``K`` rows per solved trajectory (columns
-    :data:`DATA_COLUMNS`) and one row per failed one (:data:`FAILURE_COLUMNS`),
-    whose ``cause`` says why: ``invalid_input: ...`` (non-finite or outside the
-    box), ``solver: <IPOPT status>``, ``verification: ...``, ``invalid_output``
-    or ``exception: ...``.
+    :func:`data_columns`) and one row per failed one (:data:`FAILURE_COLUMNS`,
+    plus ``vx_f, vz_f`` with a final velocity), whose ``cause`` says why:
+    ``invalid_input: ...`` (non-finite or outside the box, or a non-finite final
+    velocity), ``solver: <IPOPT status>``, ``verification: ...``,
+    ``invalid_output`` or ``exception: ...``.
+
+    With ``spec.final_speed`` each trajectory ends at its final velocity:
+    ``final_velocities (len(ids), 2)``, by default :func:`final_velocity` of its id.
+
+    Raises:
+        ValueError: ``final_velocities`` for a spec without ``final_speed``, or of the wrong shape.
     """
     config = spec.config()
     blocks, failures = [], []
     states = np.asarray(states, dtype=float)
+    columns, fail_columns = data_columns(spec), _failure_columns(spec)
+    if final_velocities is not None and not spec.has_final_velocity:
+        raise ValueError("final_velocities given for a dataset spec without final_speed")
+    if spec.has_final_velocity:
+        vfs = _final_velocities(spec, ids) if final_velocities is None else np.asarray(final_velocities, float)
+        if vfs.shape != (len(ids), 2):
+            raise ValueError(f"final_velocities must have shape ({len(ids)}, 2), got {vfs.shape}")
     for count, (tid, x0) in enumerate(zip(ids, states)):
         _check_interrupt()
         tid = int(tid)
         fail = None
+        vf = vfs[count] if spec.has_final_velocity else None
         try:
             check_initial_state(x0, spec.box)
+            if vf is not None and not np.all(np.isfinite(vf)):
+                raise ValueError(f"final velocity must be finite, got {vf.tolist()}")
         except ValueError as exc:
             fail = dict(cause=f"invalid_input: {exc}", status="not_run", attempts=0, rungs="")
         if fail is None:
             try:
                 r = solve_one(x0, spec.eps, spec.K, config=config, library=library,
-                              tf_bounds=spec.tf_bounds, tolerance=spec.tolerance)
+                              tf_bounds=spec.tf_bounds, tolerance=spec.tolerance,
+                              final_velocity=vf, free_attitude=spec.free_attitude)
                 rungs = ",".join(a.rung for a in r.attempts)
                 if not r.success:
                     fail = dict(cause=r.cause, status=r.status, attempts=len(r.attempts), rungs=rungs)
@@ -292,6 +390,8 @@ def solve_trajectories(ids: Sequence[int], states: np.ndarray, spec: DatasetSpec
                     block.update(tf=np.full(spec.K, r.tf), eps=np.full(spec.K, spec.eps),
                                  cost=np.full(spec.K, r.cost), status=[r.status] * spec.K,
                                  rung=[r.rung] * spec.K, iterations=np.full(spec.K, r.iterations, np.int32))
+                    if vf is not None:
+                        block.update(vx_f=np.full(spec.K, vf[0]), vz_f=np.full(spec.K, vf[1]))
                     blocks.append(pd.DataFrame(block))
             except Exception as exc:  # one broken problem must never end the run
                 fail = dict(cause=f"exception: {type(exc).__name__}: {exc}", status="exception",
@@ -299,12 +399,14 @@ def solve_trajectories(ids: Sequence[int], states: np.ndarray, spec: DatasetSpec
         if fail is not None:
             row = {"traj_id": tid, **{f"{n}0": float(v) for n, v in zip(STATE_NAMES, np.ravel(x0)[:6])},
                    "eps": spec.eps, **fail}
+            if vf is not None:
+                row.update(vx_f=float(vf[0]), vz_f=float(vf[1]))
             failures.append(row)
         if on_solved is not None:
             on_solved(count)
-    rows = pd.concat(blocks, ignore_index=True) if blocks else _empty_data()
-    fails = pd.DataFrame(failures, columns=FAILURE_COLUMNS).astype(_dtypes(FAILURE_COLUMNS))
-    return rows[DATA_COLUMNS].astype(_dtypes(DATA_COLUMNS)), fails
+    rows = pd.concat(blocks, ignore_index=True) if blocks else _empty_data(columns)
+    fails = pd.DataFrame(failures, columns=fail_columns).astype(_dtypes(fail_columns))
+    return rows[columns].astype(_dtypes(columns)), fails
 
 
 def _crash_hook() -> Callable[[int], None] | None:
@@ -337,9 +439,10 @@ def _run_library_block(spec_json: dict, ids: list[int], lib_key: str | None, lib
     for j in ids:
         _check_interrupt()
         x0 = initial_state(spec.seed, j, spec.box, stream=_LIBRARY_STREAM)
+        vf = None if spec.final_speed is None else final_velocity(spec.seed, j, spec.final_speed, _LIBRARY_STREAM)
         try:
             r = solve_one(x0, spec.eps, spec.K, config=config, library=library, tf_bounds=spec.tf_bounds,
-                          tolerance=spec.tolerance)
+                          tolerance=spec.tolerance, final_velocity=vf, free_attitude=spec.free_attitude)
         except Exception:
             continue
         if r.success:
@@ -565,6 +668,12 @@ def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, bac
                    "transcription": "Hermite-Simpson (compressed), piecewise-linear controls"},
         "complete": False,
     }
+    if spec.has_final_velocity or spec.free_attitude:
+        manifest["final_state"] = {
+            "speed_range_m_s": None if spec.final_speed is None else list(spec.final_speed),
+            "direction": "uniform in [0, 2 pi) from +x towards +z" if spec.final_speed is not None else None,
+            "free_attitude": spec.free_attitude,
+            "columns": FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else []}
     _write_manifest(out, manifest)
     # Single-threaded BLAS in every worker: one solve per core (inherited by spawned processes).
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -787,6 +896,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--box", default=None,
                    help='initial-state box as JSON, 6 [low, high] pairs (default: the paper\'s)')
     p.add_argument("--tf-bounds", type=float, nargs=2, default=DEFAULT_TF_BOUNDS, metavar=("MIN", "MAX"))
+    p.add_argument("--final-speed", type=float, nargs="+", default=None, metavar="SPEED",
+                   help="end at a velocity of speed uniform in [0, MAX] (or [MIN, MAX]), direction uniform, "
+                        "m/s (default: at rest)")
+    p.add_argument("--free-attitude", action="store_true", help="leave the final pitch and pitch rate free")
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--ray-address", default=None, help="existing Ray cluster (default: start a local one)")
@@ -798,7 +911,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--box must be JSON of 6 [low, high] pairs, e.g. '[[-1, 1], ...]': {exc}")
     try:
         spec = DatasetSpec(n=a.n, eps=a.eps, seed=a.seed, K=a.K, shard_size=a.shard_size,
-                           box=box, tf_bounds=tuple(a.tf_bounds), library_size=a.library_size)
+                           box=box, tf_bounds=tuple(a.tf_bounds), library_size=a.library_size,
+                           final_speed=None if a.final_speed is None else tuple(a.final_speed),
+                           free_attitude=a.free_attitude)
     except (ValueError, TypeError) as exc:
         p.error(str(exc))
     if a.workers is not None and a.workers < 1:

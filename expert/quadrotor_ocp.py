@@ -5,6 +5,12 @@
                0 <= u1, u2 <= 1,   x(0) = x0,   x(tf) = 0
 
 The state is relative to the target, so the target is the origin.
+
+A :class:`FinalCondition` generalises the end for consecutive manoeuvres (the
+paper's closing remark): ``x(tf) = [0, 0, vx_f, vz_f, 0, 0]``, and with
+``free_attitude`` the final pitch and rate are left free (the next manoeuvre
+starts at once, from whatever attitude this one ends in). The default, at rest
+with zero attitude, takes exactly today's code path (``final=None``).
 :func:`solve_one` is the public entry point: it solves one problem through
 the retry ladder of :mod:`expert.retry` and returns an :class:`ExpertResult`.
 
@@ -38,7 +44,7 @@ from .transcription import OCP, Guess, HermiteSimpson, HSSolution
 
 __all__ = [
     "Tolerance", "Verification", "verify", "QuadrotorOCP", "ExpertResult", "solve_one", "get_ocp",
-    "WARM_OPTIONS", "DEFAULT_TF_BOUNDS",
+    "WARM_OPTIONS", "DEFAULT_TF_BOUNDS", "FinalCondition", "REST",
 ]
 
 DEFAULT_TF_BOUNDS = (0.01, 30.0)
@@ -99,6 +105,66 @@ class Verification:
                 f"{self.miss_speed:.3g} m/s, {self.miss_angle:.3g} rad, {self.miss_rate:.3g} rad/s")
 
 
+@dataclass(frozen=True)
+class FinalCondition:
+    """What the trajectory must end in, relative to the target.
+
+    The position is always the target; the velocity is ``velocity``; the pitch
+    and pitch rate are zero, or free with ``free_attitude``.
+    """
+
+    velocity: tuple[float, float] = (0.0, 0.0)
+    """Final velocity ``(vx_f, vz_f)``, m/s."""
+    free_attitude: bool = False
+    """Leave the final pitch and pitch rate free."""
+
+    def __post_init__(self) -> None:
+        arr = np.asarray(self.velocity, dtype=float).ravel() if _is_numeric(self.velocity) else None
+        if arr is None or arr.shape != (2,):
+            raise ValueError(f"final velocity must be two numbers (vx_f, vz_f), got {self.velocity!r}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"final velocity must be finite, got {arr.tolist()}")
+        if not isinstance(self.free_attitude, (bool, np.bool_)):
+            raise ValueError(f"free_attitude must be True or False, got {self.free_attitude!r}")
+        object.__setattr__(self, "velocity", (float(arr[0]), float(arr[1])))
+        object.__setattr__(self, "free_attitude", bool(self.free_attitude))
+
+    @property
+    def is_rest(self) -> bool:
+        """The paper's end: at rest, level, not rotating."""
+        return self.velocity == (0.0, 0.0) and not self.free_attitude
+
+    @property
+    def xf(self) -> np.ndarray:
+        """The final state imposed (pitch and rate: zero, which only shapes guesses when free)."""
+        return np.array([0.0, 0.0, self.velocity[0], self.velocity[1], 0.0, 0.0])
+
+    @property
+    def free_indices(self) -> tuple[int, ...]:
+        return (4, 5) if self.free_attitude else ()
+
+
+def _is_numeric(v: Any) -> bool:
+    try:
+        np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+REST = FinalCondition()
+"""The paper's final condition (and the default)."""
+
+
+def _final(final: FinalCondition | None) -> FinalCondition | None:
+    """None for the paper's end (today's code path), else ``final``."""
+    if final is None:
+        return None
+    if not isinstance(final, FinalCondition):
+        raise ValueError(f"final must be a FinalCondition, got {type(final).__name__}")
+    return None if final.is_rest else final
+
+
 _DEFAULT_CONFIG = Quad2DConfig()
 _IDEAL: list = [None, None]  # (config, its ideal version): verify() is called with the same config
 
@@ -116,7 +182,7 @@ def _check_config(config: Quad2DConfig) -> Quad2DConfig:
 
 
 def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Tolerance | None = None,
-           max_dt: float | None = None) -> Verification:
+           max_dt: float | None = None, final: FinalCondition | None = None) -> Verification:
     """Fly the solution's controls open loop through the environment's simulator.
 
     Each segment of length ``h`` is split into ``m = ceil(h / max_dt)`` control
@@ -124,6 +190,10 @@ def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Toler
     holds the transcription's control at the period's midpoint, and integrates
     with ``config.substeps`` RK4 steps. Delay, motor lag and randomisation are
     switched off: the optimal-control problem has none.
+
+    The misses are measured from ``final`` (default: rest at the target): the
+    speed miss is ``|v - v_f|``; with ``free_attitude`` the pitch and rate misses
+    are from the solution's own final pitch and rate.
     """
     cfg = _check_config(_DEFAULT_CONFIG if config is None else config)
     tolerance = (Tolerance() if tolerance is None else tolerance).resolve(cfg)
@@ -139,6 +209,12 @@ def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Toler
     for u in controls:
         sim.step(u)
     e = sim.states[0]
+    final = _final(final)
+    if final is not None:
+        goal = final.xf
+        if final.free_attitude:
+            goal[4:] = sol.x[-1, 4:]
+        e = e - goal
     if not np.all(np.isfinite(e)):
         return Verification(False, math.inf, math.inf, math.inf, math.inf, dt)
     miss = (float(np.hypot(e[0], e[1])), float(np.hypot(e[2], e[3])), abs(float(e[4])), abs(float(e[5])))
@@ -189,17 +265,31 @@ class QuadrotorOCP:
         x0 = np.asarray(x0, float)
         return float(1.35 + 0.19 * np.hypot(x0[0], x0[1]) + 0.14 * np.hypot(x0[2], x0[3]))
 
-    def straight_line(self, x0: Sequence[float], tf: float | None = None) -> Guess:
-        """States on the straight line to the target, hover throttle."""
+    def straight_line(self, x0: Sequence[float], tf: float | None = None,
+                      final: FinalCondition | None = None) -> Guess:
+        """States on the straight line to the target (to ``final.xf``), hover throttle."""
         tf = self.tf_guess(x0) if tf is None else tf
-        return self.cold.linear_guess(x0, np.zeros(6), tf, [self.hover, self.hover])
+        final = _final(final)
+        xf = np.zeros(6) if final is None else final.xf
+        return self.cold.linear_guess(x0, xf, tf, [self.hover, self.hover])
 
-    def pd_rollout(self, x0: Sequence[float], max_time: float = 15.0) -> Guess:
+    def pd_rollout(self, x0: Sequence[float], max_time: float = 15.0,
+                   final: FinalCondition | None = None) -> Guess:
         """A dynamically feasible guess: fly the cascaded PD controller from ``x0`` to the target.
 
         The flight (env control period, the env's simulator) is resampled onto the
-        grid; its duration, longer than the optimum, is the guess of ``tf``.
+        grid; its duration, longer than the optimum, is the guess of ``tf``. The PD
+        controller stops at the target; for another ``final`` the velocity error at
+        the end is blended in linearly over the flight (no longer feasible, but close).
         """
+        guess = self._pd_rollout(x0, max_time)
+        final = _final(final)
+        if final is not None:
+            s = np.linspace(0.0, 1.0, self.K)[:, None]
+            guess.x[:, 2:4] += s * (final.xf[2:4] - guess.x[-1, 2:4])
+        return guess
+
+    def _pd_rollout(self, x0: Sequence[float], max_time: float) -> Guess:
         from policies.cascaded_pd import CascadedPD
 
         cfg = _rollout_config(self.params)
@@ -222,11 +312,14 @@ class QuadrotorOCP:
         return Guess(tf=T, x=interp(x), u=interp(u))
 
     def solve(self, x0: Sequence[float], eps: float, guess: Guess | None = None,
-              tf_bounds: tuple[float, float] | None = None) -> HSSolution:
-        """One IPOPT solve (no retries, no verification)."""
-        guess = self.straight_line(x0) if guess is None else guess
+              tf_bounds: tuple[float, float] | None = None, final: FinalCondition | None = None) -> HSSolution:
+        """One IPOPT solve (no retries, no verification) to ``final`` (default: at rest)."""
+        final = _final(final)
+        guess = self.straight_line(x0, final=final) if guess is None else guess
         tr = self.warm if guess.lam_g is not None else self.cold
-        return tr.solve(x0, np.zeros(6), [eps], guess=guess, tf_bounds=tf_bounds)
+        if final is None:
+            return tr.solve(x0, np.zeros(6), [eps], guess=guess, tf_bounds=tf_bounds)
+        return tr.solve(x0, final.xf, [eps], guess=guess, tf_bounds=tf_bounds, free_final=final.free_indices)
 
 
 def _rollout_config(params: QuadParams) -> Quad2DConfig:
@@ -284,6 +377,8 @@ class ExpertResult:
     """Every :class:`~expert.retry.Attempt` in order."""
     verification: Verification | None = None
     solution: HSSolution | None = field(default=None, repr=False)
+    final: FinalCondition = REST
+    """The final condition solved for (relative to the target)."""
 
     @property
     def t_mid(self) -> np.ndarray:
@@ -328,7 +423,8 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
               config: Quad2DConfig | None = None, guess: Guess | None = None, library: Any = None,
               tf_bounds: tuple[float, float] | None = None, retry: bool = True,
               tolerance: Tolerance | None = None, box: Sequence[Sequence[float]] | None = None,
-              rungs: Sequence[str] | None = None) -> ExpertResult:
+              rungs: Sequence[str] | None = None, final_velocity: Sequence[float] | None = None,
+              free_attitude: bool = False) -> ExpertResult:
     """Solve the paper's problem from relative state ``x0`` with weight ``eps``.
 
     Args:
@@ -344,10 +440,13 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
         tolerance: how close re-integration must land (default: the config's arrival criterion).
         box: if given, ``x0`` must lie inside these ``(low, high)`` bounds.
         rungs: try only these retry-ladder rungs (see :data:`expert.retry.RUNGS`).
+        final_velocity: ``(vx_f, vz_f)`` to arrive with, m/s (default: at rest).
+        free_attitude: leave the final pitch and pitch rate free.
 
     Raises:
         ValueError: ``K`` < 3, ``x0`` not 6 finite numbers (or outside ``box``), ``eps``
-            outside [0, 1], ``tf_bounds`` not ``0 < tf_min <= tf_max < inf``.
+            outside [0, 1], ``tf_bounds`` not ``0 < tf_min <= tf_max < inf``,
+            ``final_velocity`` not two finite numbers.
     """
     from .retry import solve_with_ladder
 
@@ -356,6 +455,7 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
         raise ValueError(f"solve_one: K (Hermite-Simpson nodes) must be an integer >= 3, got {K!r}")
     x0 = check_initial_state(x0, box)
     eps = _check_eps(eps)
+    final = FinalCondition((0.0, 0.0) if final_velocity is None else final_velocity, free_attitude)
     config = Quad2DConfig() if config is None else config
     params = config.params if params is None else params
     if tf_bounds is not None:
@@ -364,13 +464,17 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
             raise ValueError(f"tf_bounds must satisfy 0 < tf_min <= tf_max < inf, got {tf_bounds!r}")
         tf_bounds = (lo, hi)
     ocp = get_ocp(params, K)
+    # final=None for the paper's end: the ladder and verify run exactly as before final conditions existed.
+    fin = _final(final)
+    extra = {} if fin is None else {"final": fin}
     outcome = solve_with_ladder(ocp, x0, eps, guess=guess, library=library, tf_bounds=tf_bounds,
-                                retry=retry, rungs=rungs, verifier=lambda s: verify(s, config, tolerance))
+                                retry=retry, rungs=rungs, verifier=lambda s: verify(s, config, tolerance, **extra),
+                                **extra)
     sol, ver = outcome.solution, outcome.verification
     attempts = tuple(outcome.attempts)
     last = attempts[-1] if attempts else None
     common = dict(
-        x0=x0, eps=eps, K=int(K), attempts=attempts, cause=outcome.cause,
+        x0=x0, eps=eps, K=int(K), attempts=attempts, cause=outcome.cause, final=final,
         total_iterations=sum(a.iterations for a in attempts),
         solve_time=sum(a.solve_time for a in attempts),
         wall_time=time.perf_counter() - start,

@@ -60,6 +60,11 @@ def solve_states(states: np.ndarray, spec: DatasetSpec, library: str | Path | No
         raise ValueError(f"states must be (n, 6) relative states, got shape {states.shape}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if spec.has_final_velocity or spec.free_attitude:
+        # A relabel would need each visited state's desired final velocity; solving to rest would mislabel it.
+        raise ValueError("relabelling supports datasets that end at rest only; this spec has a final "
+                         f"velocity or free attitude (final_speed={spec.final_speed}, "
+                         f"free_attitude={spec.free_attitude})")
     if library is not None and not Path(library).is_file():
         raise FileNotFoundError(f"no warm-start library at {library}")
     args = (spec.to_json(), None if library is None else str(library))

@@ -73,18 +73,23 @@ def _continuation_eps(eps: float) -> list[float]:
 def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | None = None,
                       library: Any = None, tf_bounds: tuple[float, float] | None = None,
                       retry: bool = True, verifier: Callable[[HSSolution], Any],
-                      rungs: Sequence[str] | None = None) -> LadderOutcome:
+                      rungs: Sequence[str] | None = None, final: Any = None) -> LadderOutcome:
     """Go down :data:`RUNGS` until one passes IPOPT and ``verifier``.
 
     ``ocp`` is a :class:`~expert.quadrotor_ocp.QuadrotorOCP`; ``verifier(sol)``
     returns an object with ``ok`` and ``describe()``. ``retry=False`` tries only
-    the first applicable rung; ``rungs`` names the rungs to try.
+    the first applicable rung; ``rungs`` names the rungs to try. ``final`` (a
+    :class:`~expert.quadrotor_ocp.FinalCondition`, None: at rest) goes to every
+    solve and guess; library tails are bent to end in it.
     """
     if rungs is not None:
         unknown = set(rungs) - set(RUNGS)
         if unknown:
             raise ValueError(f"unknown rung(s) {sorted(unknown)}; known: {RUNGS}")
     attempts: list[Attempt] = []
+    # Only a non-default final condition is passed on: the default calls stay what they were.
+    fk: dict[str, Any] = {} if final is None else {"final": final}
+    lk: dict[str, Any] = {} if final is None else {"xf": final.xf}
     last_verification = None
     bad_verification = None
 
@@ -96,11 +101,11 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
         try:
             for e, g in make():
                 if g is None:  # continue from the previous step's solution
-                    g = tail_guess(Trajectory.from_solution(prev), 0.0, x0, ocp.K)
+                    g = tail_guess(Trajectory.from_solution(prev), 0.0, x0, ocp.K, **lk)
                 if not (np.isfinite(g.tf) and np.all(np.isfinite(g.x)) and np.all(np.isfinite(g.u))):
                     attempts.append(Attempt(rung, "invalid_guess: non-finite values", iters, secs, False, False))
                     return None
-                sol = ocp.solve(x0, e, guess=g, tf_bounds=tf_bounds)
+                sol = ocp.solve(x0, e, guess=g, tf_bounds=tf_bounds, **fk)
                 iters += sol.iterations
                 secs += sol.solve_time
                 if not sol.success:
@@ -125,7 +130,7 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
 
     def continuation():
         chain = _continuation_eps(eps)
-        yield chain[0], ocp.pd_rollout(x0)
+        yield chain[0], ocp.pd_rollout(x0, **fk)
         for e in chain[1:]:
             yield e, None
 
@@ -133,19 +138,19 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
     if guess is not None:
         ladder.append(("given", single(lambda: guess)))
     if library is not None:
-        ladder.append(("neighbour", single(lambda: library.guess(x0, ocp.K, rank=0))))
+        ladder.append(("neighbour", single(lambda: library.guess(x0, ocp.K, rank=0, **lk))))
     if retry or not ladder or rungs is not None:
-        ladder.append(("pd_rollout", single(lambda: ocp.pd_rollout(x0))))
+        ladder.append(("pd_rollout", single(lambda: ocp.pd_rollout(x0, **fk))))
     if retry or rungs is not None:
         tf0 = ocp.tf_guess(x0)
         ladder += [
-            ("straight_line", single(lambda: ocp.straight_line(x0, tf0))),
-            ("straight_line_short", single(lambda: ocp.straight_line(x0, 0.6 * tf0))),
-            ("straight_line_long", single(lambda: ocp.straight_line(x0, 1.7 * tf0))),
+            ("straight_line", single(lambda: ocp.straight_line(x0, tf0, **fk))),
+            ("straight_line_short", single(lambda: ocp.straight_line(x0, 0.6 * tf0, **fk))),
+            ("straight_line_long", single(lambda: ocp.straight_line(x0, 1.7 * tf0, **fk))),
             ("eps_continuation", continuation),
         ]
         if library is not None:
-            ladder += [(f"neighbour_{r + 1}", single(lambda r=r: library.guess(x0, ocp.K, rank=r)))
+            ladder += [(f"neighbour_{r + 1}", single(lambda r=r: library.guess(x0, ocp.K, rank=r, **lk)))
                        for r in (1, 2) if len(library) > r]
     if rungs is not None:
         by_name = dict(ladder)

@@ -50,7 +50,7 @@ from typing import Any, Callable, Sequence
 import casadi as ca
 import numpy as np
 
-__all__ = ["OCP", "HermiteSimpson", "HSSolution", "Guess", "IPOPT_DEFAULTS"]
+__all__ = ["OCP", "HermiteSimpson", "HSSolution", "Guess", "IPOPT_DEFAULTS", "segment_function"]
 
 Expr = Any  # a CasADi SX expression
 Bounds = tuple[Sequence[float], Sequence[float]]
@@ -188,6 +188,47 @@ def _vector(v: Sequence[float], n: int, name: str) -> np.ndarray:
     return arr
 
 
+def segment_function(ocp: OCP, control: str = "linear") -> ca.Function:
+    """One Hermite-Simpson segment of ``ocp`` as a CasADi function.
+
+    Inputs ``(xa, xb, ua, ub, h, p[, um])`` (``um`` only for ``control="quadratic"``);
+    outputs ``(defect, quadrature of L, x_mid, u_mid, middle Bezier point)``.
+    :class:`HermiteSimpson` maps it over its grid; a multi-phase transcription
+    (:mod:`expert.course_ocp`) maps it over several grids, one ``h`` per phase.
+    """
+    nx, nu, n_p = ocp.nx, ocp.nu, ocp.n_params
+    quadratic = control == "quadratic"
+    f = ocp.dynamics
+    with_p = f.n_in() >= 3
+
+    # One segment: Hermite midpoint, Simpson defect and Simpson quadrature of L.
+    xa, xb = ca.SX.sym("xa", nx), ca.SX.sym("xb", nx)
+    ua, ub, um_free = ca.SX.sym("ua", nu), ca.SX.sym("ub", nu), ca.SX.sym("um", nu)
+    hs, ps = ca.SX.sym("h"), ca.SX.sym("p", n_p)
+    um = um_free if quadratic else (ua + ub) / 2
+
+    def rhs(x, u):
+        return f(x, u, ps) if with_p else f(x, u)
+
+    fa, fb = rhs(xa, ua), rhs(xb, ub)
+    xm = (xa + xb) / 2 + hs / 8 * (fa - fb)
+    defect = xb - xa - hs / 6 * (fa + 4 * rhs(xm, um) + fb)
+    if ocp.lagrange is not None:
+        quad = hs / 6 * (ocp.lagrange(xa, ua, ps) + 4 * ocp.lagrange(xm, um, ps) + ocp.lagrange(xb, ub, ps))
+    else:
+        quad = ca.SX(0)
+    bezier = 2 * um - (ua + ub) / 2  # middle Bezier point: inside the box => parabola inside
+    seg_in = [xa, xb, ua, ub, hs, ps] + ([um_free] if quadratic else [])
+    return ca.Function("hs_segment", seg_in, [defect, quad, xm, um, bezier])
+
+
+def _indices(idx: Sequence[int], n: int, name: str) -> np.ndarray:
+    arr = np.asarray(idx)
+    if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer) or np.any(arr < 0) or np.any(arr >= n):
+        raise ValueError(f"{name} must be state indices in [0, {n}), got {idx!r}")
+    return arr
+
+
 class HermiteSimpson:
     """The NLP of an :class:`OCP` on ``K`` Hermite-Simpson nodes, built once.
 
@@ -218,28 +259,7 @@ class HermiteSimpson:
         self.nx, self.nu, self.n_params = nx, nu, n_p
         self.accept_acceptable = accept_acceptable
         quadratic = control == "quadratic"
-        f = ocp.dynamics
-        with_p = f.n_in() >= 3
-
-        # One segment: Hermite midpoint, Simpson defect and Simpson quadrature of L.
-        xa, xb = ca.SX.sym("xa", nx), ca.SX.sym("xb", nx)
-        ua, ub, um_free = ca.SX.sym("ua", nu), ca.SX.sym("ub", nu), ca.SX.sym("um", nu)
-        hs, ps = ca.SX.sym("h"), ca.SX.sym("p", n_p)
-        um = um_free if quadratic else (ua + ub) / 2
-
-        def rhs(x, u):
-            return f(x, u, ps) if with_p else f(x, u)
-
-        fa, fb = rhs(xa, ua), rhs(xb, ub)
-        xm = (xa + xb) / 2 + hs / 8 * (fa - fb)
-        defect = xb - xa - hs / 6 * (fa + 4 * rhs(xm, um) + fb)
-        if ocp.lagrange is not None:
-            quad = hs / 6 * (ocp.lagrange(xa, ua, ps) + 4 * ocp.lagrange(xm, um, ps) + ocp.lagrange(xb, ub, ps))
-        else:
-            quad = ca.SX(0)
-        bezier = 2 * um - (ua + ub) / 2  # middle Bezier point: inside the box => parabola inside
-        seg_in = [xa, xb, ua, ub, hs, ps] + ([um_free] if quadratic else [])
-        self._segment = ca.Function("hs_segment", seg_in, [defect, quad, xm, um, bezier])
+        self._segment = segment_function(ocp, control)
         segs = self._segment.map(K - 1)
 
         self._n_um = (K - 1) * nu if quadratic else 0
@@ -298,11 +318,14 @@ class HermiteSimpson:
     # -- solving ---------------------------------------------------------
     def solve(self, x0: Sequence[float], xf: Sequence[float], p: Sequence[float] = (),
               guess: Guess | None = None, tf_bounds: tuple[float, float] | None = None,
-              x_bounds: Bounds | None = None, u_bounds: Bounds | None = None) -> HSSolution:
+              x_bounds: Bounds | None = None, u_bounds: Bounds | None = None,
+              free_final: Sequence[int] = ()) -> HSSolution:
         """Solve from ``x0`` to ``xf`` with parameters ``p``; nothing is rebuilt.
 
         ``guess`` defaults to :meth:`linear_guess` with the geometric mean of the
         ``tf`` bounds and mid-range controls; bounds default to the :class:`OCP`'s.
+        ``free_final`` lists state indices whose final value is left free (within
+        the state bounds) instead of fixed to ``xf``; ``xf`` then only shapes the default guess.
 
         Raises:
             ValueError: non-finite or wrongly sized ``x0``, ``xf`` or ``p``; ``x0`` or
@@ -322,6 +345,9 @@ class HermiteSimpson:
         Xlo, Xhi = np.tile(xlo, (K, 1)), np.tile(xhi, (K, 1))
         Xlo[0] = Xhi[0] = x0
         Xlo[-1] = Xhi[-1] = xf
+        if len(free_final):
+            free = _indices(free_final, nx, "free_final")
+            Xlo[-1, free], Xhi[-1, free] = xlo[free], xhi[free]
         Ulo, Uhi = np.tile(ulo, (K, 1)), np.tile(uhi, (K, 1))
         lbw = self.pack(tf_lo, Xlo, Ulo, Ulo[1:])
         ubw = self.pack(tf_hi, Xhi, Uhi, Uhi[1:])

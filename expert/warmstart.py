@@ -58,12 +58,15 @@ def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_new, t, y[:, c]) for c in range(y.shape[1])], axis=1)
 
 
-def tail_guess(traj: Trajectory, t0: float, x0: Sequence[float], K: int, with_duals: bool = True) -> Guess:
+def tail_guess(traj: Trajectory, t0: float, x0: Sequence[float], K: int, with_duals: bool = True,
+               xf: Sequence[float] | None = None) -> Guess:
     """The remainder of ``traj`` after time ``t0``, on ``K`` nodes, started at ``x0``.
 
     States and controls are resampled linearly in time; the state offset
     ``x0 - x(t0)`` is blended out linearly so the guess still ends at the
-    target. Defect multipliers (costates) are resampled as they are; bound
+    target. With ``xf`` the offset ``xf - x(tf)`` is blended in too, so the
+    guess ends at ``xf`` (a tail that ends elsewhere, e.g. at another final
+    velocity). Defect multipliers (costates) are resampled as they are; bound
     multipliers scale with the segment length.
     """
     Kt = traj.K
@@ -76,6 +79,8 @@ def tail_guess(traj: Trajectory, t0: float, x0: Sequence[float], K: int, with_du
     t_new = t0 + T * s
     x = _interp(t_new, t, traj.x)
     x += (np.asarray(x0, float) - x[0]) * (1.0 - s)[:, None]
+    if xf is not None:
+        x += (np.asarray(xf, float) - x[-1]) * s[:, None]
     u = _interp(t_new, t, traj.u)
     guess = Guess(tf=T, x=x, u=u)
     if with_duals:
@@ -132,12 +137,14 @@ class SolutionLibrary:
                 break
         return out
 
-    def guess(self, x0: Sequence[float], K: int, rank: int = 0) -> Guess:
-        """Warm start from the ``rank``-th nearest trajectory (0: the nearest)."""
+    def guess(self, x0: Sequence[float], K: int, rank: int = 0, xf: Sequence[float] | None = None) -> Guess:
+        """Warm start from the ``rank``-th nearest trajectory (0: the nearest), ending at ``xf`` if given."""
         hits = self.nearest(x0, rank + 1)
         j, m, _ = hits[min(rank, len(hits) - 1)]
         tr = self.trajectories[j]
-        return tail_guess(tr, tr.tf * m / (tr.K - 1), x0, K)
+        if xf is None:
+            return tail_guess(tr, tr.tf * m / (tr.K - 1), x0, K)
+        return tail_guess(tr, tr.tf * m / (tr.K - 1), x0, K, xf=xf)
 
     # -- persistence -------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
