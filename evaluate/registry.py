@@ -61,7 +61,7 @@ def _imitation(path: Path, label: str):
 
 
 def _rl(run: Path, label: str):
-    from train.rl import load_rl_policy
+    from policies.rl_runs import load_rl_policy
 
     return load_rl_policy(run, label)
 

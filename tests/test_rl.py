@@ -9,7 +9,8 @@ import pytest
 
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 from quad2d_env.wrappers import SymmetricActions, to_symmetric, to_throttle
-from train.rl import load_rl_policy, main
+from policies.rl_runs import load_rl_policy
+from train.rl import main
 
 
 def test_symmetric_action_bounds_map_exactly_to_the_throttle_range():

@@ -53,7 +53,7 @@ def test_margin_separates_decaying_from_growing_oscillations_in_the_simulator():
 
 PPO = Path(__file__).resolve().parents[1] / "policies" / "models" / "ppo"
 _PPO_MARGIN = ("import sys, torch; torch.set_num_threads(int(sys.argv[1])); "
-               "from train.rl import load_rl_policy; from evaluate.stability import policy_delay_margin; "
+               "from policies.rl_runs import load_rl_policy; from evaluate.stability import policy_delay_margin; "
                f"print(repr(policy_delay_margin(load_rl_policy({str(PPO)!r}))))")
 
 
@@ -74,7 +74,7 @@ def test_ppo_delay_margin_is_the_float64_networks_and_a_float32_appropriate_step
     from evaluate.stability import _jacobian
     from quad2d_env.config import QuadParams
     from quad2d_env.dynamics import casadi_dynamics
-    from train.rl import load_rl_policy
+    from policies.rl_runs import load_rl_policy
 
     policy = load_rl_policy(PPO)
     exact = policy.float64()

@@ -19,7 +19,7 @@ would outweigh the time cost. docs/history.md records the runs behind these defa
 
 Observations and rewards are normalised by SB3's ``VecNormalize``
 (``--no-normalize`` turns it off); its observation statistics are saved in
-``summary.json`` (key ``obs_norm``) and used by :func:`load_rl_policy`.
+``summary.json`` (key ``obs_norm``) and used by :func:`policies.rl_runs.load_rl_policy`.
 
 Written to ``--out``: ``model.zip`` (SB3's format), ``checkpoints/``,
 ``checkpoint_selection.csv`` (the checkpoints compared), ``learning_curve.csv`` and ``.png`` (episode return,
@@ -46,6 +46,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 from tqdm.auto import tqdm
 
+from policies.rl_runs import load_rl_policy
 from quad2d_env.config import Quad2DConfig, make_config
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 
@@ -139,23 +140,6 @@ def _obs_norm(venv) -> dict | None:
         return None
     return {"obs_mean": venv.obs_rms.mean.tolist(), "obs_var": venv.obs_rms.var.tolist(),
             "clip_obs": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
-
-
-def load_rl_policy(out: str | Path, name: str | None = None):
-    """The deterministic policy saved by ``python -m train.rl --out out`` (a :class:`~policies.base.SB3Policy`)."""
-    from policies.base import SB3Policy
-
-    out = Path(out)
-    summary_file = out / "summary.json"
-    if not summary_file.is_file() or not (out / "model.zip").is_file():
-        raise FileNotFoundError(f"no finished RL run at {out} (expected summary.json and model.zip)")
-    summary = json.loads(summary_file.read_text())
-    algo = summary.get("algo")
-    if algo not in ALGOS:
-        raise ValueError(f"{summary_file} names algo {algo!r}; expected one of {sorted(ALGOS)}")
-    model = ALGOS[algo].load(out / "model.zip", device="cpu")
-    norm = summary.get("obs_norm") or {}
-    return SB3Policy(model, name or f"{algo.upper()}", action_range=(-1.0, 1.0), **norm)
 
 
 def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
