@@ -12,8 +12,8 @@ same-step autoreset.
 Gate passage: a gate counts as passed in a step when the straight segment between
 the drone's positions at the start and the end of that control step comes within the
 gate's radius (closest distance <= radius). A fast drone therefore cannot skip a gate
-between two steps; the true path between steps bends by under 2 mm at the default
-10 ms step. One segment may pass several gates in order (its rest after the closest
+between two steps; the true path between steps leaves that chord by at most
+``|a| dt^2 / 8``, under 0.5 mm at the default 10 ms step (|a| < 30 m/s^2). One segment may pass several gates in order (its rest after the closest
 approach to one is checked against the next); the final stop is not a gate.
 """
 
@@ -194,7 +194,7 @@ class CourseEpisodes:
             return
         specs = [self.course] * len(idx) if courses is None else courses
         drawn = [random_course(self.episodes.rngs[i], config=self.config, **self.random_options)
-                 if spec == RANDOM else spec for i, spec in zip(idx.tolist(), specs)]
+                 if isinstance(spec, str) else spec for i, spec in zip(idx.tolist(), specs)]
         firsts = np.array([c.gates[0] for c in drawn])
         if states is None:
             starts = np.array([c.start for c in drawn])

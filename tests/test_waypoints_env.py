@@ -265,6 +265,32 @@ def test_single_and_vector_env_give_identical_trajectories_from_the_same_seed():
     assert ends >= n  # every drone went through at least one autoreset
 
 
+def test_sb3_vec_env_gives_the_single_env_trajectories_from_the_same_seed():
+    from quad2d_env.waypoints_sb3_vec_env import Quad2DWaypointsSB3VecEnv
+
+    n, seed, steps = 2, 4, 250
+    kwargs = dict(course="random", lookahead=2, max_episode_time=1.0)
+    vec = Quad2DWaypointsSB3VecEnv(num_envs=n, seed=seed, **kwargs)
+    vobs = vec.reset()
+    assert vobs.shape == (n, 10) and vec.observation_space.shape == (10,)
+    rows = []
+    for _ in range(steps):
+        vec.step_async(PD(vobs[:, :6]))
+        vobs, vr, vdone, vinfos = vec.step_wait()
+        rows.append((vobs, vr, vdone, vinfos))
+    for i in range(n):
+        env = Quad2DWaypointsEnv(**kwargs)
+        obs, _ = env.reset(seed=seed + i)
+        for vobs, vr, vdone, vinfos in rows:
+            last, r, term, trunc, _ = env.step(PD(obs[:6]))
+            obs = env.reset()[0] if term or trunc else last
+            np.testing.assert_array_equal(obs, vobs[i])
+            assert (np.float32(r), term or trunc) == (vr[i], vdone[i])
+            if vdone[i]:
+                np.testing.assert_array_equal(vinfos[i]["terminal_observation"], last)
+                assert vinfos[i]["TimeLimit.truncated"] == trunc
+
+
 def test_make_vec_builds_the_native_batch():
     kwargs = dict(course="slalom", lookahead=2)
     if int(gym.__version__.split(".")[0]) >= 1:
