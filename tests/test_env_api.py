@@ -134,14 +134,36 @@ def test_time_limit_truncates():
     assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
 
 
-def test_return_of_an_arriving_episode_is_minus_the_papers_cost():
-    """Reward per step -(1-eps) dt - eps int(u^2) dt: the episode return is -J."""
+def test_one_steps_reward_is_minus_its_time_and_power_cost():
+    """Reward per step -(1-eps) dt - eps int(u^2) dt for a step that does not arrive."""
     eps = 0.2
     env = gym.make("Quad2DTarget-v0", power_weight=eps)
     env.reset(options={"state": hover_state(1.0, 0.0)})
     u = np.array([0.4, 0.3])
     _, reward, *_ = env.step(u)
     assert reward == pytest.approx(-(1 - eps) * 0.01 - eps * (0.4**2 + 0.3**2) * 0.01, rel=1e-12)
+
+
+def test_return_of_an_arriving_episode_is_minus_the_papers_cost():
+    """Flown to arrival by the shipped G&CNet: the return is -J = -((1-eps) t_f + eps int(u1^2 + u2^2) dt)."""
+    from evaluate.registry import shipped_gcnet
+    from policies.gcnet import GCNetPolicy
+
+    eps = 0.2
+    policy = GCNetPolicy.load(shipped_gcnet(eps))
+    env = gym.make("Quad2DTarget-v0", power_weight=eps)
+    obs, _ = env.reset(options={"state": [2.0, 1.0, 0.5, 0.0, 0.1, 0.0], "target": (0.0, 0.0)})
+    rewards, actions, done = [], [], False
+    while not done:
+        action = policy.act(np.asarray(obs, np.float64))
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(reward), actions.append(action)
+        done = terminated or truncated
+    assert info["arrived"] and not info["failed"] and len(rewards) > 50
+    dt = env.unwrapped.config.dt
+    t_f = (len(rewards) - 1) * dt  # the step that ends inside the arrival region costs no time
+    power = sum(float(a @ a) for a in np.clip(actions, 0.0, 1.0)) * dt
+    assert sum(rewards) == pytest.approx(-((1 - eps) * t_f + eps * power), rel=1e-9)
 
 
 def test_potential_shaping_rewards_progress_toward_the_target():
