@@ -34,10 +34,10 @@ from . import suites as S
 from .registry import make_factories
 from .machine import machine_line
 from .stability import policy_delay_margin
+from .workspace import require_repository
 
 __all__ = ["run_leaderboard", "rank", "SUITES"]
 
-ROOT = Path(__file__).resolve().parents[1]
 SUITES = ("flight-test", "sigma-grid", "box", "delay", "delay-sweep", "robustness")
 BOX_N = 1000
 """Box starts by default: the p95 gap of 200 starts rests on ten flights and moved by up to three points
@@ -321,6 +321,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         if changed:
             parser.error(f"--write replaces LEADERBOARD.md, which holds the default full run only; drop {changed} "
                          "(or leave out --write and read the tables in --out)")
+        try:
+            require_repository("--write")
+        except RuntimeError as err:
+            parser.error(str(err))
     try:
         policies = make_factories(args.policies) if args.models is None else make_factories(args.policies, args.models)
     except ValueError as err:
@@ -364,7 +368,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if args.write:
         import shutil
 
-        docs = ROOT / "docs" / "leaderboard"
+        root = require_repository("evaluate.leaderboard --write")
+        docs = root / "docs" / "leaderboard"
         docs.mkdir(parents=True, exist_ok=True)
         for plot in plots:
             shutil.copy(plot, docs / plot.name)
@@ -388,7 +393,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             " Ranked by box success, then box median arrival time.", "",
             _markdown(table), "", *extra,
         ])
-        (ROOT / "LEADERBOARD.md").write_text(text)
+        (root / "LEADERBOARD.md").write_text(text)
     return table
 
 

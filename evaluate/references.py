@@ -5,13 +5,13 @@
   under the cost it was trained on (its eps), as in the paper's tracking error.
 * The optimality gap of a policy with an eps compares against the expert's t_f.
 
-Expert solves are cached under ``outputs/cache`` (or ``$QUAD2D_CACHE``) as CSV,
-keyed by the starts and eps, so reruns of the leaderboard do not solve again.
+Expert solves are cached as CSV in :func:`evaluate.workspace.cache_dir` (``$QUAD2D_CACHE``,
+else ``outputs/cache`` in the checkout), keyed by the starts and eps, so reruns of the
+leaderboard do not solve again.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -22,13 +22,9 @@ from policies.diffgc import DiffGC, plan_min_snap
 from quad2d_env.config import Quad2DConfig
 
 from .suites import box_starts
+from .workspace import cache_dir
 
 __all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf", "relative_start"]
-
-def _default_cache() -> Path:
-    """``$QUAD2D_CACHE`` or ``outputs/cache`` in the repository."""
-    return Path(os.environ.get("QUAD2D_CACHE", Path(__file__).resolve().parents[1] / "outputs" / "cache"))
-
 
 def relative_start(start: np.ndarray, target: np.ndarray) -> np.ndarray:
     """The state ``start`` relative to ``target`` (x, z shifted): what the expert and the policies see."""
@@ -77,7 +73,7 @@ def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "defaul
     from expert.quadrotor_ocp import solve_one
 
     starts = np.asarray(starts, dtype=float)
-    cache = _default_cache() if cache == "default" else cache
+    cache = cache_dir() if cache == "default" else cache
     key = pd.util.hash_array(np.round(np.append(starts.ravel(), [config.arrival_radius, config.arrival_speed]),
                                       12)).sum() % (2**61)
     path = None if cache is None else cache / f"expert_tf_eps{eps:g}_n{len(starts)}_{key:x}.csv"

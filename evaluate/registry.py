@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 from typing import Callable
 
@@ -12,7 +13,7 @@ from quad2d_env.config import Quad2DConfig
 
 __all__ = ["MODELS", "IMITATION_MODELS", "shipped_gcnet", "available_policies", "make_factories"]
 
-MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
+MODELS = Path(str(resources.files("policies").joinpath("models")))
 """Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
 baselines (:data:`IMITATION_MODELS`) and RL runs (``ppo/``, ``sac/``)."""
 
