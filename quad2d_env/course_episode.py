@@ -19,7 +19,8 @@ approach to one is checked against the next); the final stop is not a gate.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -28,8 +29,15 @@ from .config import Quad2DConfig
 from .courses import Course, named_course, random_course
 from .episode import Episodes, check_actions, parse_reset_options
 
-__all__ = ["CourseEpisodes", "CourseSpec", "check_course", "resolve_course", "segment_passes",
-           "waypoint_observation_space", "retarget"]
+__all__ = [
+    "CourseEpisodes",
+    "CourseSpec",
+    "check_course",
+    "resolve_course",
+    "retarget",
+    "segment_passes",
+    "waypoint_observation_space",
+]
 
 CourseSpec = Course | str
 """What picks a course: a :class:`Course`, a name of :data:`~quad2d_env.courses.NAMED_COURSES`,

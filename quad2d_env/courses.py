@@ -14,16 +14,16 @@ same seed.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
 from .config import Quad2DConfig
 from .dynamics import hover_state
 
-__all__ = ["Course", "NAMED_COURSES", "named_course", "random_course"]
+__all__ = ["NAMED_COURSES", "Course", "named_course", "random_course"]
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -137,7 +138,7 @@ class Quad2DWaypointsEnv(gym.Env):
         self._sim = self._episodes.sim
         self.action_space = action_space()
         self.observation_space = waypoint_observation_space(self._episodes.lookahead)
-        self.metadata = dict(self.metadata, render_fps=int(round(1.0 / self.config.dt)))
+        self.metadata = dict(self.metadata, render_fps=round(1.0 / self.config.dt))
         self._renderer = None
         self._trail: list[tuple[float, float]] = []
 

@@ -41,7 +41,7 @@ def pass_by(height, radius=0.5, speed=5.0, **overrides):
     start[2] = speed
     env.reset(options={"state": start})
     u = env.config.hover_throttle
-    infos = [env.step(np.array([u, u]))[4] for _ in range(int(round(0.6 / env.config.dt)))]
+    infos = [env.step(np.array([u, u]))[4] for _ in range(round(0.6 / env.config.dt))]
     return infos
 
 
@@ -190,7 +190,7 @@ def test_leaving_the_flight_box_around_the_waypoint_in_force_fails_with_the_pena
 def test_observation_is_the_state_relative_to_the_next_waypoint_then_the_offsets_ahead():
     course = named_course("zigzag")
     env = Quad2DWaypointsEnv(course=course, lookahead=2)
-    obs, info = env.reset()
+    obs, _ = env.reset()
     g = course.gates
     np.testing.assert_allclose(obs[:6], np.r_[course.start[:2] - g[0], course.start[2:]], atol=1e-6)
     np.testing.assert_allclose(obs[6:], np.r_[g[1] - g[0], g[2] - g[1]], atol=1e-6)
@@ -244,7 +244,7 @@ def test_progress_pays_the_distance_gained_on_the_waypoint_in_force():
 # -- batching -----------------------------------------------------------------------------------
 def test_single_and_vector_env_give_identical_trajectories_from_the_same_seed():
     n, seed, limit, steps = 3, 11, 150, 400
-    kwargs = dict(course="random", param_noise={"mass": 0.1}, max_episode_steps=limit)
+    kwargs = {"course": "random", "param_noise": {"mass": 0.1}, "max_episode_steps": limit}
     vec = Quad2DWaypointsVectorEnv(num_envs=n, **kwargs)
     vobs, _ = vec.reset(seed=seed)
     vrows = []
@@ -269,7 +269,7 @@ def test_sb3_vec_env_gives_the_single_env_trajectories_from_the_same_seed():
     from quad2d_env.waypoints_sb3_vec_env import Quad2DWaypointsSB3VecEnv
 
     n, seed, steps = 2, 4, 250
-    kwargs = dict(course="random", lookahead=2, max_episode_time=1.0)
+    kwargs = {"course": "random", "lookahead": 2, "max_episode_time": 1.0}
     vec = Quad2DWaypointsSB3VecEnv(num_envs=n, seed=seed, **kwargs)
     vobs = vec.reset()
     assert vobs.shape == (n, 10) and vec.observation_space.shape == (10,)
@@ -292,7 +292,7 @@ def test_sb3_vec_env_gives_the_single_env_trajectories_from_the_same_seed():
 
 
 def test_make_vec_builds_the_native_batch():
-    kwargs = dict(course="slalom", lookahead=2)
+    kwargs = {"course": "slalom", "lookahead": 2}
     if int(gym.__version__.split(".")[0]) >= 1:
         venv = gym.make_vec("Quad2DWaypoints-v0", num_envs=4, **kwargs)
     else:  # gymnasium 0.29: "custom" mode, options through vector_kwargs
@@ -328,16 +328,16 @@ def test_stable_baselines3_check_env_passes():
 
 # -- refusals -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, words", [
-    (dict(gates=np.zeros((0, 2))), "gates"),
-    (dict(gates=np.zeros((3, 3))), "gates"),
-    (dict(gates=[(0.0, 0.0), (np.nan, 1.0)]), "gates"),
-    (dict(gates=[(0.0, 0.0), (0.5, 0.0)]), "waypoints 0 and 1"),
-    (dict(radius=-0.1), "radius"),
-    (dict(start=np.zeros(5)), "start"),
-    (dict(name=""), "name"),
+    ({"gates": np.zeros((0, 2))}, "gates"),
+    ({"gates": np.zeros((3, 3))}, "gates"),
+    ({"gates": [(0.0, 0.0), (np.nan, 1.0)]}, "gates"),
+    ({"gates": [(0.0, 0.0), (0.5, 0.0)]}, "waypoints 0 and 1"),
+    ({"radius": -0.1}, "radius"),
+    ({"start": np.zeros(5)}, "start"),
+    ({"name": ""}, "name"),
 ])
 def test_bad_course_data_is_refused_naming_what_is_wrong(kwargs, words):
-    fields = dict(name="bad", gates=[(0.0, 0.0), (3.0, 0.0)], radius=0.3, start=hover_state())
+    fields = {"name": "bad", "gates": [(0.0, 0.0), (3.0, 0.0)], "radius": 0.3, "start": hover_state()}
     with pytest.raises(ValueError, match=words):
         Course(**{**fields, **kwargs})
 
@@ -352,11 +352,11 @@ def test_unflyable_courses_are_refused_naming_the_waypoint():
 
 
 @pytest.mark.parametrize("kwargs, words", [
-    (dict(num_waypoints=(0, 3)), "num_waypoints"),
-    (dict(num_waypoints=(2.5, 3)), "num_waypoints"),
-    (dict(spacing=(0.5, 2.0)), "spacing must exceed 2 \\* radius"),
-    (dict(spacing=(3.0, 30.0)), "does not fit"),
-    (dict(margin=40.0), "margin"),
+    ({"num_waypoints": (0, 3)}, "num_waypoints"),
+    ({"num_waypoints": (2.5, 3)}, "num_waypoints"),
+    ({"spacing": (0.5, 2.0)}, "spacing must exceed 2 \\* radius"),
+    ({"spacing": (3.0, 30.0)}, "does not fit"),
+    ({"margin": 40.0}, "margin"),
 ])
 def test_bad_random_course_options_are_refused_naming_the_option(kwargs, words):
     with pytest.raises(ValueError, match=words):
@@ -366,13 +366,13 @@ def test_bad_random_course_options_are_refused_naming_the_option(kwargs, words):
 
 
 @pytest.mark.parametrize("kwargs, words", [
-    (dict(course="figure8"), "unknown course 'figure8'"),
-    (dict(course=3), "course must be"),
-    (dict(lookahead=-1), "lookahead"),
-    (dict(progress_weight=-1.0), "progress_weight"),
-    (dict(gate_bonus=np.nan), "gate_bonus"),
-    (dict(random_options={"config": Quad2DConfig()}), "random_options"),
-    (dict(mass2=1.0), "mass2"),
+    ({"course": "figure8"}, "unknown course 'figure8'"),
+    ({"course": 3}, "course must be"),
+    ({"lookahead": -1}, "lookahead"),
+    ({"progress_weight": -1.0}, "progress_weight"),
+    ({"gate_bonus": np.nan}, "gate_bonus"),
+    ({"random_options": {"config": Quad2DConfig()}}, "random_options"),
+    ({"mass2": 1.0}, "mass2"),
 ])
 def test_bad_environment_arguments_are_refused_naming_the_argument(kwargs, words):
     with pytest.raises(ValueError, match=words):
@@ -395,7 +395,7 @@ def test_bad_reset_options_are_refused_naming_the_option(options, words):
 def test_reset_options_pick_the_course_and_the_start():
     env = Quad2DWaypointsEnv(course="slalom")
     start = hover_state(1.0, 1.0)
-    obs, info = env.reset(options={"course": "zigzag", "state": start})
+    _, info = env.reset(options={"course": "zigzag", "state": start})
     assert env.course is named_course("zigzag")
     np.testing.assert_array_equal(info["state"], start)
     env.reset()
