@@ -10,7 +10,9 @@ arch = [] if os.environ.get("QUAD2D_PORTABLE") else ["-march=native", "-mprefer-
 # -ffast-math lets GCC call glibc's vectorised sin/cos (libmvec); without the two
 # -fno-builtin flags it would fuse sin and cos into a sincos call that does not vectorise.
 # The kernel checks finiteness on raw bits, so it does not rely on IEEE NaN semantics.
-flags = ["-O3", "-ffast-math", "-fno-builtin-sin", "-fno-builtin-cos", "-fopenmp", "-std=c11", *arch]
+# -fopenmp-simd honours `omp simd` without linking libgomp: the kernel's threads are its own
+# pool, so nothing here touches the OpenMP runtime torch uses.
+flags = ["-O3", "-ffast-math", "-fno-builtin-sin", "-fno-builtin-cos", "-fopenmp-simd", "-pthread", "-std=c11", *arch]
 
 setup(
     ext_modules=[
@@ -19,7 +21,7 @@ setup(
             sources=["quad2d_env/_sim.c"],
             extra_compile_args=flags,
             libraries=["m"],
-            extra_link_args=["-fopenmp"],
+            extra_link_args=["-pthread"],
         )
     ]
 )

@@ -24,21 +24,29 @@
  * (failed, or held when arrival ends the episode) and TRUNCATED (the step
  * limit, unless terminated). It unpacks that outcome per drone into the
  * bool/float64 arrays the Python views return (copied there), and chooses the
- * thread count per call: one thread, and no OpenMP region, below PAR_MIN drones.
+ * thread count per call: the calling thread alone below PAR_MIN drones, else
+ * the workers of a small pool of its own (see "Thread pool").
  */
+#define _GNU_SOURCE /* sched_getaffinity */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
-#include <omp.h>
+#include <pthread.h>
+#include <sched.h>
+#include <signal.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define BLOCK 256
-/* Threads pay off only when a step has enough work to hide the fork/join; below this many
- * drones the step runs on the calling thread alone and never wakes (or keeps spinning) an
- * OpenMP team, so a learner sharing the cores keeps them between steps. */
+/* Threads pay off only when a step has enough work to hide waking the workers (tens of us on a
+ * virtual machine); below this many drones the step runs on the calling thread alone. */
 #define PAR_MIN 2048
+/* Most workers the pool starts (threads per step: MAX_WORKERS + 1, the caller included). */
+#define MAX_WORKERS 63
+/* Polls of the caller for its workers to finish before it sleeps (about 20 us at 25 ns a pause): only
+ * while a step is running, never between steps. */
+#define JOIN_SPIN 800
 
 enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
 enum { C_THR, C_BASE, C_ROT, C_DRAG, C_G, NC };             /* coefficient rows */
@@ -69,7 +77,7 @@ typedef struct {
     double *o_t, *o_arrival_t, *o_hold;
     double *cmd; /* scratch: clipped commands, 2 x n */
     Py_ssize_t ndone; /* drones terminated or truncated by the last step */
-    int max_threads; /* 0: omp_get_max_threads() at each call */
+    int max_threads; /* 0: every core this process may run on (see cpu_count) */
     int nviews;
 } Kernel;
 
@@ -256,6 +264,148 @@ static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
     return ndone;
 }
 
+/* ---- Thread pool ---------------------------------------------------------
+ *
+ * Workers sleep on a condition variable between steps (passive: they take no
+ * core while the learner runs), so no process-wide OpenMP setting is needed
+ * and torch's own OpenMP team is left alone. A step wakes the workers it needs,
+ * runs its share of the blocks on the calling thread and waits for the rest.
+ * Every block is the same BLOCK drones whatever the thread count, so results do
+ * not depend on it. One step uses the pool at a time; a step that finds it
+ * busy (another Python thread stepping another Kernel) runs on its own thread.
+ */
+typedef struct {
+    pthread_mutex_t mu, busy;
+    pthread_cond_t wake, done;
+    int nworkers;        /* started */
+    unsigned long gen;   /* incremented per job */
+    int nthreads;        /* threads of the current job, the caller included */
+    int pending;         /* workers still running the current job */
+    Kernel *k;
+    Py_ssize_t nblocks;
+    Py_ssize_t ndone[MAX_WORKERS + 1];
+} Pool;
+
+static Pool pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER,
+                    PTHREAD_COND_INITIALIZER, 0, 0, 0, 0, NULL, 0, {0}};
+
+/* Blocks of thread t of nt: a contiguous share. */
+static Py_ssize_t run_share(Kernel *k, int t, int nt, Py_ssize_t nblocks)
+{
+    const Py_ssize_t b0 = nblocks * t / nt, b1 = nblocks * (t + 1) / nt, n = k->n;
+    Py_ssize_t ndone = 0;
+    for (Py_ssize_t blk = b0; blk < b1; ++blk) {
+        const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
+        ndone += step_block(k, i0, i1);
+    }
+    return ndone;
+}
+
+static void *pool_worker(void *arg)
+{
+    const int id = (int)(intptr_t)arg;
+    unsigned long seen = 0;
+    pthread_mutex_lock(&pool.mu);
+    for (;;) {
+        while (pool.gen == seen)
+            pthread_cond_wait(&pool.wake, &pool.mu);
+        seen = pool.gen;
+        if (id >= pool.nthreads)
+            continue;
+        Kernel *k = pool.k;
+        const int nt = pool.nthreads;
+        const Py_ssize_t nblocks = pool.nblocks;
+        pthread_mutex_unlock(&pool.mu);
+        const Py_ssize_t d = run_share(k, id, nt, nblocks);
+        pthread_mutex_lock(&pool.mu);
+        pool.ndone[id] = d;
+        if (__atomic_sub_fetch(&pool.pending, 1, __ATOMIC_RELEASE) == 0)
+            pthread_cond_signal(&pool.done);
+    }
+    return NULL;
+}
+
+/* Start workers until there are `want` (called with pool.mu held); returns how many there are. */
+static int pool_grow(int want)
+{
+    sigset_t all, old;
+    sigfillset(&all);
+    /* Workers block every signal, so Ctrl-C still reaches Python's main thread. */
+    pthread_sigmask(SIG_SETMASK, &all, &old);
+    while (pool.nworkers < want) {
+        pthread_t th;
+        pthread_attr_t attr;
+        pthread_attr_init(&attr);
+        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+        const int rc = pthread_create(&th, &attr, pool_worker, (void *)(intptr_t)(pool.nworkers + 1));
+        pthread_attr_destroy(&attr);
+        if (rc != 0)
+            break;
+        pool.nworkers++;
+    }
+    pthread_sigmask(SIG_SETMASK, &old, NULL);
+    return pool.nworkers;
+}
+
+/* In a forked child the workers do not exist: start afresh. */
+static void pool_atfork_child(void)
+{
+    pthread_mutex_init(&pool.mu, NULL);
+    pthread_mutex_init(&pool.busy, NULL);
+    pthread_cond_init(&pool.wake, NULL);
+    pthread_cond_init(&pool.done, NULL);
+    pool.nworkers = 0;
+    pool.gen = 0;
+    pool.pending = 0;
+}
+
+/* One step over nblocks blocks on nt threads (nt >= 2 asked; fewer if the pool is busy or short). */
+static Py_ssize_t pool_step(Kernel *k, Py_ssize_t nblocks, int nt)
+{
+    if (pthread_mutex_trylock(&pool.busy) != 0)
+        return run_share(k, 0, 1, nblocks);
+    pthread_mutex_lock(&pool.mu);
+    if (pool.nworkers < nt - 1)
+        nt = pool_grow(nt - 1) + 1;
+    if (nt < 2) {
+        pthread_mutex_unlock(&pool.mu);
+        pthread_mutex_unlock(&pool.busy);
+        return run_share(k, 0, 1, nblocks);
+    }
+    pool.k = k;
+    pool.nblocks = nblocks;
+    pool.nthreads = nt;
+    __atomic_store_n(&pool.pending, nt - 1, __ATOMIC_RELAXED);
+    pool.gen++;
+    pthread_cond_broadcast(&pool.wake);
+    pthread_mutex_unlock(&pool.mu);
+
+    Py_ssize_t ndone = run_share(k, 0, nt, nblocks);
+    for (int spin = 0; spin < JOIN_SPIN && __atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0; ++spin)
+        __builtin_ia32_pause();
+    pthread_mutex_lock(&pool.mu);
+    while (pool.pending > 0)
+        pthread_cond_wait(&pool.done, &pool.mu);
+    for (int t = 1; t < nt; ++t)
+        ndone += pool.ndone[t];
+    pthread_mutex_unlock(&pool.mu);
+    pthread_mutex_unlock(&pool.busy);
+    return ndone;
+}
+
+/* Cores this process may run on (its affinity mask), at least 1. */
+static int cpu_count(void)
+{
+    cpu_set_t set;
+    if (sched_getaffinity(0, sizeof set, &set) == 0) {
+        const int c = CPU_COUNT(&set);
+        if (c > 0)
+            return c;
+    }
+    const long c = sysconf(_SC_NPROCESSORS_ONLN);
+    return c > 0 ? (int)c : 1;
+}
+
 /* ---- Python glue ------------------------------------------------------- */
 
 static void Kernel_dealloc(Kernel *self)
@@ -361,39 +511,46 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     return 0;
 }
 
-static PyObject *Kernel_step(Kernel *self, PyObject *action)
+/* Reads, checks and clips the action, then steps every drone. strict: the action must also have
+ * shape (n, 2), or (2,) when n = 1. Returns -1 with an exception set on failure: TypeError for
+ * anything but such a C-contiguous float32/float64 array (the caller converts and retries),
+ * ValueError for a non-finite value (nothing stepped). */
+static int kernel_advance(Kernel *self, PyObject *action, int strict)
 {
     const Py_ssize_t n = self->n;
     const Task *T = &self->task;
     Py_buffer b;
     if (!self->cmd) {
         PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised");
-        return NULL;
+        return -1;
     }
     if (PyObject_GetBuffer(action, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
-        /* TypeError for anything but a contiguous buffer: the caller converts and retries. */
         PyErr_Clear();
         PyErr_SetString(PyExc_TypeError, "action must be a C-contiguous float32/float64 buffer");
-        return NULL;
+        return -1;
     }
     const char *f = b.format ? b.format : "B";
     if (*f == '<' || *f == '=' || *f == '@') f++;
     const int is32 = f[0] == 'f' && f[1] == '\0', is64 = f[0] == 'd' && f[1] == '\0';
-    if (!(is32 || is64) || b.len != 2 * n * b.itemsize) {
+    const int shaped = !strict || (b.ndim == 2 && b.shape[0] == n && b.shape[1] == 2) ||
+                       (n == 1 && b.ndim == 1 && b.shape[0] == 2);
+    if (!(is32 || is64) || b.len != 2 * n * b.itemsize || !shaped) {
         PyBuffer_Release(&b);
-        PyErr_Format(PyExc_TypeError, "action must be a float32/float64 array of %zd values", 2 * n);
-        return NULL;
+        PyErr_Format(PyExc_TypeError, "action must be a float32/float64 array of shape (%zd, 2)", n);
+        return -1;
     }
+    const float *a32 = (const float *)b.buf;
+    const double *a64 = (const double *)b.buf;
     for (Py_ssize_t i = 0; i < n; ++i) {
         for (int c = 0; c < 2; ++c) {
-            double v = is32 ? (double)((const float *)b.buf)[2 * i + c] : ((const double *)b.buf)[2 * i + c];
+            double v = is32 ? (double)a32[2 * i + c] : a64[2 * i + c];
             if (!is_finite_bits(v)) {
                 char msg[160];
                 PyBuffer_Release(&b);
                 snprintf(msg, sizeof msg, "action contains a non-finite value (u%d = %g) for drone %zd; "
                          "the state was left unchanged", c + 1, v, i);
                 PyErr_SetString(PyExc_ValueError, msg);
-                return NULL;
+                return -1;
             }
             self->cmd[c * n + i] = v < T->umin ? T->umin : (v > T->umax ? T->umax : v);
         }
@@ -404,29 +561,54 @@ static PyObject *Kernel_step(Kernel *self, PyObject *action)
     Py_ssize_t ndone = 0;
     int nt = 1;
     if (n >= PAR_MIN) {
-        nt = self->max_threads > 0 ? self->max_threads : omp_get_max_threads();
+        nt = self->max_threads > 0 ? self->max_threads : cpu_count();
         if (nt > nblocks) nt = (int)nblocks;
+        if (nt > MAX_WORKERS + 1) nt = MAX_WORKERS + 1;
     }
     if (nt <= 1) {
-        /* One thread: no OpenMP region at all, so no team is woken or left spinning. */
-        for (Py_ssize_t blk = 0; blk < nblocks; ++blk) {
-            const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
-            ndone += step_block(self, i0, i1);
-        }
+        ndone = run_share(self, 0, 1, nblocks);
     } else {
         Py_BEGIN_ALLOW_THREADS
-#pragma omp parallel for schedule(static) num_threads(nt) reduction(+ : ndone)
-        for (Py_ssize_t blk = 0; blk < nblocks; ++blk) {
-            const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
-            ndone += step_block(self, i0, i1);
-        }
+        ndone = pool_step(self, nblocks, nt);
         Py_END_ALLOW_THREADS
     }
     self->ndone = ndone;
     if (T->delay > 0)
         self->head = (self->head + T->nsub) % T->delay;
+    return 0;
+}
+
+static PyObject *Kernel_step(Kernel *self, PyObject *action)
+{
+    if (kernel_advance(self, action, 0) < 0)
+        return NULL;
     /* Drone 0's outcome, so the single environment needs no array indexing. */
     return Py_BuildValue("(di)", self->reward[0], (int)self->flags[0]);
+}
+
+/* advance: the batch environments' step (strict shape); returns ndone. */
+static PyObject *Kernel_advance(Kernel *self, PyObject *action)
+{
+    if (kernel_advance(self, action, 1) < 0)
+        return NULL;
+    return PyLong_FromSsize_t(self->ndone);
+}
+
+/* step_env: the single environment's step (strict shape); drone 0's outcome as the single env reports it. */
+static PyObject *Kernel_step_env(Kernel *self, PyObject *action)
+{
+    if (kernel_advance(self, action, 1) < 0)
+        return NULL;
+    const double dt = self->task.dt;
+    const uint8_t fl = self->flags[0];
+    const int32_t arrival = self->arrival[0], inside = self->inside[0];
+    PyObject *at = arrival >= 0 ? PyFloat_FromDouble(arrival * dt) : (Py_INCREF(Py_None), Py_None);
+    if (!at)
+        return NULL;
+    return Py_BuildValue("(dNNNNNdNd)", self->reward[0], PyBool_FromLong(fl & F_TERMINATED),
+                         PyBool_FromLong(fl & F_TRUNCATED), PyBool_FromLong(fl & F_ARRIVED),
+                         PyBool_FromLong(fl & F_FAILED), PyBool_FromLong(fl & F_HELD), self->steps[0] * dt, at,
+                         inside > 0 ? (inside - 1) * dt : 0.0);
 }
 
 static PyObject *Kernel_observe(Kernel *self, PyObject *Py_UNUSED(ignored))
@@ -439,6 +621,21 @@ static PyObject *Kernel_observe(Kernel *self, PyObject *Py_UNUSED(ignored))
     Py_RETURN_NONE;
 }
 
+/* A C-contiguous int64 buffer of drone numbers, or -1 (TypeError naming `who`). */
+static int get_index(PyObject *obj, Py_buffer *b, const char *who)
+{
+    if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    const char *f = b->format ? b->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    if (!((f[0] == 'q' || f[0] == 'l') && f[1] == '\0' && b->itemsize == 8)) {
+        PyBuffer_Release(b);
+        PyErr_Format(PyExc_TypeError, "%s: index must be a C-contiguous int64 array", who);
+        return -1;
+    }
+    return 0;
+}
+
 /* restart(idx): new episodes for drones idx (int64 buffer): clocks, flags and outcome cleared,
  * obs recomputed from the state Python has just written. */
 static PyObject *Kernel_restart(Kernel *self, PyObject *index)
@@ -448,15 +645,8 @@ static PyObject *Kernel_restart(Kernel *self, PyObject *index)
         PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised");
         return NULL;
     }
-    if (PyObject_GetBuffer(index, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+    if (get_index(index, &b, "restart") < 0)
         return NULL;
-    const char *f = b.format ? b.format : "B";
-    if (*f == '<' || *f == '=' || *f == '@') f++;
-    if (!((f[0] == 'q' || f[0] == 'l') && f[1] == '\0' && b.itemsize == 8)) {
-        PyBuffer_Release(&b);
-        PyErr_SetString(PyExc_TypeError, "restart: index must be a C-contiguous int64 array");
-        return NULL;
-    }
     const int64_t *idx = (const int64_t *)b.buf;
     const Py_ssize_t k = b.len / 8;
     uint64_t nan_bits = 0x7ff8000000000000ULL;
@@ -484,6 +674,84 @@ static PyObject *Kernel_restart(Kernel *self, PyObject *index)
     Py_RETURN_NONE;
 }
 
+/* A C-contiguous buffer of `count` float64 values (`what` names it in the error), or -1 (TypeError). */
+static int get_f64(PyObject *obj, Py_buffer *b, Py_ssize_t count, const char *what)
+{
+    if (PyObject_GetBuffer(obj, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    const char *f = b->format ? b->format : "B";
+    if (*f == '<' || *f == '=' || *f == '@') f++;
+    if (!(f[0] == 'd' && f[1] == '\0') || b->len != count * 8) {
+        PyBuffer_Release(b);
+        PyErr_Format(PyExc_TypeError, "place: %s must be a C-contiguous float64 array of %zd values", what, count);
+        return -1;
+    }
+    return 0;
+}
+
+/* place(idx, states, targets, throttle): new episodes for drones idx (int64) at absolute states
+ * (k x 6 float64) with targets (k x 2): motors and every delay slot at `throttle`, then restart(idx).
+ * Non-finite states or targets raise ValueError before anything changes. */
+static PyObject *Kernel_place(Kernel *self, PyObject *args)
+{
+    PyObject *index, *st, *tg;
+    double thr;
+    if (!self->cmd) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised");
+        return NULL;
+    }
+    if (!PyArg_ParseTuple(args, "OOOd", &index, &st, &tg, &thr))
+        return NULL;
+    Py_buffer bi, bs, bt;
+    if (get_index(index, &bi, "place") < 0)
+        return NULL;
+    const Py_ssize_t k = bi.len / 8, n = self->n;
+    if (get_f64(st, &bs, 6 * k, "states") < 0) {
+        PyBuffer_Release(&bi);
+        return NULL;
+    }
+    if (get_f64(tg, &bt, 2 * k, "targets") < 0) {
+        PyBuffer_Release(&bi);
+        PyBuffer_Release(&bs);
+        return NULL;
+    }
+    const int64_t *idx = (const int64_t *)bi.buf;
+    const double *S = (const double *)bs.buf, *G = (const double *)bt.buf;
+    const char *err = NULL;
+    for (Py_ssize_t j = 0; j < k && !err; ++j) {
+        if (idx[j] < -n || idx[j] >= n)
+            err = "index";
+        for (int c = 0; c < 6; ++c)
+            if (!is_finite_bits(S[6 * j + c])) err = "finite";
+        for (int c = 0; c < 2; ++c)
+            if (!is_finite_bits(G[2 * j + c])) err = "finite";
+    }
+    if (err) {
+        if (err[0] == 'i')
+            PyErr_Format(PyExc_IndexError, "place: a drone index is out of range [0, %zd)", n);
+        else
+            PyErr_SetString(PyExc_ValueError, "reset states and targets must be finite");
+    } else {
+        const Py_ssize_t nslots = self->task.delay > 0 ? self->task.delay : 1;
+        for (Py_ssize_t j = 0; j < k; ++j) {
+            const Py_ssize_t i = (Py_ssize_t)(idx[j] < 0 ? idx[j] + n : idx[j]);
+            for (int c = 0; c < 6; ++c)
+                self->state[c * n + i] = S[6 * j + c];
+            self->state[S_M1 * n + i] = self->state[S_M2 * n + i] = thr;
+            self->target[i] = G[2 * j];
+            self->target[n + i] = G[2 * j + 1];
+            for (Py_ssize_t d = 0; d < nslots; ++d)
+                self->ring[d * 2 * n + i] = self->ring[d * 2 * n + n + i] = thr;
+        }
+    }
+    PyBuffer_Release(&bs);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bi);
+    if (err)
+        return NULL;
+    return Kernel_restart(self, index);
+}
+
 static PyObject *Kernel_get_head(Kernel *self, void *Py_UNUSED(closure))
 {
     return PyLong_FromSsize_t(self->head);
@@ -504,7 +772,7 @@ static int Kernel_set_max_threads(Kernel *self, PyObject *value, void *Py_UNUSED
     long v = value ? PyLong_AsLong(value) : -1;
     if (v == -1 && PyErr_Occurred()) return -1;
     if (v < 0) {
-        PyErr_SetString(PyExc_ValueError, "max_threads must be >= 0 (0: OpenMP's default)");
+        PyErr_SetString(PyExc_ValueError, "max_threads must be >= 0 (0: every core this process may use)");
         return -1;
     }
     self->max_threads = (int)v;
@@ -517,17 +785,28 @@ static PyMethodDef Kernel_methods[] = {
      "action: C-contiguous float32/float64 array of shape (n, 2). Non-finite values raise\n"
      "ValueError before anything changes; finite values are clipped to the throttle limits.\n"
      "Returns (reward, flags) of drone 0."},
+    {"advance", (PyCFunction)Kernel_advance, METH_O,
+     "advance(action): step() for the batch environments: action must have shape (n, 2) ((2,) also\n"
+     "when n = 1), else TypeError (convert and retry). Returns ndone."},
+    {"step_env", (PyCFunction)Kernel_step_env, METH_O,
+     "step_env(action): step() for the environments: action must have shape (n, 2) ((2,) also when n = 1),\n"
+     "else TypeError (convert and retry). Returns drone 0's (reward, terminated, truncated, arrived,\n"
+     "failed, held, t, arrival_time or None, hold)."},
     {"observe", (PyCFunction)Kernel_observe, METH_NOARGS, "Recompute obs from state (after a reset)."},
     {"restart", (PyCFunction)Kernel_restart, METH_O,
      "restart(idx): clear the clocks, flags and outcome of drones idx (int64 array) and recompute their obs."},
+    {"place", (PyCFunction)Kernel_place, METH_VARARGS,
+     "place(idx, states, targets, throttle): drones idx (int64) at absolute states ((k, 6) float64) with\n"
+     "targets ((k, 2) float64), motors and delay line at throttle, then restart(idx). Non-finite\n"
+     "values raise ValueError and change nothing."},
     {NULL, NULL, 0, NULL}};
 
 static PyGetSetDef Kernel_getset[] = {
     {"head", (getter)Kernel_get_head, NULL, "Read position of the delay ring buffer.", NULL},
     {"ndone", (getter)Kernel_get_ndone, NULL, "Drones terminated or truncated by the last step.", NULL},
     {"max_threads", (getter)Kernel_get_max_threads, (setter)Kernel_set_max_threads,
-     "Threads for a step of at least PAR_MIN drones (0, the default: omp_get_max_threads()); "
-     "smaller steps always run on the calling thread.", NULL},
+     "Threads for a step of at least PAR_MIN drones, the caller included (0, the default: every core "
+     "this process may use); smaller steps always run on the calling thread.", NULL},
     {NULL, NULL, NULL, NULL, NULL}};
 
 static PyTypeObject KernelType = {
@@ -549,6 +828,9 @@ PyMODINIT_FUNC PyInit__sim(void)
 {
     if (PyType_Ready(&KernelType) < 0)
         return NULL;
+    static int atfork_done = 0;
+    if (!atfork_done && pthread_atfork(NULL, NULL, pool_atfork_child) == 0)
+        atfork_done = 1;
     PyObject *m = PyModule_Create(&simmodule);
     if (!m)
         return NULL;
@@ -560,5 +842,6 @@ PyMODINIT_FUNC PyInit__sim(void)
     }
     PyModule_AddIntConstant(m, "BLOCK", BLOCK);
     PyModule_AddIntConstant(m, "PAR_MIN", PAR_MIN);
+    PyModule_AddIntConstant(m, "CPU_COUNT", cpu_count());
     return m;
 }

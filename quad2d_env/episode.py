@@ -123,9 +123,10 @@ class Episodes:
         self._lo = self._box[:, 0].astype(float)
         self._span = self._box[:, 1] - self._box[:, 0]
         self._target = np.asarray(config.target, dtype=float)
+        self._target_rows = np.tile(self._target, (n, 1))  # contiguous (k, 2) slices for resets
         self._all = np.arange(n)
-        self._action_shapes = ((n, 2), (2,)) if n == 1 else ((n, 2),)
-        self._kernel_step = self.sim._kernel.step
+        self._kernel_step = self.sim._kernel.advance
+        self._zeros_done = np.zeros(n, dtype=bool)
 
     # -- seeding and reset -------------------------------------------------
     def seed(self, seeds: Sequence[int | None]) -> None:
@@ -141,7 +142,7 @@ class Episodes:
         k = len(idx)
         if k == 0:
             return
-        targets = np.broadcast_to(self._target, (k, 2)) if targets is None else np.asarray(targets, float)
+        targets = self._target_rows[:k] if targets is None else np.asarray(targets, float)
         params: list[QuadParams] | None = [] if self.config.param_noise else None
         if states is None:
             # lo + span * U is exactly what Generator.uniform(lo, hi) computes (same draws,
@@ -172,10 +173,10 @@ class Episodes:
         state of the episodes that ended (zero rows elsewhere) and ``done`` their mask.
         """
         sim = self.sim
-        if not (type(actions) is np.ndarray and actions.shape in self._action_shapes
-                and (actions.dtype == np.float32 or actions.dtype == np.float64) and actions.flags.c_contiguous):
-            actions = check_actions(actions, self.num_envs)
-        self._kernel_step(actions)
+        try:  # the kernel checks shape, dtype and contiguity; anything else is converted or refused
+            ndone = self._kernel_step(actions)
+        except TypeError:
+            ndone = self._kernel_step(check_actions(actions, self.num_envs))
         # Fresh arrays every step: nothing returned aliases a buffer the next step overwrites.
         obs = sim.obs.copy()
         reward = sim.reward.copy()
@@ -183,18 +184,18 @@ class Episodes:
         truncated = sim.truncated.copy()
         info = self.outcome()
         if self.autoreset:
-            if sim.ndone:
+            if ndone:
                 done = terminated | truncated
-                idx = np.flatnonzero(done)
+                idx = done.nonzero()[0]
                 final_obs = np.zeros((self.num_envs, 6), dtype=np.float32)
                 final_obs[idx] = obs[idx]
                 final_state = np.zeros((self.num_envs, 6))
-                final_state[idx] = sim.states_of(idx)
+                final_state[idx] = sim._state[:6, idx].T
                 info["final_obs"], info["final_state"] = final_obs, final_state
                 self.reset(idx)
                 obs[idx] = sim.obs[idx]
             else:
-                done = np.zeros(self.num_envs, dtype=bool)
+                done = self._zeros_done.copy()
             info["done"] = done
         return obs, reward, terminated, truncated, info
 

@@ -127,7 +127,7 @@ class Quad2DTargetEnv(gym.Env):
         # Made by gymnasium.make, the TimeLimit wrapper (max_episode_steps) is the one limit.
         self._episodes = Episodes(self.config, 1, max_steps=_NO_LIMIT if outer_time_limit else None)
         self._sim = self._episodes.sim
-        self._kernel_step = self._sim._kernel.step
+        self._kernel_step = self._sim._kernel.step_env
         # Drone 0's clocks as memoryviews: indexing one gives a Python int, faster than numpy scalars.
         self._steps0 = memoryview(self._sim.steps)
         self._arrival0 = memoryview(self._sim.arrival_step)
@@ -171,36 +171,29 @@ class Quad2DTargetEnv(gym.Env):
         self._trail = [(float(s[0]), float(s[1]))]
         if self.render_mode == "human":
             self.render()
-        return self._sim.obs0.copy(), self._info(0)
+        return self._sim.obs0.copy(), self._info()
 
     def step(self, action):
-        if not (isinstance(action, np.ndarray) and action.shape == (2,)
-                and (action.dtype == np.float32 or action.dtype == np.float64) and action.flags.c_contiguous):
-            action = check_actions(action, 1)
-        reward, flags = self._kernel_step(action)
-        terminated = (flags & TERMINATED) != 0
-        truncated = (flags & TRUNCATED) != 0
+        try:  # the kernel checks shape, dtype and contiguity; anything else is converted or refused
+            reward, terminated, truncated, arrived, failed, held, t, arrival_time, hold = self._kernel_step(action)
+        except TypeError:
+            reward, terminated, truncated, arrived, failed, held, t, arrival_time, hold = self._kernel_step(
+                check_actions(action, 1))
         if self.render_mode is not None:
             s = self._sim.state0
             self._trail.append((float(s[0]), float(s[1])))
             if self.render_mode == "human":
                 self.render()
-        return self._sim.obs0.copy(), reward, terminated, truncated, self._info(flags)
+        sim = self._sim
+        return sim.obs0.copy(), reward, terminated, truncated, {
+            "state": sim.state0.copy(), "target": sim.target0.copy(), "t": t, "arrived": arrived, "failed": failed,
+            "held": held, "arrival_time": arrival_time, "hold": hold}
 
-    def _info(self, flags: int) -> dict:
-        sim, dt = self._sim, self._dt
-        arrival = self._arrival0[0]
-        inside = self._inside0[0]
-        return {
-            "state": sim.state0.copy(),
-            "target": sim.target0.copy(),
-            "t": self._steps0[0] * dt,
-            "arrived": (flags & ARRIVED) != 0,
-            "failed": (flags & FAILED) != 0,
-            "held": (flags & HELD) != 0,
-            "arrival_time": arrival * dt if arrival >= 0 else None,
-            "hold": (inside - 1) * dt if inside > 0 else 0.0,
-        }
+    def _info(self) -> dict:
+        """The info of a reset: the episode's clocks at zero."""
+        sim = self._sim
+        return {"state": sim.state0.copy(), "target": sim.target0.copy(), "t": 0.0, "arrived": False,
+                "failed": False, "held": False, "arrival_time": None, "hold": 0.0}
 
     # ------------------------------------------------------------------
     def render(self):

@@ -30,29 +30,28 @@ TERMINATED = 8
 TRUNCATED = 16
 """Bit of :attr:`Simulator.flags`: the step limit was reached without termination."""
 
-_COEF_ROWS = 5
+_COEF_ROWS = 5  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
 
 THREADS_ENV = "QUAD2D_NUM_THREADS"
 
 
 def default_threads() -> int:
-    """Threads a new Simulator uses for batches of at least ``_sim.PAR_MIN`` drones.
+    """Threads a new Simulator uses for batches of at least ``_sim.PAR_MIN`` drones, the caller included.
 
-    One unless ``QUAD2D_NUM_THREADS`` says otherwise (0: OpenMP's default team, i.e.
-    ``OMP_NUM_THREADS`` or every core). One is the default because an OpenMP team
-    either spins between steps, taking the core a learner needs (libgomp's default,
-    shared with torch), or waits passively, which needs the process-wide
-    ``OMP_WAIT_POLICY=PASSIVE`` that slows torch too; and on a shared machine a
-    spinning team collapses when a peer thread is descheduled (see BENCHMARKS.md).
+    ``QUAD2D_NUM_THREADS`` if set, else 0: every core the process may run on (its
+    affinity mask). The threads are the kernel's own pool, whose workers sleep on a
+    condition variable between steps, so they take no core from a learner then, and
+    the process-wide OpenMP runtime (shared with torch) is not used. Smaller batches
+    always run on the calling thread.
     """
-    raw = os.environ.get(THREADS_ENV, "1")
+    raw = os.environ.get(THREADS_ENV, "0")
     try:
         value = int(raw)
     except ValueError:
         raise ValueError(f"{THREADS_ENV} must be a non-negative integer, got {raw!r}") from None
     if value < 0:
         raise ValueError(f"{THREADS_ENV} must be a non-negative integer, got {raw!r}")
-    return value  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
+    return value
 
 
 def coefficients(params: QuadParams) -> tuple[float, float, float, float, float]:
@@ -146,6 +145,7 @@ class Simulator:
                                    self.terminated, self.truncated, self.arrived, self.failed, self.held,
                                    self.t, self.arrival_time, self.hold)
         self._kernel.max_threads = default_threads()
+        self._reset_throttle = float(config.reset_throttle)  # the config is frozen
         # Views the single environment reads every step without indexing cost.
         self.state0 = self._state[:6, 0]
         self.target0 = self._target[:, 0]
@@ -158,9 +158,9 @@ class Simulator:
 
     @property
     def max_threads(self) -> int:
-        """Threads for a step of at least ``_sim.PAR_MIN`` drones (0: OpenMP's default,
-        ``OMP_NUM_THREADS`` or the core count; see :func:`default_threads`); smaller
-        batches always run on the calling thread."""
+        """Threads for a step of at least ``_sim.PAR_MIN`` drones, the caller included (0: every
+        core the process may run on; see :func:`default_threads`); smaller batches always run
+        on the calling thread."""
         return self._kernel.max_threads
 
     @max_threads.setter
@@ -215,21 +215,16 @@ class Simulator:
             idx = np.atleast_1d(np.arange(self.num_envs)[index])
         states = np.asarray(states, dtype=float).reshape(len(idx), 6)
         targets = np.asarray(targets, dtype=float).reshape(len(idx), 2)
-        if not (np.isfinite(states).all() and np.isfinite(targets).all()):
-            raise ValueError("reset states and targets must be finite")
         if params is not None and len(params) != len(idx):
             raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")
         idx = np.ascontiguousarray(idx, dtype=np.int64)
-        self._state[:6, idx] = states.T
-        self._state[6:, idx] = self.config.reset_throttle
-        self._target[:, idx] = targets.T
-        self._ring[:, :, idx] = self.config.reset_throttle
+        # States, targets, motors and delay line written, clocks, flags and outcome cleared and obs
+        # recomputed, in one call; non-finite states or targets change nothing (ValueError).
+        self._kernel.place(idx, np.ascontiguousarray(states), np.ascontiguousarray(targets), self._reset_throttle)
         if params is not None:
             for i, p in zip(idx, params):
                 self.params[i] = p
                 self._coef[:, i] = coefficients(p)
-        # Clocks, flags and the outcome arrays cleared, obs of these drones recomputed.
-        self._kernel.restart(idx)
 
     def step(self, action) -> tuple[float, int]:
         """Advance every drone by one control period ``dt``.
