@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import json
 import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -25,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 import quad2d_env
+from quad2d_env import _sim
 from quad2d_env.simulator import Simulator
 from quad2d_env.episode import Episodes
 from quad2d_env.vector import Quad2DTargetVectorEnv
@@ -48,8 +46,10 @@ def single_env_rate(env_id: str, steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0) -> float:
-    """Env steps per second (drones x steps) of the batched simulator at N = n."""
+def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0, threads: int | None = None) -> float:
+    """Env steps per second (drones x steps) of the batched simulator at N = n.
+
+    ``threads`` sets ``Simulator.max_threads`` (None: the package default)."""
     cfg = quad2d_env.Quad2DConfig()
     rng = np.random.default_rng(seed)
     reps = max(20, min_env_steps // n)
@@ -64,34 +64,22 @@ def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0) -> float:
         task = Episodes(cfg, n, autoreset=True)
         task.seed([seed + i for i in range(n)])
         task.reset()
-        step = task.step
+        sim, step = task.sim, task.step
     else:
         venv = Quad2DTargetVectorEnv(num_envs=n)
         venv.reset(seed=seed)
-        step = venv.step
-    step(actions[0])  # warm-up (thread pool start)
+        sim, step = venv.episodes.sim, venv.step
+    if threads is not None:
+        sim.max_threads = threads
+    step(actions[0])  # warm-up (the pool's workers start at the first threaded step)
     start = time.perf_counter()
     for k in range(reps):
         step(actions[k & 15])
     return n * reps / (time.perf_counter() - start)
 
 
-def kernel_rate_with(env_vars: dict[str, str], n: int, min_env_steps: int) -> float:
-    """``batch_rate("kernel", n)`` in a fresh process with ``env_vars`` set before import.
-
-    The package default is one thread (QUAD2D_NUM_THREADS=1); this measures an OpenMP
-    team of 2, with libgomp's default spinning and with passive waiting.
-    """
-    env = dict(os.environ, **env_vars)
-    out = subprocess.run([sys.executable, __file__, "--kernel-only", str(n), str(min_env_steps)], env=env,
-                         capture_output=True, text=True, check=True).stdout
-    return float(json.loads(out.strip().splitlines()[-1])["rate"])
-
-
-THREAD_VARIANTS = {
-    "QUAD2D_NUM_THREADS=2": {"QUAD2D_NUM_THREADS": "2"},
-    "QUAD2D_NUM_THREADS=2, OMP_WAIT_POLICY=PASSIVE": {"QUAD2D_NUM_THREADS": "2", "OMP_WAIT_POLICY": "PASSIVE"},
-}
+# Kernel variants at N = 4096 beside the package default (every core from _sim.PAR_MIN drones).
+THREAD_VARIANTS = {"1 thread": 1}
 
 
 def load() -> str:
@@ -108,11 +96,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--single-steps", type=int, default=100_000)
     parser.add_argument("--batch-env-steps", type=int, default=20_000_000)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
-    parser.add_argument("--kernel-only", nargs=2, type=int, metavar=("N", "STEPS"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.kernel_only:
-        print(json.dumps({"rate": batch_rate("kernel", *args.kernel_only)}))
-        return pd.DataFrame()
 
     samples: dict[str, list[float]] = {}
     load_before = load()
@@ -125,9 +109,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             for n in (1, 64, 4096):
                 budget = args.batch_env_steps if n > 1 else args.single_steps * 4
                 samples.setdefault(f"batch|{label}|{n}", []).append(batch_rate(kind, n, budget))
-        for label, env_vars in THREAD_VARIANTS.items():
+        for label, threads in THREAD_VARIANTS.items():
             samples.setdefault(f"batch|Simulator.step, {label}|4096", []).append(
-                kernel_rate_with(env_vars, 4096, args.batch_env_steps))
+                batch_rate("kernel", 4096, args.batch_env_steps, threads=threads))
     rows = []
     for key, values in samples.items():
         group, what, n = key.split("|")
@@ -157,9 +141,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 3).  ",
         f"make_vec VectorEnv.step: **{rate('make_vec VectorEnv.step', 4096):.1f} M** env-steps/s at N = 4096 "
         f"(target: >= 20 M), **{rate('make_vec VectorEnv.step', 64):.1f} M** at N = 64 (target: >= 6 M).  ",
-        f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default (one thread; "
-        "batches below `_sim.PAR_MIN` = 2048 drones always run on the calling thread), "
-        + ", ".join(f"**{rate('Simulator.step, ' + label, 4096):.1f} M** with `{label}`" for label in THREAD_VARIANTS)
+        f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default ({_sim.CPU_COUNT} "
+        f"threads: the kernel's own pool, every core from `_sim.PAR_MIN` = {_sim.PAR_MIN} drones, workers asleep "
+        "between steps; smaller batches run on the calling thread), "
+        + ", ".join(f"**{rate('Simulator.step, ' + label, 4096):.1f} M** on {label}" for label in THREAD_VARIANTS)
         + " (target: >= 25 M).",
     ])
     print(md)

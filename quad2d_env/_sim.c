@@ -44,8 +44,8 @@
 #define PAR_MIN 2048
 /* Most workers the pool starts (threads per step: MAX_WORKERS + 1, the caller included). */
 #define MAX_WORKERS 63
-/* Polls of the caller for its workers to finish before it sleeps (about 20 us at 25 ns a pause): only
- * while a step is running, never between steps. */
+/* Polls of the caller for the blocks other threads still step before it sleeps (about 20 us at
+ * 25 ns a pause): only while a step is running, never between steps. */
 #define JOIN_SPIN 800
 
 enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
@@ -268,43 +268,66 @@ static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
  *
  * Workers sleep on a condition variable between steps (passive: they take no
  * core while the learner runs), so no process-wide OpenMP setting is needed
- * and torch's own OpenMP team is left alone. A step wakes the workers it needs,
- * runs its share of the blocks on the calling thread and waits for the rest.
- * Every block is the same BLOCK drones whatever the thread count, so results do
- * not depend on it. One step uses the pool at a time; a step that finds it
- * busy (another Python thread stepping another Kernel) runs on its own thread.
+ * and torch's own OpenMP team is left alone. A step wakes the workers and every
+ * thread, the caller included, claims blocks one at a time until none is left;
+ * the caller waits only for blocks already claimed. A worker that the
+ * scheduler runs late (a shared machine) finds nothing to claim, so a step is
+ * never held up waiting for a thread to start. Every block is the same BLOCK
+ * drones whoever steps it, so results do not depend on the threads. One step
+ * uses the pool at a time; a step that finds it busy (another Python thread
+ * stepping another Kernel) runs on its own thread.
  */
 typedef struct {
     pthread_mutex_t mu, busy;
     pthread_cond_t wake, done;
-    int nworkers;        /* started */
-    unsigned long gen;   /* incremented per job */
-    int nthreads;        /* threads of the current job, the caller included */
-    int pending;         /* workers still running the current job */
+    int nworkers;          /* started */
+    int nthreads;          /* threads the current job may use, the caller included */
+    uint32_t gen;          /* incremented per job */
     Kernel *k;
-    Py_ssize_t nblocks;
-    Py_ssize_t ndone[MAX_WORKERS + 1];
+    uint32_t nblocks;
+    uint64_t claim;        /* (gen << 32) | next block: a claim is valid only for its own job */
+    uint32_t finished;     /* blocks of the current job stepped */
+    Py_ssize_t ndone;      /* drones done in those blocks */
 } Pool;
 
 static Pool pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER,
-                    PTHREAD_COND_INITIALIZER, 0, 0, 0, 0, NULL, 0, {0}};
+                    PTHREAD_COND_INITIALIZER, 0, 0, 0, NULL, 0, 0, 0, 0};
 
-/* Blocks of thread t of nt: a contiguous share. */
-static Py_ssize_t run_share(Kernel *k, int t, int nt, Py_ssize_t nblocks)
+static Py_ssize_t step_blocks(Kernel *k, Py_ssize_t b0, Py_ssize_t b1)
 {
-    const Py_ssize_t b0 = nblocks * t / nt, b1 = nblocks * (t + 1) / nt, n = k->n;
     Py_ssize_t ndone = 0;
     for (Py_ssize_t blk = b0; blk < b1; ++blk) {
-        const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < n ? i0 + BLOCK : n;
+        const Py_ssize_t i0 = blk * BLOCK, i1 = i0 + BLOCK < k->n ? i0 + BLOCK : k->n;
         ndone += step_block(k, i0, i1);
     }
     return ndone;
 }
 
+/* Claim and step blocks of job `gen` until none is left. The thread that finishes the last block
+ * wakes the caller if it sleeps. */
+static void pool_claim(Kernel *k, uint32_t gen, uint32_t nblocks)
+{
+    uint64_t v = __atomic_load_n(&pool.claim, __ATOMIC_ACQUIRE);
+    for (;;) {
+        if ((uint32_t)(v >> 32) != gen || (uint32_t)v >= nblocks)
+            return;
+        if (!__atomic_compare_exchange_n(&pool.claim, &v, v + 1, 1, __ATOMIC_ACQ_REL, __ATOMIC_ACQUIRE))
+            continue;  /* v now holds the current value */
+        const uint32_t blk = (uint32_t)v;
+        __atomic_add_fetch(&pool.ndone, step_blocks(k, blk, blk + 1), __ATOMIC_RELAXED);
+        if (__atomic_add_fetch(&pool.finished, 1, __ATOMIC_RELEASE) == nblocks) {
+            pthread_mutex_lock(&pool.mu);
+            pthread_cond_signal(&pool.done);
+            pthread_mutex_unlock(&pool.mu);
+        }
+        v = __atomic_load_n(&pool.claim, __ATOMIC_ACQUIRE);
+    }
+}
+
 static void *pool_worker(void *arg)
 {
     const int id = (int)(intptr_t)arg;
-    unsigned long seen = 0;
+    uint32_t seen = 0;
     pthread_mutex_lock(&pool.mu);
     for (;;) {
         while (pool.gen == seen)
@@ -313,14 +336,10 @@ static void *pool_worker(void *arg)
         if (id >= pool.nthreads)
             continue;
         Kernel *k = pool.k;
-        const int nt = pool.nthreads;
-        const Py_ssize_t nblocks = pool.nblocks;
+        const uint32_t nblocks = pool.nblocks;
         pthread_mutex_unlock(&pool.mu);
-        const Py_ssize_t d = run_share(k, id, nt, nblocks);
+        pool_claim(k, seen, nblocks);
         pthread_mutex_lock(&pool.mu);
-        pool.ndone[id] = d;
-        if (__atomic_sub_fetch(&pool.pending, 1, __ATOMIC_RELEASE) == 0)
-            pthread_cond_signal(&pool.done);
     }
     return NULL;
 }
@@ -355,39 +374,38 @@ static void pool_atfork_child(void)
     pthread_cond_init(&pool.wake, NULL);
     pthread_cond_init(&pool.done, NULL);
     pool.nworkers = 0;
-    pool.gen = 0;
-    pool.pending = 0;
 }
 
-/* One step over nblocks blocks on nt threads (nt >= 2 asked; fewer if the pool is busy or short). */
+/* One step over nblocks blocks on up to nt threads (nt >= 2); alone if the pool is busy or has no worker. */
 static Py_ssize_t pool_step(Kernel *k, Py_ssize_t nblocks, int nt)
 {
     if (pthread_mutex_trylock(&pool.busy) != 0)
-        return run_share(k, 0, 1, nblocks);
+        return step_blocks(k, 0, nblocks);
     pthread_mutex_lock(&pool.mu);
     if (pool.nworkers < nt - 1)
         nt = pool_grow(nt - 1) + 1;
     if (nt < 2) {
         pthread_mutex_unlock(&pool.mu);
         pthread_mutex_unlock(&pool.busy);
-        return run_share(k, 0, 1, nblocks);
+        return step_blocks(k, 0, nblocks);
     }
+    const uint32_t gen = ++pool.gen;
     pool.k = k;
-    pool.nblocks = nblocks;
+    pool.nblocks = (uint32_t)nblocks;
     pool.nthreads = nt;
-    __atomic_store_n(&pool.pending, nt - 1, __ATOMIC_RELAXED);
-    pool.gen++;
+    __atomic_store_n(&pool.finished, 0, __ATOMIC_RELAXED);
+    __atomic_store_n(&pool.ndone, 0, __ATOMIC_RELAXED);
+    __atomic_store_n(&pool.claim, (uint64_t)gen << 32, __ATOMIC_RELEASE);
     pthread_cond_broadcast(&pool.wake);
     pthread_mutex_unlock(&pool.mu);
 
-    Py_ssize_t ndone = run_share(k, 0, nt, nblocks);
-    for (int spin = 0; spin < JOIN_SPIN && __atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0; ++spin)
+    pool_claim(k, gen, (uint32_t)nblocks);
+    for (int spin = 0; spin < JOIN_SPIN && __atomic_load_n(&pool.finished, __ATOMIC_ACQUIRE) < (uint32_t)nblocks; ++spin)
         __builtin_ia32_pause();
     pthread_mutex_lock(&pool.mu);
-    while (pool.pending > 0)
+    while (__atomic_load_n(&pool.finished, __ATOMIC_ACQUIRE) < (uint32_t)nblocks)
         pthread_cond_wait(&pool.done, &pool.mu);
-    for (int t = 1; t < nt; ++t)
-        ndone += pool.ndone[t];
+    const Py_ssize_t ndone = __atomic_load_n(&pool.ndone, __ATOMIC_ACQUIRE);
     pthread_mutex_unlock(&pool.mu);
     pthread_mutex_unlock(&pool.busy);
     return ndone;
@@ -566,7 +584,7 @@ static int kernel_advance(Kernel *self, PyObject *action, int strict)
         if (nt > MAX_WORKERS + 1) nt = MAX_WORKERS + 1;
     }
     if (nt <= 1) {
-        ndone = run_share(self, 0, 1, nblocks);
+        ndone = step_blocks(self, 0, nblocks);
     } else {
         Py_BEGIN_ALLOW_THREADS
         ndone = pool_step(self, nblocks, nt);

@@ -9,7 +9,6 @@ import numpy as np
 
 from .config import Quad2DConfig, QuadParams, make_config
 from .episode import Episodes, action_space, check_actions, observation_space, parse_reset_options
-from .simulator import ARRIVED, FAILED, HELD, TERMINATED, TRUNCATED
 
 __all__ = ["Quad2DTargetEnv", "make_registered"]
 
@@ -128,10 +127,8 @@ class Quad2DTargetEnv(gym.Env):
         self._episodes = Episodes(self.config, 1, max_steps=_NO_LIMIT if outer_time_limit else None)
         self._sim = self._episodes.sim
         self._kernel_step = self._sim._kernel.step_env
-        # Drone 0's clocks as memoryviews: indexing one gives a Python int, faster than numpy scalars.
+        # Drone 0's step counter as a memoryview: indexing it gives a Python int, faster than numpy scalars.
         self._steps0 = memoryview(self._sim.steps)
-        self._arrival0 = memoryview(self._sim.arrival_step)
-        self._inside0 = memoryview(self._sim.inside)
         self._dt = self.config.dt
         self._renderer = None
         self._trail: list[tuple[float, float]] = []
