@@ -19,6 +19,9 @@ rung                          initial guess
 ``eps_continuation``          solve the smoother problem eps' = max(eps, 0.5) + 0.3 (capped
                               at 1) from the PD flight, then step eps' -> eps warm-started
                               from each previous solution (primal and dual)
+``velocity_continuation``     only for a final velocity: solve to zero final velocity from the PD
+                              flight, then step the final velocity up in quarters to the one
+                              asked for, warm-started from each previous solution
 ``neighbour_2`` ..            tails of the 2nd and 3rd nearest library trajectories
 ============================  ============================================================
 
@@ -39,7 +42,9 @@ from .warmstart import Trajectory, tail_guess
 __all__ = ["Attempt", "LadderOutcome", "solve_with_ladder", "RUNGS"]
 
 RUNGS = ("given", "neighbour", "pd_rollout", "straight_line", "straight_line_short", "straight_line_long",
-         "eps_continuation", "neighbour_2", "neighbour_3")
+         "eps_continuation", "velocity_continuation", "neighbour_2", "neighbour_3")
+VELOCITY_STEPS = (0.0, 0.25, 0.5, 0.75, 1.0)
+"""Fractions of the final velocity solved in turn by the ``velocity_continuation`` rung."""
 
 
 @dataclass(frozen=True)
@@ -93,19 +98,21 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
     last_verification = None
     bad_verification = None
 
-    def run(rung: str, make: Callable[[], Iterator[tuple[float, Guess | None]]]) -> HSSolution | None:
-        """Run a rung: a chain of (eps, guess) solves, each warm-started from the previous."""
+    def run(rung: str, make: Callable[[], Iterator[tuple]]) -> HSSolution | None:
+        """Run a rung: a chain of (eps, guess[, final]) solves, each warm-started from the previous."""
         nonlocal last_verification, bad_verification
         prev: HSSolution | None = None
         iters, secs = 0, 0.0
         try:
-            for e, g in make():
+            for e, g, *step in make():
+                # A step's own final condition (velocity continuation), else the problem's.
+                sk, sl = (fk, lk) if not step else ({"final": step[0]}, {"xf": step[0].xf})
                 if g is None:  # continue from the previous step's solution
-                    g = tail_guess(Trajectory.from_solution(prev), 0.0, x0, ocp.K, **lk)
+                    g = tail_guess(Trajectory.from_solution(prev), 0.0, x0, ocp.K, **sl)
                 if not (np.isfinite(g.tf) and np.all(np.isfinite(g.x)) and np.all(np.isfinite(g.u))):
                     attempts.append(Attempt(rung, "invalid_guess: non-finite values", iters, secs, False, False))
                     return None
-                sol = ocp.solve(x0, e, guess=g, tf_bounds=tf_bounds, **fk)
+                sol = ocp.solve(x0, e, guess=g, tf_bounds=tf_bounds, **sk)
                 iters += sol.iterations
                 secs += sol.solve_time
                 if not sol.success:
@@ -134,6 +141,12 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
         for e in chain[1:]:
             yield e, None
 
+    def velocity_continuation():
+        v = np.asarray(final.velocity)
+        for j, f in enumerate(VELOCITY_STEPS):
+            step = type(final)(tuple(f * v), final.free_attitude)
+            yield eps, ocp.pd_rollout(x0, final=step) if j == 0 else None, step
+
     ladder: list[tuple[str, Callable]] = []
     if guess is not None:
         ladder.append(("given", single(lambda: guess)))
@@ -149,6 +162,8 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
             ("straight_line_long", single(lambda: ocp.straight_line(x0, 1.7 * tf0, **fk))),
             ("eps_continuation", continuation),
         ]
+        if final is not None:
+            ladder.append(("velocity_continuation", velocity_continuation))
         if library is not None:
             ladder += [(f"neighbour_{r + 1}", single(lambda r=r: library.guess(x0, ocp.K, rank=r, **lk)))
                        for r in (1, 2) if len(library) > r]

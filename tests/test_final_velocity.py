@@ -46,6 +46,20 @@ def test_free_final_attitude_verifies_and_costs_no_more_than_a_level_arrival():
     assert free.cost <= level.cost + 1e-6
 
 
+def test_velocity_continuation_solves_a_final_velocity_that_every_direct_guess_calls_infeasible():
+    """Descending at 4.5 m/s, level: the direct rungs report infeasible; stepping the velocity up from rest works."""
+    x0, vf = initial_state(0, 46), final_velocity(0, 46, (0.0, 5.0))
+    direct = solve_one(x0, 0.2, 41, final_velocity=vf, rungs=["pd_rollout", "straight_line"])
+    stepped = solve_one(x0, 0.2, 41, final_velocity=vf, rungs=["velocity_continuation"])
+    assert not direct.success and direct.cause.startswith("solver:")
+    assert stepped.success and stepped.verification.ok, stepped.cause
+
+
+def test_the_velocity_continuation_rung_is_not_on_the_ladder_of_a_problem_at_rest():
+    r = solve_one(X0, 0.2, 21, rungs=["velocity_continuation"])
+    assert not r.attempts and not r.success
+
+
 def test_zero_final_velocity_reproduces_todays_solution():
     """Bit-identical to the default call, and to the values the code gave before final velocities existed."""
     default = solve_one(X0, 0.2, 21)
