@@ -25,7 +25,8 @@
  * limit, unless terminated). It unpacks that outcome per drone into the
  * bool/float64 arrays the Python views return (copied there), and chooses the
  * thread count per call: the calling thread alone below PAR_MIN drones, else
- * the workers of a small pool of its own (see "Thread pool").
+ * the workers of a small pool of its own (see "Thread pool"), by default only
+ * while the pool measures faster than one thread (PROBE).
  */
 #define _GNU_SOURCE /* sched_getaffinity */
 #define PY_SSIZE_T_CLEAN
@@ -37,6 +38,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #define BLOCK 256
 /* Threads pay off only when a step has enough work to hide waking the workers (tens of us on a
@@ -44,6 +46,9 @@
 #define PAR_MIN 2048
 /* Most workers the pool starts (threads per step: MAX_WORKERS + 1, the caller included). */
 #define MAX_WORKERS 63
+/* With max_threads 0, every PROBE-th large step runs in the mode that measured slower, so the
+ * choice follows the machine's load (other jobs on a shared machine can make threads a loss). */
+#define PROBE 16
 /* Polls of the caller for the blocks other threads still step before it sleeps (about 20 us at
  * 25 ns a pause): only while a step is running, never between steps. */
 #define JOIN_SPIN 800
@@ -67,17 +72,19 @@ typedef struct {
     PyObject_HEAD
     Task task;
     Py_ssize_t n, head;
-    Py_buffer views[18];
+    Py_buffer views[19];
     double *state, *coef, *ring, *target, *reward;
     float *obs;
     uint8_t *flags;
     int32_t *steps, *arrival, *inside; /* episode clocks, see the header */
     /* The outcome of the last step, unpacked per drone for the Python views (numpy bool and float64). */
-    uint8_t *o_term, *o_trunc, *o_arrived, *o_failed, *o_held;
+    uint8_t *o_term, *o_trunc, *o_arrived, *o_failed, *o_held, *o_done; /* o_done: optional */
     double *o_t, *o_arrival_t, *o_hold;
     double *cmd; /* scratch: clipped commands, 2 x n */
     Py_ssize_t ndone; /* drones terminated or truncated by the last step */
-    int max_threads; /* 0: every core this process may run on (see cpu_count) */
+    int max_threads; /* 0: every core this process may run on (see cpu_count), when they pay */
+    double cost[2];  /* max_threads 0: recent seconds per step on one thread [0] and on the pool [1] */
+    unsigned calls;  /* steps of at least PAR_MIN drones, for re-measuring the mode not in use */
     int nviews;
 } Kernel;
 
@@ -255,6 +262,8 @@ static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         k->o_arrived[i] = (uint8_t)arrived;
         k->o_failed[i] = (uint8_t)failed;
         k->o_held[i] = (uint8_t)held;
+        if (k->o_done)
+            k->o_done[i] = (uint8_t)(terminated || truncated);
         k->o_t[i] = (double)step * T->dt;
         k->o_arrival_t[i] = k->arrival[i] >= 0 ? (double)k->arrival[i] * T->dt : nan_v;
         k->o_hold[i] = (double)(k->inside[i] > 0 ? k->inside[i] - 1 : 0) * T->dt;
@@ -455,16 +464,16 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
 {
     static char *kwlist[] = {"task", "state", "coef", "ring", "target", "obs", "reward", "flags",
                              "steps", "arrival", "inside", "terminated", "truncated", "arrived", "failed",
-                             "held", "t", "arrival_time", "hold", NULL};
+                             "held", "t", "arrival_time", "hold", "done", NULL};
     PyObject *task, *st, *co, *ri, *tg, *ob, *rw, *fl, *sp, *ar, *in;
-    PyObject *oterm, *otrunc, *oarr, *ofail, *oheld, *ot, *oat, *ohold;
+    PyObject *oterm, *otrunc, *oarr, *ofail, *oheld, *ot, *oat, *ohold, *odone = NULL;
     if (self->nviews) {
         PyErr_SetString(PyExc_RuntimeError, "Kernel is already initialised");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOOOOOOOOOOOOO", kwlist, &PyDict_Type, &task,
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OOOOOOOOOOOOOOOOOO|O", kwlist, &PyDict_Type, &task,
                                      &st, &co, &ri, &tg, &ob, &rw, &fl, &sp, &ar, &in, &oterm, &otrunc,
-                                     &oarr, &ofail, &oheld, &ot, &oat, &ohold))
+                                     &oarr, &ofail, &oheld, &ot, &oat, &ohold, &odone))
         return -1;
     Task *T = &self->task;
 #define GETF(key, dst)                                                                      \
@@ -519,7 +528,8 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
         take_view(self, oheld, "held", 'B', n, (void **)&self->o_held) < 0 ||
         take_view(self, ot, "t", 'd', n, (void **)&self->o_t) < 0 ||
         take_view(self, oat, "arrival_time", 'd', n, (void **)&self->o_arrival_t) < 0 ||
-        take_view(self, ohold, "hold", 'd', n, (void **)&self->o_hold) < 0)
+        take_view(self, ohold, "hold", 'd', n, (void **)&self->o_hold) < 0 ||
+        (odone && odone != Py_None && take_view(self, odone, "done", 'B', n, (void **)&self->o_done) < 0))
         return -1;
     self->cmd = malloc(2 * n * sizeof(double));
     if (!self->cmd) {
@@ -577,18 +587,36 @@ static int kernel_advance(Kernel *self, PyObject *action, int strict)
 
     const Py_ssize_t nblocks = (n + BLOCK - 1) / BLOCK;
     Py_ssize_t ndone = 0;
-    int nt = 1;
+    int nt = 1, timed = 0, mode = 0;
     if (n >= PAR_MIN) {
         nt = self->max_threads > 0 ? self->max_threads : cpu_count();
         if (nt > nblocks) nt = (int)nblocks;
         if (nt > MAX_WORKERS + 1) nt = MAX_WORKERS + 1;
+        if (self->max_threads == 0 && nt > 1) {
+            /* Auto: the faster of one thread and the pool, as measured on recent steps. */
+            timed = 1;
+            if (self->cost[0] == 0.0 || self->cost[1] == 0.0)
+                mode = self->cost[0] != 0.0;
+            else
+                mode = (self->cost[1] < self->cost[0]) ^ (++self->calls % PROBE == 0);
+            if (mode == 0)
+                nt = 1;
+        }
     }
+    struct timespec t0, t1;
+    if (timed)
+        clock_gettime(CLOCK_MONOTONIC, &t0);
     if (nt <= 1) {
         ndone = step_blocks(self, 0, nblocks);
     } else {
         Py_BEGIN_ALLOW_THREADS
         ndone = pool_step(self, nblocks, nt);
         Py_END_ALLOW_THREADS
+    }
+    if (timed) {
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        const double dt = (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+        self->cost[mode] = self->cost[mode] == 0.0 ? dt : 0.75 * self->cost[mode] + 0.25 * dt;
     }
     self->ndone = ndone;
     if (T->delay > 0)
@@ -683,6 +711,8 @@ static PyObject *Kernel_restart(Kernel *self, PyObject *index)
         self->inside[i] = 0;
         self->flags[i] = 0;
         self->o_term[i] = self->o_trunc[i] = self->o_arrived[i] = self->o_failed[i] = self->o_held[i] = 0;
+        if (self->o_done)
+            self->o_done[i] = 0;
         self->o_t[i] = 0.0;
         self->o_hold[i] = 0.0;
         self->o_arrival_t[i] = nan_v;
@@ -824,7 +854,8 @@ static PyGetSetDef Kernel_getset[] = {
     {"ndone", (getter)Kernel_get_ndone, NULL, "Drones terminated or truncated by the last step.", NULL},
     {"max_threads", (getter)Kernel_get_max_threads, (setter)Kernel_set_max_threads,
      "Threads for a step of at least PAR_MIN drones, the caller included (0, the default: every core "
-     "this process may use); smaller steps always run on the calling thread.", NULL},
+     "this process may use, or the calling thread alone while that measures faster); smaller steps "
+     "always run on the calling thread.", NULL},
     {NULL, NULL, NULL, NULL, NULL}};
 
 static PyTypeObject KernelType = {

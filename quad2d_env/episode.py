@@ -126,7 +126,6 @@ class Episodes:
         self._target_rows = np.tile(self._target, (n, 1))  # contiguous (k, 2) slices for resets
         self._all = np.arange(n)
         self._kernel_step = self.sim._kernel.advance
-        self._zeros_done = np.zeros(n, dtype=bool)
 
     # -- seeding and reset -------------------------------------------------
     def seed(self, seeds: Sequence[int | None]) -> None:
@@ -177,15 +176,14 @@ class Episodes:
             ndone = self._kernel_step(actions)
         except TypeError:
             ndone = self._kernel_step(check_actions(actions, self.num_envs))
-        # Fresh arrays every step: nothing returned aliases a buffer the next step overwrites.
+        # Fresh arrays every step: nothing returned aliases a buffer the next step overwrites. One
+        # copy per outcome block; its rows are the arrays returned.
         obs = sim.obs.copy()
-        reward = sim.reward.copy()
-        terminated = sim.terminated.copy()
-        truncated = sim.truncated.copy()
-        info = self.outcome()
+        reward, t, arrival_time, hold = sim.outcome_float.copy()
+        terminated, truncated, arrived, failed, held, done = sim.outcome_bool.copy()
+        info = {"t": t, "arrived": arrived, "failed": failed, "held": held, "arrival_time": arrival_time, "hold": hold}
         if self.autoreset:
             if ndone:
-                done = terminated | truncated
                 idx = done.nonzero()[0]
                 final_obs = np.zeros((self.num_envs, 6), dtype=np.float32)
                 final_obs[idx] = obs[idx]
@@ -194,22 +192,14 @@ class Episodes:
                 info["final_obs"], info["final_state"] = final_obs, final_state
                 self.reset(idx)
                 obs[idx] = sim.obs[idx]
-            else:
-                done = self._zeros_done.copy()
             info["done"] = done
         return obs, reward, terminated, truncated, info
 
     def outcome(self) -> dict[str, np.ndarray]:
-        """The per-drone flags and clocks of the last step (see :meth:`step`)."""
-        sim = self.sim
-        return {
-            "t": sim.t.copy(),
-            "arrived": sim.arrived.copy(),
-            "failed": sim.failed.copy(),
-            "held": sim.held.copy(),
-            "arrival_time": sim.arrival_time.copy(),
-            "hold": sim.hold.copy(),
-        }
+        """The per-drone flags and clocks of the last step (see :meth:`step`), copied."""
+        _, t, arrival_time, hold = self.sim.outcome_float.copy()
+        _, _, arrived, failed, held, _ = self.sim.outcome_bool.copy()
+        return {"t": t, "arrived": arrived, "failed": failed, "held": held, "arrival_time": arrival_time, "hold": hold}
 
     def view(self, i: int) -> DroneView:
         """Drone i as an object with the single environment's read-only attributes."""

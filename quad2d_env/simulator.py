@@ -39,10 +39,12 @@ def default_threads() -> int:
     """Threads a new Simulator uses for batches of at least ``_sim.PAR_MIN`` drones, the caller included.
 
     ``QUAD2D_NUM_THREADS`` if set, else 0: every core the process may run on (its
-    affinity mask). The threads are the kernel's own pool, whose workers sleep on a
-    condition variable between steps, so they take no core from a learner then, and
+    affinity mask) while that measures faster than the calling thread alone; the
+    kernel times both on recent steps, so on a machine busy with other jobs it falls
+    back to one thread. The threads are the kernel's own pool, whose workers sleep on
+    a condition variable between steps, so they take no core from a learner then, and
     the process-wide OpenMP runtime (shared with torch) is not used. Smaller batches
-    always run on the calling thread.
+    always run on the calling thread. Results do not depend on the thread count.
     """
     raw = os.environ.get(THREADS_ENV, "0")
     try:
@@ -82,9 +84,11 @@ class Simulator:
     the arrival region: the hold clock) are the episode's clocks, kept by the kernel.
     The kernel also unpacks the outcome per drone into :attr:`terminated`, :attr:`truncated`,
     :attr:`arrived`, :attr:`failed`, :attr:`held` (bool) and :attr:`t`, :attr:`arrival_time`
-    (nan before the first arrival), :attr:`hold` (s, float64), and counts the finished
-    drones in :attr:`ndone`. All of these are buffers the next step overwrites: copy
-    what you keep.
+    (nan before the first arrival), :attr:`hold` (s, float64), and :attr:`done` (terminated
+    or truncated), and counts the finished drones in :attr:`ndone`; the float rows are
+    :attr:`outcome_float` (reward, t, arrival_time, hold), the bool rows :attr:`outcome_bool`
+    (terminated, truncated, arrived, failed, held, done). All of these are buffers the next
+    step overwrites: copy what you keep.
     """
 
     def __init__(self, config: Quad2DConfig, num_envs: int = 1, max_steps: int | None = None) -> None:
@@ -97,19 +101,17 @@ class Simulator:
         self._ring = np.zeros((max(config.delay_steps, 1), 2, n))
         self._target = np.zeros((2, n))
         self.obs = np.zeros((n, 6), dtype=np.float32)
-        self.reward = np.zeros(n)
         self.flags = np.zeros(n, dtype=np.uint8)
         self.steps = np.zeros(n, dtype=np.int32)
         self.arrival_step = np.full(n, -1, dtype=np.int32)
         self.inside = np.zeros(n, dtype=np.int32)
-        self.terminated = np.zeros(n, dtype=bool)
-        self.truncated = np.zeros(n, dtype=bool)
-        self.arrived = np.zeros(n, dtype=bool)
-        self.failed = np.zeros(n, dtype=bool)
-        self.held = np.zeros(n, dtype=bool)
-        self.t = np.zeros(n)
-        self.arrival_time = np.full(n, np.nan)
-        self.hold = np.zeros(n)
+        # The per-drone outcome, in two blocks whose rows are the named arrays, so a view that
+        # returns fresh arrays copies each block once (see Episodes.step).
+        self.outcome_float = np.zeros((4, n))
+        self.reward, self.t, self.arrival_time, self.hold = self.outcome_float
+        self.arrival_time[:] = np.nan
+        self.outcome_bool = np.zeros((6, n), dtype=bool)
+        self.terminated, self.truncated, self.arrived, self.failed, self.held, self.done = self.outcome_bool
         self.params: list[QuadParams] = [config.params] * n
         self._coef[:] = np.asarray(coefficients(config.params))[:, None]
         lo, hi = config.throttle_limits
@@ -143,7 +145,7 @@ class Simulator:
         self._kernel = _sim.Kernel(task, self._state, self._coef, self._ring, self._target,
                                    self.obs, self.reward, self.flags, self.steps, self.arrival_step, self.inside,
                                    self.terminated, self.truncated, self.arrived, self.failed, self.held,
-                                   self.t, self.arrival_time, self.hold)
+                                   self.t, self.arrival_time, self.hold, self.done)
         self._kernel.max_threads = default_threads()
         self._reset_throttle = float(config.reset_throttle)  # the config is frozen
         # Views the single environment reads every step without indexing cost.
@@ -159,8 +161,8 @@ class Simulator:
     @property
     def max_threads(self) -> int:
         """Threads for a step of at least ``_sim.PAR_MIN`` drones, the caller included (0: every
-        core the process may run on; see :func:`default_threads`); smaller batches always run
-        on the calling thread."""
+        core the process may run on, while that measures faster; see :func:`default_threads`);
+        smaller batches always run on the calling thread."""
         return self._kernel.max_threads
 
     @max_threads.setter

@@ -107,3 +107,16 @@ def test_episodes_step_converts_lists_and_refuses_wrong_shapes():
     assert obs.shape == (2, 6)
     with pytest.raises(ValueError, match="shape"):
         e.step(np.zeros((2, 3)))
+
+
+def test_the_outcome_blocks_hold_the_named_arrays_and_done_is_terminated_or_truncated():
+    e = Episodes(make_config(max_episode_time=0.05), 8, autoreset=True)
+    e.seed(list(range(8)))
+    e.reset()
+    sim = e.sim
+    for _ in range(6):
+        obs, reward, terminated, truncated, info = e.step(np.full((8, 2), 0.3))
+        np.testing.assert_array_equal(info["done"], terminated | truncated)
+        assert not np.shares_memory(reward, sim.reward) and not np.shares_memory(info["done"], sim.done)
+    assert np.shares_memory(sim.reward, sim.outcome_float) and np.shares_memory(sim.held, sim.outcome_bool)
+    assert info["done"].all()  # the 5-step limit
