@@ -32,6 +32,7 @@ def compare_gcnets(request):
     return _script(request, "compare_gcnets")
 
 
+@pytest.mark.slow
 def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets, tmp_path, config):
     path = shipped_gcnet(0.2)
     table = compare_gcnets.main([f"shipped={path}", "--n", "6", "--seeds", "3", "--robust-n", "0",
@@ -49,6 +50,7 @@ def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets
     assert not any(c.startswith("robustness") for c in table.columns)
 
 
+@pytest.mark.slow
 def test_candidate_robustness_is_its_worst_leaderboard_robustness_case_on_the_choice_seed(compare_gcnets, config):
     from evaluate.suites import robustness
 
@@ -207,6 +209,7 @@ def test_picked_nodes_are_interior_distinct_and_fixed_by_the_seed(label_consiste
         label_consistency.pick_nodes(frame, 13, seed=0)
 
 
+@pytest.mark.slow
 def test_re_solving_from_a_stored_state_keeps_the_cost_to_go(label_consistency, tmp_path):
     """Bellman's principle on the real expert: the rest of an optimal trajectory is optimal."""
     from expert.dataset import DatasetSpec, generate
@@ -246,6 +249,7 @@ def test_candidate_flight_test_gap_is_its_slowest_paper_flight_against_the_exper
     assert table.iloc[0]["flight-test worst gap %"] == pytest.approx(expected)
 
 
+@pytest.mark.slow
 def test_training_speed_compares_each_mode_with_float32_on_the_same_network(request, tmp_path):
     bench = _script(request, "bench_training")
     table = bench.main(["--rows", "2000", "--rounds", "1", "--batch-sizes", "256", "--threads", "1",
@@ -258,6 +262,7 @@ def test_training_speed_compares_each_mode_with_float32_on_the_same_network(requ
         bench.main(["--rows", "0"])
 
 
+@pytest.mark.slow
 def test_a_regenerated_dataset_reproduces_the_stored_mae_and_a_changed_one_is_flagged(request, tmp_path):
     import shutil
 
@@ -295,6 +300,7 @@ def test_verifying_a_missing_network_is_a_usage_error_naming_its_file(request, t
     assert "ghost.safetensors" in _usage_error(verify_datasets.main, [str(tmp_path / "ghost")], capsys)
 
 
+@pytest.mark.slow
 def test_test_mae_error_is_the_stored_mae_with_a_standard_error_over_trajectories(request, tmp_path):
     from expert.dataset import DatasetSpec, generate
     from policies.gcnet import load_gcnet
@@ -316,6 +322,7 @@ def test_test_mae_error_is_the_stored_mae_with_a_standard_error_over_trajectorie
     assert row["SE u2"] == pytest.approx(per_traj["u2"].std() / np.sqrt(len(per_traj)))
 
 
+@pytest.mark.slow
 def test_pooled_test_mae_counts_each_datasets_trajectories_apart(request, tmp_path):
     from expert.dataset import DatasetSpec, generate
     from policies.gcnet import load_gcnet

@@ -257,6 +257,7 @@ def test_unknown_render_mode_is_rejected():
         Quad2DTargetEnv(render_mode="ascii")
 
 
+@pytest.mark.slow
 def test_plot_trajectory_draws_path_pitch_and_throttles(tmp_path):
     from evaluate.rollout import fly
     from policies.cascaded_pd import CascadedPD

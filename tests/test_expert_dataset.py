@@ -53,6 +53,7 @@ def reference(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_every_row_is_a_finite_state_control_pair_with_its_trajectory_metadata(reference):
     rows, _ = _assert_each_id_once(reference, 24, 21)
     assert list(rows.columns[:13]) == ["traj_id", "node", "t", "x", "z", "vx", "vz", "theta", "q", "u1", "u2",
@@ -79,12 +80,14 @@ def test_manifest_records_config_eps_seed_version_and_counts(reference):
     assert c["shards_done"] == c["n_shards"] == 4
 
 
+@pytest.mark.slow
 def test_same_seed_gives_the_same_dataset_with_any_number_of_workers(reference, tmp_path):
     generate(_spec(), tmp_path, workers=2, progress=False, log=lambda m: None)
     pd.testing.assert_frame_equal(load_dataset(tmp_path), load_dataset(reference))
     pd.testing.assert_frame_equal(load_failures(tmp_path), load_failures(reference))
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_with_no_trajectory_lost_or_duplicated(tmp_path):
     n = 240
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -109,6 +112,7 @@ def test_killed_run_resumes_with_no_trajectory_lost_or_duplicated(tmp_path):
     pd.testing.assert_frame_equal(fails, load_failures(ref))
 
 
+@pytest.mark.slow
 def test_ray_backend_on_a_local_instance_survives_a_killed_worker(reference, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     marker = tmp_path / "killed"
@@ -154,6 +158,7 @@ def test_bad_initial_states_become_failure_rows_not_crashes_or_data():
     assert "finite" in fails["cause"][0] and "outside the box" in fails["cause"][1]
 
 
+@pytest.mark.slow
 def test_impossible_time_bounds_are_recorded_failures_and_the_run_completes(tmp_path):
     spec = _spec(n=6, tf_bounds=(0.1, 0.3), library_size=0)
     m = generate(spec, tmp_path, workers=1, progress=False, log=lambda m: None)
@@ -205,6 +210,7 @@ def uninterrupted(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "workers"])
 @pytest.mark.parametrize("stage", ["library", "shards"])
 def test_sigint_stops_the_run_with_a_message_and_the_rerun_resumes_to_the_uninterrupted_dataset(

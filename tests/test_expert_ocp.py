@@ -155,6 +155,7 @@ def test_final_time_converges_with_K():
     assert abs(tf[81] - tf[161]) < 1e-3 * tf[81]
 
 
+@pytest.mark.slow
 def test_library_warm_start_converges_in_fewer_iterations_than_a_cold_start():
     K = 41
     trajs = [Trajectory.from_solution(solve_one(x0, 0.2, K=K).solution) for x0 in _box_sample(40, seed=11)]

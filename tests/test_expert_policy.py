@@ -23,6 +23,7 @@ def _fly(policy, state, target, env=None):
             return info
 
 
+@pytest.mark.slow
 def test_expert_policy_flies_to_the_target_in_the_optimal_time():
     policy = ExpertPolicy(eps=0.2, K=K)
     info = _fly(policy, np.r_[X0[:2] + TARGET, X0[2:]], TARGET)

@@ -44,6 +44,7 @@ def test_round_flights_never_reuse_the_evaluation_seeds():
     assert not seeds & {0, 1, 7} and len(seeds) == 5 * 19
 
 
+@pytest.mark.slow
 def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_dataset, tmp_path):
     out = tmp_path / "net"
     dagger = GCNetDAggerConfig(rounds=1, starts=3, last=0.3, label_every=5, dataset_rows=50, label_weight=2, workers=1)
@@ -130,6 +131,7 @@ def test_the_labels_of_several_earlier_runs_all_join_every_fine_tune(tiny_datase
                                      "pairs_per_file": [solved, solved], "pairs": 2 * solved}
 
 
+@pytest.mark.slow
 def test_a_run_made_before_a_new_training_setting_can_still_be_extended(tiny_dataset, tmp_path):
     import json
 

@@ -12,6 +12,7 @@ from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env import Quad2DConfig
 
 
+@pytest.mark.slow
 def test_leaderboard_command_runs_on_a_tiny_suite(tmp_path):
     table = main(["--no-expert", "--box-n", "6", "--delay-n", "3", "--robust-n", "2", "--grid", "2", "2",
                   "--policies", "DiffG&C", "cascaded-PD", "--out", str(tmp_path)])
@@ -59,6 +60,7 @@ def test_every_robustness_case_leaves_the_drone_able_to_hover():
         assert 0.0 < params.hover_throttle < 1.0, label
 
 
+@pytest.mark.slow
 def test_robustness_suite_flies_each_case_without_telling_the_policy():
     seen = []
 
@@ -79,6 +81,7 @@ def test_a_robustness_case_naming_an_unknown_field_is_refused():
         suites.perturbed(Quad2DConfig(), {"wind": 3.0})
 
 
+@pytest.mark.slow
 def test_a_ppo_run_in_the_models_folder_joins_the_board(tmp_path):
     from train.rl import main as train_rl_main
 
@@ -89,6 +92,7 @@ def test_a_ppo_run_in_the_models_folder_joins_the_board(tmp_path):
     assert policy.name == "PPO" and policy(np.zeros((3, 6))).shape == (3, 2)
 
 
+@pytest.mark.slow
 def test_the_delay_sweep_and_held_columns_on_a_tiny_suite(tmp_path):
     from evaluate.leaderboard import run_leaderboard, sweep_limit
     from evaluate.suites import SWEEP_DELAYS

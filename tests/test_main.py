@@ -1,10 +1,12 @@
 """The main command reruns the whole pipeline from scratch at a size the user chooses."""
 
 import pandas as pd
+import pytest
 
 from evaluate.main import main
 
 
+@pytest.mark.slow
 def test_from_scratch_pipeline_generates_data_trains_and_evaluates(tmp_path):
     main(["--from-scratch", "--trajectories", "12", "--epochs", "1", "--box-n", "3", "--delay-n", "2",
           "--grid", "2", "1", "--policies", "G&CNet(eps=0.2)", "G&CNet(eps=0.5)", "DiffG&C",

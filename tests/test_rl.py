@@ -42,6 +42,7 @@ def test_sb3_vecenv_symmetric_actions_reach_the_same_throttles():
     np.testing.assert_array_equal(a.step(act)[0], b.step(to_throttle(act))[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo, steps", [("ppo", 512), ("sac", 300)])
 def test_training_command_runs_a_tiny_budget_end_to_end(tmp_path, algo, steps):
     main(["--algo", algo, "--steps", str(steps), "--envs", "4", "--eval-n", "3", "--checkpoint-every", "200",
@@ -54,6 +55,7 @@ def test_training_command_runs_a_tiny_budget_end_to_end(tmp_path, algo, steps):
     assert any((tmp_path / "checkpoints").iterdir())
 
 
+@pytest.mark.slow
 def test_a_stopped_run_resumes_from_its_last_checkpoint(tmp_path, capsys):
     args = ["--algo", "ppo", "--envs", "4", "--eval-n", "2", "--checkpoint-every", "512", "--out", str(tmp_path)]
     first = main(["--steps", "1024", *args])
@@ -82,6 +84,7 @@ def test_loading_a_missing_run_names_the_files_it_needs(tmp_path):
         load_rl_policy(tmp_path)
 
 
+@pytest.mark.slow
 def test_the_shipped_model_is_the_checkpoint_that_flew_best_on_validation_starts(tmp_path):
     summary = main(["--algo", "ppo", "--steps", "1024", "--envs", "4", "--eval-n", "2", "--checkpoint-every", "512",
                     "--out", str(tmp_path)])

@@ -57,6 +57,7 @@ _PPO_MARGIN = ("import sys, torch; torch.set_num_threads(int(sys.argv[1])); "
                f"print(repr(policy_delay_margin(load_rl_policy({str(PPO)!r}))))")
 
 
+@pytest.mark.slow
 def test_ppo_delay_margin_is_the_same_in_two_fresh_processes():
     pytest.importorskip("stable_baselines3")
     # Different torch thread counts: float32 kernels may then round differently; the margin must not move.
@@ -67,6 +68,7 @@ def test_ppo_delay_margin_is_the_same_in_two_fresh_processes():
     assert round(1e3 * margins[0], 1) == round(1e3 * margins[1], 1)
 
 
+@pytest.mark.slow
 def test_ppo_delay_margin_is_the_float64_networks_and_a_float32_appropriate_step_agrees():
     pytest.importorskip("stable_baselines3")
     import casadi as ca
