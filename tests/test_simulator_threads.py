@@ -110,13 +110,14 @@ def test_episodes_step_converts_lists_and_refuses_wrong_shapes():
 
 
 def test_the_outcome_blocks_hold_the_named_arrays_and_done_is_terminated_or_truncated():
-    e = Episodes(make_config(max_episode_time=0.05), 8, autoreset=True)
+    cfg = make_config(max_episode_time=0.05, flight_box=(1e3, 1e3), max_pitch=1e3)
+    e = Episodes(cfg, 8, autoreset=True)
     e.seed(list(range(8)))
     e.reset()
     sim = e.sim
-    for _ in range(6):
-        obs, reward, terminated, truncated, info = e.step(np.full((8, 2), 0.3))
+    for k in range(5):
+        obs, reward, terminated, truncated, info = e.step(np.full((8, 2), cfg.hover_throttle))
         np.testing.assert_array_equal(info["done"], terminated | truncated)
+        assert info["done"].all() == (k == 4)  # the 5-step limit, nothing earlier
         assert not np.shares_memory(reward, sim.reward) and not np.shares_memory(info["done"], sim.done)
     assert np.shares_memory(sim.reward, sim.outcome_float) and np.shares_memory(sim.held, sim.outcome_bool)
-    assert info["done"].all()  # the 5-step limit
