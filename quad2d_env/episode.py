@@ -177,10 +177,13 @@ class Episodes:
         except TypeError:
             ndone = self._kernel_step(check_actions(actions, self.num_envs))
         # Fresh arrays every step: nothing returned aliases a buffer the next step overwrites. One
-        # copy per outcome block; its rows are the arrays returned.
+        # copy per outcome block; its rows are the arrays returned (indexed: unpacking an array
+        # iterates it, several times slower).
         obs = sim.obs.copy()
-        reward, t, arrival_time, hold = sim.outcome_float.copy()
-        terminated, truncated, arrived, failed, held, done = sim.outcome_bool.copy()
+        f = sim.outcome_float.copy()
+        reward, t, arrival_time, hold = f[0], f[1], f[2], f[3]
+        b = sim.outcome_bool.copy()
+        terminated, truncated, arrived, failed, held, done = b[0], b[1], b[2], b[3], b[4], b[5]
         info = {"t": t, "arrived": arrived, "failed": failed, "held": held, "arrival_time": arrival_time, "hold": hold}
         if self.autoreset:
             if ndone:
@@ -197,8 +200,8 @@ class Episodes:
 
     def outcome(self) -> dict[str, np.ndarray]:
         """The per-drone flags and clocks of the last step (see :meth:`step`), copied."""
-        _, t, arrival_time, hold = self.sim.outcome_float.copy()
-        _, _, arrived, failed, held, _ = self.sim.outcome_bool.copy()
+        f, b = self.sim.outcome_float.copy(), self.sim.outcome_bool.copy()
+        t, arrival_time, hold, arrived, failed, held = f[1], f[2], f[3], b[2], b[3], b[4]
         return {"t": t, "arrived": arrived, "failed": failed, "held": held, "arrival_time": arrival_time, "hold": hold}
 
     def view(self, i: int) -> DroneView:
