@@ -16,6 +16,8 @@ from pathlib import Path
 import pandas as pd
 from sections import publish, utc_stamp
 
+from policies.mlp import parse_header
+
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "policies" / "models"
 BEGIN, END = "<!-- report_models:begin -->", "<!-- report_models:end -->"
@@ -83,7 +85,7 @@ def main(argv: list[str] | None = None) -> str:
     args = parser.parse_args(argv)
     rows, commands = [], []
     for meta_path in sorted(MODELS.glob("gcnet_eps*.json")):
-        meta = json.loads(meta_path.read_text())["config"]["metadata"]
+        meta = parse_header(json.loads(meta_path.read_text())).metadata  # either description layout
         counts = meta.get("trajectories") or {}
         for rec in meta.get("mae", []):
             rows.append({"model": meta_path.stem, "eps": meta.get("eps"), "split": rec["split"],

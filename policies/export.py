@@ -4,8 +4,8 @@
     python -m policies.export MODEL --onnx OUT.onnx [--real float|double]
 
 ``MODEL`` is a model prefix (``policies/models/gcnet_eps0.2``, with or without
-``.json``/``.safetensors``): a G&CNet (``quad2d-gcnet``) or an imitation policy
-(``quad2d-imitation-mlp``). Both are an MLP from the relative state
+``.json``/``.safetensors``) in the network format of :mod:`policies.mlp`: a G&CNet
+or an imitation policy. Both are an MLP from the relative state
 ``(x - x_t, z - z_t, v_x, v_z, theta, q)`` (SI units) to the two throttles; the
 G&CNet may see asinh features of the state too, and ends in a sigmoid, the
 imitation policy in a clip to the action space. The export reproduces all of it.
@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import json
 import re
 import subprocess
 import sys
@@ -50,6 +49,7 @@ from typing import Sequence
 import numpy as np
 
 from .base import Policy, check_observation
+from .mlp import parse_header
 from .model_files import HASH_KEY, model_files, read_description
 
 __all__ = ["ONNX_OPSET", "C_FLAGS", "REALS", "Network", "load_network", "c_name", "c_sources", "write_c", "onnx_model",
@@ -61,7 +61,6 @@ ONNX_IR_VERSION = 8  # the IR of opset 17, so that older runtimes load the file 
 C_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 """The flags the generated C is checked with (tests): plain C99, no warning."""
 STATE_DIM, OUTPUT_DIM = 6, 2
-FORMATS = {"quad2d-gcnet": "G&CNet", "quad2d-imitation-mlp": "imitation policy"}
 
 # C expressions of the hidden activations in `real` (float or double), through MATH(f): f or ff; softplus written overflow-free
 # (log1pf(expf(x)) would be inf above x = 88), as torch and the NumPy path compute it.
@@ -175,55 +174,27 @@ def load_network(path: str | Path) -> Network:
     finiteness) and for a model the export cannot express (not 6 inputs and 2
     outputs, an unknown format or activation).
     """
+    from .gcnet import GCNetPolicy
+    from .imitation_policy import ImitationPolicy
+
     _, meta, header = read_description(path, "model")
-    fmt = header.get("format")
-    if fmt not in FORMATS:
-        raise _refuse(meta, f"format {fmt!r} is none of {sorted(FORMATS)}")
-    if fmt == "quad2d-gcnet":
-        network = _gcnet_network(path, meta)
-    else:
-        network = _imitation_network(path, meta)
-    first, last = network.layers[0][0], network.layers[-1][0]
-    if first.shape[1] != network.features or len(network.mean) != network.features:
-        raise _refuse(meta, "the input normalisation does not match the first layer")
+    try:
+        output = parse_header(header).output
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _refuse(meta, str(exc)) from exc
+    policy: GCNetPolicy | ImitationPolicy = (GCNetPolicy if output == "sigmoid" else ImitationPolicy).load(path)
+    net, cfg = policy.network, policy.network.config
+    network = Network(meta, "G&CNet" if output == "sigmoid" else "imitation policy", header.get(HASH_KEY, ""),
+                      cfg.activation, cfg.asinh_scales, net.mean, net.scale,
+                      tuple((np.ascontiguousarray(W.T), b) for W, b in net.layers), output,
+                      cfg.action_low or (0.0,) * OUTPUT_DIM, cfg.action_high or (1.0,) * OUTPUT_DIM, policy)
     n_state = network.features // (2 if network.asinh_scales else 1)
-    if n_state != STATE_DIM or last.shape[0] != OUTPUT_DIM:
-        raise _refuse(meta, f"{n_state} inputs and {last.shape[0]} outputs, the export's contract is "
-                            f"{STATE_DIM} -> {OUTPUT_DIM}")
+    if n_state != STATE_DIM or network.layers[-1][0].shape[0] != OUTPUT_DIM:
+        raise _refuse(meta, f"{n_state} inputs and {network.layers[-1][0].shape[0]} outputs, the export's "
+                            f"contract is {STATE_DIM} -> {OUTPUT_DIM}")
     if network.activation not in C_ACTIVATIONS:
         raise _refuse(meta, f"activation {network.activation!r} is none of {sorted(C_ACTIVATIONS)}")
     return network
-
-
-def _gcnet_network(path: str | Path, meta: Path) -> Network:
-    from torch import nn
-
-    from .gcnet import GCNetPolicy, load_gcnet
-
-    model = load_gcnet(path)
-    cfg = model.config
-    linear = [m for m in model.mlp if isinstance(m, nn.Linear)]
-    layers = tuple((m.weight.detach().cpu().double().numpy(), m.bias.detach().cpu().double().numpy())
-                   for m in linear)
-    return Network(meta, "G&CNet", json.loads(meta.read_text()).get(HASH_KEY, ""), cfg.activation,
-                   tuple(cfg.asinh_scales), model.input_mean.detach().cpu().double().numpy(),
-                   model.input_scale.detach().cpu().double().numpy(), layers, "sigmoid",
-                   (0.0,) * OUTPUT_DIM, (1.0,) * OUTPUT_DIM, GCNetPolicy(model))
-
-
-def _imitation_network(path: str | Path, meta: Path) -> Network:
-    from .imitation_policy import ImitationPolicy, load_mlp_policy
-
-    header, tensors = load_mlp_policy(path)
-    cfg = header["config"]
-    n = len(cfg["hidden"]) + 1
-    layers = tuple((np.asarray(tensors[f"layers.{i}.weight"], np.float64), np.asarray(tensors[f"layers.{i}.bias"],
-                                                                                       np.float64))
-                   for i in range(n))
-    return Network(meta, "imitation policy", header.get(HASH_KEY, ""), cfg["activation"], (),
-                   np.asarray(tensors["input_mean"], np.float64), np.asarray(tensors["input_scale"], np.float64),
-                   layers, "clip", tuple(float(v) for v in cfg["action_low"]),
-                   tuple(float(v) for v in cfg["action_high"]), ImitationPolicy(header, tensors))
 
 
 def c_name(path: str | Path) -> str:

@@ -1,21 +1,22 @@
 """The G&CNet as a torch module, for training; :mod:`policies.gcnet` flies it without torch.
 
-``NAME.safetensors`` keeps the module's ``state_dict``; the description and the NumPy
-evaluator are in :mod:`policies.gcnet`.
+Saved in the shared network format of :mod:`policies.mlp`: the ``state_dict``'s
+``mlp.{2i}.*`` (linear layer i of the ``Sequential``) is stored as ``layers.{i}.*``,
+in its own dtypes (float64 normalisation, the training precision's weights).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from .gcnet import DESCRIPTION_FORMAT, FORMAT_VERSION, GCNetConfig, expand_inputs, parse_description
-from .model_files import read_model, write_model
+from .gcnet import GCNetConfig, expand_inputs, parse_description
+from .mlp import canonical_tensors, from_state_dict, write_network
+from .model_files import read_model
 
 __all__ = ["GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "widen_gcnet",
            "torch_features"]
@@ -112,31 +113,30 @@ def widen_gcnet(model: GCNet, hidden: tuple[int, ...], seed: int = 0) -> GCNet:
 
 def save_gcnet(model: GCNet, path: str | Path) -> tuple[Path, Path]:
     """Write ``path.safetensors`` and ``path.json`` (with the weights' sha256); returns both paths."""
-    from safetensors.torch import save_file
-
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    cfg = asdict(model.config)
-    cfg["hidden"] = list(cfg["hidden"])
-    cfg["asinh_scales"] = list(cfg["asinh_scales"])
-    return write_model(path, lambda f: save_file(tensors, f),
-                       {"format": DESCRIPTION_FORMAT, "version": FORMAT_VERSION, "config": cfg})
+    state = {k: v.detach().cpu().contiguous().numpy() for k, v in model.state_dict().items()}
+    return write_network(path, model.config.mlp_config(), from_state_dict(state))
 
 
 def load_gcnet(path: str | Path) -> GCNet:
-    """Load a G&CNet saved by :func:`save_gcnet` (``path`` with or without suffix).
+    """Load a G&CNet saved by :func:`save_gcnet` (``path`` with or without suffix), or a shipped one.
 
     Raises ``FileNotFoundError`` naming the missing file and ``ValueError`` for a
     corrupt or mismatched one.
     """
     from safetensors.torch import load_file
 
-    config, _, tensors, weights, meta = read_model(path, "G&CNet", parse_description, load_file)
+    config, header, tensors, weights, meta = read_model(path, "G&CNet", parse_description, load_file)
+    state = {_state_name(k): v for k, v in canonical_tensors(header, tensors).items()}
     model = GCNet(config)
     try:
-        model.load_state_dict(tensors, strict=True)
+        model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         raise ValueError(f"G&CNet weights {weights} do not match the architecture in {meta}: {exc}") from exc
     model.eval()
     return model
 
 
+def _state_name(key: str) -> str:
+    """The ``state_dict`` name of a tensor of the shared format (``layers.{i}.*`` is ``mlp.{2i}.*``)."""
+    parts = key.split(".")
+    return f"mlp.{2 * int(parts[1])}.{parts[2]}" if parts[0] == "layers" else key

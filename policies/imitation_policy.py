@@ -5,19 +5,14 @@ ties the file to the SB3/gymnasium versions of the imitation install
 (imitation 1.0.1 pins SB3 2.2.1 and gymnasium 0.29), while the leaderboard runs
 in the modern one. So ``train.imitation_il`` exports only the deterministic
 mean-action network (input standardisation, ``mlp_extractor.policy_net``,
-``action_net``) as:
+``action_net``) in the shared network format of :mod:`policies.mlp`, with the
+output map ``"clip"`` to the action space [0, 1], as SB3's
+``predict(deterministic=True)`` clips the Gaussian's mean, and the Gaussian's
+learned ``log_std`` stored beside it (not used to act). The JSON's ``metadata``
+holds the provenance (algorithm, command, seeds, samples, expert queries).
 
-* ``NAME.safetensors``: ``input_mean``, ``input_scale`` (6,), ``layers.{i}.weight``
-  (out, in) and ``layers.{i}.bias`` (out,) for every linear layer in order, and
-  optionally ``log_std`` (the Gaussian's learned log standard deviation, not used
-  to act);
-* ``NAME.json``: ``{"format": "quad2d-imitation-mlp", "version": 1, "config": {...}, "weights_sha256": ...,
-  "metadata": {...}}`` with the activation and layer widths, and the provenance
-  (algorithm, command, seeds, samples, expert queries).
-
-:class:`ImitationPolicy` evaluates that network in NumPy (float64) and clips the
-action to the action space [0, 1], as SB3's ``predict(deterministic=True)`` does.
-This module needs only NumPy and safetensors.
+:class:`ImitationPolicy` evaluates that network with the shared NumPy evaluator
+(float64). This module needs only NumPy and safetensors.
 """
 
 from __future__ import annotations
@@ -27,40 +22,15 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .base import Policy, check_observation
-from .model_files import model_files, read_model, write_model
+from .mlp import FORMAT, FORMAT_VERSION, MLPConfig, MLPNetwork, MLPPolicy, canonical_tensors, mlp_tensors, \
+    np_activation, parse_header, read_network, write_network
+from .model_files import model_files
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "ACTIVATIONS", "ImitationPolicy", "save_mlp_policy", "load_mlp_policy",
            "model_files"]
 
-FORMAT = "quad2d-imitation-mlp"
-FORMAT_VERSION = 1
-
-ACTIVATIONS = {
-    # log(1 + e^x) without overflow: torch.nn.Softplus (beta 1; its linear branch above 20
-    # differs from this by < 1e-8).
-    "softplus": lambda x: np.logaddexp(0.0, x),
-    "relu": lambda x: np.maximum(x, 0.0),
-    "tanh": np.tanh,
-}
-
-
-def _check_network(layers: Sequence[tuple[np.ndarray, np.ndarray]], mean: np.ndarray, scale: np.ndarray,
-                   inputs: int, outputs: int, hidden: Sequence[int] | None, source: str) -> None:
-    widths = [inputs, *(hidden if hidden is not None else [w.shape[0] for w, _ in layers[:-1]]), outputs]
-    if len(layers) != len(widths) - 1:
-        raise ValueError(f"{source}: {len(layers)} linear layers, but the widths {widths} need {len(widths) - 1}")
-    for i, ((w, b), a, o) in enumerate(zip(layers, widths[:-1], widths[1:])):
-        if w.shape != (o, a) or b.shape != (o,):
-            raise ValueError(f"{source}: layer {i} has weight {w.shape} and bias {b.shape}, expected ({o}, {a}) "
-                             f"and ({o},)")
-    if mean.shape != (inputs,) or scale.shape != (inputs,):
-        raise ValueError(f"{source}: input_mean {mean.shape} and input_scale {scale.shape} must be ({inputs},)")
-    arrays = [mean, scale, *(a for layer in layers for a in layer)]
-    if not all(np.all(np.isfinite(a)) for a in arrays):
-        raise ValueError(f"{source}: non-finite weights")
-    if not np.all(scale > 0):
-        raise ValueError(f"{source}: input_scale must be positive")
+ACTIVATIONS = {name: np_activation(name) for name in ("softplus", "relu", "tanh")}
+"""The hidden activations an exported SB3 policy may have (those ``train.imitation_il`` can export)."""
 
 
 def save_mlp_policy(path: str | Path, layers: Sequence[tuple[np.ndarray, np.ndarray]], input_mean: np.ndarray,
@@ -70,26 +40,20 @@ def save_mlp_policy(path: str | Path, layers: Sequence[tuple[np.ndarray, np.ndar
 
     ``layers`` are ``(weight (out, in), bias (out,))`` pairs, the last one the action
     layer; hidden layers are followed by ``activation``, the last one by nothing.
+    Everything is stored in float32, the precision it was trained in.
     """
-    from safetensors.numpy import save_file
-
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
-    layers = [(np.asarray(w, dtype=np.float32), np.asarray(b, dtype=np.float32)) for w, b in layers]
-    mean, scale = np.asarray(input_mean, dtype=np.float32), np.asarray(input_scale, dtype=np.float32)
     if not layers:
         raise ValueError("a policy needs at least one linear layer")
-    inputs, outputs = layers[0][0].shape[1], layers[-1][0].shape[0]
-    _check_network(layers, mean, scale, inputs, outputs, None, "save_mlp_policy")
-    tensors = {"input_mean": mean, "input_scale": scale}
-    for i, (w, b) in enumerate(layers):
-        tensors[f"layers.{i}.weight"], tensors[f"layers.{i}.bias"] = np.ascontiguousarray(w), b
+    f32 = [(np.asarray(w, dtype=np.float32), np.asarray(b, dtype=np.float32)) for w, b in layers]
+    tensors = mlp_tensors(f32, np.asarray(input_mean, dtype=np.float32), np.asarray(input_scale, dtype=np.float32))
+    inputs, outputs = f32[0][0].shape[1], f32[-1][0].shape[0]
     if log_std is not None:
         tensors["log_std"] = np.asarray(log_std, dtype=np.float32).reshape(outputs)
-    config = {"inputs": int(inputs), "outputs": int(outputs), "hidden": [int(w.shape[0]) for w, _ in layers[:-1]],
-              "activation": activation, "action_low": [0.0] * outputs, "action_high": [1.0] * outputs}
-    header = {"format": FORMAT, "version": FORMAT_VERSION, "config": config, "metadata": dict(metadata or {})}
-    return write_model(path, lambda f: save_file(tensors, f), header, default=_json_default)
+    config = MLPConfig(int(inputs), int(outputs), tuple(int(w.shape[0]) for w, _ in f32[:-1]), activation, "clip",
+                       action_low=(0.0,) * outputs, action_high=(1.0,) * outputs, metadata=dict(metadata or {}))
+    return write_network(path, config, tensors, default=_json_default)
 
 
 def _json_default(value: Any) -> Any:
@@ -103,75 +67,41 @@ def _json_default(value: Any) -> Any:
 
 
 def load_mlp_policy(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """The description (parsed JSON) and the tensors of the model at ``path``, validated.
+    """The description (parsed JSON) and the tensors (the current format's names) of the policy at ``path``.
 
     Raises ``FileNotFoundError`` naming a missing file and ``ValueError`` for a
-    corrupt file or tensors that do not match the description.
+    corrupt file, tensors that do not match the description, or a network whose
+    output map is not a clip (a G&CNet).
     """
-    from safetensors.numpy import load_file
-
-    def parse(header: dict) -> tuple[int, int, list[int]]:
-        if header.get("format") != FORMAT:
-            raise ValueError(f"not a {FORMAT} description")
-        if header.get("version") != FORMAT_VERSION:
-            raise ValueError(f"version {header.get('version')!r}, this loader reads {FORMAT_VERSION}")
-        config = header["config"]
-        inputs, outputs = int(config["inputs"]), int(config["outputs"])
-        hidden = [int(h) for h in config["hidden"]]
-        if config["activation"] not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {config['activation']!r}")
-        low = np.asarray(config["action_low"], dtype=float)
-        high = np.asarray(config["action_high"], dtype=float)
-        if low.shape != (outputs,) or high.shape != (outputs,) or not np.all(low <= high):
-            raise ValueError("action_low/action_high must be `outputs` numbers with low <= high")
-        return inputs, outputs, hidden
-
-    (inputs, outputs, hidden), header, tensors, weights, meta = read_model(path, "imitation policy", parse,
-                                                                           load_file)
-    expected = {"input_mean", "input_scale", *(f"layers.{i}.{p}" for i in range(len(hidden) + 1)
-                                             for p in ("weight", "bias"))}
-    found = set(tensors) - {"log_std"}
-    if found != expected:
-        raise ValueError(f"imitation policy weights {weights} hold {sorted(found)}, expected {sorted(expected)} "
-                         f"for the architecture in {meta}")
-    layers = [(tensors[f"layers.{i}.weight"], tensors[f"layers.{i}.bias"]) for i in range(len(hidden) + 1)]
-    _check_network(layers, tensors["input_mean"], tensors["input_scale"], inputs, outputs, hidden, str(weights))
+    network, header, tensors = read_network(path, "imitation policy")
+    _require_clip(network.config, path)
     return header, tensors
 
 
-class ImitationPolicy(Policy):
+def _require_clip(config: MLPConfig, path: Any) -> None:
+    if config.output != "clip":
+        raise ValueError(f"{path}: not an imitation policy, its output map is {config.output!r}, not 'clip'")
+
+
+class ImitationPolicy(MLPPolicy):
     """An exported imitation (BC/DAgger) policy: ``act((6,)) -> (2,)``, ``act((n, 6)) -> (n, 2)``.
 
     Deterministic (the Gaussian's mean), evaluated in NumPy float64, clipped to the
-    action space. Build it with :meth:`load`.
+    action space; a single state is evaluated as a batch is. Build it with :meth:`load`.
     """
 
     def __init__(self, header: Mapping[str, Any], tensors: Mapping[str, np.ndarray], name: str | None = None) -> None:
-        config, self.metadata = dict(header["config"]), dict(header.get("metadata", {}))
-        self.config = config
+        mlp = parse_header(header)
+        _require_clip(mlp, "ImitationPolicy")
+        self.config = dict(header["config"])
+        self.metadata = mlp.metadata
         self.eps: float | None = self.metadata.get("eps")
         """The cost weight of the expert it imitates (from the metadata), or None."""
-        self.name = name or self.metadata.get("name") or "imitation"
-        self._mean = np.asarray(tensors["input_mean"], dtype=np.float64)
-        self._scale = np.asarray(tensors["input_scale"], dtype=np.float64)
-        n = len(config["hidden"]) + 1
-        # Stored (out, in) like torch.nn.Linear; transposed once for row-vector products.
-        self._layers = [(np.asarray(tensors[f"layers.{i}.weight"], dtype=np.float64).T.copy(),
-                         np.asarray(tensors[f"layers.{i}.bias"], dtype=np.float64)) for i in range(n)]
-        self._act = ACTIVATIONS[config["activation"]]
-        self._low = np.asarray(config["action_low"], dtype=np.float64)
-        self._high = np.asarray(config["action_high"], dtype=np.float64)
-        self._inputs = int(config["inputs"])
+        network = MLPNetwork.from_tensors(mlp, canonical_tensors(header, tensors))
+        super().__init__(network, name or self.metadata.get("name") or "imitation")
 
     @classmethod
     def load(cls, path: str | Path, name: str | None = None) -> "ImitationPolicy":
         """The policy at prefix ``path`` (``.json`` + ``.safetensors``); see :func:`load_mlp_policy`."""
         header, tensors = load_mlp_policy(path)
         return cls(header, tensors, name)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        h = (check_observation(obs, self._inputs) - self._mean) / self._scale
-        for W, b in self._layers[:-1]:
-            h = self._act(h @ W + b)
-        W, b = self._layers[-1]
-        return np.clip(h @ W + b, self._low, self._high)

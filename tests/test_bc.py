@@ -179,7 +179,7 @@ def test_training_command_combines_datasets_and_reports_each(tmp_path):
                    "--epochs", "1", "--hidden", "8"])
     assert report.split.tolist() == ["train", "val", "test", "test:near"]
     assert (report.pairs == [8 * 20, 1 * 20, 1 * 20, 1 * 20]).all()  # 20 pairs: 21 nodes less the final one
-    meta = _json.loads((tmp_path / "net.json").read_text())["config"]["metadata"]
+    meta = _json.loads((tmp_path / "net.json").read_text())["metadata"]
     assert meta["extra_datasets"][0]["dataset"] == str(tmp_path / "near")
     assert not (tmp_path / "net.checkpoint.pt").exists()  # removed once the model is saved
 
@@ -266,8 +266,8 @@ def test_training_command_widens_its_init_and_adds_dagger_labels(tmp_path):
     main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "wide"), "--epochs", "1", "--hidden", "12",
           "--init", str(tmp_path / "small"), "--dagger-labels", str(labels), "--dagger-rounds", "1",
           "--label-weight", "3"])
-    meta = _json.loads((tmp_path / "wide.json").read_text())["config"]
-    assert meta["hidden"] == [12] and meta["metadata"]["bc"]["hidden"] == [12]
+    meta = _json.loads((tmp_path / "wide.json").read_text())
+    assert meta["config"]["hidden"] == [12] and meta["metadata"]["bc"]["hidden"] == [12]
     assert meta["metadata"]["dagger_labels"] == {"path": str(labels), "rounds": 1, "weight": 3, "labels": 2}
     assert meta["metadata"]["init"]["path"] == str(tmp_path / "small")
     with pytest.raises(SystemExit):
@@ -290,7 +290,7 @@ def test_training_command_takes_the_labels_of_several_dagger_runs(tmp_path, caps
     shutil.copy(first, second)
     main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "both"), "--epochs", "1", "--hidden", "8",
           "--dagger-labels", str(first), str(second), "--dagger-rounds", "1"])
-    meta = _json.loads((tmp_path / "both.json").read_text())["config"]["metadata"]
+    meta = _json.loads((tmp_path / "both.json").read_text())["metadata"]
     assert meta["dagger_labels"] == {"paths": [str(first), str(second)], "labels_per_file": [2, 2],
                                      "rounds": 1, "weight": 1, "labels": 4}
     with pytest.raises(SystemExit):
@@ -327,7 +327,7 @@ def _refused(capsys, *args):
 def _meta(path):
     import json as _json
 
-    return _json.loads(path.with_name(path.name + ".json").read_text())["config"]["metadata"]
+    return _json.loads(path.with_name(path.name + ".json").read_text())["metadata"]
 
 
 def test_resume_on_other_data_is_refused_and_restart_starts_afresh(datasets, tmp_path, capsys):
@@ -449,5 +449,5 @@ def test_empty_split_of_a_tiny_dataset_writes_its_mae_as_json_null(tmp_path):
     _bc("--data", tmp_path / "tiny", "--out", tmp_path / "net", "--epochs", 1, "--hidden", 8)
     text = (tmp_path / "net.json").read_text()
     assert "NaN" not in text
-    mae = {row["split"]: row for row in _json.loads(text)["config"]["metadata"]["mae"]}
+    mae = {row["split"]: row for row in _json.loads(text)["metadata"]["mae"]}
     assert mae["val"]["pairs"] == 0 and mae["val"]["mae_u1"] is None and mae["train"]["mae_u1"] is not None

@@ -12,13 +12,14 @@ import torch
 from evaluate.rollout import fly_batch
 from evaluate.suites import box_starts
 from policies import export
+from policies import mlp
 from policies.export import CPolicy, c_name, compile_c, load_network, onnx_model, write_c, write_onnx
 from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env import Quad2DConfig
 
 MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
 SHIPPED = sorted(p.with_suffix("") for p in MODELS.glob("*.json")
-                 if json.loads(p.read_text()).get("format") in export.FORMATS)
+                 if json.loads(p.read_text()).get("format") in (mlp.FORMAT, *mlp.LEGACY_FORMATS))
 
 
 def _states(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
@@ -83,6 +84,7 @@ def test_export_compiles_warning_free(asinh_net, tmp_path, flags):
                       shared=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES)
 def test_c_equals_numpy_on_100k_states(cache, case):
     """double: within 1e-5 (it is the output's float rounding, about 3e-8); float: see FLOAT_TOL."""
@@ -92,6 +94,7 @@ def test_c_equals_numpy_on_100k_states(cache, case):
     np.testing.assert_allclose(c["double"].act(states[7]), ref[7], atol=1e-5)  # the single-state call
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES)
 def test_onnxruntime_equals_numpy_on_100k_states(cache, case):
     import onnxruntime as ort

@@ -184,12 +184,22 @@ def test_bad_asinh_scales_are_refused(scales):
         GCNetConfig(asinh_scales=scales)
 
 
-def test_weights_with_nan_are_refused_on_load(tmp_path):
+def test_weights_with_nan_are_refused_on_saving_and_on_load(tmp_path):
+    from safetensors.numpy import load_file, save_file
+
     model = _model()
     with torch.no_grad():
         model.mlp[-1].bias[1] = float("nan")
-    save_gcnet(model, tmp_path / "net")  # the recorded hash is of these very bytes
-    with pytest.raises(ValueError, match=r"non-finite weights .*mlp\.6\.bias"):
+    with pytest.raises(ValueError, match=r"non-finite weights .*layers\.3\.bias"):  # mlp.6 is linear layer 3
+        save_gcnet(model, tmp_path / "bad")
+    weights, meta = save_gcnet(_model(), tmp_path / "net")
+    tensors = load_file(str(weights))
+    tensors["layers.3.bias"][1] = np.nan
+    save_file(tensors, str(weights))
+    header = json.loads(meta.read_text())
+    header["weights_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()  # as if saved so
+    meta.write_text(json.dumps(header))
+    with pytest.raises(ValueError, match=r"non-finite weights .*layers\.3\.bias"):
         GCNetPolicy.load(tmp_path / "net")
 
 
@@ -200,7 +210,7 @@ def test_weights_edited_in_place_with_the_same_size_are_refused_by_the_recorded_
     assert json.loads(meta.read_text())["weights_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
     size = weights.stat().st_size
     tensors = load_file(str(weights))
-    tensors["mlp.6.bias"] = torch.full_like(tensors["mlp.6.bias"], 20.0)  # flies [1, 1]
+    tensors["layers.3.bias"] = torch.full_like(tensors["layers.3.bias"], 20.0)  # flies [1, 1]
     save_file(tensors, str(weights))
     assert weights.stat().st_size == size
     with pytest.raises(ValueError, match="does not match the sha256 recorded in"):

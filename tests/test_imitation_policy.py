@@ -126,9 +126,9 @@ def _set_one_layer(header):
 
 
 @pytest.mark.parametrize("edit, message", [
-    (_set_format, "not a quad2d-imitation-mlp description"),  # another format
-    (_set_widths, "layer 1 has weight"),  # widths other than the weights'
-    (_set_one_layer, "expected"),  # a layer count other than the weights'
+    (_set_format, "not an imitation policy, its output map is 'sigmoid'"),  # read as a G&CNet
+    (_set_widths, "layers.1.bias, layers.1.weight, layers.2.weight differ"),  # widths other than the weights'
+    (_set_one_layer, "layers.2.bias, layers.2.weight differ"),  # a layer count other than the weights'
 ], ids=["another-format", "other-widths", "other-layer-count"])
 def test_description_that_does_not_describe_the_weights_raises_value_error(tmp_path, edit, message):
     path, _ = _saved(tmp_path)

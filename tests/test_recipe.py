@@ -26,14 +26,15 @@ to = "shipped"
 """
 
 
+@pytest.mark.slow
 def test_a_recipe_replays_every_stage_then_skips_what_is_done(tmp_path):
     recipe = tmp_path / "tiny.toml"
     recipe.write_text(TINY)
     first = run_recipe(recipe, tmp_path, log=lambda *_: None)
     assert [line.endswith("ran") for line in first] == [True, True, True]
     meta = json.loads((tmp_path / "shipped.json").read_text())
-    assert meta["config"]["metadata"]["hold_labels"]["synthetic"] == 50
-    made = meta["config"]["metadata"]["provenance"]  # what made it: commit, versions, date, data
+    assert meta["metadata"]["hold_labels"]["synthetic"] == 50
+    made = meta["metadata"]["provenance"]  # what made it: commit, versions, date, data
     assert made["versions"]["torch"] and made["date"].endswith("UTC") and len(made["manifest_keys"]) == 1
     assert made["manifest_keys"][0] == json.loads((tmp_path / "data/tiny/manifest.json").read_text())["content_key"]
     assert (tmp_path / "shipped.safetensors").read_bytes() == (tmp_path / "models/tiny.safetensors").read_bytes()
