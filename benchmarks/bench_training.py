@@ -2,7 +2,7 @@
 
     python benchmarks/bench_training.py [--rows 200000] [--rounds 3] [--threads 2] [--write]
 
-Times ``train.bc.train_bc``'s own epoch loop (the ``seconds`` of its history: the
+Times ``train.bc.train_gcnet_bc``'s own epoch loop (the ``seconds`` of its history: the
 minibatch steps, without validation) on generated state-control pairs, fine-tuning
 each shipped G&CNet from its own weights (as every later training run here does:
 a trained network, whose saturated softplus units produce denormal floats), in
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from policies.gcnet import load_gcnet  # noqa: E402
 from quad2d_env import PAPER_INITIAL_BOX  # noqa: E402
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES  # noqa: E402
-from train.bc import BCConfig, train_bc  # noqa: E402
+from train.bc import BCConfig, train_gcnet_bc  # noqa: E402
 
 BEGIN, END = "<!-- bench_training:begin -->", "<!-- bench_training:end -->"
 
@@ -53,14 +53,14 @@ def generated_pairs(n: int, seed: int = 0) -> pd.DataFrame:
 
 
 def epoch_seconds(model: str, rows: int, precision: str, flush: bool, batch: int, threads: int) -> float:
-    """Seconds of one fine-tune epoch of ``policies/models/MODEL`` (train_bc's history), in this process."""
+    """Seconds of one fine-tune epoch of ``policies/models/MODEL`` (train_gcnet_bc's history), in this process."""
     if flush:  # before any parallel torch work: the worker threads inherit it
         torch.set_flush_denormal(True)
     splits = {"train": generated_pairs(rows, 0), "val": generated_pairs(1000, 1)}
     config = BCConfig(epochs=1, batch_size=batch, lr=1e-5, loss="l1", precision=precision, flush_denormal=flush,
                       threads=threads, seed=0)
     init = load_gcnet(ROOT / "policies" / "models" / model)
-    return float(train_bc(splits, config, progress=False, init=init)[1]["seconds"].iloc[-1])
+    return float(train_gcnet_bc(splits, config, progress=False, init=init)[1]["seconds"].iloc[-1])
 
 
 def _in_fresh_process(*args) -> float:

@@ -9,7 +9,7 @@ from policies.cascaded_pd import CascadedPD
 from policies.gcnet import GCNetPolicy, load_gcnet, save_gcnet
 from quad2d_env import PAPER_INITIAL_BOX
 from quad2d_env.dynamics import STATE_NAMES
-from train.bc import BCConfig, mae_by_split, train_bc
+from train.bc import BCConfig, mae_by_split, train_gcnet_bc
 
 
 def _pairs(n, seed):
@@ -29,7 +29,8 @@ def splits():
 
 
 def test_training_reduces_the_loss(splits):
-    model, history, report = train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0), progress=False)
+    model, history, report = train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0),
+                                            progress=False)
     assert history.epoch.iloc[0] == 0  # the untrained network
     assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
     assert history.train_loss.iloc[-1] < 0.2 * history.train_loss.iloc[0]
@@ -38,14 +39,15 @@ def test_training_reduces_the_loss(splits):
 
 
 def test_training_is_deterministic_for_a_seed(splits):
-    a = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
-    b = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
+    a = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
+    b = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
     for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(va, vb), ka
 
 
 def test_trained_model_reloads_to_identical_outputs(splits, tmp_path):
-    model, _, report = train_bc(splits, BCConfig(epochs=1, hidden=(16, 16)), metadata={"eps": 0.2}, progress=False)
+    model, _, report = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16, 16)), metadata={"eps": 0.2},
+                                      progress=False)
     save_gcnet(model, tmp_path / "bc")
     loaded = load_gcnet(tmp_path / "bc")
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
@@ -54,7 +56,8 @@ def test_trained_model_reloads_to_identical_outputs(splits, tmp_path):
 
 
 def test_early_stopping_keeps_the_best_epoch(splits):
-    model, history, report = train_bc(splits, BCConfig(epochs=40, patience=1, lr=0.05, hidden=(16,)), progress=False)
+    model, history, report = train_gcnet_bc(splits, BCConfig(epochs=40, patience=1, lr=0.05, hidden=(16,)),
+                                            progress=False)
     assert len(history) < 41
     val_mae = report.set_index("split").loc["val", ["mae_u1", "mae_u2"]].to_numpy()
     best = history.loc[history.val_mse.idxmin(), ["val_mae_u1", "val_mae_u2"]].to_numpy(float)
@@ -62,7 +65,8 @@ def test_early_stopping_keeps_the_best_epoch(splits):
 
 
 def test_bf16_training_learns_as_fp32_does_and_keeps_float32_weights(splits):
-    runs = {p: train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0, precision=p), progress=False)
+    runs = {p: train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0, precision=p),
+                              progress=False)
             for p in ("fp32", "bf16")}
     model, history, report = runs["bf16"]
     assert all(p.dtype == torch.float32 for p in model.mlp.parameters())
@@ -70,15 +74,15 @@ def test_bf16_training_learns_as_fp32_does_and_keeps_float32_weights(splits):
     fp32_mae = runs["fp32"][2].set_index("split").loc["test"]
     bf16_mae = report.set_index("split").loc["test"]
     assert (bf16_mae[["mae_u1", "mae_u2"]] < 2 * fp32_mae[["mae_u1", "mae_u2"]]).all()
-    a = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, precision="bf16"), progress=False)[0]
-    b = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, precision="bf16"), progress=False)[0]
+    a = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, precision="bf16"), progress=False)[0]
+    b = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, precision="bf16"), progress=False)[0]
     for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.equal(va, vb), k  # the same seed, the same network
 
 
 def test_flushing_denormals_trains_the_same_network_for_a_seed(splits):
-    a = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, flush_denormal=True), progress=False)[0]
-    b = train_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, flush_denormal=True), progress=False)[0]
+    a = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, flush_denormal=True), progress=False)[0]
+    b = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3, flush_denormal=True), progress=False)[0]
     assert (torch.tensor([1e-40]) * 1.0).item() == 0.0  # denormals now compute as zero
     torch.set_flush_denormal(False)  # the process-wide mode the option sets, back as the other tests expect
     assert (torch.tensor([1e-40]) * 1.0).item() > 0.0
@@ -94,15 +98,16 @@ def test_a_checkpoint_from_before_a_new_setting_resumes_with_its_default(splits,
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
+        train_gcnet_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
     old = torch.load(ckpt, weights_only=False)
     del old["config"]["precision"]  # as written before BCConfig.precision existed
     torch.save(old, ckpt)
-    history = train_bc(splits, config, progress=False, checkpoint=ckpt)[1]
+    history = train_gcnet_bc(splits, config, progress=False, checkpoint=ckpt)[1]
     assert history.epoch.tolist() == [0, 1, 2]
     with pytest.raises(ValueError, match="other settings"):
         torch.save(old, ckpt)
-        train_bc(splits, BCConfig(epochs=2, hidden=(16,), seed=1, precision="bf16"), progress=False, checkpoint=ckpt)
+        train_gcnet_bc(splits, BCConfig(epochs=2, hidden=(16,), seed=1, precision="bf16"),
+                       progress=False, checkpoint=ckpt)
 
 
 def test_bad_training_input_is_refused(splits):
@@ -111,16 +116,16 @@ def test_bad_training_input_is_refused(splits):
     with pytest.raises(ValueError, match="schedule"):
         BCConfig(schedule="warp")
     with pytest.raises(ValueError, match="missing columns"):
-        train_bc({"train": splits["train"].drop(columns="u2"), "val": splits["val"]}, progress=False)
+        train_gcnet_bc({"train": splits["train"].drop(columns="u2"), "val": splits["val"]}, progress=False)
     bad = splits["train"].copy()
     bad.loc[3, "theta"] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
-        train_bc({"train": bad, "val": splits["val"]}, progress=False)
+        train_gcnet_bc({"train": bad, "val": splits["val"]}, progress=False)
 
 
 def test_a_killed_training_run_resumes_to_the_same_network(splits, tmp_path):
     config = BCConfig(epochs=4, hidden=(16,), seed=5, schedule="cosine")
-    whole = train_bc(splits, config, progress=False)[0]
+    whole = train_gcnet_bc(splits, config, progress=False)[0]
 
     def crash(row):
         if row["epoch"] == 2:
@@ -128,8 +133,8 @@ def test_a_killed_training_run_resumes_to_the_same_network(splits, tmp_path):
 
     ckpt = tmp_path / "not-yet" / "run.checkpoint.pt"  # its folder is made when needed
     with pytest.raises(KeyboardInterrupt):
-        train_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
-    resumed, history, _ = train_bc(splits, config, progress=False, checkpoint=ckpt)
+        train_gcnet_bc(splits, config, progress=False, checkpoint=ckpt, on_epoch=crash)
+    resumed, history, _ = train_gcnet_bc(splits, config, progress=False, checkpoint=ckpt)
     assert history.epoch.tolist() == [0, 1, 2, 3, 4]
     for (k, a), (_, b) in zip(whole.state_dict().items(), resumed.state_dict().items()):
         assert torch.equal(a, b), k
@@ -137,13 +142,13 @@ def test_a_killed_training_run_resumes_to_the_same_network(splits, tmp_path):
 
 def test_a_checkpoint_of_other_settings_is_refused(splits, tmp_path):
     ckpt = tmp_path / "run.checkpoint.pt"
-    train_bc(splits, BCConfig(epochs=1, hidden=(16,)), progress=False, checkpoint=ckpt)
+    train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,)), progress=False, checkpoint=ckpt)
     with pytest.raises(ValueError, match="other settings"):
-        train_bc(splits, BCConfig(epochs=2, hidden=(16,)), progress=False, checkpoint=ckpt)
+        train_gcnet_bc(splits, BCConfig(epochs=2, hidden=(16,)), progress=False, checkpoint=ckpt)
 
 
 def test_l1_training_lowers_the_mean_absolute_error_it_optimises(splits):
-    model, history, report = train_bc(splits, BCConfig(epochs=10, lr=3e-3, loss="l1", hidden=(32, 32)),
+    model, history, report = train_gcnet_bc(splits, BCConfig(epochs=10, lr=3e-3, loss="l1", hidden=(32, 32)),
                                       progress=False)
     assert history.val_loss.iloc[-1] < 0.3 * history.val_loss.iloc[0]
     mae = report.set_index("split").loc["val", ["mae_u1", "mae_u2"]].mean()
@@ -151,17 +156,17 @@ def test_l1_training_lowers_the_mean_absolute_error_it_optimises(splits):
 
 
 def test_fine_tuning_starts_from_the_given_network_and_keeps_its_normalisation(splits):
-    first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
+    first = train_gcnet_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
     mean = first.input_mean.clone()
-    tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
+    tuned, history, _ = train_gcnet_bc({"train": splits["val"], "val": splits["test"]},
                                  BCConfig(epochs=1, lr=1e-4, hidden=(32,)), init=first, progress=False)
     assert torch.equal(tuned.input_mean, mean)
-    first_asinh = train_bc(splits, BCConfig(epochs=1, hidden=(16,), asinh_scales=(1.0,) * 6), progress=False)[0]
-    tuned = train_bc(splits, BCConfig(epochs=1), {"bc": {"hidden": [100, 100, 100], "asinh_scales": []}},
+    first_asinh = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), asinh_scales=(1.0,) * 6), progress=False)[0]
+    tuned = train_gcnet_bc(splits, BCConfig(epochs=1), {"bc": {"hidden": [100, 100, 100], "asinh_scales": []}},
                      init=first_asinh, progress=False)[0]
     assert tuned.config.metadata["bc"]["hidden"] == [16]  # the record names what was trained
     assert tuned.config.metadata["bc"]["asinh_scales"] == [1.0] * 6
-    fresh = train_bc(splits, BCConfig(epochs=1, hidden=(32,)), progress=False)[1]
+    fresh = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(32,)), progress=False)[1]
     assert history.val_mse.iloc[0] < fresh.val_mse.iloc[0]  # epoch 0 is the given network, not a random one
 
 
@@ -186,7 +191,7 @@ def test_training_command_combines_datasets_and_reports_each(tmp_path):
 
 def test_training_with_asinh_features_learns_and_saves_them(splits, tmp_path):
     scales = (0.1, 0.1, 0.1, 0.1, 0.05, 0.5)
-    model, history, _ = train_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), asinh_scales=scales),
+    model, history, _ = train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), asinh_scales=scales),
                                  progress=False)
     assert model.config.asinh_scales == scales and model.mlp[0].in_features == 12
     assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
@@ -198,12 +203,12 @@ def test_training_with_asinh_features_learns_and_saves_them(splits, tmp_path):
 def test_fine_tuning_with_new_asinh_features_starts_from_the_same_function(splits):
     from policies.gcnet import add_asinh_features
 
-    first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
+    first = train_gcnet_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
     states = splits["train"][list(STATE_NAMES)].to_numpy()
     wide = add_asinh_features(first, (0.1, 0.1, 0.1, 0.1, 0.05, 0.5), states)
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
     np.testing.assert_allclose(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs), atol=1e-12)
-    tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
+    tuned, history, _ = train_gcnet_bc({"train": splits["val"], "val": splits["test"]},
                                  BCConfig(epochs=2, lr=1e-3, hidden=(32,)), init=wide, progress=False)
     assert tuned.mlp[0].weight[:, 6:].abs().max() > 0  # the new features are learnt
     assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
@@ -214,7 +219,7 @@ def test_fine_tuning_with_new_asinh_features_starts_from_the_same_function(split
 def test_widening_a_network_keeps_its_function_and_fine_tuning_uses_the_new_units(splits):
     from policies.gcnet import widen_gcnet
 
-    first = train_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(16, 16)), progress=False)[0]
+    first = train_gcnet_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(16, 16)), progress=False)[0]
     torch.manual_seed(5)
     wide = widen_gcnet(first, (32, 24), seed=1)
     drawn = torch.rand(1)
@@ -223,7 +228,7 @@ def test_widening_a_network_keeps_its_function_and_fine_tuning_uses_the_new_unit
     assert [m.out_features for m in wide.mlp if isinstance(m, torch.nn.Linear)] == [32, 24, 2]
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
     np.testing.assert_array_equal(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs))
-    tuned, history, _ = train_bc({"train": splits["val"], "val": splits["test"]},
+    tuned, history, _ = train_gcnet_bc({"train": splits["val"], "val": splits["test"]},
                                  BCConfig(epochs=2, lr=1e-3, hidden=(32, 24)), init=wide, progress=False)
     assert tuned.mlp[-1].weight[:, 16:].abs().max() > 0  # the new units now reach the outputs
     assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
@@ -342,7 +347,7 @@ def test_resume_on_other_data_is_refused_and_restart_starts_afresh(datasets, tmp
         raise RuntimeError("killed")
 
     with pytest.raises(RuntimeError, match="killed"):
-        train_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
+        train_gcnet_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
                  checkpoint=tmp_path / "net.checkpoint.pt",
                  data=data_key([manifest_a], [], {"dagger_rounds": None, "label_weight": 1}))
     err = _refused(capsys, "--data", datasets / "b", "--out", out, "--epochs", 3, "--hidden", 8)
@@ -353,7 +358,7 @@ def test_resume_on_other_data_is_refused_and_restart_starts_afresh(datasets, tmp
     assert history.train_loss.iloc[1] == pytest.approx(first_epoch[0]["train_loss"], rel=1e-12)
     assert _meta(out)["dataset"] == str(datasets / "a") and len(_meta(out)["data_sha256"]) == 64
     with pytest.raises(RuntimeError, match="killed"):  # again, then rerun on b with --restart
-        train_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
+        train_gcnet_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
                  checkpoint=tmp_path / "other.checkpoint.pt", data="a-key")
     _bc("--data", datasets / "b", "--out", tmp_path / "other", "--epochs", 1, "--hidden", 8, "--restart")
     assert pd.read_csv(tmp_path / "other.history.csv").epoch.tolist() == [0, 1]

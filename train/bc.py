@@ -47,7 +47,7 @@ from policies.gcnet import GCNet, GCNetConfig, model_files, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 from train.hold_labels import HoldLabels, HoverRegulator, hold_pairs, relabel
 
-__all__ = ["BCConfig", "train_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
+__all__ = ["BCConfig", "train_gcnet_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
            "dagger_pairs", "bc_settings", "data_key", "CheckpointMismatch", "check_eps"]
 
 
@@ -85,7 +85,7 @@ class BCConfig:
     times slower, so fine-tunes run several times faster with it (BENCHMARKS.md "Training
     speed"). Off by default so that the shipped networks' commands reproduce as they ran.
     Worker threads inherit the mode when torch starts its thread pool, so the commands set it
-    first thing; a caller of :func:`train_bc` that ran parallel torch work before should too."""
+    first thing; a caller of :func:`train_gcnet_bc` that ran parallel torch work before should too."""
     threads: int = 1
     """CPU threads for torch; the paper's small MLP at minibatch 256 trains fastest on one
     (thread synchronisation costs more than it saves); raise it for wide nets or big batches."""
@@ -151,7 +151,7 @@ def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str =
     return pd.DataFrame(rows)
 
 
-def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
+def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
              metadata: dict | None = None, progress: bool = True, init: GCNet | None = None,
              checkpoint: str | Path | None = None, on_epoch: Callable[[dict], None] | None = None,
              report_splits: Mapping[str, pd.DataFrame] | None = None,
@@ -170,7 +170,7 @@ def train_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
     MAE table over every split given.
     """
     if "train" not in splits or "val" not in splits:
-        raise ValueError("train_bc needs 'train' and 'val' splits")
+        raise ValueError("train_gcnet_bc needs 'train' and 'val' splits")
     torch.manual_seed(config.seed)
     if config.flush_denormal:
         torch.set_flush_denormal(True)
@@ -593,7 +593,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if args.restart:
         checkpoint.unlink(missing_ok=True)
     try:
-        model, history, report = train_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
+        model, history, report = train_gcnet_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
                                           report_splits=report_splits, data=key)
     except CheckpointMismatch as exc:
         parser.error(f"{exc} (or pass --restart)")

@@ -59,8 +59,8 @@ from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .bc import (BCConfig, bc_settings, check_common_args, check_eps, dagger_pairs, load_init, load_splits, train_bc,
-                 training_metadata)
+from .bc import (BCConfig, bc_settings, check_common_args, check_eps, dagger_pairs, load_init, load_splits,
+                 train_gcnet_bc, training_metadata)
 
 __all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
@@ -234,7 +234,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
             per = {} if len(per_file) == 1 else {"pairs_per_file": [len(f) for f in per_file]}
             metadata["dagger_labels"] = {**settings["dagger_labels"], **per, "pairs": len(earlier)}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
-        model, _, report = train_bc(splits, round_bc, metadata, progress=progress, init=model,
+        model, _, report = train_gcnet_bc(splits, round_bc, metadata, progress=progress, init=model,
                                     checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
                                     report_splits=report_splits)
         model.config.metadata["mae"] = report.to_dict(orient="records")

@@ -97,7 +97,7 @@ from .imitation_data import frame_to_trajectories, subset_ids
 __all__ = [
     "TrainConfig", "DAggerConfig", "StandardizeExtractor", "ShuffledBatches", "LossMeter", "ExpertLabeler",
     "AggregatingDAggerTrainer", "RoundData", "make_policy", "make_bc", "export_policy", "action_mae",
-    "load_subset", "collect_round", "train_bc", "train_dagger", "main",
+    "load_subset", "collect_round", "train_imitation_bc", "train_dagger", "main",
 ]
 
 ENV_ID = "Quad2DTarget-v0"
@@ -457,8 +457,8 @@ def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple:
 # ---------------------------------------------------------------------------
 # BC
 # ---------------------------------------------------------------------------
-def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(), command: str | None = None,
-             progress: bool = True, name: str | None = None) -> dict:
+def train_imitation_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
+                       command: str | None = None, progress: bool = True, name: str | None = None) -> dict:
     """``bc`` sub-command: train imitation's BC on the dataset subset and export it; returns the metadata."""
     start = time.perf_counter()
     out, train, val, manifest, train_ids, obs, acts, val_obs, val_acts = _prepare(data, out, config)
@@ -496,7 +496,7 @@ def train_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfi
             "batches": config.epochs * (len(obs) // config.batch_size) + config.final_batches, "seed": config.seed,
             "train": {**asdict(config), "hidden": list(config.hidden)}, "expert_queries": 0,
             "wall_s": round(wall, 1), "date": _now(), "versions": _versions(),
-            "command": command or f"train_bc({str(data)!r}, {str(out)!r})",
+            "command": command or f"train_imitation_bc({str(data)!r}, {str(out)!r})",
         }
         export_policy(trainer.policy, out, metadata)
         pd.DataFrame(history).to_csv(out.with_name(out.name + ".history.csv"), index=False)
@@ -941,7 +941,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     argv = list(argv) if argv is not None else sys.argv[1:]
     try:
         if args.command == "bc":
-            meta = train_bc(args.data, args.out, _train_config(args), _command("bc", argv),
+            meta = train_imitation_bc(args.data, args.out, _train_config(args), _command("bc", argv),
                             progress=not args.no_progress, name=args.name)
         else:
             meta = train_dagger(*_train_dagger_args(argv))
