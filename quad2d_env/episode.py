@@ -142,23 +142,38 @@ class Episodes:
         if k == 0:
             return
         targets = self._target_rows[:k] if targets is None else np.asarray(targets, float)
-        params: list[QuadParams] | None = [] if self.config.param_noise else None
         if states is None:
-            # lo + span * U is exactly what Generator.uniform(lo, hi) computes (same draws,
-            # same rounding), without its argument handling: this loop is the per-reset cost.
-            states = np.empty((k, 6))
-            lo, span, rngs = self._lo, self._span, self.rngs
-            for j, i in enumerate(idx.tolist()):
-                rng = rngs[i]
-                states[j] = rng.random(6)
-                if params is not None:
-                    params.append(self.config.sample_params(rng))
-            states *= span
-            states += lo
-            states[:, :2] += targets
-        elif params is not None:
-            params = [self.config.sample_params(self.rngs[i]) for i in idx]
+            states, params = self._draw(idx, targets)
+        else:
+            params = [self.config.sample_params(self.rngs[i]) for i in idx] if self.config.param_noise else None
         self.sim.reset(idx, states, targets, params)
+
+    def _draw(self, idx: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, list[QuadParams] | None]:
+        """Starting states (absolute, around ``targets``) and parameters of drones ``idx``, from their streams."""
+        params: list[QuadParams] | None = [] if self.config.param_noise else None
+        # lo + span * U is exactly what Generator.uniform(lo, hi) computes (same draws,
+        # same rounding), without its argument handling: this loop is the per-reset cost.
+        states = np.empty((len(idx), 6))
+        rngs = self.rngs
+        for j, i in enumerate(idx.tolist()):
+            rng = rngs[i]
+            states[j] = rng.random(6)
+            if params is not None:
+                params.append(self.config.sample_params(rng))
+        states *= self._span
+        states += self._lo
+        states[:, :2] += targets
+        return states, params
+
+    def _autoreset(self, idx: np.ndarray) -> None:
+        """reset(idx) for the drones a step finished: idx is int64 and every array is already
+        what the kernel takes, so without parameter noise it goes to the kernel directly."""
+        targets = self._target_rows[:len(idx)]
+        states, params = self._draw(idx, targets)
+        if params is None:
+            self.sim._kernel.place(idx, states, targets, self.sim._reset_throttle)
+        else:
+            self.sim.reset(idx, states, targets, params)
 
     # -- stepping ------------------------------------------------------------
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -178,8 +193,7 @@ class Episodes:
             ndone = self._kernel_step(check_actions(actions, self.num_envs))
         # Fresh arrays every step: nothing returned aliases a buffer the next step overwrites. One
         # copy per outcome block; its rows are the arrays returned (indexed: unpacking an array
-        # iterates it, several times slower).
-        obs = sim.obs.copy()
+        # iterates it, several times slower). The blocks are copied before any autoreset clears them.
         f = sim.outcome_float.copy()
         reward, t, arrival_time, hold = f[0], f[1], f[2], f[3]
         b = sim.outcome_bool.copy()
@@ -189,14 +203,13 @@ class Episodes:
             if ndone:
                 idx = done.nonzero()[0]
                 final_obs = np.zeros((self.num_envs, 6), dtype=np.float32)
-                final_obs[idx] = obs[idx]
+                final_obs[idx] = sim.obs[idx]
                 final_state = np.zeros((self.num_envs, 6))
                 final_state[idx] = sim._state[:6, idx].T
                 info["final_obs"], info["final_state"] = final_obs, final_state
-                self.reset(idx)
-                obs[idx] = sim.obs[idx]
+                self._autoreset(idx)  # the kernel's obs of these drones is now their next episode's
             info["done"] = done
-        return obs, reward, terminated, truncated, info
+        return sim.obs.copy(), reward, terminated, truncated, info
 
     def outcome(self) -> dict[str, np.ndarray]:
         """The per-drone flags and clocks of the last step (see :meth:`step`), copied."""
