@@ -78,8 +78,9 @@ def batch_rate(kind: str, n: int, min_env_steps: int, seed: int = 0, threads: in
     return n * reps / (time.perf_counter() - start)
 
 
-# Kernel variants at N = 4096 beside the package default (every core from _sim.PAR_MIN drones).
-THREAD_VARIANTS = {"1 thread": 1}
+# Kernel variants at N = 4096 beside the package default (max_threads 0: from _sim.PAR_MIN drones,
+# every core while the pool measures faster than one thread): each thread count forced.
+THREAD_VARIANTS = {"1 thread": 1, **({f"{_sim.CPU_COUNT} threads": _sim.CPU_COUNT} if _sim.CPU_COUNT > 1 else {})}
 
 
 def load() -> str:
@@ -141,10 +142,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 3).  ",
         f"make_vec VectorEnv.step: **{rate('make_vec VectorEnv.step', 4096):.1f} M** env-steps/s at N = 4096 "
         f"(target: >= 20 M), **{rate('make_vec VectorEnv.step', 64):.1f} M** at N = 64 (target: >= 6 M).  ",
-        f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default ({_sim.CPU_COUNT} "
-        f"threads: the kernel's own pool, every core from `_sim.PAR_MIN` = {_sim.PAR_MIN} drones, workers asleep "
-        "between steps; smaller batches run on the calling thread), "
-        + ", ".join(f"**{rate('Simulator.step, ' + label, 4096):.1f} M** on {label}" for label in THREAD_VARIANTS)
+        f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default (from "
+        f"`_sim.PAR_MIN` = {_sim.PAR_MIN} drones the kernel's own pool on all {_sim.CPU_COUNT} cores, while it "
+        "measures faster than one thread; workers asleep between steps), "
+        + ", ".join(f"**{rate('Simulator.step, ' + label, 4096):.1f} M** on {label} forced" for label in THREAD_VARIANTS)
         + " (target: >= 25 M).",
     ])
     print(md)
