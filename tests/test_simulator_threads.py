@@ -121,3 +121,18 @@ def test_the_outcome_blocks_hold_the_named_arrays_and_done_is_terminated_or_trun
         assert info["done"].all() == (k == 4)  # the 5-step limit, nothing earlier
         assert not np.shares_memory(reward, sim.reward) and not np.shares_memory(info["done"], sim.done)
     assert np.shares_memory(sim.reward, sim.outcome_float) and np.shares_memory(sim.held, sim.outcome_bool)
+
+
+def test_the_workers_sleep_between_steps():
+    """No thread spins after a threaded step: the process uses no CPU while the caller sleeps."""
+    import time
+
+    n = _sim.PAR_MIN * 2
+    sim = Simulator(make_config(), n)
+    sim.max_threads = 2
+    sim.reset(slice(None), np.zeros((n, 6)), np.zeros((n, 2)))
+    for _ in range(5):
+        sim.step(np.full((n, 2), 0.5))
+    before = time.process_time()
+    time.sleep(0.5)
+    assert time.process_time() - before < 0.1
