@@ -41,17 +41,24 @@
 #include <time.h>
 
 #define BLOCK 256
-/* Threads pay off only when a step has enough work to hide waking the workers (tens of us on a
- * virtual machine); below this many drones the step runs on the calling thread alone. */
+/* Threads pay off only when a step has enough work to hide waking the workers; below this many
+ * drones the step runs on the calling thread alone. */
 #define PAR_MIN 2048
 /* Most workers the pool starts (threads per step: MAX_WORKERS + 1, the caller included). */
 #define MAX_WORKERS 63
 /* With max_threads 0, every PROBE-th large step runs in the mode that measured slower, so the
  * choice follows the machine's load (other jobs on a shared machine can make threads a loss). */
 #define PROBE 16
-/* Polls of the caller for the blocks other threads still step before it sleeps (about 20 us at
- * 25 ns a pause): only while a step is running, never between steps. */
+/* Polls of the caller for the blocks other threads still step before it sleeps (about 20 us on
+ * an AMD EPYC, 25 ns a pause): only while a step is running, never between steps. */
 #define JOIN_SPIN 800
+#if defined(__x86_64__) || defined(__i386__)
+#define CPU_RELAX() __builtin_ia32_pause()
+#elif defined(__aarch64__)
+#define CPU_RELAX() __asm__ __volatile__("yield")
+#else
+#define CPU_RELAX() ((void)0)
+#endif
 
 enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
 enum { C_THR, C_BASE, C_ROT, C_DRAG, C_G, NC };             /* coefficient rows */
@@ -410,7 +417,7 @@ static Py_ssize_t pool_step(Kernel *k, Py_ssize_t nblocks, int nt)
 
     pool_claim(k, gen, (uint32_t)nblocks);
     for (int spin = 0; spin < JOIN_SPIN && __atomic_load_n(&pool.finished, __ATOMIC_ACQUIRE) < (uint32_t)nblocks; ++spin)
-        __builtin_ia32_pause();
+        CPU_RELAX();
     pthread_mutex_lock(&pool.mu);
     while (__atomic_load_n(&pool.finished, __ATOMIC_ACQUIRE) < (uint32_t)nblocks)
         pthread_cond_wait(&pool.done, &pool.mu);
