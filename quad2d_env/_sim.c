@@ -34,6 +34,7 @@
 #include <math.h>
 #include <pthread.h>
 #include <sched.h>
+#include <unistd.h>
 #include <signal.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -430,12 +431,14 @@ static Py_ssize_t pool_step(Kernel *k, Py_ssize_t nblocks, int nt)
 /* Cores this process may run on (its affinity mask), at least 1. */
 static int cpu_count(void)
 {
+#ifdef __linux__
     cpu_set_t set;
     if (sched_getaffinity(0, sizeof set, &set) == 0) {
         const int c = CPU_COUNT(&set);
         if (c > 0)
             return c;
     }
+#endif
     const long c = sysconf(_SC_NPROCESSORS_ONLN);
     return c > 0 ? (int)c : 1;
 }
