@@ -20,13 +20,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pandas as pd
+from sections import cpu_model, replace_section, utc_stamp
 
 import quad2d_env
 from quad2d_env import _sim
-from quad2d_env.simulator import Simulator
 from quad2d_env.episode import Episodes
+from quad2d_env.simulator import Simulator
 from quad2d_env.vector import Quad2DTargetVectorEnv
-from sections import cpu_model, replace_section, utc_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- bench_env:begin -->", "<!-- bench_env:end -->"
