@@ -99,7 +99,7 @@ class SB3Policy(Policy):
 
     def _scale_obs(self, obs: np.ndarray) -> np.ndarray:
         obs = check_observation(obs)
-        if self.obs_mean is not None:
+        if self.obs_mean is not None and self.obs_std is not None:  # both or neither (__init__)
             obs = np.clip((obs - self.obs_mean) / self.obs_std, -self.clip_obs, self.clip_obs)
         return obs
 
@@ -150,8 +150,8 @@ class SB3Policy(Policy):
             a = mean(x)
             # predict(): a squashed action in [-1, 1] is rescaled to the space, any other clipped to it
             a = low + 0.5 * (a + 1.0) * (high - low) if squash else torch.clamp(a, low, high)
-            a = a.numpy()
-            return self._throttles(a[0] if np.ndim(obs) == 1 else a)
+            a_np = a.numpy()
+            return self._throttles(a_np[0] if np.ndim(obs) == 1 else a_np)
 
         return FunctionPolicy(act, f"{self.name} (float64)")
 

@@ -475,8 +475,12 @@ class CPolicy(Policy):
             raise ValueError(f"real must be one of {REALS}, got {real!r}")
         self.c_name = name or c_name(network.source)
         self.name = f"C {self.c_name} ({real})"
-        self._tmp = None if build_dir else tempfile.TemporaryDirectory(prefix="quad2d-export-")
-        build = Path(build_dir or self._tmp.name)
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        if build_dir:
+            build = Path(build_dir)
+        else:
+            self._tmp = tempfile.TemporaryDirectory(prefix="quad2d-export-")
+            build = Path(self._tmp.name)
         _, c = write_c(network, build, self.c_name)
         loop = build / f"{self.c_name}_batch.c"
         loop.write_text(f'#include "{self.c_name}.h"\n\n'
@@ -517,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--name {args.name!r} is not a C identifier")
     try:
         network = load_network(args.model)
-        written = []
+        written: list[Path] = []
         if args.c is not None:
             written += write_c(network, args.c, args.name, args.real)
         if args.onnx is not None:

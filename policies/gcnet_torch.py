@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -34,6 +35,10 @@ def torch_features(obs: torch.Tensor, asinh_scales: tuple[float, ...]) -> torch.
 class GCNet(nn.Module):
     """``u = sigmoid(MLP((features(obs) - mean) / scale))``."""
 
+    # buffers (register_buffer), which nn.Module's __getattr__ types as Tensor | Module
+    input_mean: torch.Tensor
+    input_scale: torch.Tensor
+
     def __init__(self, config: GCNetConfig = GCNetConfig()) -> None:
         super().__init__()
         self.config = config
@@ -57,8 +62,12 @@ class GCNet(nn.Module):
         """The standardised features of ``obs``, float64."""
         return (torch_features(obs.to(torch.float64), self.config.asinh_scales) - self.input_mean) / self.input_scale
 
+    def _first_linear(self) -> nn.Linear:
+        """The first linear layer of :attr:`mlp` (``mlp[0]``)."""
+        return cast(nn.Linear, self.mlp[0])
+
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.mlp(self.normalise(obs).to(self.mlp[0].weight.dtype))
+        return self.mlp(self.normalise(obs).to(self._first_linear().weight.dtype))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(obs))
@@ -79,8 +88,8 @@ def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np
                         strict=False)
     new.set_normalisation(states)
     new.input_mean[:n], new.input_scale[:n] = old_state["input_mean"], old_state["input_scale"]
-    new.mlp[0].weight.zero_()
-    new.mlp[0].weight[:, :n] = old_state["mlp.0.weight"]
+    new._first_linear().weight.zero_()
+    new._first_linear().weight[:, :n] = old_state["mlp.0.weight"]
     return new.to(old_state["mlp.0.weight"].device)
 
 

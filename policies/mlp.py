@@ -59,13 +59,14 @@ def np_activation(name: str) -> Callable[[np.ndarray], np.ndarray]:
     softplus is log(1 + e^x) without overflow; torch's linear branch above x = 20
     differs from it by < 1e-8.
     """
-    return {
+    activations: dict[str, Callable[[np.ndarray], np.ndarray]] = {
         "softplus": lambda x: np.logaddexp(0.0, x),
         "relu": lambda x: np.maximum(x, 0.0),
         "tanh": np.tanh,
         "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
         "silu": lambda x: x / (1.0 + np.exp(-x)),
-    }[name]
+    }
+    return activations[name]
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,7 @@ def expand_inputs(obs: np.ndarray, asinh_scales: tuple[float, ...]) -> np.ndarra
 
 def _expected_shapes(config: MLPConfig) -> dict[str, tuple[int, ...]]:
     widths = (config.features, *config.hidden, config.outputs)
-    expected = {"input_mean": (config.features,), "input_scale": (config.features,)}
+    expected: dict[str, tuple[int, ...]] = {"input_mean": (config.features,), "input_scale": (config.features,)}
     for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
         expected[f"layers.{i}.weight"], expected[f"layers.{i}.bias"] = (b, a), (b,)
     return expected
