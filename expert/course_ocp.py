@@ -50,6 +50,7 @@ from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.simulator import Simulator
@@ -177,7 +178,7 @@ class CourseSolution:
 # ---------------------------------------------------------------------------
 # Input checks
 # ---------------------------------------------------------------------------
-def check_waypoints(start: Sequence[float], waypoints: Any, config: Quad2DConfig | None = None
+def check_waypoints(start: ArrayLike, waypoints: Any, config: Quad2DConfig | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
     """``(start, waypoints)`` as arrays, or ``ValueError`` naming what is wrong.
 
@@ -232,6 +233,7 @@ class _CourseNLP:
 
     def __init__(self, params: QuadParams, n: int, K: int, gated: bool) -> None:
         ocp = get_ocp(params, K).cold.ocp  # the single problem's dynamics, cost and control bounds
+        assert ocp.mayer is not None and ocp.u_bounds is not None
         self.n, self.K, self.gated = n, K, gated
         nx, nu = ocp.nx, ocp.nu
         self.nx, self.nu = nx, nu
@@ -356,6 +358,7 @@ def verify_course(trajectory: CourseTrajectory, waypoints: np.ndarray, gate_radi
     """
     cfg = _check_config(Quad2DConfig() if config is None else config)
     tol = (Tolerance() if tolerance is None else tolerance).resolve(cfg)
+    assert tol.position is not None and tol.speed is not None  # filled in by resolve()
     max_dt = cfg.dt if max_dt is None else float(max_dt)
     wp = np.asarray(waypoints, float)
     n = len(trajectory.phases)
@@ -369,7 +372,7 @@ def verify_course(trajectory: CourseTrajectory, waypoints: np.ndarray, gate_radi
         m = max(1, math.ceil(h / max_dt - 1e-9))
         dt = h / m
         sim = Simulator(dataclasses.replace(cfg, dt=dt), 1)
-        sim.reset(0, state, (0.0, 0.0))
+        sim.reset(0, state, np.zeros(2))
         for u in np.ascontiguousarray(ph.control_at((np.arange((ph.K - 1) * m) + 0.5) * dt)):
             sim.step(u)
         state = np.array(sim.states[0], float)
@@ -403,7 +406,7 @@ def _phases(nlp: _CourseNLP, w: np.ndarray, p: np.ndarray, U: np.ndarray, status
     return CourseTrajectory(tuple(phases))
 
 
-def solve_course(start: Sequence[float], waypoints: Any, eps: float, K: int = 81, *,
+def solve_course(start: ArrayLike, waypoints: Any, eps: float, K: int = 81, *,
                  gate_radius: float | None = None, config: Quad2DConfig | None = None,
                  tolerance: Tolerance | None = None, legs: bool = True) -> CourseSolution:
     """The optimal flight from ``start`` through ``waypoints``, stopping at rest at the last.
@@ -467,7 +470,7 @@ def solve_course(start: Sequence[float], waypoints: Any, eps: float, K: int = 81
             accepted = (name, status, float(out["f"]), T, X, traj, ver)
             break
         last_ver = ver
-    common = dict(start=start, waypoints=wp, eps=eps, K=K, gate_radius=radius, stop_to_stop_time=stop_to_stop,
+    common: dict[str, Any] = dict(start=start, waypoints=wp, eps=eps, K=K, gate_radius=radius, stop_to_stop_time=stop_to_stop,
                   iterations=iters, solve_time=secs, attempts=tuple(attempts), legs=tuple(leg_results))
     if accepted is None:
         bad = [a for a in attempts if a.solver_ok]

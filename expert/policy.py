@@ -98,6 +98,7 @@ class ExpertPolicy:
             self.failures += 1
             if self._plan is None:
                 return np.full(2, self.hover, dtype=np.float32)
+        assert self._plan is not None  # a successful result carries its solution
         return self._act(self._plan, self._since)
 
     def act(self, obs: np.ndarray) -> np.ndarray:

@@ -32,9 +32,10 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Sequence, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.dynamics import casadi_dynamics
@@ -198,13 +199,14 @@ def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Toler
     cfg = _check_config(_DEFAULT_CONFIG if config is None else config)
     tolerance = (Tolerance() if tolerance is None else tolerance).resolve(cfg)
     max_dt = cfg.dt if max_dt is None else float(max_dt)
+    assert tolerance.position is not None and tolerance.speed is not None  # filled in by resolve()
     if not np.all(np.isfinite(sol.x)) or not np.isfinite(sol.tf) or sol.tf <= 0:
         return Verification(False, math.inf, math.inf, math.inf, math.inf, math.nan)
     h = sol.tf / (sol.K - 1)
     m = max(1, math.ceil(h / max_dt - 1e-9))
     dt = h / m
     sim = Simulator(dataclasses.replace(cfg, dt=dt), 1)
-    sim.reset(0, sol.x[0], (0.0, 0.0))
+    sim.reset(0, sol.x[0], np.zeros(2))
     controls = np.ascontiguousarray(sol.control_at((np.arange((sol.K - 1) * m) + 0.5) * dt))
     for u in controls:
         sim.step(u)
@@ -260,12 +262,12 @@ class QuadrotorOCP:
     def hover(self) -> float:
         return self.params.hover_throttle
 
-    def tf_guess(self, x0: Sequence[float]) -> float:
+    def tf_guess(self, x0: ArrayLike) -> float:
         """A rough final time from distance and speed (a fit over the paper's box)."""
         x0 = np.asarray(x0, float)
         return float(1.35 + 0.19 * np.hypot(x0[0], x0[1]) + 0.14 * np.hypot(x0[2], x0[3]))
 
-    def straight_line(self, x0: Sequence[float], tf: float | None = None,
+    def straight_line(self, x0: ArrayLike, tf: float | None = None,
                       final: FinalCondition | None = None) -> Guess:
         """States on the straight line to the target (to ``final.xf``), hover throttle."""
         tf = self.tf_guess(x0) if tf is None else tf
@@ -273,7 +275,7 @@ class QuadrotorOCP:
         xf = np.zeros(6) if final is None else final.xf
         return self.cold.linear_guess(x0, xf, tf, [self.hover, self.hover])
 
-    def pd_rollout(self, x0: Sequence[float], max_time: float = 15.0,
+    def pd_rollout(self, x0: ArrayLike, max_time: float = 15.0,
                    final: FinalCondition | None = None) -> Guess:
         """A dynamically feasible guess: fly the cascaded PD controller from ``x0`` to the target.
 
@@ -289,13 +291,13 @@ class QuadrotorOCP:
             guess.x[:, 2:4] += s * (final.xf[2:4] - guess.x[-1, 2:4])
         return guess
 
-    def _pd_rollout(self, x0: Sequence[float], max_time: float) -> Guess:
+    def _pd_rollout(self, x0: ArrayLike, max_time: float) -> Guess:
         from policies.cascaded_pd import CascadedPD
 
         cfg = _rollout_config(self.params)
         pd = CascadedPD(self.params)
         sim = Simulator(cfg, 1)
-        sim.reset(0, np.asarray(x0, float), (0.0, 0.0))
+        sim.reset(0, np.asarray(x0, float), np.zeros(2))
         xs, us = [np.asarray(x0, float)], []
         for _ in range(int(max_time / cfg.dt)):
             u = np.ascontiguousarray(pd(xs[-1]), dtype=float)
@@ -311,7 +313,7 @@ class QuadrotorOCP:
         interp = lambda y: np.stack([np.interp(tn, t, y[:, c]) for c in range(y.shape[1])], axis=1)  # noqa: E731
         return Guess(tf=T, x=interp(x), u=interp(u))
 
-    def solve(self, x0: Sequence[float], eps: float, guess: Guess | None = None,
+    def solve(self, x0: ArrayLike, eps: float, guess: Guess | None = None,
               tf_bounds: tuple[float, float] | None = None, final: FinalCondition | None = None) -> HSSolution:
         """One IPOPT solve (no retries, no verification) to ``final`` (default: at rest)."""
         final = _final(final)
@@ -401,7 +403,7 @@ def _check_eps(eps: float) -> float:
     return value
 
 
-def check_initial_state(x0: Sequence[float], box: Sequence[Sequence[float]] | None = None) -> np.ndarray:
+def check_initial_state(x0: ArrayLike, box: Sequence[Sequence[float]] | None = None) -> np.ndarray:
     """``x0`` as a float array, or ``ValueError`` naming what is wrong with it."""
     arr = np.asarray(x0, dtype=float).ravel()
     if arr.shape != (6,):
@@ -419,7 +421,7 @@ def check_initial_state(x0: Sequence[float], box: Sequence[Sequence[float]] | No
     return arr
 
 
-def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParams | None = None,
+def solve_one(x0: ArrayLike, eps: float, K: int = 81, *, params: QuadParams | None = None,
               config: Quad2DConfig | None = None, guess: Guess | None = None, library: Any = None,
               tf_bounds: tuple[float, float] | None = None, retry: bool = True,
               tolerance: Tolerance | None = None, box: Sequence[Sequence[float]] | None = None,
@@ -455,7 +457,9 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
         raise ValueError(f"solve_one: K (Hermite-Simpson nodes) must be an integer >= 3, got {K!r}")
     x0 = check_initial_state(x0, box)
     eps = _check_eps(eps)
-    final = FinalCondition((0.0, 0.0) if final_velocity is None else final_velocity, free_attitude)
+    # FinalCondition checks the pair and stores it as a tuple of two floats
+    velocity = (0.0, 0.0) if final_velocity is None else cast("tuple[float, float]", final_velocity)
+    final = FinalCondition(velocity, free_attitude)
     config = Quad2DConfig() if config is None else config
     params = config.params if params is None else params
     if tf_bounds is not None:
@@ -466,14 +470,14 @@ def solve_one(x0: Sequence[float], eps: float, K: int = 81, *, params: QuadParam
     ocp = get_ocp(params, K)
     # final=None for the paper's end: the ladder and verify run exactly as before final conditions existed.
     fin = _final(final)
-    extra = {} if fin is None else {"final": fin}
+    extra: dict[str, Any] = {} if fin is None else {"final": fin}
     outcome = solve_with_ladder(ocp, x0, eps, guess=guess, library=library, tf_bounds=tf_bounds,
                                 retry=retry, rungs=rungs, verifier=lambda s: verify(s, config, tolerance, **extra),
                                 **extra)
     sol, ver = outcome.solution, outcome.verification
     attempts = tuple(outcome.attempts)
     last = attempts[-1] if attempts else None
-    common = dict(
+    common: dict[str, Any] = dict(
         x0=x0, eps=eps, K=int(K), attempts=attempts, cause=outcome.cause, final=final,
         total_iterations=sum(a.iterations for a in attempts),
         solve_time=sum(a.solve_time for a in attempts),

@@ -108,6 +108,7 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
                 # A step's own final condition (velocity continuation), else the problem's.
                 sk, sl = (fk, lk) if not step else ({"final": step[0]}, {"xf": step[0].xf})
                 if g is None:  # continue from the previous step's solution
+                    assert prev is not None, "a chain starts with a guess"
                     g = tail_guess(Trajectory.from_solution(prev), 0.0, x0, ocp.K, **sl)
                 if not (np.isfinite(g.tf) and np.all(np.isfinite(g.x)) and np.all(np.isfinite(g.u))):
                     attempts.append(Attempt(rung, "invalid_guess: non-finite values", iters, secs, False, False))
@@ -122,6 +123,7 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
         except Exception as exc:  # a broken guess must not end the ladder
             attempts.append(Attempt(rung, f"exception: {type(exc).__name__}: {exc}", iters, secs, False, False))
             return None
+        assert prev is not None, "a rung is at least one solve"
         ver = verifier(prev)
         last_verification = ver
         attempts.append(Attempt(rung, prev.status, iters, secs, True, bool(ver.ok), "" if ver.ok else ver.describe()))
@@ -165,8 +167,10 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
         if final is not None:
             ladder.append(("velocity_continuation", velocity_continuation))
         if library is not None:
-            ladder += [(f"neighbour_{r + 1}", single(lambda r=r: library.guess(x0, ocp.K, rank=r, **lk)))
-                       for r in (1, 2) if len(library) > r]
+            def neighbour(r: int) -> Callable[[], Guess]:
+                return lambda: library.guess(x0, ocp.K, rank=r, **lk)
+
+            ladder += [(f"neighbour_{r + 1}", single(neighbour(r))) for r in (1, 2) if len(library) > r]
     if rungs is not None:
         by_name = dict(ladder)
         ladder = [(name, by_name[name]) for name in rungs if name in by_name]

@@ -49,6 +49,7 @@ from typing import Any, Callable, Sequence
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["OCP", "HermiteSimpson", "HSSolution", "Guess", "IPOPT_DEFAULTS", "segment_function"]
 
@@ -179,7 +180,7 @@ def _bounds(spec: Bounds | None, n: int, name: str) -> tuple[np.ndarray, np.ndar
     return lo, hi
 
 
-def _vector(v: Sequence[float], n: int, name: str) -> np.ndarray:
+def _vector(v: ArrayLike, n: int, name: str) -> np.ndarray:
     arr = np.asarray(v, dtype=float).ravel()
     if arr.shape != (n,):
         raise ValueError(f"{name} must have {n} entries, got shape {np.shape(v)}")
@@ -293,7 +294,7 @@ class HermiteSimpson:
 
     def pack(self, tf: float, x: np.ndarray, u: np.ndarray, u_mid: np.ndarray | None = None) -> np.ndarray:
         """Decision vector from blocks (the inverse of :meth:`unpack`)."""
-        parts = [[tf], np.ravel(x), np.ravel(u)]
+        parts: list[ArrayLike] = [[tf], np.ravel(x), np.ravel(u)]
         if self.control == "quadratic":
             uu = np.reshape(u, (self.K, self.nu))
             parts.append(np.ravel((uu[:-1] + uu[1:]) / 2 if u_mid is None else u_mid))
@@ -309,14 +310,14 @@ class HermiteSimpson:
         xm, um = self._midpoints(w, np.zeros(self.n_params) if p is None else p)
         return float(w[0]), x, u, np.array(xm), np.array(um)
 
-    def linear_guess(self, x0: Sequence[float], xf: Sequence[float], tf: float, u: Sequence[float]) -> Guess:
+    def linear_guess(self, x0: ArrayLike, xf: ArrayLike, tf: float, u: ArrayLike) -> Guess:
         """States on the straight line from ``x0`` to ``xf``, constant control ``u``."""
         s = np.linspace(0.0, 1.0, self.K)[:, None]
         x = (1 - s) * np.asarray(x0, float) + s * np.asarray(xf, float)
         return Guess(tf=float(tf), x=x, u=np.broadcast_to(np.asarray(u, float), (self.K, self.nu)).copy())
 
     # -- solving ---------------------------------------------------------
-    def solve(self, x0: Sequence[float], xf: Sequence[float], p: Sequence[float] = (),
+    def solve(self, x0: ArrayLike, xf: ArrayLike, p: ArrayLike = (),
               guess: Guess | None = None, tf_bounds: tuple[float, float] | None = None,
               x_bounds: Bounds | None = None, u_bounds: Bounds | None = None,
               free_final: Sequence[int] = ()) -> HSSolution:
@@ -332,19 +333,19 @@ class HermiteSimpson:
                 ``xf`` outside the state bounds; empty or non-positive ``tf`` bounds.
         """
         K, nx, nu = self.K, self.nx, self.nu
-        x0, xf = _vector(x0, nx, "x0"), _vector(xf, nx, "xf")
-        p = _vector(p, self.n_params, "p")
+        x0_vec, xf_vec = _vector(x0, nx, "x0"), _vector(xf, nx, "xf")
+        p_vec = _vector(p, self.n_params, "p")
         tf_lo, tf_hi = self.tf_bounds if tf_bounds is None else (float(tf_bounds[0]), float(tf_bounds[1]))
         if not (np.isfinite(tf_lo) and np.isfinite(tf_hi) and 0 < tf_lo <= tf_hi):
             raise ValueError(f"tf_bounds must satisfy 0 < tf_min <= tf_max < inf, got {(tf_lo, tf_hi)!r}")
         xlo, xhi = self._x_bounds if x_bounds is None else _bounds(x_bounds, nx, "x_bounds")
         ulo, uhi = self._u_bounds if u_bounds is None else _bounds(u_bounds, nu, "u_bounds")
-        for name, v in (("x0", x0), ("xf", xf)):
+        for name, v in (("x0", x0_vec), ("xf", xf_vec)):
             if np.any(v < xlo) or np.any(v > xhi):
                 raise ValueError(f"{name}={v.tolist()} lies outside the state bounds")
         Xlo, Xhi = np.tile(xlo, (K, 1)), np.tile(xhi, (K, 1))
-        Xlo[0] = Xhi[0] = x0
-        Xlo[-1] = Xhi[-1] = xf
+        Xlo[0] = Xhi[0] = x0_vec
+        Xlo[-1] = Xhi[-1] = xf_vec
         if len(free_final):
             free = _indices(free_final, nx, "free_final")
             Xlo[-1, free], Xhi[-1, free] = xlo[free], xhi[free]
@@ -358,10 +359,10 @@ class HermiteSimpson:
         if guess is None:
             finite = np.isfinite(ulo) & np.isfinite(uhi)
             u_mid_range = np.where(finite, (np.where(finite, ulo, 0.0) + np.where(finite, uhi, 0.0)) / 2, 0.0)
-            guess = self.linear_guess(x0, xf, np.sqrt(tf_lo * tf_hi), u_mid_range)
+            guess = self.linear_guess(x0_vec, xf_vec, np.sqrt(tf_lo * tf_hi), u_mid_range)
         w0 = self.pack(guess.tf, np.reshape(guess.x, (K, nx)), np.reshape(guess.u, (K, nu)), guess.u_mid)
         w0 = np.clip(w0, lbw, ubw)
-        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+        args = dict(x0=w0, p=p_vec, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
         if guess.lam_g is not None and guess.lam_x is not None:
             args.update(lam_g0=guess.lam_g, lam_x0=guess.lam_x)
         start = time.perf_counter()
@@ -374,7 +375,7 @@ class HermiteSimpson:
             ok = self.accept_acceptable
         wopt = np.asarray(out["x"]).ravel()
         g = np.asarray(out["g"]).ravel()[:self._n_defect]
-        tf, x, u, xm, um = self.unpack(wopt, p)
+        tf, x, u, xm, um = self.unpack(wopt, p_vec)
         finite = bool(np.all(np.isfinite(wopt)))
         return HSSolution(
             t=tf * np.linspace(0.0, 1.0, K), x=x, u=u, x_mid=xm, u_mid=um, tf=tf,

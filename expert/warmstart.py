@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .transcription import Guess, HSSolution
 
@@ -58,8 +59,8 @@ def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_new, t, y[:, c]) for c in range(y.shape[1])], axis=1)
 
 
-def tail_guess(traj: Trajectory, t0: float, x0: Sequence[float], K: int, with_duals: bool = True,
-               xf: Sequence[float] | None = None) -> Guess:
+def tail_guess(traj: Trajectory, t0: float, x0: ArrayLike, K: int, with_duals: bool = True,
+               xf: ArrayLike | None = None) -> Guess:
     """The remainder of ``traj`` after time ``t0``, on ``K`` nodes, started at ``x0``.
 
     States and controls are resampled linearly in time; the state offset
@@ -121,7 +122,7 @@ class SolutionLibrary:
     def __len__(self) -> int:
         return len(self.trajectories)
 
-    def nearest(self, x0: Sequence[float], k: int = 1) -> list[tuple[int, int, float]]:
+    def nearest(self, x0: ArrayLike, k: int = 1) -> list[tuple[int, int, float]]:
         """The ``k`` nearest ``(trajectory index, node, scaled distance)``, distinct trajectories."""
         q = np.asarray(x0, float) / STATE_SCALE
         n_query = min(len(self._refs), 8 * k)
@@ -137,7 +138,7 @@ class SolutionLibrary:
                 break
         return out
 
-    def guess(self, x0: Sequence[float], K: int, rank: int = 0, xf: Sequence[float] | None = None) -> Guess:
+    def guess(self, x0: ArrayLike, K: int, rank: int = 0, xf: ArrayLike | None = None) -> Guess:
         """Warm start from the ``rank``-th nearest trajectory (0: the nearest), ending at ``xf`` if given."""
         hits = self.nearest(x0, rank + 1)
         j, m, _ = hits[min(rank, len(hits) - 1)]
@@ -167,7 +168,7 @@ class SolutionLibrary:
 
         path = Path(path)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, **self.to_arrays())
+        np.savez(tmp, **self.to_arrays())  # type: ignore[arg-type]  # numpy's stub: **kwds checked against allow_pickle
         os.replace(tmp, path)
 
     @classmethod
