@@ -43,7 +43,8 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from expert.dataset import DatasetSpec, _cause_kind, generate, initial_state  # noqa: E402
+from expert.dataset import DatasetSpec, generate, initial_state  # noqa: E402
+from expert.dataset_read import _cause_kind  # noqa: E402
 from expert.quadrotor_ocp import WARM_OPTIONS, Tolerance, get_ocp, solve_one  # noqa: E402
 from expert.warmstart import SolutionLibrary  # noqa: E402
 
@@ -100,7 +101,8 @@ def run(args) -> dict:
             entry["dataset"] = {"n": args.dataset_n, "workers": args.workers, **m["counts"], **m["last_run"]}
             library = SolutionLibrary.load(out / "library.npz") if args.library_size else None
         else:  # library only, on this core
-            from expert.dataset import _build_library, _Executor
+            from expert.dataset_executor import _Executor
+            from expert.dataset_run import _build_library
 
             t0 = time.perf_counter()
             out.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from expert.dataset import (
-    CRASH_ENV, DatasetSpec, generate, initial_state, load_dataset, load_failures, load_manifest, main,
+    DatasetSpec, generate, initial_state, load_dataset, load_failures, load_manifest, main,
     solve_trajectories, split_ids,
 )
 from quad2d_env import PAPER_INITIAL_BOX
@@ -115,9 +115,14 @@ def test_killed_run_resumes_with_no_trajectory_lost_or_duplicated(tmp_path):
 @pytest.mark.slow
 def test_ray_backend_on_a_local_instance_survives_a_killed_worker(reference, tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
+    from dataset_faults import MARKER_ENV, crash_once
+
     marker = tmp_path / "killed"
-    monkeypatch.setenv(CRASH_ENV, str(marker))  # the first shard task kills its own worker process
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    monkeypatch.setenv(MARKER_ENV, str(marker))  # the first shard task kills its own worker process
+    # The workers import the test-only hook from tests/ (inherited through the environment).
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"worker_process_setup_hook": f"{crash_once.__module__}.{crash_once.__name__}"})
     try:
         out = tmp_path / "ray"
         manifest = generate(_spec(), out, workers=2, backend="ray", progress=False, log=lambda m: None)
