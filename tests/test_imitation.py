@@ -23,9 +23,10 @@ from expert.policy import ExpertPolicy
 from policies.imitation_policy import ImitationPolicy, model_files
 from train.imitation_data import frame_to_trajectories, frame_to_transitions, subset_ids, trajectories_to_frame
 from train.imitation_il import (
-    DAggerConfig, ExpertLabeler, TrainConfig, _fragments, _train_dagger_args, collect_round, export_policy, main,
-    make_bc, make_policy, train_dagger,
+    DAggerConfig, ExpertLabeler, TrainConfig, _train_dagger_args, collect_round, export_policy, main, make_bc,
+    make_policy, train_dagger,
 )
+from train.imitation_rounds import _fragments
 
 K = 21
 # imitation 1.0.1 calls float() on a loss tensor that requires grad when it logs; harmless.
