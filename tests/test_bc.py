@@ -421,6 +421,21 @@ def test_fine_tuning_a_network_of_another_eps_is_refused_unless_allow_mixed_eps(
     assert _meta(tmp_path / "net")["mixed_eps"] == {"init": 0.5, "data": 0.2}
 
 
+def test_datasets_of_different_eps_are_refused_even_when_one_manifest_lacks_eps(datasets, tmp_path, capsys):
+    # sorted() of {0.2, None} raised a TypeError where the refusal was to be printed
+    import json as _json
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(datasets / "a", bare)
+    manifest = _json.loads((bare / "manifest.json").read_text())
+    manifest.pop("eps", None)
+    (bare / "manifest.json").write_text(_json.dumps(manifest))
+    err = _refused(capsys, "--data", datasets / "a", bare, "--out", tmp_path / "net", "--epochs", 1)
+    assert "different eps [0.2, None]" in err and "Traceback" not in err
+    assert not list(tmp_path.glob("net*"))
+
+
 @pytest.mark.parametrize("args, phrase", [
     (["--epochs", "0"], "--epochs must be >= 1, got 0"),
     (["--lr", "nan"], "--lr must be a positive number, got nan"),

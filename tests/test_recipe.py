@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from train.recipe import load_recipe, run_recipe
+from train.recipe import load_recipe, run_recipe, stage_done
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,3 +56,14 @@ def test_a_stage_of_unknown_kind_is_refused_naming_it(tmp_path):
     bad.write_text('name = "x"\n[[stage]]\nkind = "train"\nargs = []\n')
     with pytest.raises(ValueError, match="stage 1 has kind 'train'"):
         load_recipe(bad)
+
+
+@pytest.mark.parametrize("kind", ["dataset", "bc"])
+def test_a_stage_without_out_is_refused_naming_it(tmp_path, kind):
+    # stage_done looks for the output at --out: without it the replay crashed with a TypeError (root / None)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'name = "x"\n[[stage]]\nkind = "{kind}"\nargs = ["--n", "12"]\n')
+    with pytest.raises(ValueError, match=f"stage 1 \\({kind}\\) args must name --out"):
+        load_recipe(bad)
+    with pytest.raises(ValueError, match="must name --out"):
+        stage_done({"kind": kind, "args": ["--n", "12"]}, tmp_path)

@@ -36,7 +36,7 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -194,6 +194,7 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
         model.config = dataclasses.replace(model.config, metadata=metadata)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    sched: torch.optim.lr_scheduler.LRScheduler | torch.optim.lr_scheduler.ReduceLROnPlateau | None
     if config.schedule == "cosine":
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, config.epochs, eta_min=config.lr / 100)
     elif config.schedule == "plateau":
@@ -272,8 +273,10 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:
             stale += 1
-        if sched is not None:
-            sched.step(val_loss) if config.schedule == "plateau" else sched.step()
+        if isinstance(sched, torch.optim.lr_scheduler.ReduceLROnPlateau):  # schedule "plateau"
+            sched.step(val_loss)
+        elif sched is not None:
+            sched.step()
         if checkpoint is not None:
             tmp = checkpoint.with_name(checkpoint.name + ".tmp")
             torch.save({"config": asdict(config), "model": model.state_dict(), "opt": opt.state_dict(),
@@ -320,7 +323,7 @@ def load_splits(path: str | Path, seed: int = 0, final_node: bool = False,
     return splits, manifest
 
 
-def data_key(manifests: list[dict], files: list[Path] = (), options: Mapping | None = None) -> str:
+def data_key(manifests: list[dict], files: Sequence[Path] = (), options: Mapping | None = None) -> str:
     """A sha256 of what a run trains on: each dataset's content key and counts, the bytes of ``files``
     (DAgger labels, the ``--init`` weights) and the data ``options``; paths do not count, so a moved
     dataset still resumes."""
@@ -365,7 +368,7 @@ def training_metadata(data: list[Path], manifests: list[dict], command: str, con
 
     ``benchmarks/report_models.py`` reads it to trace a shipped network back to its data.
     """
-    meta = {"eps": manifests[0].get("eps"), "dataset": str(data[0]), "trajectories": manifests[0].get("counts"),
+    meta: dict[str, Any] = {"eps": manifests[0].get("eps"), "dataset": str(data[0]), "trajectories": manifests[0].get("counts"),
             "dataset_seed": manifests[0].get("seed"),
             "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
                                 "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
@@ -399,7 +402,7 @@ def provenance(manifests: list[dict]) -> dict:
         except (OSError, subprocess.CalledProcessError):
             return None
 
-    versions = {}
+    versions: dict[str, str | None] = {}
     for name in ("quad2d", "numpy", "torch", "casadi", "gymnasium", "stable-baselines3", "pandas"):
         try:
             versions[name] = md.version(name)
@@ -534,7 +537,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     splits = loaded[0][0]
     eps = {m.get("eps") for _, m in loaded}
     if len(eps) > 1:
-        parser.error(f"--data: the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps)}")
+        parser.error(f"--data: the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps, key=lambda e: (e is None, e))}")
     init_eps, data_eps = None if init is None else init.config.metadata.get("eps"), loaded[0][1].get("eps")
     try:
         mixed = check_eps(init_eps, data_eps, args.allow_mixed_eps, f"--init {args.init}")
@@ -542,8 +545,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error(str(exc))
     report_splits = dict(splits)
     if len(loaded) > 1:
-        for path, (extra, _) in zip(args.data[1:], loaded[1:]):
-            report_splits[f"test:{path.name}"] = extra["test"]
+        for path, (extra_splits, _) in zip(args.data[1:], loaded[1:]):
+            report_splits[f"test:{path.name}"] = extra_splits["test"]
         splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
     hold = None
     if args.hold_labels:

@@ -45,6 +45,7 @@ import json
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -160,14 +161,14 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     if any(load_manifest(d).get("eps") != eps for d in data[1:]):
         raise ValueError(f"the datasets {[str(d) for d in data]} were solved with different eps")
     mixed = check_eps(load_gcnet(init).config.metadata.get("eps"), eps, allow_mixed_eps, f"the G&CNet {init}")
-    library = data[0] / "library.npz"
-    library = library if library.is_file() else None
+    library_file = data[0] / "library.npz"
+    library = library_file if library_file.is_file() else None
     out.parent.mkdir(parents=True, exist_ok=True)
     labels_path = out.with_name(out.name + ".labels.parquet")
     rounds_path = out.with_name(out.name + ".rounds.csv")
     settings_path = out.with_name(out.name + ".settings.json")
     # Everything but the number of rounds must match to resume: a finished run can be extended.
-    settings = {"data": [str(d) for d in data], "init": str(init), "bc": asdict(bc),
+    settings: dict[str, Any] = {"data": [str(d) for d in data], "init": str(init), "bc": asdict(bc),
                 "dagger": {k: v for k, v in asdict(dagger).items() if k != "rounds"}}
     earlier = None
     if prior is not None:  # only then, so that the settings of runs without it still match on resume
@@ -230,7 +231,7 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
             train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
         metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": len(extra)}}
-        if prior is not None:
+        if earlier is not None:  # prior given
             per = {} if len(per_file) == 1 else {"pairs_per_file": [len(f) for f in per_file]}
             metadata["dagger_labels"] = {**settings["dagger_labels"], **per, "pairs": len(earlier)}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)

@@ -62,11 +62,21 @@ def load_recipe(path: Path) -> dict:
         missing = [k for k in need[kind] if k not in stage]
         if missing:
             raise ValueError(f"recipe {path}: stage {i} ({kind}) is missing {missing}")
+        if kind in ("dataset", "bc") and _arg(stage["args"], "--out") is None:
+            raise ValueError(f"recipe {path}: stage {i} ({kind}) args must name --out (where its output goes)")
     return recipe
 
 
 def _arg(args: list[str], flag: str) -> str | None:
     return args[args.index(flag) + 1] if flag in args and args.index(flag) + 1 < len(args) else None
+
+
+def _out(stage: dict) -> str:
+    """The ``--out`` of a dataset or bc stage: where :func:`stage_done` looks for its output."""
+    out = _arg(stage["args"], "--out")
+    if out is None:
+        raise ValueError(f"a {stage['kind']} stage's args must name --out (where its output goes), got {stage['args']!r}")
+    return out
 
 
 def stage_done(stage: dict, root: Path) -> bool:
@@ -75,10 +85,10 @@ def stage_done(stage: dict, root: Path) -> bool:
     if kind == "git":
         return all((root / (stage["out"] + s)).is_file() for s in _MODEL_SUFFIXES)
     if kind == "dataset":
-        manifest = root / _arg(stage["args"], "--out") / "manifest.json"
+        manifest = root / _out(stage) / "manifest.json"
         return manifest.is_file() and bool(json.loads(manifest.read_text()).get("complete"))
     if kind == "bc":
-        return (root / (_arg(stage["args"], "--out") + ".json")).is_file()
+        return (root / (_out(stage) + ".json")).is_file()
     return all((root / (stage["to"] + s)).is_file() and filecmp.cmp(root / (stage["from"] + s),
                                                                      root / (stage["to"] + s), shallow=False)
                for s in _MODEL_SUFFIXES if (root / (stage["from"] + s)).is_file())

@@ -38,12 +38,14 @@ import re
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 from tqdm.auto import tqdm
 
 from policies.rl_runs import load_rl_policy
@@ -52,9 +54,9 @@ from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 
 __all__ = ["train_rl", "load_rl_policy", "HYPERPARAMETERS"]
 
-ALGOS = {"ppo": PPO, "sac": SAC}
+ALGOS: dict[str, type[PPO] | type[SAC]] = {"ppo": PPO, "sac": SAC}
 
-HYPERPARAMETERS = {
+HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     # PPO: 64 drones x 256 steps per rollout, a narrow initial action noise (log std -1:
     # std 0.37 on [-1, 1]) because full-width noise tumbles the drone before it learns to hover.
     "ppo": {"n_steps": 256, "batch_size": 4096, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
@@ -75,7 +77,7 @@ class _Curve(BaseCallback):
         self.rows = rows
         self.total, self.progress, self.out, self.algo, self.every = total, progress, out, algo, every
         self.wall0 = wall0
-        self.bar = None
+        self.bar: tqdm | None = None  # made in _on_training_start
 
     def _on_training_start(self) -> None:
         self.start = time.perf_counter()
@@ -87,6 +89,7 @@ class _Curve(BaseCallback):
         return self.wall0 + time.perf_counter() - self.start
 
     def _on_step(self) -> bool:
+        assert self.bar is not None
         for info in self.locals.get("infos", []):
             ep = info.get("episode")
             if ep is not None:
@@ -102,6 +105,7 @@ class _Curve(BaseCallback):
         return True
 
     def _on_training_end(self) -> None:
+        assert self.bar is not None
         self.bar.close()
 
 
@@ -138,7 +142,9 @@ def save_checkpoint(model, out: Path, algo: str, rows: list[dict], wall: float) 
 def _obs_norm(venv) -> dict | None:
     if not isinstance(venv, VecNormalize):
         return None
-    return {"obs_mean": venv.obs_rms.mean.tolist(), "obs_var": venv.obs_rms.var.tolist(),
+    rms = venv.obs_rms
+    assert isinstance(rms, RunningMeanStd)  # a Box observation space: one statistic, not one per key
+    return {"obs_mean": rms.mean.tolist(), "obs_var": rms.var.tolist(),
             "clip_obs": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
 
 
@@ -161,7 +167,7 @@ VALIDATION_N = 200
 
 
 def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device: str = "cpu",
-                      progress: bool = True) -> tuple[object, dict | None, pd.DataFrame]:
+                      progress: bool = True) -> tuple[PPO | SAC, dict | None, pd.DataFrame]:
     """The checkpoint that flies best from ``n`` validation starts of the paper's box.
 
     Best: highest success rate, then lowest median arrival time. The last update is not always the
@@ -170,7 +176,8 @@ def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device:
     """
     from policies.base import SB3Policy
 
-    rows, best = [], None
+    rows: list[dict[str, Any]] = []
+    best: tuple[tuple[float, float], PPO | SAC, dict | None] | None = None
     for steps, path in tqdm(_checkpoints(out, algo), desc="checkpoint selection", disable=not progress):
         norm_file = path.with_name(f"{algo}_vecnormalize_{steps}_steps.pkl")
         model = ALGOS[algo].load(path, device=device)
@@ -182,6 +189,8 @@ def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device:
         key = (result["success_rate"], -(result["median_arrival_time_s"] or np.inf))
         if best is None or key > best[0]:
             best = (key, model, norm)
+    if best is None:
+        raise ValueError(f"no {algo} checkpoints in {out / 'checkpoints'}")
     return best[1], best[2], pd.DataFrame(rows)
 
 
@@ -209,7 +218,7 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
     out.mkdir(parents=True, exist_ok=True)
     params = dict(HYPERPARAMETERS[algo])
     config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near)
-    venv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
+    venv: VecEnv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
     if algo == "ppo":
         params["batch_size"] = min(params["batch_size"], params["n_steps"] * envs)
     cls = ALGOS[algo]
@@ -223,7 +232,7 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
         if normalize:
             venv = VecNormalize.load(str(ckpt / f"{algo}_vecnormalize_{done}_steps.pkl"), venv)
         model = cls.load(ckpt / f"{algo}_{done}_steps.zip", env=venv, device=device)
-        if algo == "sac" and (ckpt / f"{algo}_replay_buffer.pkl").is_file():
+        if isinstance(model, SAC) and (ckpt / f"{algo}_replay_buffer.pkl").is_file():
             model.load_replay_buffer(ckpt / f"{algo}_replay_buffer.pkl")
         curve = pd.read_csv(ckpt / "curve.csv")
         rows = curve[curve.timesteps <= done].to_dict(orient="records")
