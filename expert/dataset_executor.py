@@ -39,7 +39,7 @@ class _Executor:
                     ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
                     self._ray_started = True
             self._ray = ray
-            self._remote = {}
+            self._remote: dict[Callable, Any] = {}
         elif backend not in ("local",):
             raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
 
@@ -68,10 +68,10 @@ class _Executor:
                 done, pending = ray.wait(pending, num_returns=1)
                 yield ray.get(done[0])
         elif self._pool is not None:
-            pending = {self._pool.submit(fn, *a) for a in args}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
+            futures = {self._pool.submit(fn, *a) for a in args}
+            while futures:
+                finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+                for fut in finished:
                     yield fut.result()
         else:
             for a in args:

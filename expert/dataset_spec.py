@@ -159,7 +159,7 @@ def final_velocity(seed: int, traj_id: int, speed: Sequence[float], stream: int 
     return np.array([v * math.cos(a), v * math.sin(a)])
 
 
-def _final_velocities(spec: DatasetSpec, ids: Sequence[int], stream: int = _DATA_STREAM) -> np.ndarray | None:
+def _final_velocities(spec: DatasetSpec, ids: Sequence[int] | np.ndarray, stream: int = _DATA_STREAM) -> np.ndarray | None:
     if spec.final_speed is None:
         return None
     return np.stack([final_velocity(spec.seed, i, spec.final_speed, stream) for i in ids]).reshape(-1, 2)

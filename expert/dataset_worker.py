@@ -51,7 +51,7 @@ def _library(key: str | None, source: Any) -> SolutionLibrary | None:
     return _LIBRARY_CACHE[key]
 
 
-def _checked_final_velocities(spec: DatasetSpec, ids: Sequence[int], final_velocities: np.ndarray | None
+def _checked_final_velocities(spec: DatasetSpec, ids: Sequence[int] | np.ndarray, final_velocities: np.ndarray | None
                               ) -> np.ndarray | None:
     """The final velocities ``(len(ids), 2)`` the trajectories end at, or None for a dataset at rest."""
     if final_velocities is not None and not spec.has_final_velocity:
@@ -105,7 +105,7 @@ def _solve_one_trajectory(tid: int, x0: np.ndarray, vf: np.ndarray | None, spec:
                           attempts=0, rungs="")
 
 
-def solve_trajectories(ids: Sequence[int], states: np.ndarray, spec: DatasetSpec,
+def solve_trajectories(ids: Sequence[int] | np.ndarray, states: np.ndarray, spec: DatasetSpec,
                        library: SolutionLibrary | None = None,
                        on_solved: Callable[[int], None] | None = None,
                        final_velocities: np.ndarray | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -178,7 +178,7 @@ def _run_library_block(spec_json: dict, ids: list[int], lib_key: str | None, lib
                           tolerance=spec.tolerance, final_velocity=vf, free_attitude=spec.free_attitude)
         except Exception:
             continue
-        if r.success:
+        if r.success and r.solution is not None:
             out.append((j, Trajectory.from_solution(r.solution)))
     return "library", ids, out, None, len(ids), 0.0
 
