@@ -20,6 +20,7 @@ import quad2d_env  # noqa: F401  (registers Quad2DTarget-v0)
 from evaluate.rollout import fly
 from evaluate.suites import FLIGHT_TEST_START, FLIGHT_TEST_TARGETS
 from policies.cascaded_pd import CascadedPD
+from quad2d_env.quad2d_target import Quad2DTargetEnv
 from quad2d_env.rendering import plot_trajectory
 
 
@@ -35,7 +36,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     args.out.mkdir(parents=True, exist_ok=True)
 
     env = gym.make("Quad2DTarget-v0")
-    policy = CascadedPD(env.unwrapped.config.params)
+    base = env.unwrapped
+    assert isinstance(base, Quad2DTargetEnv)
+    policy = CascadedPD(base.config.params)
     flights: dict[str, pd.DataFrame] = {}
     for xt, zt in FLIGHT_TEST_TARGETS:
         flights[f"flight-test to ({xt:g}, {zt:g})"] = fly(env, policy,

@@ -39,20 +39,29 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
     for eps in (0.2, 0.5):
         path = shipped_gcnet(eps, models)
         if model_files(path)[0].is_file():
-            out[f"G&CNet(eps={eps:g})"] = lambda cfg, path=path, eps=eps: GCNetPolicy.load(path, f"G&CNet(eps={eps:g})")
+            out[f"G&CNet(eps={eps:g})"] = _ignoring_config(_gcnet, path, f"G&CNet(eps={eps:g})")
     # Baselines trained with imitation (behaviour cloning, DAgger) and SB3 (PPO, SAC), when shipped.
     for prefix, label in IMITATION_MODELS:
         path = models / prefix
         if (models / f"{prefix}.safetensors").is_file():
-            out[label] = lambda cfg, path=path, label=label: _imitation(path, label)
+            out[label] = _ignoring_config(_imitation, path, label)
     for algo in ("ppo", "sac"):
         run = models / algo
         if (run / "model.zip").is_file():
-            out[algo.upper()] = lambda cfg, run=run, algo=algo: _rl(run, algo.upper())
+            out[algo.upper()] = _ignoring_config(_rl, run, algo.upper())
     out["DiffG&C"] = lambda cfg: DiffGC(cfg)
     out["cascaded-PD"] = lambda cfg: CascadedPD(cfg.params)
-    out["expert(eps=0.2)"] = _expert_factory(0.2)
+    out["expert(eps=0.2)"] = _ExpertFactory(0.2)
     return out
+
+
+def _ignoring_config(load: Callable[[Path, str], object], path: Path, label: str) -> Callable[[Quad2DConfig], object]:
+    """A factory that loads ``load(path, label)`` whatever the config."""
+    return lambda cfg: load(path, label)
+
+
+def _gcnet(path: Path, label: str) -> GCNetPolicy:
+    return GCNetPolicy.load(path, label)
 
 
 def _imitation(path: Path, label: str):
@@ -67,16 +76,20 @@ def _rl(run: Path, label: str):
     return load_rl_policy(run, label)
 
 
-def _expert_factory(eps: float):
-    def make(cfg: Quad2DConfig):
-        from expert.policy import BatchExpertPolicy
-
-        return BatchExpertPolicy(eps, config=cfg)
+class _ExpertFactory:
+    """The expert at ``eps`` for a config."""
 
     # Re-solving the optimal-control problem at every step (about 20 ms) is too slow
     # for hundreds of flights; the expert flies the flight test only.
-    make.suites = ("flight-test",)
-    return make
+    suites = ("flight-test",)
+
+    def __init__(self, eps: float) -> None:
+        self.eps = eps
+
+    def __call__(self, cfg: Quad2DConfig):
+        from expert.policy import BatchExpertPolicy
+
+        return BatchExpertPolicy(self.eps, config=cfg)
 
 
 def make_factories(names: list[str] | None, models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
