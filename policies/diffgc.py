@@ -22,6 +22,7 @@ up to second order (i.e. the snap); ``T`` and ``theta''`` map to the two throttl
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from math import factorial
 
@@ -32,7 +33,7 @@ from quad2d_env.config import Quad2DConfig
 from .base import Policy, allocate_throttles
 from .cascaded_pd import force_to_attitude
 
-__all__ = ["MinSnapPlan", "plan_min_snap", "flat_controls", "DiffGC"]
+__all__ = ["MinSnapPlan", "plan_min_snap", "flat_controls", "fastest_feasible", "DiffGC"]
 
 DEGREE = 7
 _POWERS = np.arange(DEGREE + 1)
@@ -184,27 +185,41 @@ def plan_min_snap(obs: np.ndarray, config: Quad2DConfig = Quad2DConfig(), sample
     if not np.all(np.isfinite(derivs)):
         raise ValueError(f"DiffG&C needs a finite state, got {obs!r}")
     start = derivs if start == "state" else derivs[:2]
-    # Bracket: grow tf until feasible. Some starts (falling fast, say) have no feasible
-    # polynomial at any tf; then the least-violating tf is flown and the plan marked infeasible.
-    grid = [0.5 * 1.25**k for k in range(int(np.log(t_max / 0.5) / np.log(1.25)) + 1)]
+    tf, feasible, iterations = fastest_feasible(lambda tf: _violation(start, tf, config, samples), 0.5, t_max, tol)
+    return MinSnapPlan(_coefficients(start, tf), tf, feasible, iterations)
+
+
+def fastest_feasible(violation: Callable[[float], float], first: float, last: float,
+                     tol: float) -> tuple[float, bool, int]:
+    """The smallest time (or time scale) ``T`` with ``violation(T) == 0``, by bracket and bisection.
+
+    The bracket comes from the geometric grid ``first * 1.25**k`` up to ``last``: the
+    first feasible grid point and the one before it (0 below the first); bisection
+    then halves it until it is ``tol`` wide and returns its feasible end. Returns
+    ``(T, feasible, evaluations)``; where no grid point is feasible, the
+    least-violating grid point and ``feasible=False``. It assumes feasibility is
+    monotone in ``T`` (slower is easier); where it is not, the answer is still feasible.
+    """
+    # Bracket: grow T until feasible. Some starts (falling fast, say) have no feasible
+    # polynomial at any T; then the least-violating T is flown and the plan marked infeasible.
+    grid = [first * 1.25**k for k in range(int(np.log(last / first) / np.log(1.25)) + 1)]
     violations = []
     for k, hi in enumerate(grid):
-        violations.append(_violation(start, hi, config, samples))
+        violations.append(violation(hi))
         if violations[-1] == 0.0:
             break
     else:
-        best = grid[int(np.argmin(violations))]
-        return MinSnapPlan(_coefficients(start, best), best, False, len(grid))
+        return grid[int(np.argmin(violations))], False, len(grid)
     lo = grid[k - 1] if k > 0 else 0.0
     iterations = k + 1
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        if _violation(start, mid, config, samples) == 0.0:
+        if violation(mid) == 0.0:
             hi = mid
         else:
             lo = mid
         iterations += 1
-    return MinSnapPlan(_coefficients(start, hi), hi, True, iterations)
+    return hi, True, iterations
 
 
 class DiffGC(Policy):
@@ -255,18 +270,22 @@ class DiffGC(Policy):
         tf = np.array([plan.tf for plan in self.plans])
         s = np.clip(self._t / tf, 0.0, 1.0)
         d = [np.einsum("nk,nak->na", _basis(s, k), coef) / tf[:, None] ** k for k in range(5)]
+        u = self._track(d, batch, self._t >= tf)
+        self._t += self.config.dt
+        return u[0] if single else u
+
+    def _track(self, d: list[np.ndarray], state: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """Throttles that track reference derivatives ``d[0..4]`` (``(n, 2)`` each, in the frame of
+        ``state[:, :2]``), hovering at ``d[0]`` where ``after`` (the plan is over); updates the integral."""
         ref = _flatness(d[1], d[2], d[3], d[4], self.config)
-        after = self._t >= tf  # at rest at the target, hovering
         vel_ref = np.where(after[:, None], 0.0, d[1])
         f_ref = np.where(after[:, None], [0.0, self.config.params.gravity], ref["f"])
         q_ref = np.where(after, 0.0, ref["q"])
         qdot_ref = np.where(after, 0.0, ref["qdot"])
-        pos_err = d[0] - batch[:, :2]
-        vel_err = vel_ref - batch[:, 2:4]
+        pos_err = d[0] - state[:, :2]
+        vel_err = vel_ref - state[:, 2:4]
         self._integral += pos_err * self.config.dt
         f = f_ref + self.kp * pos_err + self.kd * vel_err + self.ki * self._integral
         thrust, theta_des = force_to_attitude(f[:, 0], f[:, 1], self.max_tilt)
-        qdot = qdot_ref + self.k_theta * (theta_des - batch[:, 4]) + self.k_q * (q_ref - batch[:, 5])
-        u = allocate_throttles(thrust, qdot, self.config.params)
-        self._t += self.config.dt
-        return u[0] if single else u
+        qdot = qdot_ref + self.k_theta * (theta_des - state[:, 4]) + self.k_q * (q_ref - state[:, 5])
+        return allocate_throttles(thrust, qdot, self.config.params)

@@ -1,0 +1,62 @@
+"""Pass velocities from the multi-phase expert, planned once per course (issue 24).
+
+:class:`ExpertPassVelocities` is a :class:`policies.waypoint_policy.PassVelocityPlanner`:
+it solves the course's multi-phase optimal-control problem
+(:func:`expert.course_ocp.solve_course_of`, gates passed within their radius) once,
+at construction, and answers each gate's optimal pass velocity from that solution.
+Hand it, or :func:`expert_planner` (a factory for many courses), to
+:class:`policies.waypoint_policy.WaypointPolicy`. The solver-free alternative is
+:class:`policies.waypoint_policy.ClosedFormPassVelocities`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from policies.waypoint_policy import ClosedFormPassVelocities, check_gate_index
+from quad2d_env.config import Quad2DConfig
+from quad2d_env.courses import Course
+
+from .course_ocp import CourseSolution, solve_course_of
+
+__all__ = ["ExpertPassVelocities", "expert_planner", "ClosedFormPassVelocities"]
+
+
+class ExpertPassVelocities:
+    """The multi-phase expert's optimal velocity at each waypoint of ``course`` (the stop: rest).
+
+    Args:
+        course: the course.
+        eps: the expert's power weight in [0, 1] (that of the network it feeds).
+        K: Hermite-Simpson nodes per phase.
+        config: physics and flight box (default ``Quad2DConfig()``).
+        solution: an already solved :class:`~expert.course_ocp.CourseSolution` of this
+            course, used instead of solving again.
+        **kwargs: more keywords of :func:`~expert.course_ocp.solve_course`.
+
+    Raises:
+        RuntimeError: the course's problem did not solve (naming the cause); there are
+            then no optimal pass velocities to give.
+    """
+
+    def __init__(self, course: Course, eps: float, K: int = 81, config: Quad2DConfig | None = None,
+                 solution: CourseSolution | None = None, **kwargs: Any) -> None:
+        if not isinstance(course, Course):
+            raise ValueError(f"course must be a quad2d_env.courses.Course, got {type(course).__name__}")
+        self.course, self.eps = course, float(eps)
+        self.solution = solution if solution is not None else solve_course_of(course, eps, K, config=config, **kwargs)
+        if not self.solution.success:
+            raise RuntimeError(f"the multi-phase expert did not solve course {course.name!r} (eps={eps:g}): "
+                               f"{self.solution.cause}")
+
+    def pass_velocity(self, gate_index: int) -> tuple[float, float]:
+        vx, vz = self.solution.pass_velocities[check_gate_index(self.course, gate_index)]
+        return float(vx), float(vz)
+
+
+def expert_planner(eps: float, **kwargs: Any) -> Callable[[Course], ExpertPassVelocities]:
+    """A planner factory ``course -> ExpertPassVelocities(course, eps, **kwargs)`` for a waypoint policy."""
+    def make(course: Course) -> ExpertPassVelocities:
+        return ExpertPassVelocities(course, eps, **kwargs)
+    return make

@@ -1,0 +1,281 @@
+"""DiffG&C through waypoints: a multi-segment minimum-snap plan, bisected in time, flown by flatness.
+
+The course version of :mod:`policies.diffgc`, for ``Quad2DWaypoints-v0``. At the first
+step of an episode it plans one polynomial segment per waypoint, from the drone's
+state through the centre of every gate to rest at the last waypoint, finds the
+fastest time allocation whose flatness throttles stay inside the limits, and then
+tracks the plan in time with DiffG&C's feed-forward and feedback (the same gains and
+code, :meth:`policies.diffgc.DiffGC._track`).
+
+The plan (absolute coordinates; segment i flies to waypoint i in ``T_i``):
+
+* degree-7 polynomials per segment, minimising the summed integral of squared snap;
+* start: position and velocity of the drone, and with ``start="state"`` also the
+  acceleration and jerk of :func:`~policies.diffgc.initial_derivatives`
+  (``"auto"``, the default, plans both and keeps the faster, as DiffG&C does);
+* at every gate: position equal to the gate's centre at both neighbouring segments,
+  and derivatives 1 to 6 continuous. These are the optimality conditions of the
+  minimum-snap curve through fixed points (its Euler-Lagrange equation makes each
+  piece degree 7 and the free junction values give continuity up to order 6), so the
+  spline is the minimum-snap curve through the centres, found as one linear system;
+* at the last waypoint: rest (velocity, acceleration, jerk zero).
+
+The gates are passed through their centres: the radius is the tracking margin.
+
+Time allocation, by bisection as in DiffG&C: the segment times are
+``T_i = alpha * r_i`` with ratios ``r_i`` the DiffG&C times of the legs flown
+stop-to-stop (leg 0 from the drone's state), which know that this drone climbs far
+slower than it dives or flies level; ``alpha`` is the smallest scale whose throttles
+stay inside ``throttle_limits`` (:func:`~policies.diffgc.fastest_feasible`). One
+common scale keeps the search one-dimensional and, like a single segment's ``tf``,
+close to monotone (all segments slow down together, every thrust peak drops). A
+search per segment is not a bisection: the segments are coupled through the
+continuity conditions, so shortening one changes its neighbours' thrusts. It is
+available as ``allocation="per_segment"``: after the common scale, sweeps that bisect
+each segment's own factor in turn, keeping the plan feasible at every step (a
+coordinate descent; faster plans, no optimality claim).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from quad2d_env.config import Quad2DConfig
+from quad2d_env.courses import Course
+
+from .course_tracking import CourseRows, check_course_observation
+from .diffgc import DEGREE, DiffGC, _basis, _flatness, _snap_gram, fastest_feasible, initial_derivatives, plan_min_snap
+
+__all__ = ["CoursePlan", "plan_course", "DiffGCCourse", "ALLOCATIONS"]
+
+ALLOCATIONS = ("common", "per_segment")
+_ORDERS = DEGREE + 1  # coefficients per segment and axis
+_CONTINUOUS = 6  # derivatives continuous at a gate (1 .. 6)
+_Q = _snap_gram()
+
+
+@dataclass(frozen=True)
+class CoursePlan:
+    """A piecewise polynomial x(t), z(t) through the waypoints, absolute coordinates, t in [0, tf].
+
+    ``coef[i, axis]`` are segment i's coefficients in its normalised time
+    ``s = (t - starts[i]) / durations[i]``.
+    """
+
+    coef: np.ndarray  # (n, 2, 8)
+    durations: np.ndarray  # (n,)
+    feasible: bool
+    iterations: int
+    stop_to_stop: np.ndarray
+    """DiffG&C's time of each leg flown stop-to-stop (the allocation's ratios), s."""
+
+    @property
+    def tf(self) -> float:
+        """The planned course time, s."""
+        return float(np.sum(self.durations))
+
+    @property
+    def starts(self) -> np.ndarray:
+        """The time each segment starts, s."""
+        return np.concatenate([[0.0], np.cumsum(self.durations)[:-1]])
+
+    def derivatives(self, t: np.ndarray, order: int) -> np.ndarray:
+        """d^order/dt^order of (x, z) at times t (clamped to [0, tf]), shape (len(t), 2)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        i = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.durations) - 1)
+        T = self.durations[i]
+        s = np.clip((t - self.starts[i]) / T, 0.0, 1.0)
+        return np.einsum("nk,nak->na", _basis(s, order), self.coef[i]) / T[:, None] ** order
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        return self.derivatives(t, 0)
+
+
+def spline_coefficients(start: np.ndarray, waypoints: np.ndarray, durations: np.ndarray) -> np.ndarray:
+    """Minimum-snap coefficients ``(n, 2, 8)`` (normalised time per segment).
+
+    ``start``: ``(k, 2)`` derivatives 0..k-1 at t = 0 (k = 2 or 4); ``waypoints``: ``(n, 2)``;
+    ``durations``: ``(n,)`` s. Through every waypoint, derivatives 1..6 continuous at the
+    gates, at rest at the last; the KKT system of the equality-constrained QP.
+    """
+    n, k = len(waypoints), len(start)
+    T = np.asarray(durations, dtype=float)
+    rows, rhs = [], []
+
+    def row(seg_terms: list[tuple[int, np.ndarray]], value) -> None:
+        r = np.zeros(n * _ORDERS)
+        for seg, b in seg_terms:
+            r[seg * _ORDERS:(seg + 1) * _ORDERS] += b
+        rows.append(r)
+        rhs.append(np.broadcast_to(value, (2,)))
+
+    for d in range(k):
+        row([(0, _basis(0.0, d))], start[d] * T[0] ** d)
+    for i in range(n - 1):
+        row([(i, _basis(1.0, 0))], waypoints[i])
+        row([(i + 1, _basis(0.0, 0))], waypoints[i])
+        for d in range(1, _CONTINUOUS + 1):
+            # Scaled by T_i^d: the rows stay of order one whatever the durations.
+            row([(i, _basis(1.0, d)), (i + 1, -_basis(0.0, d) * (T[i] / T[i + 1]) ** d)], 0.0)
+    row([(n - 1, _basis(1.0, 0))], waypoints[-1])
+    for d in range(1, 4):
+        row([(n - 1, _basis(1.0, d))], 0.0)
+    A, b = np.array(rows), np.array(rhs)
+    # Cost sum_i T_i^-7 c_i^T Q c_i (snap is d^4p/ds^4 / T^4, dt = T ds), scaled by the mean T^7.
+    weights = (T.mean() / T) ** 7
+    H = np.kron(np.diag(weights), _Q)
+    m = len(A)
+    kkt = np.block([[2.0 * H, A.T], [A, np.zeros((m, m))]])
+    sol = np.linalg.solve(kkt, np.vstack([np.zeros((n * _ORDERS, 2)), b]))
+    return sol[: n * _ORDERS].reshape(n, _ORDERS, 2).transpose(0, 2, 1)
+
+
+def _violation(start: np.ndarray, waypoints: np.ndarray, durations: np.ndarray, config: Quad2DConfig,
+               samples: int) -> float:
+    """Largest excursion of the flatness throttles outside the limits along the plan (0: feasible)."""
+    coef = spline_coefficients(start, waypoints, durations)
+    s = np.linspace(0.0, 1.0, samples)
+    d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in (1, 2, 3, 4)]
+    u = _flatness(*d, config)["u"]
+    lo, hi = config.throttle_limits
+    return float(max(0.0, lo - u.min(), u.max() - hi))
+
+
+def _leg_times(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig) -> np.ndarray:
+    """DiffG&C's time of each leg flown stop-to-stop: leg 0 from ``state``, the others from rest."""
+    points = np.vstack([state[:2], waypoints])
+    times = []
+    for i in range(len(waypoints)):
+        rel = np.zeros(6) if i else state.copy()
+        rel[:2] = points[i] - points[i + 1]
+        times.append(plan_min_snap(rel, config).tf)
+    return np.array(times)
+
+
+def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig = Quad2DConfig(),
+                samples: int = 200, tol: float = 1e-3, start: str = "auto", allocation: str = "common",
+                sweeps: int = 2) -> CoursePlan:
+    """The fastest feasible minimum-snap plan from absolute ``state`` through ``waypoints`` to rest at the last.
+
+    Args:
+        state: absolute ``[x, z, vx, vz, theta, q]``.
+        waypoints: ``(n, 2)`` absolute positions; the last is the stop.
+        samples: throttle checks per segment.
+        tol: bisection width of the time scale (relative to the stop-to-stop leg times).
+        start: ``"state"``, ``"free"`` or ``"auto"``, as :func:`~policies.diffgc.plan_min_snap`.
+        allocation: ``"common"`` (one scale for all segments) or ``"per_segment"`` (then
+            ``sweeps`` rounds of bisection per segment); see the module docstring.
+    """
+    if allocation not in ALLOCATIONS:
+        raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
+    if start == "auto":
+        plans = [plan_course(state, waypoints, config, samples, tol, mode, allocation, sweeps)
+                 for mode in ("state", "free")]
+        return min(plans, key=lambda p: (not p.feasible, p.tf))
+    if start not in ("state", "free"):
+        raise ValueError(f"start must be 'auto', 'state' or 'free', got {start!r}")
+    state = np.asarray(state, dtype=float)
+    wp = np.asarray(waypoints, dtype=float)
+    if state.shape != (6,) or not np.all(np.isfinite(state)):
+        raise ValueError(f"DiffG&C needs a finite absolute state of 6 numbers, got {state!r}")
+    if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) < 1 or not np.all(np.isfinite(wp)):
+        raise ValueError(f"waypoints must be a finite (n, 2) array with n >= 1, got shape {wp.shape}")
+    derivs = initial_derivatives(np.r_[0.0, 0.0, state[2:]], config)
+    derivs[0] = state[:2]
+    derivs = derivs if start == "state" else derivs[:2]
+    ratios = _leg_times(state, wp, config)
+
+    def violation(durations: np.ndarray) -> float:
+        return _violation(derivs, wp, durations, config, samples)
+
+    alpha, feasible, iterations = fastest_feasible(lambda a: violation(a * ratios), 0.05, 20.0, tol)
+    durations = alpha * ratios
+    if allocation == "per_segment" and feasible:
+        for _ in range(sweeps):
+            for i in range(len(wp)):
+                def shortened(f: float, i: int = i) -> float:
+                    trial = durations.copy()
+                    trial[i] *= f
+                    return violation(trial)
+                # Factors of segment i's time from 0.3 up; 1 is feasible (the plan so far), so
+                # where no factor of the grid below it is, the segment keeps its time.
+                f, ok, its = fastest_feasible(shortened, 0.3, 1.0, tol)
+                if ok:
+                    durations[i] *= f
+                iterations += its
+    coef = spline_coefficients(derivs, wp, durations)
+    return CoursePlan(coef, durations, feasible, iterations, ratios)
+
+
+class DiffGCCourse(DiffGC):
+    """DiffG&C through a course: plans at the first step of each episode, then tracks the plan in time.
+
+    Acts on ``Quad2DWaypoints-v0`` observations (any lookahead), one or a batch. The
+    course comes from the constructor (every row) or :meth:`set_courses` (one per row);
+    the waypoint in force, hence the absolute position, from the observation
+    (:class:`~policies.course_tracking.CourseRows`). Reset it at every episode start.
+
+    Args:
+        config: the environment config (physics, ``dt``, throttle limits).
+        course: the course every row flies (None: :meth:`set_courses` first).
+        allocation, samples: as :func:`plan_course`.
+        kp, kd, ki, k_theta, k_q, max_tilt: :class:`~policies.diffgc.DiffGC`'s tracking gains.
+    """
+
+    name = "DiffG&C"
+
+    def __init__(self, config: Quad2DConfig = Quad2DConfig(), course: Course | None = None,
+                 allocation: str = "common", samples: int = 200, **gains: float) -> None:
+        super().__init__(config, **gains)
+        if allocation not in ALLOCATIONS:
+            raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
+        self.allocation, self.samples = allocation, samples
+        self.rows = CourseRows(course, config.dt)
+        self.plans: list[CoursePlan | None] = []
+
+    def set_courses(self, courses: Sequence[Course]) -> None:
+        """Fly ``courses[i]`` in row i (all rows start a new episode)."""
+        self.rows.set_courses(courses)
+        n = len(self.rows.courses)
+        self.plans, self._t, self._integral = [None] * n, np.zeros(n), np.zeros((n, 2))
+
+    def reset(self, index=None) -> None:
+        super().reset(index)
+        self.rows.reset(index)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        batch, single = check_course_observation(obs)
+        n = len(batch)
+        gate, position = self.rows.locate(batch)
+        if len(self.plans) != n:
+            self.plans, self._t, self._integral = [None] * n, np.zeros(n), np.zeros((n, 2))
+        state = np.concatenate([position, batch[:, 2:6]], axis=1)
+        for i, plan in enumerate(self.plans):
+            if plan is None:
+                self.plans[i] = plan_course(state[i], self.rows.courses[i].gates, self.config, self.samples,
+                                            allocation=self.allocation)
+        d = self._reference(self._t)
+        tf = np.array([p.tf for p in self.plans])
+        u = self._track(d, state, self._t >= tf)
+        self._t += self.config.dt
+        return u[0] if single else u
+
+    def _reference(self, t: np.ndarray) -> list[np.ndarray]:
+        """Derivatives 0..4 of every row's plan at its own time, ``(n, 2)`` each."""
+        n = len(self.plans)
+        m = max(len(p.durations) for p in self.plans)
+        starts = np.full((n, m), np.inf)
+        durations = np.ones((n, m))
+        coef = np.zeros((n, m, 2, _ORDERS))
+        for i, p in enumerate(self.plans):
+            k = len(p.durations)
+            starts[i, :k], durations[i, :k], coef[i, :k] = p.starts, p.durations, p.coef
+        seg = np.maximum((t[:, None] >= starts).sum(axis=1) - 1, 0)
+        rows = np.arange(n)
+        T = durations[rows, seg]
+        s = np.clip((t - starts[rows, seg]) / T, 0.0, 1.0)
+        c = coef[rows, seg]
+        return [np.einsum("nk,nak->na", _basis(s, k), c) / T[:, None] ** k for k in range(5)]

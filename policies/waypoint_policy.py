@@ -1,0 +1,204 @@
+"""A waypoint policy: a pass velocity per gate, handed to a goal-conditioned network (issue 24).
+
+The goal-conditioned G&CNet flies to one waypoint at a time; its input is the state
+relative to that waypoint and the velocity it should have there (8 numbers:
+``[x - x_k, z - z_k, vx, vz, theta, q, vx_k, vz_k]``). A *pass-velocity planner*
+chooses those velocities for a course; :class:`WaypointPolicy` puts the two together
+on ``Quad2DWaypoints-v0``'s observation.
+
+The planner interface (:class:`PassVelocityPlanner`): an object made for one
+:class:`~quad2d_env.courses.Course`, with ``course`` and
+``pass_velocity(gate_index) -> (vx, vz)`` for ``gate_index`` in ``0 .. M-1`` (the last
+is the stop: ``(0, 0)``). Planned once per course, not per step. Implementations:
+
+* :class:`ClosedFormPassVelocities` (here): no solver, a formula of the legs;
+* :class:`expert.course_policy.ExpertPassVelocities`: the multi-phase expert's optimal
+  pass velocities (:func:`expert.course_ocp.solve_course_of`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from quad2d_env.config import Quad2DConfig, QuadParams
+from quad2d_env.courses import Course
+
+from .base import Policy
+from .course_tracking import CourseRows, check_course_observation
+
+__all__ = ["PassVelocityPlanner", "PlannerSpec", "ClosedFormPassVelocities", "WaypointPolicy",
+           "planned_velocities", "max_acceleration", "check_gate_index"]
+
+
+@runtime_checkable
+class PassVelocityPlanner(Protocol):
+    """Desired velocities at the waypoints of one course."""
+
+    course: Course
+
+    def pass_velocity(self, gate_index: int) -> tuple[float, float]:
+        """``(vx, vz)`` in m/s at waypoint ``gate_index`` (the last: ``(0, 0)``)."""
+        ...
+
+
+PlannerSpec = PassVelocityPlanner | Callable[[Course], PassVelocityPlanner]
+"""A planner for one course, or a factory ``course -> planner`` (one per course flown)."""
+
+
+def check_gate_index(course: Course, gate_index: int) -> int:
+    if isinstance(gate_index, bool) or not isinstance(gate_index, (int, np.integer)) \
+            or not 0 <= gate_index < course.num_waypoints:
+        raise ValueError(f"gate_index must be an integer in [0, {course.num_waypoints - 1}] for course "
+                         f"{course.name!r}, got {gate_index!r}")
+    return int(gate_index)
+
+
+def planned_velocities(planner: PassVelocityPlanner) -> np.ndarray:
+    """``(M, 2)``: the planner's velocity at every waypoint of its course, checked finite, the stop at rest."""
+    course = planner.course
+    v = np.array([planner.pass_velocity(k) for k in range(course.num_waypoints)], dtype=float).reshape(-1, 2)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{type(planner).__name__} gave non-finite pass velocities for course {course.name!r}: "
+                         f"{v.round(3).tolist()}")
+    v[-1] = 0.0  # the last waypoint is a stop, whatever the planner says
+    return v
+
+
+def max_acceleration(direction: np.ndarray, params: QuadParams = QuadParams()) -> np.ndarray:
+    """The largest acceleration, m/s^2, the drone can give along unit ``direction`` (``(..., 2)``), drag ignored.
+
+    Both rotors at ``thrust_max`` give the specific thrust ``T = 2 F_max / m`` in any
+    direction (by pitching), gravity adds ``(0, -g)``: the largest ``a`` with
+    ``|a d + g e_z| <= T`` is ``-g d_z + sqrt(T^2 - g^2 (1 - d_z^2))``. Level flight gets
+    about 7 m/s^2, a climb 2.3, a dive 21.9 at the default parameters.
+    """
+    d = np.asarray(direction, dtype=float)
+    T = 2.0 * params.thrust_max / params.mass
+    g = params.gravity
+    dz = d[..., 1]
+    return -g * dz + np.sqrt(np.maximum(T**2 - g**2 * (1.0 - dz**2), 0.0))
+
+
+class ClosedFormPassVelocities:
+    """Pass velocities from the course's geometry alone (no solver), for gates ``0 .. M-2``:
+
+    * direction: the bisector of the incoming leg (from the previous waypoint, the start
+      for gate 0) and the outgoing leg, ``d = a/|a| + b/|b|``: the tangent of a smooth
+      path through the gate;
+    * speed: ``fraction * |d| / 2 * min(sqrt(2 a_in L_in), sqrt(2 a_out L_out))``, where
+      ``sqrt(2 a_in L_in)`` is the speed reached from rest over the incoming leg
+      (length ``L_in``) at the largest acceleration along it (:func:`max_acceleration`),
+      ``sqrt(2 a_out L_out)`` the speed that can still be braked to rest over the
+      outgoing leg (acceleration against it), and ``|d| / 2``, the cosine of half the
+      turn, slows sharp turns (zero for a reversal);
+    * the stop: ``(0, 0)``.
+
+    ``fraction`` (0.75 by default) leaves room for the turn and the next gate; it is a
+    rule of thumb, not fitted. Drag is ignored.
+    """
+
+    def __init__(self, course: Course, params: QuadParams = QuadParams(), fraction: float = 0.75) -> None:
+        if not isinstance(course, Course):
+            raise ValueError(f"course must be a quad2d_env.courses.Course, got {type(course).__name__}")
+        if not (np.isfinite(fraction) and 0 < fraction <= 1):
+            raise ValueError(f"fraction must be a number in (0, 1], got {fraction!r}")
+        self.course, self.params, self.fraction = course, params, float(fraction)
+        points = np.vstack([course.start[:2], course.gates])
+        legs = np.diff(points, axis=0)  # leg i ends at waypoint i
+        length = np.linalg.norm(legs, axis=1)
+        unit = legs / np.where(length > 0, length, 1.0)[:, None]
+        v = np.zeros((course.num_waypoints, 2))
+        for i in range(course.num_waypoints - 1):
+            d = unit[i] + unit[i + 1]
+            norm = float(np.linalg.norm(d))
+            if norm < 1e-9:  # a reversal: pass at rest
+                continue
+            reach = np.sqrt(2.0 * max_acceleration(unit[i], params) * length[i])
+            brake = np.sqrt(2.0 * max_acceleration(-unit[i + 1], params) * length[i + 1])
+            v[i] = self.fraction * 0.5 * norm * min(reach, brake) * d / norm
+        self._v = v
+
+    def pass_velocity(self, gate_index: int) -> tuple[float, float]:
+        vx, vz = self._v[check_gate_index(self.course, gate_index)]
+        return float(vx), float(vz)
+
+
+class WaypointPolicy(Policy):
+    """A goal-conditioned network flying a course, with the pass velocities of a planner.
+
+    Maps a ``Quad2DWaypoints-v0`` observation (any lookahead; one or a batch) to the
+    network's 8 inputs: entries 0-5 (the state relative to the waypoint in force) and
+    the planned velocity at that waypoint (zero at the final stop). The waypoint in
+    force is followed from the observation (:class:`~policies.course_tracking.CourseRows`),
+    so reset the policy at every episode start.
+
+    Args:
+        network_policy: any policy taking ``(8,)`` or ``(n, 8)`` inputs (a
+            :class:`~policies.gcnet.GCNetPolicy` of ``GCNetConfig(inputs=8)``).
+        planner: a :class:`PassVelocityPlanner` (every row flies its course), or a factory
+            ``course -> planner`` called for each course given to :meth:`set_courses`.
+        name: label (default: the network's name).
+        dt: the environment's control period, s (the waypoint tracking predicts a step ahead).
+    """
+
+    def __init__(self, network_policy, planner: PlannerSpec, name: str | None = None,
+                 dt: float = Quad2DConfig().dt) -> None:
+        if not callable(getattr(network_policy, "act", None)):
+            raise ValueError(f"network_policy needs an act(obs) method, got {type(network_policy).__name__}")
+        self.network = network_policy
+        self.eps = getattr(network_policy, "eps", None)
+        """The cost weight the network was trained on, if it says (the course suite's reference)."""
+        self.name = name or getattr(network_policy, "name", "waypoint policy")
+        if isinstance(planner, PassVelocityPlanner):
+            self._factory = None
+            self.rows = CourseRows(planner.course, dt)
+            self._table = {id(planner.course): (planner.course, planned_velocities(planner))}
+        elif callable(planner):
+            self._factory = planner
+            self.rows = CourseRows(None, dt)
+            # id -> (course, velocities); the course is kept so that a reused id is never mistaken for it.
+            self._table: dict[int, tuple[Course, np.ndarray]] = {}
+        else:
+            raise ValueError(f"planner must be a PassVelocityPlanner (course, pass_velocity) or a factory "
+                             f"course -> planner, got {type(planner).__name__}")
+        self._velocities = np.zeros((0, 0, 2))
+
+    def set_courses(self, courses: Sequence[Course]) -> None:
+        """Fly ``courses[i]`` in row i; with a factory, plans each new course once (all rows start afresh)."""
+        courses = list(courses)
+        if self._factory is None:
+            known = self.rows.course
+            if any(c != known for c in courses):
+                raise ValueError(f"this policy's planner is for course {known.name!r}; give WaypointPolicy a "
+                                 "planner factory to fly other courses")
+            courses = [known] * len(courses)  # equal courses share the one plan
+        self.rows.set_courses(courses)
+        for c in courses:
+            if id(c) not in self._table or self._table[id(c)][0] is not c:
+                self._table[id(c)] = (c, planned_velocities(self._factory(c)))
+        self._velocities = np.zeros((0, 0, 2))
+
+    def reset(self, index=None) -> None:
+        if hasattr(self.network, "reset"):
+            self.network.reset(index)
+        self.rows.reset(index)
+
+    def inputs(self, obs: np.ndarray) -> np.ndarray:
+        """The network's ``(n, 8)`` inputs for observation batch ``obs`` (advances the waypoint tracking)."""
+        batch, _ = check_course_observation(obs)
+        gate, _ = self.rows.locate(batch)
+        n = len(batch)
+        if self._velocities.shape[0] != n:
+            m = max(c.num_waypoints for c in self.rows.courses)
+            self._velocities = np.zeros((n, m, 2))
+            for i, c in enumerate(self.rows.courses):
+                self._velocities[i, :c.num_waypoints] = self._table[id(c)][1]
+        return np.concatenate([batch[:, :6], self._velocities[np.arange(n), gate]], axis=1)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        single = np.ndim(obs) == 1
+        x = self.inputs(obs)
+        return np.asarray(self.network.act(x[0] if single else x), dtype=float)
