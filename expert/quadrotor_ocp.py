@@ -425,7 +425,7 @@ def solve_one(x0: ArrayLike, eps: float, K: int = 81, *, params: QuadParams | No
               config: Quad2DConfig | None = None, guess: Guess | None = None, library: Any = None,
               tf_bounds: tuple[float, float] | None = None, retry: bool = True,
               tolerance: Tolerance | None = None, box: Sequence[Sequence[float]] | None = None,
-              rungs: Sequence[str] | None = None, final_velocity: Sequence[float] | None = None,
+              rungs: Sequence[str] | None = None, final_velocity: ArrayLike | None = None,
               free_attitude: bool = False) -> ExpertResult:
     """Solve the paper's problem from relative state ``x0`` with weight ``eps``.
 
