@@ -235,6 +235,7 @@ class DiffGCCourse(DiffGC):
         self.allocation, self.samples = allocation, samples
         self.rows = CourseRows(course, config.dt)
         self.plans: list[CoursePlan | None] = []
+        self._stack: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def set_courses(self, courses: Sequence[Course]) -> None:
         """Fly ``courses[i]`` in row i (all rows start a new episode)."""
@@ -253,18 +254,20 @@ class DiffGCCourse(DiffGC):
         if len(self.plans) != n:
             self.plans, self._t, self._integral = [None] * n, np.zeros(n), np.zeros((n, 2))
         state = np.concatenate([position, batch[:, 2:6]], axis=1)
-        for i, plan in enumerate(self.plans):
-            if plan is None:
-                self.plans[i] = plan_course(state[i], self.rows.courses[i].gates, self.config, self.samples,
-                                            allocation=self.allocation)
+        new = [i for i, plan in enumerate(self.plans) if plan is None]
+        for i in new:
+            self.plans[i] = plan_course(state[i], self.rows.courses[i].gates, self.config, self.samples,
+                                        allocation=self.allocation)
+        if new or self._stack is None or len(self._stack[0]) != n:
+            self._stack = self._stacked()
         d = self._reference(self._t)
         tf = np.array([p.tf for p in self.plans])
         u = self._track(d, state, self._t >= tf)
         self._t += self.config.dt
         return u[0] if single else u
 
-    def _reference(self, t: np.ndarray) -> list[np.ndarray]:
-        """Derivatives 0..4 of every row's plan at its own time, ``(n, 2)`` each."""
+    def _stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every row's plan padded to the most segments: starts (inf past the last), durations, coefficients."""
         n = len(self.plans)
         m = max(len(p.durations) for p in self.plans)
         starts = np.full((n, m), np.inf)
@@ -273,6 +276,12 @@ class DiffGCCourse(DiffGC):
         for i, p in enumerate(self.plans):
             k = len(p.durations)
             starts[i, :k], durations[i, :k], coef[i, :k] = p.starts, p.durations, p.coef
+        return starts, durations, coef
+
+    def _reference(self, t: np.ndarray) -> list[np.ndarray]:
+        """Derivatives 0..4 of every row's plan at its own time, ``(n, 2)`` each."""
+        starts, durations, coef = self._stack
+        n = len(starts)
         seg = np.maximum((t[:, None] >= starts).sum(axis=1) - 1, 0)
         rows = np.arange(n)
         T = durations[rows, seg]

@@ -88,16 +88,19 @@ class ClosedFormPassVelocities:
     * direction: the bisector of the incoming leg (from the previous waypoint, the start
       for gate 0) and the outgoing leg, ``d = a/|a| + b/|b|``: the tangent of a smooth
       path through the gate;
-    * speed: ``fraction * |d| / 2 * min(sqrt(2 a_in L_in), sqrt(2 a_out L_out))``, where
-      ``sqrt(2 a_in L_in)`` is the speed reached from rest over the incoming leg
-      (length ``L_in``) at the largest acceleration along it (:func:`max_acceleration`),
-      ``sqrt(2 a_out L_out)`` the speed that can still be braked to rest over the
-      outgoing leg (acceleration against it), and ``|d| / 2``, the cosine of half the
-      turn, slows sharp turns (zero for a reversal);
+    * speed: ``fraction * |d| / 2 * sqrt(2 a L)``, with ``L`` the shorter of the two legs
+      and ``a`` the acceleration the drone has in every direction, that of a climb
+      (``2 F_max / m - g``, :func:`max_acceleration` straight up): ``sqrt(2 a L)`` is a
+      speed it can both reach from rest over the leg and brake to rest over it, whatever
+      the leg's direction; ``|d| / 2``, the cosine of half the turn, slows sharp turns
+      (zero for a reversal);
     * the stop: ``(0, 0)``.
 
     ``fraction`` (0.75 by default) leaves room for the turn and the next gate; it is a
-    rule of thumb, not fitted. Drag is ignored.
+    rule of thumb, not fitted. Drag is ignored. Against the multi-phase expert's pass
+    speeds (eps = 0.2) on the named courses: zigzag -14 % to +15 %, slalom -13 % to
+    +69 % (the last gate), climb_dive -4 % to -67 % (the dive: the climb's acceleration
+    bounds every direction, so it is slow wherever gravity helps).
     """
 
     def __init__(self, course: Course, params: QuadParams = QuadParams(), fraction: float = 0.75) -> None:
@@ -111,14 +114,14 @@ class ClosedFormPassVelocities:
         length = np.linalg.norm(legs, axis=1)
         unit = legs / np.where(length > 0, length, 1.0)[:, None]
         v = np.zeros((course.num_waypoints, 2))
+        climb = float(max_acceleration(np.array([0.0, 1.0]), params))
         for i in range(course.num_waypoints - 1):
             d = unit[i] + unit[i + 1]
             norm = float(np.linalg.norm(d))
             if norm < 1e-9:  # a reversal: pass at rest
                 continue
-            reach = np.sqrt(2.0 * max_acceleration(unit[i], params) * length[i])
-            brake = np.sqrt(2.0 * max_acceleration(-unit[i + 1], params) * length[i + 1])
-            v[i] = self.fraction * 0.5 * norm * min(reach, brake) * d / norm
+            speed = np.sqrt(2.0 * climb * min(length[i], length[i + 1]))
+            v[i] = self.fraction * 0.5 * norm * speed * d / norm
         self._v = v
 
     def pass_velocity(self, gate_index: int) -> tuple[float, float]:

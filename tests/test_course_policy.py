@@ -55,8 +55,8 @@ def test_closed_form_velocities_are_finite_within_the_limits_and_zero_at_the_sto
     assert planner.pass_velocity(course.num_waypoints - 1) == (0.0, 0.0)
     points = np.vstack([course.start[:2], course.gates])
     legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    a_max = max_acceleration(np.array([0.0, -1.0]), CFG.params)  # a dive: the largest of any direction
-    bound = planner.fraction * np.sqrt(2 * a_max * np.minimum(legs[:-1], legs[1:]))
+    climb = max_acceleration(np.array([0.0, 1.0]), CFG.params)  # the least of any direction
+    bound = planner.fraction * np.sqrt(2 * climb * np.minimum(legs[:-1], legs[1:]))
     assert np.all(np.linalg.norm(v[:-1], axis=1) <= bound + 1e-9)
 
 
