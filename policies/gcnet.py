@@ -26,14 +26,30 @@ from typing import Any
 
 import numpy as np
 
+from quad2d_env.dynamics import STATE_NAMES
+
 from .mlp import (ACTIVATION_NAMES, MLPConfig, MLPNetwork, MLPPolicy, expand_inputs, from_state_dict,
                   parse_header, read_network)
 from .model_files import model_files
 
 __all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
-           "ACTIVATION_NAMES", "expand_inputs", "add_asinh_features", "widen_gcnet", "parse_description"]
+           "ACTIVATION_NAMES", "expand_inputs", "add_asinh_features", "widen_gcnet", "parse_description",
+           "GOAL_NAMES", "input_names"]
 
-_TORCH_NAMES = ("GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "widen_gcnet")
+_TORCH_NAMES = ("GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "add_goal_inputs",
+                "widen_gcnet")
+
+GOAL_NAMES = ("vx_f", "vz_f")
+"""The goal-conditioned G&CNet's two extra inputs: the velocity to arrive with (the dataset's columns)."""
+
+
+def input_names(config: GCNetConfig) -> tuple[str, ...]:
+    """The columns a network with ``config`` reads: the relative state, then :data:`GOAL_NAMES` if it has 8 inputs."""
+    if config.inputs == len(STATE_NAMES):
+        return tuple(STATE_NAMES)
+    if config.inputs == len(STATE_NAMES) + len(GOAL_NAMES):
+        return (*STATE_NAMES, *GOAL_NAMES)
+    raise ValueError(f"a G&CNet reads the 6 state inputs, or 8 with the goal velocity; this one has {config.inputs}")
 
 
 def __getattr__(name: str) -> Any:

@@ -19,7 +19,7 @@ from .gcnet import GCNetConfig, expand_inputs, parse_description
 from .mlp import canonical_tensors, from_state_dict, write_network
 from .model_files import read_model
 
-__all__ = ["GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "widen_gcnet",
+__all__ = ["GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "add_goal_inputs", "widen_gcnet",
            "torch_features"]
 
 ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
@@ -91,6 +91,41 @@ def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np
     new._first_linear().weight.zero_()
     new._first_linear().weight[:, :n] = old_state["mlp.0.weight"]
     return new.to(old_state["mlp.0.weight"].device)
+
+
+@torch.no_grad()
+def add_goal_inputs(model: GCNet, goals: np.ndarray, asinh_scale: float = 1000.0) -> GCNet:
+    """``model`` with the desired final velocity ``(vx_f, vz_f)`` as two more inputs, computing the same function.
+
+    The goal-conditioned G&CNet of :data:`policies.gcnet.GOAL_NAMES`: the new inputs get zero
+    weights, so fine-tuning starts from ``model`` itself (which flies to rest), and are
+    standardised over ``goals`` (``(n, 2)``). A network with asinh features gets the goal's
+    too, with ``asinh_scale`` (so large that ``asinh(v / scale)`` is nearly linear in v).
+    """
+    cfg = model.config
+    if cfg.inputs != 6:
+        raise ValueError(f"add_goal_inputs: this G&CNet already has {cfg.inputs} inputs, not the state's 6")
+    goals = np.asarray(goals, dtype=np.float64)
+    if goals.ndim != 2 or goals.shape[1] != 2 or not np.isfinite(goals).all():
+        raise ValueError(f"add_goal_inputs: goals must be a finite (n, 2) array, got shape {goals.shape}")
+    scales = (*cfg.asinh_scales, asinh_scale, asinh_scale) if cfg.asinh_scales else ()
+    new = GCNet(dataclasses.replace(cfg, inputs=8, asinh_scales=scales))
+    old_state = model.state_dict()
+    old_first, new_first = model._first_linear(), new._first_linear()
+    new.load_state_dict({k: v for k, v in old_state.items()
+                         if k not in ("input_mean", "input_scale", "mlp.0.weight", "mlp.0.bias")}, strict=False)
+    # Feature columns: [state 6, goal 2] then, with asinh features, [asinh state 6, asinh goal 2].
+    old_cols = [0, 1, 2, 3, 4, 5] + ([8, 9, 10, 11, 12, 13] if scales else [])
+    goal_cols = [6, 7] + ([14, 15] if scales else [])
+    goal_feats = np.concatenate([goals, np.arcsinh(goals / asinh_scale)], axis=1) if scales else goals
+    std = goal_feats.std(axis=0)
+    new.input_mean[old_cols], new.input_scale[old_cols] = old_state["input_mean"], old_state["input_scale"]
+    new.input_mean[goal_cols] = torch.from_numpy(goal_feats.mean(axis=0))
+    new.input_scale[goal_cols] = torch.from_numpy(np.where(std > 1e-12, std, 1.0))
+    new_first.weight.zero_()
+    new_first.weight[:, old_cols] = old_first.weight
+    new_first.bias.copy_(old_first.bias)
+    return new.to(old_first.weight.device)
 
 
 @torch.no_grad()

@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 import torch
 
+from evaluate.registry import shipped_gcnet
 from policies.cascaded_pd import CascadedPD
 from policies.gcnet import GCNetPolicy, load_gcnet, save_gcnet
 from quad2d_env import PAPER_INITIAL_BOX
@@ -471,3 +472,44 @@ def test_empty_split_of_a_tiny_dataset_writes_its_mae_as_json_null(tmp_path):
     assert "NaN" not in text
     mae = {row["split"]: row for row in _json.loads(text)["metadata"]["mae"]}
     assert mae["val"]["pairs"] == 0 and mae["val"]["mae_u1"] is None and mae["train"]["mae_u1"] is not None
+
+
+# The goal-conditioned G&CNet (consecutive manoeuvres): the velocity to arrive with is an input.
+@pytest.fixture(scope="module")
+def goal_dataset(tmp_path_factory):
+    from expert.dataset import DatasetSpec, generate
+
+    out = tmp_path_factory.mktemp("goal") / "fv"
+    generate(DatasetSpec(n=10, eps=0.2, seed=5, K=21, shard_size=5, library_size=0, final_speed=(0.5, 2.0),
+                         free_attitude=True), out, workers=1, progress=False, log=lambda m: None)
+    return out
+
+
+def test_goal_inputs_added_to_a_state_network_leave_its_controls_unchanged():
+    from policies.gcnet import add_goal_inputs, input_names
+
+    model = load_gcnet(shipped_gcnet(0.2))
+    goal = add_goal_inputs(model, np.random.default_rng(0).uniform(-3, 3, (200, 2)))
+    x = np.random.default_rng(1).normal(size=(50, 6))
+    v = np.random.default_rng(2).uniform(-3, 3, (50, 2))
+    np.testing.assert_array_equal(GCNetPolicy(goal).act(np.hstack([x, v])), GCNetPolicy(model).act(x))
+    assert input_names(goal.config)[-2:] == ("vx_f", "vz_f") and sum(p.numel() for p in goal.parameters()) <= 25_000
+
+
+def test_goal_training_reads_the_final_velocity_and_a_rest_dataset_gives_goal_zero(goal_dataset, datasets,
+                                                                                   tmp_path):
+    out = tmp_path / "goal"
+    _bc("--data", goal_dataset, datasets / "a", "--goal", "--init", shipped_gcnet(0.2), "--out", out,
+        "--epochs", 1, "--hold-labels", "--hold-synthetic", 20)
+    policy = GCNetPolicy.load(out)
+    assert policy.config.inputs == 8 and policy.config.metadata["bc"]["goal"] is True
+    assert policy.act(np.zeros(8)).shape == (2,)
+    with pytest.raises(ValueError, match=r"shape \(8,\)"):
+        policy.act(np.zeros(6))
+
+
+def test_goal_training_refuses_dagger_labels(datasets, tmp_path, capsys):
+    labels = tmp_path / "labels.parquet"
+    pd.DataFrame({"x": [0.0]}).to_parquet(labels)
+    err = _refused(capsys, "--data", datasets / "a", "--goal", "--out", tmp_path / "x", "--dagger-labels", labels)
+    assert "--goal with --dagger-labels" in err and list(tmp_path.iterdir()) == [labels]

@@ -43,7 +43,7 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from policies.gcnet import GCNet, GCNetConfig, model_files, save_gcnet
+from policies.gcnet import GOAL_NAMES, GCNet, GCNetConfig, input_names, model_files, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 from train.hold_labels import HoldLabels, HoverRegulator, hold_pairs, relabel
 
@@ -86,6 +86,9 @@ class BCConfig:
     speed"). Off by default so that the shipped networks' commands reproduce as they ran.
     Worker threads inherit the mode when torch starts its thread pool, so the commands set it
     first thing; a caller of :func:`train_gcnet_bc` that ran parallel torch work before should too."""
+    goal: bool = False
+    """Also feed the velocity to arrive with (``vx_f, vz_f``, :data:`policies.gcnet.GOAL_NAMES`): the
+    goal-conditioned G&CNet for consecutive manoeuvres. Rows of a dataset that stops at rest have goal 0."""
     threads: int = 1
     """CPU threads for torch; the paper's small MLP at minibatch 256 trains fastest on one
     (thread synchronisation costs more than it saves); raise it for wide nets or big batches."""
@@ -117,11 +120,11 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _arrays(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    missing = [c for c in (*STATE_NAMES, *CONTROL_NAMES) if c not in frame.columns]
+def _arrays(frame: pd.DataFrame, names: Sequence[str] = STATE_NAMES) -> tuple[np.ndarray, np.ndarray]:
+    missing = [c for c in (*names, *CONTROL_NAMES) if c not in frame.columns]
     if missing:
         raise ValueError(f"dataset is missing columns {missing}")
-    x = np.array(frame[list(STATE_NAMES)].to_numpy(np.float64))  # a writable copy for torch
+    x = np.array(frame[list(names)].to_numpy(np.float64))  # a writable copy for torch
     u = np.array(frame[list(CONTROL_NAMES)].to_numpy(np.float32))
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
         raise ValueError("dataset holds non-finite states or controls")
@@ -137,7 +140,7 @@ def _predict(model: GCNet, x: np.ndarray, device: torch.device, chunk: int = 655
 def action_errors(model: GCNet, frame: pd.DataFrame, device: str = "cpu") -> np.ndarray:
     """``|u_net - u_expert|`` at every node of ``frame``, ``(n, 2)`` (u1, u2), in the frame's row order."""
     dev = _device(device)
-    x, u = _arrays(frame)
+    x, u = _arrays(frame, input_names(model.config))
     return np.abs(_predict(model.to(dev).eval(), x, dev) - u)
 
 
@@ -177,12 +180,16 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     device = _device(config.device)
-    x_train, u_train = _arrays(splits["train"])
-    x_val, u_val = _arrays(splits["val"])
+    names = input_names(init.config) if init is not None else (*STATE_NAMES, *GOAL_NAMES) if config.goal \
+        else tuple(STATE_NAMES)
+    if init is not None and config.goal != (len(names) > len(STATE_NAMES)):
+        raise ValueError(f"BCConfig.goal is {config.goal} but the network to fine-tune reads {list(names)}")
+    x_train, u_train = _arrays(splits["train"], names)
+    x_val, u_val = _arrays(splits["val"], names)
     if len(x_train) == 0:
         raise ValueError("the training split is empty")
     if init is None:
-        model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation,
+        model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation, inputs=len(names),
                                   asinh_scales=config.asinh_scales, metadata=dict(metadata or {})))
         model.set_normalisation(x_train)
     else:
@@ -291,6 +298,16 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
     model.eval()
     report = mae_by_split(model, splits if report_splits is None else report_splits, config.device)
     return model.cpu(), pd.DataFrame(history), report
+
+
+def _relabel_rest(frame: pd.DataFrame, hold: HoldLabels, regulator: HoverRegulator) -> pd.DataFrame:
+    """:func:`relabel` of the rows whose goal is rest (all rows of a frame without goal columns)."""
+    if not set(GOAL_NAMES) <= set(frame.columns):
+        return relabel(frame, hold, regulator)
+    rest = (frame[list(GOAL_NAMES)] == 0.0).all(axis=1).to_numpy()
+    out = frame.copy()
+    out.loc[rest] = relabel(frame.loc[rest].reset_index(drop=True), hold, regulator).set_axis(frame.index[rest])
+    return out
 
 
 def load_splits(path: str | Path, seed: int = 0, final_node: bool = False,
@@ -488,6 +505,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                              " is refused otherwise)")
     parser.add_argument("--allow-mixed-eps", action="store_true",
                         help="with --init: fine-tune a network made for another eps than the data's")
+    parser.add_argument("--goal", action="store_true",
+                        help="the goal-conditioned G&CNet: also feed the velocity to arrive with (vx_f, vz_f); a"
+                             " dataset that stops at rest gives goal 0; with --init, a state-only network gets the"
+                             " goal inputs with zero weights")
     parser.add_argument("--hold-labels", action="store_true",
                         help="near hover, blend the labels into a delay-robust LQR regulator (train/hold_labels.py)")
     parser.add_argument("--hold-synthetic", type=int, default=0, metavar="N",
@@ -516,6 +537,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error(f"--hidden widths must be >= 1, got {args.hidden}")
     if args.asinh_scales is not None and not all(math.isfinite(c) and c > 0 for c in args.asinh_scales):
         parser.error(f"--asinh-scales must be positive numbers, got {args.asinh_scales}")
+    if args.goal and args.dagger_labels is not None:
+        parser.error("--goal with --dagger-labels: the labels of train.gcnet_dagger have no goal velocity")
     if args.dagger_labels is None and (args.dagger_rounds is not None or args.label_weight != 1):
         parser.error("--dagger-rounds and --label-weight need --dagger-labels")
     weights_out, meta_out = model_files(args.out)
@@ -528,12 +551,16 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
                       patience=args.patience, seed=args.seed, device=args.device, hidden=hidden,
                       activation=args.activation, threads=args.threads, precision=args.precision,
-                      flush_denormal=args.flush_denormal,
+                      flush_denormal=args.flush_denormal, goal=args.goal,
                       asinh_scales=tuple(args.asinh_scales or ()))
     try:
         loaded = [load_splits(path, allow_incomplete=args.allow_incomplete) for path in args.data]
     except ValueError as exc:
         parser.error(f"--data: {exc}; pass --allow-incomplete to train on what is there")
+    if args.goal:  # a dataset that stops at rest: its goal is zero velocity
+        for sp, _ in loaded:
+            for name, frame in sp.items():
+                sp[name] = frame.assign(**{g: frame[g] if g in frame else 0.0 for g in GOAL_NAMES})
     splits = loaded[0][0]
     eps = {m.get("eps") for _, m in loaded}
     if len(eps) > 1:
@@ -557,8 +584,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             parser.error(f"--hold-q / --hold-r / --hold-scales / --hold-radii / --hold-synthetic: {exc}")
         regulator = HoverRegulator(hold)
         extra = [hold_pairs(hold, regulator, config.seed)] if hold.synthetic else []
-        splits["train"] = pd.concat([relabel(splits["train"], hold, regulator), *extra], ignore_index=True)
-        splits["val"] = relabel(splits["val"], hold, regulator)
+        if args.goal:  # the regulator holds a target at rest: it labels goal-0 states only
+            extra = [e.assign(**{g: 0.0 for g in GOAL_NAMES}) for e in extra]
+        splits["train"] = pd.concat([_relabel_rest(splits["train"], hold, regulator), *extra], ignore_index=True)
+        splits["val"] = _relabel_rest(splits["val"], hold, regulator)
     elif (args.hold_synthetic or args.hold_r != HoldLabels.r or tuple(args.hold_scales) != HoldLabels.scales
           or tuple(args.hold_q) != HoldLabels.q
           or tuple(args.hold_radii) != (HoldLabels.inner, HoldLabels.outer)):
@@ -576,6 +605,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             init = widen_gcnet(init, config.hidden, seed=config.seed)
         if args.asinh_scales is not None:  # the same function, with room to use the new features
             init = add_asinh_features(init, config.asinh_scales, splits["train"][list(STATE_NAMES)].to_numpy(np.float64))
+        if args.goal and init.config.inputs == len(STATE_NAMES):  # the same function, with the goal inputs
+            from policies.gcnet import add_goal_inputs
+
+            init = add_goal_inputs(init, splits["train"][list(GOAL_NAMES)].to_numpy(np.float64))
     metadata = training_metadata(args.data, [m for _, m in loaded], command, config,
                                  None if init is None else (args.init, meta0))
     if args.dagger_labels is not None:
@@ -588,6 +621,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         metadata["mixed_eps"] = {"init": init_eps, "data": data_eps}
     key = data_key([m for _, m in loaded], [*(args.dagger_labels or ()), *([model_files(args.init)[0]] if init else [])],
                    {"dagger_rounds": args.dagger_rounds, "label_weight": args.label_weight,
+                    **({"goal": True} if args.goal else {}),
                     **({"hold_labels": hold.as_dict()} if hold is not None else {})})
     metadata["data_sha256"] = key
     if hold is not None:  # the training and validation labels near hover; the test MAE is against the expert's
