@@ -2,12 +2,14 @@
 
     python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay delay-sweep robustness]
                                    [--box-n 1000] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
-                                   [--hold 2.0] [--out outputs/leaderboard] [--write]
+                                   [--hold 2.0] [--out outputs/leaderboard] [--workers N] [--write]
 
 Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
 suite, and plots into ``--out``; ``--write`` also replaces LEADERBOARD.md at the
 top of the repository with the table, the command, the date and the machine
 (only the default full run may: every policy, every suite, the default sizes).
+The flights run in ``--workers`` processes (default: every core); the tables are the
+same for any number.
 
 Success is arrive and hold: the drone reaches the arrival region and stays in
 it for ``--hold`` seconds (``evaluate.suites.HOLD``); "reached once" is the
@@ -22,8 +24,8 @@ import argparse
 import datetime as dt
 import sys
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Callable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -31,8 +33,8 @@ import pandas as pd
 from quad2d_env.config import Quad2DConfig
 
 from . import suites as S
-from .registry import make_factories
 from .machine import machine_line
+from .registry import make_factories
 from .stability import policy_delay_margin
 from .workspace import require_repository
 
@@ -106,62 +108,92 @@ def sweep_limit(sweep: pd.DataFrame, level: float = 0.98) -> float:
     return float(held.index[last - 1]) if last > 0 else np.nan
 
 
+def _margin_cell(make, config: Quad2DConfig) -> float:
+    try:
+        return policy_delay_margin(make(config), config.params)
+    except ValueError:
+        return np.nan  # unstable at hover without delay, or no smooth Jacobian
+
+
 def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
                     config: Quad2DConfig = Quad2DConfig(), box_n: int = BOX_N, delay_n: int = 100,
                     grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None, robust_n: int = 100,
                     optimal_tf: Mapping[str, np.ndarray] | None = None, log=print,
-                    hold: float = S.HOLD) -> tuple[pd.DataFrame, dict]:
-    """Run the suites and return (ranked table, {suite: per-case table}); margins in ``table.attrs``."""
+                    hold: float = S.HOLD, workers: int = 1, flight_paths: bool = False,
+                    progress: bool = False) -> tuple[pd.DataFrame, dict]:
+    """Run the suites and return (ranked table, {suite: per-case table}); margins in ``table.attrs``.
+
+    Every (suite, case, policy) flight is a cell (:class:`evaluate.suites.Cell`); all cells run
+    together in ``workers`` processes (1: in this one), each computed once, and the tables are
+    the same whatever ``workers`` is. ``flight_paths`` also flies the flight test without the
+    hold window for its plot (``table.attrs["flight_paths"]``, see :func:`plot_results`).
+    """
     unknown = set(suites) - set(SUITES)
     if unknown:
         raise ValueError(f"unknown suites {sorted(unknown)}; available: {list(SUITES)}")
-    results: dict[str, pd.DataFrame] = {}
-    everything = policies
+    start = time.perf_counter()
+    plans: dict[str, S.Plan] = {}
     for suite in suites:
         # Some controllers (the re-solving expert) declare the suites they are cheap enough for.
-        policies = {n: f for n, f in everything.items() if suite in getattr(f, "suites", SUITES)}
-        start = time.perf_counter()
+        chosen = {n: f for n, f in policies.items() if suite in getattr(f, "suites", SUITES)}
         if suite == "flight-test":
-            results[suite] = S.flight_test(policies, config, reference, hold=hold)
+            plans[suite] = S.flight_test_plan(chosen, config, reference, hold=hold)
         elif suite == "sigma-grid":
-            pol = dict(policies)
-            if "DiffG&C" not in pol:
-                pol["DiffG&C"] = make_factories(["DiffG&C"])["DiffG&C"]
-            results[suite] = S.sigma_grid(pol, config, *grid, hold=hold)
+            if "DiffG&C" not in chosen:
+                chosen["DiffG&C"] = make_factories(["DiffG&C"])["DiffG&C"]
+            plans[suite] = S.sigma_grid_plan(chosen, config, *grid, hold=hold)
         elif suite == "box":
             tf = optimal_tf(box_n, seed) if callable(optimal_tf) else optimal_tf
-            results[suite] = S.paper_box(policies, config, box_n, seed, tf, hold=hold)
+            plans[suite] = S.paper_box_plan(chosen, config, box_n, seed, tf, hold=hold)
         elif suite == "delay":
-            results[suite] = S.delays(policies, config, n=delay_n, seed=seed, reference=reference, hold=hold)
+            plans[suite] = S.delays_plan(chosen, config, n=delay_n, seed=seed, reference=reference, hold=hold)
         elif suite == "delay-sweep":
-            results[suite] = S.delay_sweep(policies, config, n=delay_n, seed=seed, hold=hold)
+            plans[suite] = S.delay_sweep_plan(chosen, config, n=delay_n, seed=seed, hold=hold)
         elif suite == "robustness":
-            results[suite] = S.robustness(policies, config, n=robust_n, seed=seed, hold=hold)
-        log(f"  {suite}: {time.perf_counter() - start:.1f} s")
-    margins = {}
+            plans[suite] = S.robustness_plan(chosen, config, n=robust_n, seed=seed, hold=hold)
     if "delay" in suites or "delay-sweep" in suites:
-        for name, make in everything.items():
-            if "delay" not in getattr(make, "suites", SUITES):
-                continue
-            try:
-                margins[name] = policy_delay_margin(make(config), config.params)
-            except ValueError:
-                margins[name] = np.nan  # unstable at hover without delay, or no smooth Jacobian
+        named = [n for n, make in policies.items() if "delay" in getattr(make, "suites", SUITES)]
+        plans["margins"] = S.Plan([S.Cell(n, _margin_cell, (config,)) for n in named],
+                                  lambda values: dict(zip(named, values)))
+    if flight_paths and "flight-test" in suites:
+        plans["paths"] = S.flight_path_plan(policies, config)
+    everything = dict(policies)
+    if "sigma-grid" in plans:
+        everything.setdefault("DiffG&C", make_factories(["DiffG&C"])["DiffG&C"])
+    cells = [c for plan in plans.values() for c in plan.cells]
+    results_all = S.run_cells(cells, everything, workers, progress=progress)
+    results: dict[str, pd.DataFrame] = {}
+    at = 0
+    extras: dict = {}
+    for suite, plan in plans.items():
+        part = results_all[at: at + len(plan.cells)]
+        at += len(plan.cells)
+        if suite in SUITES:
+            results[suite] = plan.assemble(part)
+        else:
+            extras[suite] = plan.assemble(part)
+    log(f"  {len(cells)} flights ({', '.join(results)}) in {time.perf_counter() - start:.1f} s"
+        f" with {workers} worker{'s' if workers != 1 else ''}")
+    margins = extras.get("margins", {})
     table = rank(results, margins)
     table.attrs["margins"] = margins
+    if "paths" in extras:
+        table.attrs["flight_paths"] = extras["paths"]
     return table, results
 
 
 def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Callable], config: Quad2DConfig,
-                 out: Path, margins: Mapping[str, float] | None = None) -> list[Path]:
+                 out: Path, margins: Mapping[str, float] | None = None,
+                 paths: Mapping[str, list] | None = None) -> list[Path]:
     """Figures: sigma heatmaps, flight-test paths, box arrival-time CDFs, success against delay,
-    the delay sweep with each policy's hover delay margin marked on its curve."""
+    the delay sweep with each policy's hover delay margin marked on its curve.
+
+    ``paths``: the flight test's x-z paths per policy (``run_leaderboard(..., flight_paths=True)``);
+    flown here when None."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from .rollout import fly_batch
 
     written = []
     if "sigma-grid" in results:
@@ -184,13 +216,12 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
             fig.savefig(written[-1], dpi=120)
             plt.close(fig)
     if "flight-test" in results:
-        starts = np.tile(S.FLIGHT_TEST_START, (3, 1))
+        if paths is None:
+            paths = S.flight_path_plan(policies, config).run(policies)
         fig, axes = plt.subplots(1, 3, figsize=(14, 4), constrained_layout=True)
-        for name, make in policies.items():
-            flights = fly_batch(make(config), config, starts, S.FLIGHT_TEST_TARGETS)
-            for i, ax in enumerate(axes):
-                _, states, _ = flights.flight(i)
-                ax.plot(states[:, 0], states[:, 1], label=name)
+        for name in policies:
+            for ax, xz in zip(axes, paths[name]):
+                ax.plot(xz[:, 0], xz[:, 1], label=name)
         for ax, tg in zip(axes, S.FLIGHT_TEST_TARGETS):
             ax.plot(*tg, "g+", ms=14, mew=2)
             ax.set(title=f"flight test to ({tg[0]:g}, {tg[1]:g})", xlabel="x [m]", ylabel="z [m]", aspect="equal")
@@ -306,9 +337,12 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                         help="hold window [s]: success is arriving and staying this long (default %(default)s)")
     parser.add_argument("--write", action="store_true",
                         help="replace LEADERBOARD.md with this run (only the default full run may)")
+    parser.add_argument("--workers", type=int, default=S.default_workers(),
+                        help="processes flying the suites (default: every core, %(default)s); the tables do not "
+                             "depend on it")
     args = parser.parse_args(argv)
-    if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1:
-        parser.error("--box-n, --delay-n, --robust-n and --grid must be positive")
+    if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1 or args.workers < 1:
+        parser.error("--box-n, --delay-n, --robust-n, --grid and --workers must be positive")
     if not (np.isfinite(args.hold) and args.hold >= 0):
         parser.error(f"--hold must be a finite number of seconds >= 0, got {args.hold}")
     if args.models is not None and not args.models.is_dir():
@@ -335,17 +369,22 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if not args.no_expert:
         from .references import optimal_tf_for_box, reference_trajectory
 
-        reference, optimal_tf = reference_trajectory, lambda n, seed: optimal_tf_for_box(policies, n, seed)
+        reference = reference_trajectory
+
+        def optimal_tf(n, seed):
+            return optimal_tf_for_box(policies, n, seed, workers=args.workers)
     print(f"leaderboard: {list(policies)} on {args.suites}")
     table, results = run_leaderboard(policies, tuple(args.suites), box_n=args.box_n, delay_n=args.delay_n,
                                      grid=tuple(args.grid), seed=args.seed, reference=reference,
-                                     optimal_tf=optimal_tf, robust_n=args.robust_n, hold=args.hold)
+                                     optimal_tf=optimal_tf, robust_n=args.robust_n, hold=args.hold,
+                                     workers=args.workers, flight_paths=True, progress=True)
     args.out.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out / "leaderboard.csv", index=False)
     (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")
     for suite, frame in results.items():
         frame.to_csv(args.out / f"{suite}.csv", index=False)
-    plots = plot_results(results, policies, Quad2DConfig(), args.out, table.attrs.get("margins"))
+    plots = plot_results(results, policies, Quad2DConfig(), args.out, table.attrs.get("margins"),
+                         table.attrs.get("flight_paths"))
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"\ntables and plots in {args.out}/: " + ", ".join(p.name for p in plots))
@@ -374,7 +413,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         for plot in plots:
             shutil.copy(plot, docs / plot.name)
         extra += ["## Plots", "", *[f"![{p.stem}](docs/leaderboard/{p.name})" for p in plots], ""]
-        stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
         command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
         text = "\n".join([
             "# Leaderboard", "",

@@ -44,6 +44,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
     parser.add_argument("--policies", nargs="+", default=None, help="default: every controller")
     parser.add_argument("--write", action="store_true", help="also update LEADERBOARD.md")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes for the leaderboard's flights (default: every core)")
     args = parser.parse_args(argv)
     if args.trajectories < 10 or args.epochs < 1:
         parser.error("--trajectories must be >= 10 and --epochs >= 1")
@@ -51,6 +53,8 @@ def main(argv: list[str] | None = None) -> None:
              "--box-n", str(args.box_n), "--delay-n", str(args.delay_n), "--grid", *map(str, args.grid)]
     if args.policies:
         board += ["--policies", *args.policies]
+    if args.workers is not None:
+        board += ["--workers", str(args.workers)]
     if args.from_scratch:
         models = args.out / "models"
         for eps in EPS:

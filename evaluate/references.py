@@ -12,8 +12,8 @@ leaderboard do not solve again.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Callable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -62,29 +62,90 @@ def _optimal_arrival(result, config: Quad2DConfig) -> float:
     return arrival_time(t, x, (0.0, 0.0), config.arrival_radius, config.arrival_speed)
 
 
-def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "default", progress: bool = True,
-              config: Quad2DConfig = Quad2DConfig()) -> pd.DataFrame:
-    """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed).
+SHIPPED = "reference_times"
+"""The package folder of shipped :func:`expert_tf` tables (the leaderboard's box starts, seed 0, both eps),
+named as in the cache; each is spot-checked against the expert before use (:data:`SPOT_CHECKS`)."""
+SPOT_CHECKS = 3
+"""Starts of a shipped table solved again on first use; a mismatch means the expert changed: all are solved."""
 
-    Cached on disk, keyed by the starts, eps and the arrival criterion.
-    """
-    from tqdm.auto import tqdm
 
+def _key(starts: np.ndarray, config: Quad2DConfig) -> int:
+    values = np.append(starts.ravel(), [config.arrival_radius, config.arrival_speed])
+    return int(pd.util.hash_array(np.round(values, 12)).sum() % (2**61))
+
+
+def _solve_rows(starts: np.ndarray, eps: float, config: Quad2DConfig) -> list[dict]:
     from expert.quadrotor_ocp import solve_one
 
-    starts = np.asarray(starts, dtype=float)
-    cache = cache_dir() if cache == "default" else cache
-    key = pd.util.hash_array(np.round(np.append(starts.ravel(), [config.arrival_radius, config.arrival_speed]),
-                                      12)).sum() % (2**61)
-    path = None if cache is None else cache / f"expert_tf_eps{eps:g}_n{len(starts)}_{key:x}.csv"
-    if path is not None and path.is_file():
-        return pd.read_csv(path)
     rows = []
-    for x0 in tqdm(starts, desc=f"expert t_f (eps={eps:g})", disable=not progress, unit="solve"):
+    for x0 in starts:
         r = solve_one(x0, eps, config=config)
         rows.append({"tf": r.tf if r.success else np.nan,
                      "arrival": _optimal_arrival(r, config) if r.success else np.nan})
-    table = pd.DataFrame(rows)
+    return rows
+
+
+def _solve(starts: np.ndarray, eps: float, config: Quad2DConfig, progress: bool, workers: int) -> pd.DataFrame:
+    """Solve every start, in ``workers`` processes (chunks of starts; each solve is independent)."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(starts), desc=f"expert t_f (eps={eps:g})", disable=not progress, unit="solve")
+    size = max(1, min(10, -(-len(starts) // (4 * max(workers, 1)))))  # several chunks per worker, at most 10 starts
+    chunks = [starts[i: i + size] for i in range(0, len(starts), size)]
+    rows: list[dict] = []
+    if workers <= 1 or len(chunks) <= 1:
+        for chunk in chunks:
+            rows += _solve_rows(chunk, eps, config)
+            bar.update(len(chunk))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
+            for chunk_rows in pool.map(_solve_rows, chunks, [eps] * len(chunks), [config] * len(chunks)):
+                rows += chunk_rows
+                bar.update(len(chunk_rows))
+    bar.close()
+    return pd.DataFrame(rows, columns=["tf", "arrival"])
+
+
+def _shipped(name: str, starts: np.ndarray, eps: float, config: Quad2DConfig) -> pd.DataFrame | None:
+    """The shipped table ``name`` if there is one and its spot checks match the expert, else None."""
+    import warnings
+    from importlib import resources
+
+    entry = resources.files("evaluate").joinpath(SHIPPED, name)
+    if not entry.is_file():
+        return None
+    with entry.open("r") as fh:
+        table = pd.read_csv(fh)
+    picks = np.unique(np.linspace(0, len(starts) - 1, SPOT_CHECKS).round().astype(int))
+    fresh = pd.DataFrame(_solve_rows(starts[picks], eps, config))
+    if len(table) != len(starts) or not np.allclose(fresh.to_numpy(float), table.iloc[picks].to_numpy(float),
+                                                    rtol=1e-6, atol=1e-6, equal_nan=True):
+        warnings.warn(f"the shipped expert times {name} do not match the expert at starts {picks.tolist()}: "
+                      "solving them all", stacklevel=3)
+        return None
+    return table
+
+
+def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "default", progress: bool = True,
+              config: Quad2DConfig = Quad2DConfig(), workers: int = 1) -> pd.DataFrame:
+    """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed).
+
+    Cached on disk, keyed by the starts, eps and the arrival criterion. On a cache miss the
+    shipped table of the same key (``evaluate/reference_times``, spot-checked against the
+    expert) is used if there is one; else every start is solved, in ``workers`` processes.
+    """
+    starts = np.asarray(starts, dtype=float)
+    cache = cache_dir() if cache == "default" else cache
+    name = f"expert_tf_eps{eps:g}_n{len(starts)}_{_key(starts, config):x}.csv"
+    path = None if cache is None else Path(cache) / name
+    if path is not None and path.is_file():
+        return pd.read_csv(path)
+    table = _shipped(name, starts, eps, config)
+    if table is None:
+        table = _solve(starts, eps, config, progress, workers)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         table.to_csv(path, index=False)
@@ -92,12 +153,12 @@ def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "defaul
 
 
 def optimal_tf_for_box(policies: Mapping[str, Callable], n: int, seed: int,
-                       config: Quad2DConfig = Quad2DConfig()) -> dict[str, pd.DataFrame]:
+                       config: Quad2DConfig = Quad2DConfig(), workers: int = 1) -> dict[str, pd.DataFrame]:
     """For each policy with an eps: the expert's t_f and arrival time over the box suite's starts."""
     starts = box_starts(config, n, seed)
     out = {}
     for name, make in policies.items():
         eps = getattr(make(config), "eps", None)
         if eps is not None:
-            out[name] = expert_tf(starts, float(eps), config=config)
+            out[name] = expert_tf(starts, float(eps), config=config, workers=workers)
     return out

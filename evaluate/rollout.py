@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -105,7 +105,18 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
     until each episode has ended (held, failed, or ``config.max_episode_time``); a
     finished drone's later samples are not part of its flight. ``params``
     optionally gives each drone its own :class:`QuadParams` (model mismatch).
+
+    BLAS runs on one thread meanwhile: the policies' matrices are small, and splitting them
+    between threads costs more than it saves (several times more on a busy machine).
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _fly_batch(policy, config, states, targets, params)
+
+
+def _fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndarray,
+               params: list | None) -> Flights:
     states = np.atleast_2d(np.asarray(states, dtype=float))
     n = len(states)
     targets = np.broadcast_to(np.asarray(targets, dtype=float), (n, 2)).copy()

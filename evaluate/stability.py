@@ -17,7 +17,7 @@ copy; the NumPy networks already compute in float64.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -51,7 +51,7 @@ def delay_margin_linear(A: np.ndarray, B: np.ndarray, K: np.ndarray,
     for branch in range(moduli.shape[1]):
         g = moduli[:, branch]
         for k in np.flatnonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0):
-            w = brentq(lambda v: np.abs(_sorted_moduli(A, B, K, v))[branch] - 1.0, ws[k], ws[k + 1], xtol=1e-12)
+            w = brentq(lambda v, branch=branch: np.abs(_sorted_moduli(A, B, K, v))[branch] - 1.0, ws[k], ws[k + 1], xtol=1e-12)
             phase = np.angle(_sorted_moduli(A, B, K, w)[branch])
             # e^{-j w tau} lambda = 1  <=>  w tau = arg(lambda) (mod 2 pi)
             best = min(best, np.mod(phase, 2 * np.pi) / w)

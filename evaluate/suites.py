@@ -28,8 +28,13 @@ at least once without failing. The arrival time is always the first arrival.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-from typing import Callable, Mapping
+import hashlib
+import os
+import pickle
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -42,7 +47,8 @@ from .rollout import Flights, fly_batch
 __all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays", "robustness",
            "ROBUSTNESS_CASES", "perturbed", "HOLD", "SWEEP_DELAYS", "delay_sweep", "with_hold",
            "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics",
-           "box_metrics"]
+           "box_metrics", "Cell", "Plan", "run_cells", "default_workers", "sigma_grid_plan", "flight_test_plan",
+           "flight_path_plan", "paper_box_plan", "delays_plan", "delay_sweep_plan", "robustness_plan"]
 
 PolicyFactory = Callable[[Quad2DConfig], Callable]
 ReferenceFn = Callable[[str, object, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
@@ -78,33 +84,239 @@ def flight_metrics(flights: Flights, config: Quad2DConfig) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _fly(make: PolicyFactory, config: Quad2DConfig, starts, targets, hold: float,
-         policy_config: Quad2DConfig | None = None):
-    policy = make(policy_config or config)
-    return policy, fly_batch(policy, with_hold(config, hold), starts, targets)
+@dataclass(frozen=True)
+class Cell:
+    """One independent piece of a suite: ``fn(policies[policy], *args)``, picklable (see :func:`run_cells`).
+
+    ``cost`` orders the work (largest first) when cells run in parallel.
+    """
+
+    policy: str
+    fn: Callable
+    args: tuple
+    cost: float = 1.0
+
+    def key(self) -> tuple:
+        """Equal for cells that compute the same thing (so it is computed once)."""
+        return (self.policy, self.fn.__module__, self.fn.__qualname__, _fingerprint(self.args))
 
 
-def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-               nx: int = 10, nz: int = 6, baseline: str = "DiffG&C", hold: float = HOLD) -> pd.DataFrame:
-    """Arrival times over the paper's target grid and sigma against ``baseline`` (which must be in ``policies``)."""
+def _fingerprint(value) -> str:
+    if isinstance(value, np.ndarray):
+        digest = hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest()
+        return f"array{value.shape}{value.dtype}:{digest}"
+    if isinstance(value, (tuple, list)):
+        return "(" + ",".join(_fingerprint(v) for v in value) + ")"
+    if isinstance(value, pd.DataFrame):
+        return "frame:" + hashlib.sha1(pd.util.hash_pandas_object(value).to_numpy().tobytes()).hexdigest()
+    if callable(value) and hasattr(value, "__qualname__"):
+        return f"{getattr(value, '__module__', '')}.{value.__qualname__}"
+    return repr(value)
+
+
+@dataclass
+class Plan:
+    """A suite as cells and the function that builds its table from their results (in cell order)."""
+
+    cells: list[Cell]
+    assemble: Callable[[list], pd.DataFrame]
+
+    def run(self, policies: Mapping[str, PolicyFactory], workers: int = 1) -> pd.DataFrame:
+        return self.assemble(run_cells(self.cells, policies, workers))
+
+
+def _chain(plans: list[Plan], combine: Callable[[list[pd.DataFrame]], pd.DataFrame]) -> Plan:
+    """One plan of several: their cells in order, their tables handed to ``combine``."""
+    sizes = [len(p.cells) for p in plans]
+
+    def assemble(results):
+        tables, at = [], 0
+        for plan, size in zip(plans, sizes):
+            tables.append(plan.assemble(results[at: at + size]))
+            at += size
+        return combine(tables)
+
+    return Plan([c for p in plans for c in p.cells], assemble)
+
+
+_POLICIES: Mapping[str, PolicyFactory] = {}
+"""The factories of the cells running in forked workers (set before the workers start)."""
+
+
+def _run_cell(cell: Cell):
+    return cell.fn(_POLICIES[cell.policy], *cell.args)
+
+
+def _worker_init() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)  # small matrices: one BLAS thread per worker is faster, and workers fill the cores
+
+
+def _picklable(cell: Cell) -> bool:
+    try:
+        pickle.dumps(cell)
+    except Exception:  # lambdas, closures, open handles: run in this process instead
+        return False
+    return True
+
+
+def default_workers() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def run_cells(cells: list[Cell], policies: Mapping[str, PolicyFactory], workers: int = 1,
+              progress: bool = False, done: Callable[[int], None] | None = None) -> list:
+    """The results of ``cells``, in order, each computed once (equal :meth:`Cell.key`).
+
+    ``workers`` > 1 runs them in that many forked processes, largest ``cost`` first; a cell
+    that cannot be pickled runs here. Every cell is deterministic, so the results equal the
+    serial ones. ``done(i)`` is called as each distinct cell ``i`` finishes.
+    """
+    from tqdm.auto import tqdm
+
+    unique: dict[tuple, int] = {}
+    index = [unique.setdefault(cell.key(), len(unique)) for cell in cells]
+    first = {u: i for i, u in reversed(list(enumerate(index)))}
+    todo = [cells[first[u]] for u in range(len(unique))]
+    out: list = [None] * len(todo)
+    bar = tqdm(total=len(todo), desc="flights", unit="cell", disable=not progress)
+
+    def finish(u, value):
+        out[u] = value
+        bar.update()
+        if done is not None:
+            done(u)
+
+    global _POLICIES
+    remote = [u for u in range(len(todo)) if workers > 1 and _picklable(todo[u])]
+    local = sorted(set(range(len(todo))) - set(remote))
+    if remote:
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        _POLICIES = policies
+        try:
+            with ProcessPoolExecutor(min(workers, len(remote)), mp_context=mp.get_context("fork"),
+                                     initializer=_worker_init) as pool:
+                order = sorted(remote, key=lambda u: -todo[u].cost)
+                futures = {pool.submit(_run_cell, todo[u]): u for u in order}
+                for u in local:
+                    finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))
+                pending = set(futures)
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        finish(futures[f], f.result())
+        finally:
+            _POLICIES = {}
+    else:
+        for u in local:
+            finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))
+    bar.close()
+    # A result used by several cells is copied, so that one table's edits do not reach another's.
+    seen: set[int] = set()
+    results = []
+    for u in index:
+        results.append(copy.deepcopy(out[u]) if u in seen else out[u])
+        seen.add(u)
+    return results
+
+
+def _flights(make: PolicyFactory, build: Quad2DConfig, flown: Quad2DConfig, starts, targets, hold: float):
+    policy = make(build)
+    return policy, fly_batch(policy, with_hold(flown, hold), starts, targets)
+
+
+def _metrics_cell(make, build, flown, starts, targets, hold) -> pd.DataFrame:
+    return flight_metrics(_flights(make, build, flown, starts, targets, hold)[1], flown)
+
+
+def _slow(make: PolicyFactory) -> bool:
+    """A controller that declares the suites it is cheap enough for (the re-solving expert) flies one drone
+    per cell: its rows are independent, so the cells can run in parallel."""
+    return hasattr(make, "suites")
+
+
+def sigma_grid_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+                    nx: int = 10, nz: int = 6, baseline: str = "DiffG&C", hold: float = HOLD) -> Plan:
+    """:func:`sigma_grid` as a :class:`Plan`."""
     if baseline not in policies:
         raise ValueError(f"sigma needs the baseline {baseline!r} among the policies, got {sorted(policies)}")
     xs, zs = np.meshgrid(np.linspace(1.0, 10.0, nx), np.linspace(0.0, 5.0, nz))
     targets = np.stack([xs.ravel(), zs.ravel()], axis=1)
     starts = np.tile(SIGMA_START, (len(targets), 1))
-    frames = []
+    names = list(policies)
+    cells = [Cell(name, _metrics_cell, (config, config, starts, targets, hold), len(targets)) for name in names]
+
+    def assemble(results):
+        frames = []
+        for name, m in zip(names, results):
+            m.insert(0, "policy", name)
+            m.insert(1, "x_f", targets[:, 0])
+            m.insert(2, "z_f", targets[:, 1])
+            frames.append(m)
+        table = pd.concat(frames, ignore_index=True)
+        base = table[table.policy == baseline].set_index(["x_f", "z_f"]).arrival_time
+        table["sigma"] = sigma(base.reindex(pd.MultiIndex.from_frame(table[["x_f", "z_f"]])).to_numpy(),
+                               table.arrival_time.to_numpy())
+        return table
+
+    return Plan(cells, assemble)
+
+
+def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+               nx: int = 10, nz: int = 6, baseline: str = "DiffG&C", hold: float = HOLD) -> pd.DataFrame:
+    """Arrival times over the paper's target grid and sigma against ``baseline`` (which must be in ``policies``)."""
+    return sigma_grid_plan(policies, config, nx, nz, baseline, hold).run(policies)
+
+
+def _flight_test_cell(make, name, build, flown, starts, targets, hold, reference) -> pd.DataFrame:
+    policy, flights = _flights(make, build, flown, starts, targets, hold)
+    m = flight_metrics(flights, flown)
+    errors = []
+    for i in range(len(flights)):
+        ref = reference(name, policy, starts[i], targets[i]) if reference is not None else None
+        if ref is None or not m.success[i]:
+            errors.append(np.nan)
+            continue
+        t, states, _ = flights.flight(i)
+        errors.append(tracking_error(t, states[:, :2], ref[0], ref[1], targets[i], until=m.arrival_time[i]))
+    m["tracking_error"] = errors
+    return m
+
+
+def flight_test_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+                     reference: ReferenceFn | None = None, repeats: int = 1, hold: float = HOLD,
+                     build: Quad2DConfig | None = None) -> Plan:
+    """:func:`flight_test` as a :class:`Plan` (policies built for ``build``, default ``config``)."""
+    build = config if build is None else build
+    starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS) * repeats, 1))
+    targets = np.tile(FLIGHT_TEST_TARGETS, (repeats, 1))
+    n = len(starts)
+    cells, parts = [], []
     for name, make in policies.items():
-        _, flights = _fly(make, config, starts, targets, hold)
-        m = flight_metrics(flights, config)
-        m.insert(0, "policy", name)
-        m.insert(1, "x_f", targets[:, 0])
-        m.insert(2, "z_f", targets[:, 1])
-        frames.append(m)
-    table = pd.concat(frames, ignore_index=True)
-    base = table[table.policy == baseline].set_index(["x_f", "z_f"]).arrival_time
-    table["sigma"] = sigma(base.reindex(pd.MultiIndex.from_frame(table[["x_f", "z_f"]])).to_numpy(),
-                           table.arrival_time.to_numpy())
-    return table
+        rows = [slice(i, i + 1) for i in range(n)] if _slow(make) else [slice(0, n)]
+        parts.append((name, len(rows)))
+        cost = 1000.0 if _slow(make) else float(n)
+        cells += [Cell(name, _flight_test_cell, (name, build, config, starts[r], targets[r], hold, reference), cost)
+                  for r in rows]
+
+    def assemble(results):
+        frames, at = [], 0
+        for name, count in parts:
+            m = pd.concat(results[at: at + count], ignore_index=True)
+            at += count
+            m.insert(0, "policy", name)
+            m.insert(1, "target", [f"({x:g}, {z:g})" for x, z in targets])
+            frames.append(m)
+        return pd.concat(frames, ignore_index=True)
+
+    return Plan(cells, assemble)
 
 
 def flight_test(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
@@ -114,25 +326,34 @@ def flight_test(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qu
     ``reference`` supplies each policy's reference trajectory (the expert's
     optimal trajectory for a G&CNet, the polynomial for DiffG&C).
     """
-    starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS) * repeats, 1))
-    targets = np.tile(FLIGHT_TEST_TARGETS, (repeats, 1))
-    frames = []
+    return flight_test_plan(policies, config, reference, repeats, hold).run(policies)
+
+
+def _path_cell(make, config, starts, targets) -> list[np.ndarray]:
+    flights = fly_batch(make(config), config, starts, targets)
+    return [flights.flight(i)[1][:, :2].copy() for i in range(len(flights))]
+
+
+def flight_path_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig()) -> Plan:
+    """The flight test's paths without the hold window (for its plot): ``{name: [(k, 2) x-z arrays]}``
+    (the plan's result is that dict, not a table)."""
+    starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS), 1))
+    n = len(starts)
+    cells, parts = [], []
     for name, make in policies.items():
-        policy, flights = _fly(make, config, starts, targets, hold)
-        m = flight_metrics(flights, config)
-        errors = []
-        for i in range(len(flights)):
-            ref = reference(name, policy, starts[i], targets[i]) if reference is not None else None
-            if ref is None or not m.success[i]:
-                errors.append(np.nan)
-                continue
-            t, states, _ = flights.flight(i)
-            errors.append(tracking_error(t, states[:, :2], ref[0], ref[1], targets[i], until=m.arrival_time[i]))
-        m["tracking_error"] = errors
-        m.insert(0, "policy", name)
-        m.insert(1, "target", [f"({x:g}, {z:g})" for x, z in targets])
-        frames.append(m)
-    return pd.concat(frames, ignore_index=True)
+        rows = [slice(i, i + 1) for i in range(n)] if _slow(make) else [slice(0, n)]
+        parts.append((name, len(rows)))
+        cost = 500.0 if _slow(make) else float(n)
+        cells += [Cell(name, _path_cell, (config, starts[r], FLIGHT_TEST_TARGETS[r]), cost) for r in rows]
+
+    def assemble(results):
+        paths, at = {}, 0
+        for name, count in parts:
+            paths[name] = [p for part in results[at: at + count] for p in part]
+            at += count
+        return paths
+
+    return Plan(cells, assemble)
 
 
 def box_starts(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
@@ -143,7 +364,33 @@ def box_starts(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
 
 def box_metrics(flights: Flights, config: Quad2DConfig, optimal_tf: pd.DataFrame | None) -> pd.DataFrame:
     """:func:`flight_metrics` plus the optimality gap against ``optimal_tf`` (see :func:`paper_box`; None: no gap)."""
-    m = flight_metrics(flights, config)
+    return _with_gap(flight_metrics(flights, config), optimal_tf)
+
+
+def paper_box_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
+                   seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None, hold: float = HOLD,
+                   build: Quad2DConfig | None = None) -> Plan:
+    """:func:`paper_box` as a :class:`Plan` (policies built for ``build``, default ``config``)."""
+    build = config if build is None else build
+    starts = box_starts(config, n, seed)
+    targets = np.zeros((n, 2))
+    names = list(policies)
+    cells = [Cell(name, _metrics_cell, (build, config, starts, targets, hold), float(n)) for name in names]
+
+    def assemble(results):
+        frames = []
+        for name, m in zip(names, results):
+            m = _with_gap(m, None if optimal_tf is None else optimal_tf.get(name))
+            m.insert(0, "policy", name)
+            m.insert(1, "start", np.arange(n))
+            frames.append(m)
+        return pd.concat(frames, ignore_index=True)
+
+    return Plan(cells, assemble)
+
+
+def _with_gap(m: pd.DataFrame, optimal_tf: pd.DataFrame | None) -> pd.DataFrame:
+    """:func:`box_metrics`'s columns added to :func:`flight_metrics`'s table ``m``."""
     m["optimal_tf"] = np.nan if optimal_tf is None else optimal_tf["tf"].to_numpy(float)
     m["optimal_arrival"] = np.nan if optimal_tf is None else optimal_tf["arrival"].to_numpy(float)
     m["gap"] = optimality_gap(m.arrival_time.to_numpy(), m.optimal_arrival.to_numpy())
@@ -163,21 +410,31 @@ def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad
     before t_f does not count as beating the optimum; ``gap_tf`` compares with t_f.
     Policies without an expert get no gap.
     """
-    starts = box_starts(config, n, seed)
-    targets = np.zeros((n, 2))
-    frames = []
-    for name, make in policies.items():
-        _, flights = _fly(make, config, starts, targets, hold)
-        m = box_metrics(flights, config, None if optimal_tf is None else optimal_tf.get(name))
-        m.insert(0, "policy", name)
-        m.insert(1, "start", np.arange(n))
-        frames.append(m)
-    return pd.concat(frames, ignore_index=True)
+    return paper_box_plan(policies, config, n, seed, optimal_tf, hold).run(policies)
 
 
-def _nominal(policies: Mapping[str, PolicyFactory], config: Quad2DConfig) -> dict[str, PolicyFactory]:
-    """Factories that build every policy for ``config``, whatever configuration is flown."""
-    return {name: (lambda cfg, make=make: make(config)) for name, make in policies.items()}
+def delays_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+                taus: tuple[float, ...] = (0.0, 0.018, 0.036), n: int = 100, seed: int = 0,
+                reference: ReferenceFn | None = None, hold: float = HOLD) -> Plan:
+    """:func:`delays` as a :class:`Plan`."""
+    plans = []
+    for tau in taus:
+        delayed = dataclasses.replace(config, delay=tau)
+        plans += [paper_box_plan(policies, delayed, n=n, seed=seed, hold=hold, build=config),
+                  flight_test_plan(policies, delayed, reference, hold=hold, build=config)]
+
+    def combine(tables):
+        frames = []
+        for k, tau in enumerate(taus):
+            box, ft = tables[2 * k], tables[2 * k + 1]
+            box.insert(1, "suite", "box")
+            ft.insert(1, "suite", "flight-test")
+            for frame in (box, ft):
+                frame.insert(1, "delay_ms", round(tau * 1000))
+                frames.append(frame)
+        return pd.concat(frames, ignore_index=True)
+
+    return _chain(plans, combine)
 
 
 def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
@@ -188,18 +445,25 @@ def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DC
     The policies are built for the nominal (undelayed) configuration: they do
     not know about the delay, as on the real drone.
     """
-    frames = []
-    nominal = _nominal(policies, config)
-    for tau in taus:
-        delayed = dataclasses.replace(config, delay=tau)
-        box = paper_box(nominal, delayed, n=n, seed=seed, hold=hold)
-        box.insert(1, "suite", "box")
-        ft = flight_test(nominal, delayed, reference, hold=hold)
-        ft.insert(1, "suite", "flight-test")
-        for frame in (box, ft):
-            frame.insert(1, "delay_ms", round(tau * 1000))
-            frames.append(frame)
-    return pd.concat(frames, ignore_index=True)
+    return delays_plan(policies, config, taus, n, seed, reference, hold).run(policies)
+
+
+_NO_GAP = ["optimal_tf", "optimal_arrival", "gap", "gap_tf"]
+
+
+def delay_sweep_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
+                     taus: tuple[float, ...] = SWEEP_DELAYS, n: int = 100, seed: int = 0,
+                     hold: float = HOLD) -> Plan:
+    """:func:`delay_sweep` as a :class:`Plan`."""
+    plans = [paper_box_plan(policies, dataclasses.replace(config, delay=tau), n=n, seed=seed, hold=hold,
+                            build=config) for tau in taus]
+
+    def combine(tables):
+        for box, tau in zip(tables, taus):
+            box.insert(1, "delay_ms", round(tau * 1000))
+        return pd.concat([box.drop(columns=_NO_GAP) for box in tables], ignore_index=True)
+
+    return _chain(plans, combine)
 
 
 def delay_sweep(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
@@ -209,13 +473,7 @@ def delay_sweep(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qu
 
     One row per (policy, delay, start): ``success`` (arrived and held), ``reached``, arrival time.
     """
-    frames = []
-    nominal = _nominal(policies, config)
-    for tau in taus:
-        box = paper_box(nominal, dataclasses.replace(config, delay=tau), n=n, seed=seed, hold=hold)
-        box.insert(1, "delay_ms", round(tau * 1000))
-        frames.append(box.drop(columns=["optimal_tf", "optimal_arrival", "gap", "gap_tf"]))
-    return pd.concat(frames, ignore_index=True)
+    return delay_sweep_plan(policies, config, taus, n, seed, hold).run(policies)
 
 
 ROBUSTNESS_CASES: dict[str, dict] = {
@@ -252,6 +510,22 @@ def perturbed(config: Quad2DConfig, case: Mapping) -> Quad2DConfig:
     return dataclasses.replace(config, params=config.params.scaled(**scale), **case)
 
 
+def robustness_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 100,
+                    seed: int = 0, cases: Mapping[str, Mapping] | None = None, hold: float = HOLD) -> Plan:
+    """:func:`robustness` as a :class:`Plan`."""
+    cases = ROBUSTNESS_CASES if cases is None else cases
+    labels = list(cases)
+    plans = [paper_box_plan(policies, perturbed(config, cases[label]), n=n, seed=seed, hold=hold, build=config)
+             for label in labels]
+
+    def combine(tables):
+        for box, label in zip(tables, labels):
+            box.insert(1, "case", label)
+        return pd.concat([box.drop(columns=_NO_GAP) for box in tables], ignore_index=True)
+
+    return _chain(plans, combine)
+
+
 def robustness(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 100,
                seed: int = 0, cases: Mapping[str, Mapping] | None = None, hold: float = HOLD) -> pd.DataFrame:
     """The box's starts flown under each case of ``cases`` (default :data:`ROBUSTNESS_CASES`).
@@ -259,12 +533,4 @@ def robustness(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qua
     The policies are built for the nominal ``config`` and never learn the case:
     the mismatch is the point. One row per (policy, case, start).
     """
-    cases = ROBUSTNESS_CASES if cases is None else cases
-    frames = []
-    nominal = _nominal(policies, config)
-    for label, case in cases.items():
-        flown = perturbed(config, case)
-        box = paper_box(nominal, flown, n=n, seed=seed, hold=hold)
-        box.insert(1, "case", label)
-        frames.append(box.drop(columns=["optimal_tf", "optimal_arrival", "gap", "gap_tf"]))
-    return pd.concat(frames, ignore_index=True)
+    return robustness_plan(policies, config, n, seed, cases, hold).run(policies)

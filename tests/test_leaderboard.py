@@ -135,3 +135,45 @@ def test_a_missing_models_folder_is_an_error(tmp_path, capsys):
         main(["--models", str(tmp_path / "nope"), "--out", str(tmp_path / "out")])
     assert "--models" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_a_parallel_run_gives_the_serial_tables():
+    from evaluate.leaderboard import run_leaderboard
+
+    policies = make_factories(["cascaded-PD", "G&CNet(eps=0.2)"])
+    kwargs = dict(suites=("flight-test", "box", "delay", "robustness"), box_n=4, delay_n=3, robust_n=2,
+                  log=lambda *_: None, flight_paths=True)
+    serial, serial_results = run_leaderboard(policies, workers=1, **kwargs)
+    parallel, parallel_results = run_leaderboard(policies, workers=2, **kwargs)
+    pd.testing.assert_frame_equal(serial, parallel)
+    assert serial.attrs["margins"] == parallel.attrs["margins"]
+    for suite, frame in serial_results.items():
+        pd.testing.assert_frame_equal(frame, parallel_results[suite], obj=suite)
+    for name, paths in serial.attrs["flight_paths"].items():
+        for a, b in zip(paths, parallel.attrs["flight_paths"][name], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_cells_computing_the_same_flights_run_once_and_each_table_gets_its_own_copy():
+    calls = []
+
+    def count(make, value):
+        calls.append(value)
+        return pd.DataFrame({"v": [value]})
+
+    cells = [suites.Cell("a", count, (1,)), suites.Cell("a", count, (2,)), suites.Cell("a", count, (1,))]
+    first, second, again = suites.run_cells(cells, {"a": None})
+    assert calls == [1, 2] and first.v[0] == again.v[0] == 1 and second.v[0] == 2
+    again.loc[0, "v"] = 5
+    assert first.v[0] == 1
+
+
+def test_the_delay_suites_box_is_the_sweeps_box_at_the_same_delay():
+    policies = make_factories(["cascaded-PD"])
+    plans = [suites.delays_plan(policies, n=2), suites.delay_sweep_plan(policies, n=2),
+             suites.robustness_plan(policies, n=2)]
+    keys = [c.key() for p in plans for c in p.cells]
+    # 3 delay boxes + 3 flight tests, 11 sweep delays, 12 robustness cases: the sweep holds the delay suite's
+    # boxes (0, 18, 36 ms), and the robustness suite's nominal and 36 ms cases are the sweep's 0 and 36 ms.
+    assert len(keys) == 6 + 11 + 12 and len(set(keys)) == 3 + 11 + 10
