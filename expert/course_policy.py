@@ -56,7 +56,17 @@ class ExpertPassVelocities:
 
 
 def expert_planner(eps: float, **kwargs: Any) -> Callable[[Course], ExpertPassVelocities]:
-    """A planner factory ``course -> ExpertPassVelocities(course, eps, **kwargs)`` for a waypoint policy."""
+    """A planner factory ``course -> ExpertPassVelocities(course, eps, **kwargs)`` for a waypoint policy.
+
+    The factory remembers what it solved: an equal course (same name, start, gates and
+    radius) gets the same planner without a new solve, so one factory shared by the
+    policies of several delays solves each course once.
+    """
+    solved: dict[tuple, ExpertPassVelocities] = {}
+
     def make(course: Course) -> ExpertPassVelocities:
-        return ExpertPassVelocities(course, eps, **kwargs)
+        key = (course.name, course.radius, course.start.tobytes(), course.gates.tobytes())
+        if key not in solved:
+            solved[key] = ExpertPassVelocities(course, eps, **kwargs)
+        return solved[key]
     return make

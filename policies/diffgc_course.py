@@ -22,18 +22,28 @@ The plan (absolute coordinates; segment i flies to waypoint i in ``T_i``):
 
 The gates are passed through their centres: the radius is the tracking margin.
 
-Time allocation, by bisection as in DiffG&C: the segment times are
-``T_i = alpha * r_i`` with ratios ``r_i`` the DiffG&C times of the legs flown
-stop-to-stop (leg 0 from the drone's state), which know that this drone climbs far
-slower than it dives or flies level; ``alpha`` is the smallest scale whose throttles
-stay inside ``throttle_limits`` (:func:`~policies.diffgc.fastest_feasible`). One
-common scale keeps the search one-dimensional and, like a single segment's ``tf``,
-close to monotone (all segments slow down together, every thrust peak drops). A
-search per segment is not a bisection: the segments are coupled through the
-continuity conditions, so shortening one changes its neighbours' thrusts. It is
-available as ``allocation="per_segment"``: after the common scale, sweeps that bisect
-each segment's own factor in turn, keeping the plan feasible at every step (a
-coordinate descent; faster plans, no optimality claim).
+Time allocation, by bisection as in DiffG&C. First one common scale: the segment
+times are ``T_i = alpha * r_i`` and ``alpha`` is the smallest scale whose flatness
+throttles stay inside ``throttle_limits`` and whose path stays inside the flight box
+(less 2 m) around the waypoint in force, the environment's failure rule
+(:func:`~policies.diffgc.fastest_feasible`). One scale keeps the search
+one-dimensional and, like a single segment's ``tf``, close to monotone: all segments
+slow down together and every thrust peak drops (the path's shape does not depend on
+``alpha``, so the box is a property of the ratios). Two ratio sets are tried and the
+faster feasible plan kept: the DiffG&C times ``t_i`` of the legs flown stop-to-stop
+(leg 0 from the drone's state), which know that this drone climbs far slower than it
+flies level or dives, and ``sqrt(t_i * mean t)``, less uneven: very uneven times make
+the minimum-snap spline bulge (on some random courses by 30 m, out of the box).
+
+Then, with ``allocation="per_segment"`` (the default), sweeps that bisect each
+segment's own factor in turn, keeping the plan feasible at every step: a coordinate
+descent, never slower than the common scale (no optimality claim). A joint bisection
+per segment is not one: the segments are coupled through the continuity conditions,
+so shortening one changes its neighbours' thrusts. ``allocation="common"`` stops
+after the common scale.
+
+Measured (named courses, 0 and 18 ms alike): see the report of issue 24; on 30 random
+courses the per-segment sweeps were never slower than the common scale.
 """
 
 from __future__ import annotations
@@ -55,6 +65,7 @@ ALLOCATIONS = ("common", "per_segment")
 _ORDERS = DEGREE + 1  # coefficients per segment and axis
 _CONTINUOUS = 6  # derivatives continuous at a gate (1 .. 6)
 _Q = _snap_gram()
+_BOX_MARGIN = 2.0  # m inside the flight box: room for the tracking error before the env fails the drone
 
 
 @dataclass(frozen=True)
@@ -135,13 +146,16 @@ def spline_coefficients(start: np.ndarray, waypoints: np.ndarray, durations: np.
 
 def _violation(start: np.ndarray, waypoints: np.ndarray, durations: np.ndarray, config: Quad2DConfig,
                samples: int) -> float:
-    """Largest excursion of the flatness throttles outside the limits along the plan (0: feasible)."""
+    """Largest excursion of the flatness throttles outside the limits along the plan, plus its excursion
+    (m) outside the flight box around the waypoint in force, less ``_BOX_MARGIN`` (0: feasible)."""
     coef = spline_coefficients(start, waypoints, durations)
     s = np.linspace(0.0, 1.0, samples)
-    d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in (1, 2, 3, 4)]
-    u = _flatness(*d, config)["u"]
+    d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in range(5)]
+    u = _flatness(*d[1:], config)["u"]
     lo, hi = config.throttle_limits
-    return float(max(0.0, lo - u.min(), u.max() - hi))
+    box = np.asarray(config.flight_box) - _BOX_MARGIN
+    outside = np.abs(d[0] - waypoints[:, None, :]) - box
+    return float(max(0.0, lo - u.min(), u.max() - hi) + max(0.0, outside.max()))
 
 
 def _leg_times(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig) -> np.ndarray:
@@ -156,7 +170,7 @@ def _leg_times(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig) -
 
 
 def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig = Quad2DConfig(),
-                samples: int = 200, tol: float = 1e-3, start: str = "auto", allocation: str = "common",
+                samples: int = 200, tol: float = 1e-3, start: str = "auto", allocation: str = "per_segment",
                 sweeps: int = 2) -> CoursePlan:
     """The fastest feasible minimum-snap plan from absolute ``state`` through ``waypoints`` to rest at the last.
 
@@ -166,8 +180,8 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
         samples: throttle checks per segment.
         tol: bisection width of the time scale (relative to the stop-to-stop leg times).
         start: ``"state"``, ``"free"`` or ``"auto"``, as :func:`~policies.diffgc.plan_min_snap`.
-        allocation: ``"common"`` (one scale for all segments) or ``"per_segment"`` (then
-            ``sweeps`` rounds of bisection per segment); see the module docstring.
+        allocation: ``"per_segment"`` (the common scale, then ``sweeps`` rounds of bisection
+            per segment) or ``"common"`` (one scale for all segments); see the module docstring.
     """
     if allocation not in ALLOCATIONS:
         raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
@@ -186,13 +200,18 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
     derivs = initial_derivatives(np.r_[0.0, 0.0, state[2:]], config)
     derivs[0] = state[:2]
     derivs = derivs if start == "state" else derivs[:2]
-    ratios = _leg_times(state, wp, config)
+    legs = _leg_times(state, wp, config)
 
     def violation(durations: np.ndarray) -> float:
         return _violation(derivs, wp, durations, config, samples)
 
-    alpha, feasible, iterations = fastest_feasible(lambda a: violation(a * ratios), 0.05, 20.0, tol)
-    durations = alpha * ratios
+    # Both ratio sets, each scaled by bisection; the faster feasible wins (see the module docstring).
+    candidates, iterations = [], 0
+    for ratios in (legs, np.sqrt(legs * legs.mean())):
+        alpha, ok, its = fastest_feasible(lambda a, r=ratios: violation(a * r), 0.05, 20.0, tol)
+        iterations += its
+        candidates.append((not ok, float(alpha * ratios.sum()), alpha * ratios, ok))
+    _, _, durations, feasible = min(candidates, key=lambda c: c[:2])
     if allocation == "per_segment" and feasible:
         for _ in range(sweeps):
             for i in range(len(wp)):
@@ -207,7 +226,7 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
                     durations[i] *= f
                 iterations += its
     coef = spline_coefficients(derivs, wp, durations)
-    return CoursePlan(coef, durations, feasible, iterations, ratios)
+    return CoursePlan(coef, durations, feasible, iterations, legs)
 
 
 class DiffGCCourse(DiffGC):
@@ -228,7 +247,7 @@ class DiffGCCourse(DiffGC):
     name = "DiffG&C"
 
     def __init__(self, config: Quad2DConfig = Quad2DConfig(), course: Course | None = None,
-                 allocation: str = "common", samples: int = 200, **gains: float) -> None:
+                 allocation: str = "per_segment", samples: int = 200, **gains: float) -> None:
         super().__init__(config, **gains)
         if allocation not in ALLOCATIONS:
             raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")

@@ -112,6 +112,8 @@ def test_waypoint_policy_with_a_planner_factory_flies_a_batch_of_courses():
 def test_expert_planner_factory_and_bad_input():
     make = expert_planner(0.2, K=21)
     assert make(SMALL).course is SMALL
+    twin = Course("small", SMALL.gates.copy(), SMALL.radius, SMALL.start.copy())
+    assert make(twin) is make(SMALL)  # solved once
     with pytest.raises(ValueError, match="planner"):
         WaypointPolicy(_network(), 3.0)
     with pytest.raises(ValueError, match="act"):

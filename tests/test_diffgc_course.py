@@ -7,7 +7,7 @@ import pytest
 from policies.diffgc import _basis, _coefficients, initial_derivatives
 from policies.diffgc_course import DiffGCCourse, _violation, plan_course, spline_coefficients
 from quad2d_env import Quad2DConfig
-from quad2d_env.courses import Course, named_course
+from quad2d_env.courses import Course, named_course, random_course
 
 CFG = Quad2DConfig()
 WAYPOINTS = np.array([[3.0, 2.0], [6.0, -1.0], [9.0, 0.5]])
@@ -52,7 +52,7 @@ def test_one_segment_is_diffgcs_polynomial():
 
 
 def test_allocation_is_the_fastest_common_scale_within_the_throttle_limits():
-    plan = plan_course(START, WAYPOINTS, CFG, start="state")
+    plan = plan_course(START, WAYPOINTS, CFG, start="state", allocation="common")
     assert plan.feasible
     t = np.linspace(0.0, plan.tf, 20_000)
     d = [plan.derivatives(t, k) for k in (1, 2, 3, 4)]
@@ -62,12 +62,14 @@ def test_allocation_is_the_fastest_common_scale_within_the_throttle_limits():
     derivs = initial_derivatives(np.r_[0.0, 0.0, START[2:]], CFG)
     derivs[0] = START[:2]
     assert _violation(derivs, WAYPOINTS, plan.durations * 0.99, CFG, 400) > 0
-    np.testing.assert_allclose(plan.durations / plan.stop_to_stop, plan.durations[0] / plan.stop_to_stop[0])
+    legs = plan.stop_to_stop
+    ratios = [r / r[0] for r in (legs, np.sqrt(legs * legs.mean()))]  # one of the two ratio sets, scaled
+    assert any(np.allclose(plan.durations / plan.durations[0], r) for r in ratios)
 
 
 def test_per_segment_allocation_is_no_slower_and_still_feasible():
-    common = plan_course(START, WAYPOINTS, CFG, start="state")
-    per = plan_course(START, WAYPOINTS, CFG, start="state", allocation="per_segment")
+    common = plan_course(START, WAYPOINTS, CFG, start="state", allocation="common")
+    per = plan_course(START, WAYPOINTS, CFG, start="state")
     assert per.feasible and per.tf <= common.tf + 1e-9
     derivs = initial_derivatives(np.r_[0.0, 0.0, START[2:]], CFG)
     derivs[0] = START[:2]
@@ -113,6 +115,16 @@ def test_batch_with_set_courses_matches_row_by_row_and_follows_the_gate():
         if episodes.gate.min() >= 2:
             break
     assert episodes.gate.min() >= 2
+
+
+def test_plan_stays_inside_the_flight_box_where_uneven_leg_times_would_bulge_out():
+    """random-23: with the stop-to-stop leg times as ratios the spline swings 30 m out of the box."""
+    course = random_course(23)
+    plan = plan_course(course.start, course.gates, CFG)
+    assert plan.feasible
+    t = np.linspace(0.0, plan.tf, 5000)
+    seg = np.clip(np.searchsorted(plan.starts, t, side="right") - 1, 0, course.num_waypoints - 1)
+    assert np.all(np.abs(plan.position(t) - course.gates[seg]) <= np.asarray(CFG.flight_box) - 2.0 + 1e-6)
 
 
 def test_bad_input_is_refused():
