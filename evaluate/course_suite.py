@@ -21,7 +21,8 @@ Per row (policy, delay, course):
   to rest; ``gap = course_time / optimal_time - 1``;
 * ``stop_to_stop_time``: the expert's legs flown stop-to-stop, summed;
 * ``diffgc_time`` and ``faster_than_diffgc``: DiffG&C through waypoints
-  (:class:`~policies.diffgc_course.DiffGCCourse`) on the same course and delay; a
+  (:class:`~policies.diffgc_course.DiffGCCourse`, its default per-segment allocation)
+  on the same course and delay; a
   policy is faster where it completed and DiffG&C did not, or both did and it
   arrived first. DiffG&C is flown once per delay whether or not it is in ``policies``.
 
