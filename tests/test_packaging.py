@@ -1,6 +1,8 @@
 """The package installs from a wheel and works outside the checkout: models found through importlib.resources."""
 
 import os
+import platform
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -62,3 +64,11 @@ def test_an_installed_copy_flies_its_shipped_networks_and_caches_outside_site_pa
 def test_an_installed_copy_refuses_to_rewrite_the_leaderboard_naming_why(installed, tmp_path):
     out = _run(installed, "from evaluate.leaderboard import main\nmain(['--write'])\n", tmp_path)
     assert out.returncode == 2 and "needs a source checkout" in out.stderr, out.stderr
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64" or shutil.which("objdump") is None,
+                    reason="the check reads x86-64 machine code with objdump")
+def test_the_wheels_kernel_is_generic_code_that_runs_on_any_x86_64(installed):
+    (kernel,) = (installed / "quad2d_env").glob("_sim*.so")
+    code = subprocess.run(["objdump", "-d", str(kernel)], capture_output=True, text=True, check=True).stdout
+    assert "%ymm" not in code and "%zmm" not in code  # AVX / AVX-512 registers: not on every x86-64 CPU
