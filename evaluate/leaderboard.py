@@ -118,7 +118,8 @@ def _margin_cell(make, config: Quad2DConfig) -> float:
 def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
                     config: Quad2DConfig = Quad2DConfig(), box_n: int = BOX_N, delay_n: int = 100,
                     grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None, robust_n: int = 100,
-                    optimal_tf: Mapping[str, np.ndarray] | None = None, log=print,
+                    optimal_tf: Mapping[str, pd.DataFrame] | Callable[[int, int], Mapping[str, pd.DataFrame]] | None = None,
+                    log=print,
                     hold: float = S.HOLD, workers: int = 1, flight_paths: bool = False,
                     progress: bool = False) -> tuple[pd.DataFrame, dict]:
     """Run the suites and return (ranked table, {suite: per-case table}); margins in ``table.attrs``.
