@@ -207,7 +207,9 @@ class CourseEpisodes:
         if states is None:
             starts = np.array([c.start for c in drawn])
         else:
-            starts, _ = parse_reset_options({"state": states, "target": firsts}, self.config, len(idx))
+            checked, _ = parse_reset_options({"state": states, "target": firsts}, self.config, len(idx))
+            assert checked is not None  # a 'state' option comes back checked, never None
+            starts = checked
         self.episodes.reset(idx, starts, firsts)
         for i, c in zip(idx.tolist(), drawn):
             self.courses[i] = c

@@ -17,6 +17,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TypeVar
 
 import numpy as np
 
@@ -82,7 +83,9 @@ class Course:
         return (self.name == other.name and self.radius == other.radius
                 and np.array_equal(self.gates, other.gates) and np.array_equal(self.start, other.start))
 
-    __hash__ = None  # mutable-looking arrays inside: compare, do not hash
+    # Mutable-looking arrays inside: compare, do not hash. mypy cannot express an unhashable class
+    # (python/mypy#4266); typeshed declares list and dict the same way.
+    __hash__ = None  # type: ignore[assignment]
 
 
 def _named(name: str, start_xz: tuple[float, float], gates: list[tuple[float, float]],
@@ -114,7 +117,10 @@ def named_course(name: str) -> Course:
         raise ValueError(f"unknown course {name!r}; named courses: {sorted(NAMED_COURSES)}") from None
 
 
-def _pair(value: tuple[float, float], what: str, integer: bool = False) -> tuple[float, float]:
+_Number = TypeVar("_Number", int, float)
+
+
+def _pair(value: tuple[_Number, _Number], what: str, integer: bool = False) -> tuple[_Number, _Number]:
     try:
         lo, hi = value
     except (TypeError, ValueError):

@@ -46,6 +46,8 @@ def seed_list(seed: int | Sequence[int | None] | None, n: int) -> list[int | Non
         return [None] * n
     if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
         return [int(seed) + i for i in range(n)]
+    if isinstance(seed, bool):
+        raise TypeError(f"seed must be an int, a list of {n} seeds or None, got {seed!r}")
     seeds = list(seed)
     if len(seeds) != n:
         raise ValueError(f"seed must be an int or a list of {n} seeds (one per environment), got {len(seeds)}")

@@ -2,20 +2,60 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
 from .config import Quad2DConfig, QuadParams, make_config
 from .episode import Episodes, action_space, check_actions, observation_space, parse_reset_options
+from .simulator import Simulator
+
+if TYPE_CHECKING:
+    from .rendering import FrameRenderer
 
 __all__ = ["Quad2DTargetEnv", "make_registered"]
 
 _NO_LIMIT = 2**31 - 1
 
 
-class Quad2DTargetEnv(gym.Env):
+class _Drawing:
+    """The single environments' drawing (``Quad2DTarget-v0``, ``Quad2DWaypoints-v0``): the drone,
+    its trail and the target in force, from the attributes both environments keep."""
+
+    config: Quad2DConfig
+    metadata: dict[str, Any]
+    render_mode: str | None
+    _sim: Simulator
+    _trail: list[tuple[float, float]]
+    _renderer: FrameRenderer | None
+
+    @property
+    def t(self) -> float:
+        """Simulated time since reset, s."""
+        raise NotImplementedError
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() was called without a render mode; pass render_mode='rgb_array' or 'human' to gymnasium.make"
+            )
+            return None
+        from .rendering import FrameRenderer
+
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.config, human=self.render_mode == "human",
+                                           fps=self.metadata["render_fps"])
+        return self._renderer.draw(self._sim.state0, self._sim.target0, self._sim.motor_throttles[0],
+                                   self._trail, self.t)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class Quad2DTargetEnv(_Drawing, gym.Env):
     r"""
     ## Description
 
@@ -128,9 +168,9 @@ class Quad2DTargetEnv(gym.Env):
         self._sim = self._episodes.sim
         self._kernel_step = self._sim._kernel.step_env
         # Drone 0's step counter as a memoryview: indexing it gives a Python int, faster than numpy scalars.
-        self._steps0 = memoryview(self._sim.steps)
+        self._steps0 = self._sim.steps.data
         self._dt = self.config.dt
-        self._renderer = None
+        self._renderer: FrameRenderer | None = None
         self._trail: list[tuple[float, float]] = []
 
     # ------------------------------------------------------------------
@@ -191,26 +231,6 @@ class Quad2DTargetEnv(gym.Env):
         sim = self._sim
         return {"state": sim.state0.copy(), "target": sim.target0.copy(), "t": 0.0, "arrived": False,
                 "failed": False, "held": False, "arrival_time": None, "hold": 0.0}
-
-    # ------------------------------------------------------------------
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn(
-                "render() was called without a render mode; pass render_mode='rgb_array' or 'human' to gymnasium.make"
-            )
-            return None
-        from .rendering import FrameRenderer
-
-        if self._renderer is None:
-            self._renderer = FrameRenderer(self.config, human=self.render_mode == "human",
-                                           fps=self.metadata["render_fps"])
-        return self._renderer.draw(self._sim.state0, self._sim.target0, self._sim.motor_throttles[0],
-                                   self._trail, self.t)
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
 
 def make_registered(**kwargs: Any) -> Quad2DTargetEnv:

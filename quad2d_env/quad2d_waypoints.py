@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -12,14 +12,17 @@ from .config import Quad2DConfig, make_config
 from .course_episode import RANDOM, CourseEpisodes, CourseSpec, waypoint_observation_space
 from .courses import Course
 from .episode import action_space
-from .quad2d_target import Quad2DTargetEnv
+from .quad2d_target import Quad2DTargetEnv, _Drawing
+
+if TYPE_CHECKING:
+    from .rendering import FrameRenderer
 
 __all__ = ["Quad2DWaypointsEnv", "make_registered"]
 
 _NO_LIMIT = 2**31 - 1
 
 
-class Quad2DWaypointsEnv(gym.Env):
+class Quad2DWaypointsEnv(_Drawing, gym.Env):
     r"""
     ## Description
 
@@ -139,7 +142,7 @@ class Quad2DWaypointsEnv(gym.Env):
         self.action_space = action_space()
         self.observation_space = waypoint_observation_space(self._episodes.lookahead)
         self.metadata = dict(self.metadata, render_fps=round(1.0 / self.config.dt))
-        self._renderer = None
+        self._renderer: FrameRenderer | None = None
         self._trail: list[tuple[float, float]] = []
 
     @property
@@ -174,7 +177,7 @@ class Quad2DWaypointsEnv(gym.Env):
 
     def _info(self, info: dict | None) -> dict:
         e = self._episodes
-        out = {"state": self._sim.state0.copy(), "target": self._sim.target0.copy()}
+        out: dict[str, Any] = {"state": self._sim.state0.copy(), "target": self._sim.target0.copy()}
         if info is None:  # after reset: nothing has happened yet
             out.update(gate=0, passed=False, gates_passed=0, completed=False, course_time=None, t=0.0,
                        arrived=False, held=False, hold=0.0, failed=False)
@@ -191,10 +194,6 @@ class Quad2DWaypointsEnv(gym.Env):
     def t(self) -> float:
         """Simulated time since reset, s."""
         return float(self._sim.steps[0]) * self.config.dt
-
-    # The target environment's drawing, on the same attributes (_sim, _trail, _renderer, t).
-    render = Quad2DTargetEnv.render
-    close = Quad2DTargetEnv.close
 
 
 def make_registered(**kwargs: Any) -> Quad2DWaypointsEnv:

@@ -26,7 +26,7 @@ if GYMNASIUM_1:
     from gymnasium.vector import VectorEnv as _GymVectorEnv
     from gymnasium.vector.utils import batch_space
 else:  # gymnasium 0.29: make_vec builds gymnasium.experimental.vector environments
-    from gymnasium.experimental.vector import VectorEnv as _GymVectorEnv
+    from gymnasium.experimental.vector import VectorEnv as _GymVectorEnv  # type: ignore[no-redef]  # 0.29's class
     from gymnasium.vector.utils import batch_space
 
 _FINAL_OBS_KEY = "final_obs" if GYMNASIUM_1 else "final_observation"

@@ -27,6 +27,10 @@ class Quad2DWaypointsSB3VecEnv(Quad2DTargetSB3VecEnv):
     target environment's (``terminal_observation``, ``TimeLimit.truncated``, per-drone views).
     """
 
+    # The course episodes replace the target episodes the base constructor made; the base's
+    # episode calls (reset, seed) are overridden here, its step_wait uses only step().
+    episodes: CourseEpisodes  # type: ignore[assignment]
+
     def __init__(self, num_envs: int = 1, course: CourseSpec = RANDOM, lookahead: int = 1,
                  progress_weight: float = 1.0, gate_bonus: float = 1.0,
                  random_options: Mapping[str, Any] | None = None, config: Quad2DConfig | None = None,
@@ -39,7 +43,7 @@ class Quad2DWaypointsSB3VecEnv(Quad2DTargetSB3VecEnv):
         self._views = [self.episodes.episodes.view(i) for i in range(num_envs)]
         self.observation_space = waypoint_observation_space(self.episodes.lookahead)
 
-    def set_options(self, options: dict | None = None) -> None:
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
         """Options for the next reset: one dict (``course``, ``state``) for every drone."""
         if options is not None and not isinstance(options, Mapping):
             raise ValueError(f"set_options takes one dict of reset options, got {type(options).__name__}")

@@ -33,6 +33,10 @@ class Quad2DWaypointsVectorEnv(Quad2DTargetVectorEnv):
     ``step`` is :class:`~quad2d_env.vector.Quad2DTargetVectorEnv`'s, over the course episodes.
     """
 
+    # The course episodes replace the target episodes the base constructor made; the base's
+    # episode calls (reset, seed) are overridden here, its step uses only step().
+    episodes: CourseEpisodes  # type: ignore[assignment]
+
     metadata = {"render_modes": [], "autoreset_mode": None}
 
     def __init__(self, num_envs: int = 1, course: CourseSpec = RANDOM, lookahead: int = 1,
