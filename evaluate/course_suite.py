@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +47,7 @@ from quad2d_env.config import Quad2DConfig
 from quad2d_env.course_episode import CourseEpisodes
 from quad2d_env.courses import NAMED_COURSES, Course, random_course
 
-from .suites import HOLD, PolicyFactory, with_hold
+from .suites import HOLD, with_hold
 from .workspace import cache_dir
 
 __all__ = ["COURSE_DELAYS", "COURSE_EPS", "COURSE_TIME_LIMIT", "course_suite", "course_summary", "suite_courses",
@@ -61,6 +61,10 @@ COURSE_TIME_LIMIT = 90.0
 """Simulated seconds per course before the hold (the default 20 s is short for DiffG&C on long courses)."""
 DIFFGC = "DiffG&C"
 
+
+CoursePolicyFactory = Callable[[Quad2DConfig], object]
+"""A config to a course-flying policy: ``act(obs)`` on ``Quad2DWaypoints-v0`` observations, with
+``set_courses(courses)`` and ``reset(index)`` where it has them (see :func:`fly_courses`)."""
 
 def suite_courses(n_random: int, seed: int, config: Quad2DConfig = Quad2DConfig(), named: bool = True) -> list[Course]:
     """The named courses (unless ``named=False``), then ``random_course(seed + i)`` for ``i < n_random``."""
@@ -165,7 +169,7 @@ def course_optimum(courses: Sequence[Course], eps: float, K: int = 81, config: Q
     return table
 
 
-def course_suite(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n_random: int = 200,
+def course_suite(policies: Mapping[str, CoursePolicyFactory], config: Quad2DConfig = Quad2DConfig(), n_random: int = 200,
                  seed: int = 0, delays: Sequence[float] = COURSE_DELAYS, *, hold: float = HOLD,
                  time_limit: float = COURSE_TIME_LIMIT, eps: float = COURSE_EPS, K: int = 81,
                  cache: Path | str | None = "default", progress: bool = False, named: bool = True) -> pd.DataFrame:
@@ -183,12 +187,12 @@ def course_suite(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Q
     if not delays or not all(math.isfinite(d) and d >= 0 for d in delays):
         raise ValueError(f"delays must be a non-empty sequence of finite numbers >= 0 s, got {delays!r}")
     courses = suite_courses(n_random, seed, config, named)
-    named = set(NAMED_COURSES)
+    named_names = set(NAMED_COURSES)
     optimum: dict[float, pd.DataFrame] = {}
     tables = []
     for delay in delays:
         cfg = _flight_config(config, delay, hold, time_limit)
-        diffgc = None
+        diffgc: pd.DataFrame | None = None
         for name, make in {**policies, **({} if DIFFGC in policies else {DIFFGC: None})}.items():
             policy = DiffGCCourse(cfg) if make is None else make(cfg)
             flown = fly_courses(policy, cfg, courses)
@@ -203,12 +207,13 @@ def course_suite(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Q
             opt = optimum[weight]
             flown.insert(0, "policy", name)
             flown.insert(1, "delay", delay)
-            flown.insert(3, "kind", ["named" if c in named else "random" for c in flown["course"]])
+            flown.insert(3, "kind", ["named" if c in named_names else "random" for c in flown["course"]])
             flown["eps"] = weight
             for col in ("optimal_time", "optimal_total", "stop_to_stop_time"):
                 flown[col] = opt[col].to_numpy()
             flown["gap"] = flown["course_time"] / flown["optimal_time"] - 1.0
             tables.append(flown)
+        assert diffgc is not None  # DiffG&C is always flown, as a policy or as the comparison
         for table in tables:
             if table["delay"].iloc[0] == delay:
                 mine, theirs = table["course_time"].to_numpy(), diffgc["course_time"].to_numpy()

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from math import factorial
 
 import numpy as np
+import numpy.typing as npt
 
 from quad2d_env.config import Quad2DConfig
 
@@ -39,13 +40,13 @@ DEGREE = 7
 _POWERS = np.arange(DEGREE + 1)
 
 
-def _basis(s: np.ndarray, order: int) -> np.ndarray:
+def _basis(s: npt.ArrayLike, order: int) -> np.ndarray:
     """d^order/ds^order of [1, s, ..., s^7] at s, shape (..., 8)."""
-    s = np.asarray(s, dtype=float)[..., None]
+    x = np.asarray(s, dtype=float)[..., None]
     k = _POWERS
     coef = np.array([factorial(j) / factorial(j - order) if j >= order else 0.0 for j in k])
     exponent = np.maximum(k - order, 0)
-    return coef * s**exponent
+    return coef * x**exponent
 
 
 def _snap_gram() -> np.ndarray:
@@ -150,7 +151,8 @@ def flat_controls(plan: MinSnapPlan, t: np.ndarray, config: Quad2DConfig) -> dic
     Returns arrays over ``t``: ``thrust`` (collective, m/s^2), ``theta``, ``q``,
     ``qdot``, ``u`` (unclipped throttles, (len(t), 2)) and ``f`` (specific force).
     """
-    return _flatness(*(plan.derivatives(t, k) for k in (1, 2, 3, 4)), config)
+    d1, d2, d3, d4 = (plan.derivatives(t, k) for k in (1, 2, 3, 4))
+    return _flatness(d1, d2, d3, d4, config)
 
 
 def _violation(start: np.ndarray, tf: float, config: Quad2DConfig, samples: int) -> float:
@@ -184,9 +186,9 @@ def plan_min_snap(obs: np.ndarray, config: Quad2DConfig = Quad2DConfig(), sample
     derivs = initial_derivatives(obs, config)
     if not np.all(np.isfinite(derivs)):
         raise ValueError(f"DiffG&C needs a finite state, got {obs!r}")
-    start = derivs if start == "state" else derivs[:2]
-    tf, feasible, iterations = fastest_feasible(lambda tf: _violation(start, tf, config, samples), 0.5, t_max, tol)
-    return MinSnapPlan(_coefficients(start, tf), tf, feasible, iterations)
+    fixed = derivs if start == "state" else derivs[:2]
+    tf, feasible, iterations = fastest_feasible(lambda tf: _violation(fixed, tf, config, samples), 0.5, t_max, tol)
+    return MinSnapPlan(_coefficients(fixed, tf), tf, feasible, iterations)
 
 
 def fastest_feasible(violation: Callable[[float], float], first: float, last: float,
@@ -252,22 +254,26 @@ class DiffGC(Policy):
             self._t[i] = 0.0
             self._integral[i] = 0.0
 
-    def _ensure(self, obs: np.ndarray) -> None:
+    def _ensure(self, obs: np.ndarray) -> list[MinSnapPlan]:
+        """Plan every row that has no plan; every row's plan."""
         n = len(obs)
         if len(self.plans) != n:
             self.plans, self._t, self._integral = [None] * n, np.zeros(n), np.zeros((n, 2))
+        planned: list[MinSnapPlan] = []
         for i, plan in enumerate(self.plans):
             if plan is None:
-                self.plans[i] = plan_min_snap(obs[i], self.config)
+                plan = self.plans[i] = plan_min_snap(obs[i], self.config)
+            planned.append(plan)
+        return planned
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=float)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
-        self._ensure(batch)
+        plans = self._ensure(batch)
         # Every row's reference at its own time since planning, all rows at once.
-        coef = np.stack([plan.coef for plan in self.plans])  # (n, 2, 8)
-        tf = np.array([plan.tf for plan in self.plans])
+        coef = np.stack([plan.coef for plan in plans])  # (n, 2, 8)
+        tf = np.array([plan.tf for plan in plans])
         s = np.clip(self._t / tf, 0.0, 1.0)
         d = [np.einsum("nk,nak->na", _basis(s, k), coef) / tf[:, None] ** k for k in range(5)]
         u = self._track(d, batch, self._t >= tf)

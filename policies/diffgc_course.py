@@ -151,7 +151,7 @@ def _violation(start: np.ndarray, waypoints: np.ndarray, durations: np.ndarray, 
     coef = spline_coefficients(start, waypoints, durations)
     s = np.linspace(0.0, 1.0, samples)
     d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in range(5)]
-    u = _flatness(*d[1:], config)["u"]
+    u = _flatness(d[1], d[2], d[3], d[4], config)["u"]
     lo, hi = config.throttle_limits
     box = np.asarray(config.flight_box) - _BOX_MARGIN
     outside = np.abs(d[0] - waypoints[:, None, :]) - box
@@ -208,7 +208,9 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
     # Both ratio sets, each scaled by bisection; the faster feasible wins (see the module docstring).
     candidates, iterations = [], 0
     for ratios in (legs, np.sqrt(legs * legs.mean())):
-        alpha, ok, its = fastest_feasible(lambda a, r=ratios: violation(a * r), 0.05, 20.0, tol)
+        def scaled(a: float, r: np.ndarray = ratios) -> float:
+            return violation(a * r)
+        alpha, ok, its = fastest_feasible(scaled, 0.05, 20.0, tol)
         iterations += its
         candidates.append((not ok, float(alpha * ratios.sum()), alpha * ratios, ok))
     _, _, durations, feasible = min(candidates, key=lambda c: c[:2])
@@ -253,7 +255,9 @@ class DiffGCCourse(DiffGC):
             raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
         self.allocation, self.samples = allocation, samples
         self.rows = CourseRows(course, config.dt)
-        self.plans: list[CoursePlan | None] = []
+        # Course plans in place of DiffGC's minimum-snap plans: this class plans in act (DiffGC._ensure
+        # is not used), and DiffGC.reset only clears entries, whatever their plan type.
+        self.plans: list[CoursePlan | None] = []  # type: ignore[assignment]
         self._stack: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def set_courses(self, courses: Sequence[Course]) -> None:
@@ -277,29 +281,37 @@ class DiffGCCourse(DiffGC):
         for i in new:
             self.plans[i] = plan_course(state[i], self.rows.courses[i].gates, self.config, self.samples,
                                         allocation=self.allocation)
-        if new or self._stack is None or len(self._stack[0]) != n:
-            self._stack = self._stacked()
-        d = self._reference(self._t)
-        tf = np.array([p.tf for p in self.plans])
+        plans = self._planned()
+        stack = self._stack
+        if new or stack is None or len(stack[0]) != n:
+            stack = self._stack = self._stacked(plans)
+        d = self._reference(self._t, stack)
+        tf = np.array([p.tf for p in plans])
         u = self._track(d, state, self._t >= tf)
         self._t += self.config.dt
         return u[0] if single else u
 
-    def _stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _planned(self) -> list[CoursePlan]:
+        """Every row's plan (act plans the rows without one first)."""
+        planned = [p for p in self.plans if p is not None]
+        assert len(planned) == len(self.plans), "a row has no plan"
+        return planned
+
+    def _stacked(self, plans: list[CoursePlan]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every row's plan padded to the most segments: starts (inf past the last), durations, coefficients."""
-        n = len(self.plans)
-        m = max(len(p.durations) for p in self.plans)
+        n = len(plans)
+        m = max(len(p.durations) for p in plans)
         starts = np.full((n, m), np.inf)
         durations = np.ones((n, m))
         coef = np.zeros((n, m, 2, _ORDERS))
-        for i, p in enumerate(self.plans):
+        for i, p in enumerate(plans):
             k = len(p.durations)
             starts[i, :k], durations[i, :k], coef[i, :k] = p.starts, p.durations, p.coef
         return starts, durations, coef
 
-    def _reference(self, t: np.ndarray) -> list[np.ndarray]:
-        """Derivatives 0..4 of every row's plan at its own time, ``(n, 2)`` each."""
-        starts, durations, coef = self._stack
+    def _reference(self, t: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[np.ndarray]:
+        """Derivatives 0..4 of every row's plan at its own time, ``(n, 2)`` each (``stack``: :meth:`_stacked`)."""
+        starts, durations, coef = stack
         n = len(starts)
         seg = np.maximum((t[:, None] >= starts).sum(axis=1) - 1, 0)
         rows = np.arange(n)

@@ -154,7 +154,10 @@ class WaypointPolicy(Policy):
         self.network = network_policy
         self.eps = getattr(network_policy, "eps", None)
         """The cost weight the network was trained on, if it says (the course suite's reference)."""
-        self.name = name or getattr(network_policy, "name", "waypoint policy")
+        self.name = name if name else getattr(network_policy, "name", "waypoint policy")
+        # id -> (course, velocities); the course is kept so that a reused id is never mistaken for it.
+        self._table: dict[int, tuple[Course, np.ndarray]]
+        self._factory: Callable[[Course], PassVelocityPlanner] | None
         if isinstance(planner, PassVelocityPlanner):
             self._factory = None
             self.rows = CourseRows(planner.course, dt)
@@ -162,8 +165,7 @@ class WaypointPolicy(Policy):
         elif callable(planner):
             self._factory = planner
             self.rows = CourseRows(None, dt)
-            # id -> (course, velocities); the course is kept so that a reused id is never mistaken for it.
-            self._table: dict[int, tuple[Course, np.ndarray]] = {}
+            self._table = {}
         else:
             raise ValueError(f"planner must be a PassVelocityPlanner (course, pass_velocity) or a factory "
                              f"course -> planner, got {type(planner).__name__}")
@@ -172,16 +174,20 @@ class WaypointPolicy(Policy):
     def set_courses(self, courses: Sequence[Course]) -> None:
         """Fly ``courses[i]`` in row i; with a factory, plans each new course once (all rows start afresh)."""
         courses = list(courses)
-        if self._factory is None:
+        factory = self._factory
+        if factory is None:
             known = self.rows.course
+            assert known is not None  # the planner's course, planned in the constructor
             if any(c != known for c in courses):
                 raise ValueError(f"this policy's planner is for course {known.name!r}; give WaypointPolicy a "
                                  "planner factory to fly other courses")
-            courses = [known] * len(courses)  # equal courses share the one plan
+            self.rows.set_courses([known] * len(courses))  # equal courses share the one plan
+            self._velocities = np.zeros((0, 0, 2))
+            return
         self.rows.set_courses(courses)
         for c in courses:
             if id(c) not in self._table or self._table[id(c)][0] is not c:
-                self._table[id(c)] = (c, planned_velocities(self._factory(c)))
+                self._table[id(c)] = (c, planned_velocities(factory(c)))
         self._velocities = np.zeros((0, 0, 2))
 
     def reset(self, index=None) -> None:
