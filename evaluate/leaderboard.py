@@ -34,13 +34,15 @@ from quad2d_env.config import Quad2DConfig
 
 from . import suites as S
 from .machine import machine_line
-from .registry import make_factories
+from .registry import MODELS, course_factories, make_factories
 from .stability import policy_delay_margin
 from .workspace import require_repository
 
 __all__ = ["run_leaderboard", "rank", "SUITES"]
 
 SUITES = ("flight-test", "sigma-grid", "box", "delay", "delay-sweep", "robustness")
+COURSE = "course"
+"""The course suite: flown on request (``--suites course``), by the controllers that fly courses."""
 BOX_N = 1000
 """Box starts by default: the p95 gap of 200 starts rests on ten flights and moved by up to three points
 between seeds."""
@@ -322,10 +324,31 @@ def flight_test_tables(flight: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame
             errors.reindex(index=order, columns=targets).reset_index())
 
 
+def run_course_suite(out: Path, n_random: int, seed: int, models: Path) -> pd.DataFrame:
+    """The course suite (:mod:`evaluate.course_suite`) for every course-flying controller; prints and
+    writes ``course.csv`` (one row per policy, delay and course) and ``course_summary.csv``."""
+    from .course_suite import course_suite, course_summary
+
+    factories = course_factories(models)
+    print(f"course suite: {list(factories)} on the named courses and {n_random} random ones")
+    results = course_suite(factories, Quad2DConfig(), n_random=n_random, seed=seed, progress=True)
+    summary = course_summary(results)
+    results.to_csv(out / "course.csv", index=False)
+    summary.to_csv(out / "course_summary.csv", index=False)
+    named = results[results.kind == "named"].pivot_table(index=["policy", "delay"], columns="course",
+                                                         values="course_time", sort=False)
+    with pd.option_context("display.width", 200, "display.max_columns", 30):
+        print(summary.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+        print("\nCourse time [s] on the named courses:\n" + named.to_string(float_format=lambda v: f"{v:.2f}"))
+    return summary
+
+
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policies", nargs="+", default=None, help="default: every shipped controller")
-    parser.add_argument("--suites", nargs="+", default=list(SUITES), choices=list(SUITES))
+    parser.add_argument("--suites", nargs="+", default=list(SUITES), choices=[*SUITES, COURSE],
+                        help=f"default: {' '.join(SUITES)}; {COURSE!r} (Quad2DWaypoints-v0 courses) on request")
+    parser.add_argument("--course-n", type=int, default=200, help="random courses of the course suite")
     parser.add_argument("--box-n", type=int, default=BOX_N, help="starts from the paper's box (default %(default)s)")
     parser.add_argument("--delay-n", type=int, default=100)
     parser.add_argument("--robust-n", type=int, default=100, help="box starts per robustness case")
@@ -344,6 +367,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     args = parser.parse_args(argv)
     if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1 or args.workers < 1:
         parser.error("--box-n, --delay-n, --robust-n, --grid and --workers must be positive")
+    if args.course_n < 0:
+        parser.error(f"--course-n must be >= 0, got {args.course_n}")
     if not (np.isfinite(args.hold) and args.hold >= 0):
         parser.error(f"--hold must be a finite number of seconds >= 0, got {args.hold}")
     if args.models is not None and not args.models.is_dir():
@@ -374,12 +399,17 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
 
         def optimal_tf(n, seed):
             return optimal_tf_for_box(policies, n, seed, workers=args.workers)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if COURSE in args.suites:
+        courses = run_course_suite(args.out, args.course_n, args.seed, args.models or MODELS)
+        if args.suites == [COURSE]:
+            return courses
+    args.suites = [s for s in args.suites if s != COURSE]
     print(f"leaderboard: {list(policies)} on {args.suites}")
     table, results = run_leaderboard(policies, tuple(args.suites), box_n=args.box_n, delay_n=args.delay_n,
                                      grid=tuple(args.grid), seed=args.seed, reference=reference,
                                      optimal_tf=optimal_tf, robust_n=args.robust_n, hold=args.hold,
                                      workers=args.workers, flight_paths=True, progress=True)
-    args.out.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out / "leaderboard.csv", index=False)
     (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")
     for suite, frame in results.items():

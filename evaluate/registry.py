@@ -11,7 +11,8 @@ from policies.diffgc import DiffGC
 from policies.gcnet import GCNetPolicy, model_files
 from quad2d_env.config import Quad2DConfig
 
-__all__ = ["MODELS", "IMITATION_MODELS", "shipped_gcnet", "available_policies", "make_factories"]
+__all__ = ["MODELS", "IMITATION_MODELS", "GOAL_GCNET", "shipped_gcnet", "available_policies", "make_factories",
+           "course_factories"]
 
 MODELS = Path(str(resources.files("policies").joinpath("models")))
 """Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
@@ -26,6 +27,9 @@ IMITATION_MODELS = (
     ("dagger_delay_eps0.2", "DAgger-delay(eps=0.2)"),
 )
 """The imitation baselines, (file prefix in :data:`MODELS`, leaderboard name); docs/imitation_runs.md."""
+
+GOAL_GCNET = "gcnet_goal_eps0.2"
+"""File prefix in :data:`MODELS` of the goal-conditioned G&CNet (the state and the velocity to arrive with)."""
 
 
 def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
@@ -101,3 +105,41 @@ def make_factories(names: list[str] | None, models: Path = MODELS) -> dict[str, 
     if unknown:
         raise ValueError(f"unknown policies {unknown}; available: {sorted(available)}")
     return {n: available[n] for n in names}
+
+
+def course_factories(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
+    """The controllers that fly ``Quad2DWaypoints-v0`` courses, by name.
+
+    * ``G&CNet(eps=0.2), gate to gate``: the shipped network flown to each waypoint in turn,
+      stopping at each (its goal inputs, added with zero weights, ignore the pass velocity);
+    * the goal-conditioned G&CNet (:data:`GOAL_GCNET`, when shipped) with the multi-phase
+      expert's pass velocities (planned once per course) and with the closed form (no solver);
+    * ``DiffG&C``: multi-segment minimum snap through the waypoints.
+    """
+    import numpy as np
+
+    from policies.diffgc_course import DiffGCCourse
+    from policies.gcnet import add_goal_inputs, load_gcnet
+    from policies.waypoint_policy import ClosedFormPassVelocities, WaypointPolicy
+
+    out: dict[str, Callable[[Quad2DConfig], object]] = {}
+
+    def closed_form(cfg: Quad2DConfig) -> Callable:
+        return lambda course: ClosedFormPassVelocities(course, cfg.params)
+
+    shipped = shipped_gcnet(0.2, models)
+    if model_files(shipped)[0].is_file():
+        gate_to_gate = GCNetPolicy(add_goal_inputs(load_gcnet(shipped), np.zeros((1, 2))), "G&CNet(eps=0.2)")
+        out["G&CNet(eps=0.2), gate to gate"] = lambda cfg: WaypointPolicy(gate_to_gate, closed_form(cfg), dt=cfg.dt)
+    path = models / GOAL_GCNET
+    if model_files(path)[0].is_file():
+        from expert.course_policy import expert_planner
+
+        network = GCNetPolicy.load(path, "G&CNet-goal(eps=0.2)")
+        planner = expert_planner(0.2)  # one factory for every delay flown: each course is solved once
+        out["G&CNet-goal(eps=0.2) + expert pass velocities"] = \
+            lambda cfg: WaypointPolicy(network, planner, dt=cfg.dt)
+        out["G&CNet-goal(eps=0.2) + closed-form pass velocities"] = \
+            lambda cfg: WaypointPolicy(network, closed_form(cfg), dt=cfg.dt)
+    out["DiffG&C"] = lambda cfg: DiffGCCourse(cfg)
+    return out

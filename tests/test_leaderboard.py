@@ -177,3 +177,16 @@ def test_the_delay_suites_box_is_the_sweeps_box_at_the_same_delay():
     # 3 delay boxes + 3 flight tests, 11 sweep delays, 12 robustness cases: the sweep holds the delay suite's
     # boxes (0, 18, 36 ms), and the robustness suite's nominal and 36 ms cases are the sweep's 0 and 36 ms.
     assert len(keys) == 6 + 11 + 12 and len(set(keys)) == 3 + 11 + 10
+
+
+@pytest.mark.slow
+def test_the_course_suite_flies_every_course_controller_and_writes_its_tables(tmp_path, capsys):
+    from evaluate.leaderboard import main
+
+    summary = main(["--suites", "course", "--course-n", "1", "--out", str(tmp_path)])
+    assert set(summary.policy) == {"G&CNet(eps=0.2), gate to gate", "DiffG&C"}
+    assert set(summary.kind) == {"named", "random"} and set(summary.delay) == {0.0, 0.018}
+    assert (summary.completion == 100).all()
+    results = pd.read_csv(tmp_path / "course.csv")  # 2 policies x 2 delays x (3 named + 1 random) courses
+    assert len(results) == 16 and results.diffgc_time.notna().all() and results.gap.notna().all()
+    assert "Course time [s] on the named courses" in capsys.readouterr().out
