@@ -21,7 +21,6 @@ arch = [] if portable else ["-march=native", "-mprefer-vector-width=512"]
 flags = ["-O3", "-ffast-math", "-fno-builtin-sin", "-fno-builtin-cos", "-fopenmp-simd", "-pthread", "-std=c11", *arch]
 
 
-
 class BuildKernel(build_ext):
     """Always compiles: a kernel left in build/ by the other (native or generic) mode must not be reused."""
 
@@ -40,5 +39,5 @@ setup(
             libraries=["m"],
             extra_link_args=["-pthread"],
         )
-    ]
+    ],
 )

@@ -104,26 +104,41 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     for _ in range(args.rounds):
         for env_id in ("Quad2DTarget-v0", "CartPole-v1"):
             samples.setdefault(f"single|gymnasium.make('{env_id}')|1", []).append(
-                single_env_rate(env_id, args.single_steps))
-        for kind, label in (("kernel", "Simulator.step"), ("task", "Episodes.step (autoreset)"),
-                            ("vector", "make_vec VectorEnv.step")):
+                single_env_rate(env_id, args.single_steps)
+            )
+        for kind, label in (
+            ("kernel", "Simulator.step"),
+            ("task", "Episodes.step (autoreset)"),
+            ("vector", "make_vec VectorEnv.step"),
+        ):
             for n in (1, 64, 4096):
                 budget = args.batch_env_steps if n > 1 else args.single_steps * 4
                 samples.setdefault(f"batch|{label}|{n}", []).append(batch_rate(kind, n, budget))
         for label, threads in THREAD_VARIANTS.items():
             samples.setdefault(f"batch|Simulator.step, {label}|4096", []).append(
-                batch_rate("kernel", 4096, args.batch_env_steps, threads=threads))
+                batch_rate("kernel", 4096, args.batch_env_steps, threads=threads)
+            )
     rows = []
     for key, values in samples.items():
         group, what, n = key.split("|")
-        rows.append({"group": group, "what": what, "N": int(n), "median steps/s": float(np.median(values)),
-                     "min": float(np.min(values)), "max": float(np.max(values)), "rounds": len(values)})
+        rows.append(
+            {
+                "group": group,
+                "what": what,
+                "N": int(n),
+                "median steps/s": float(np.median(values)),
+                "min": float(np.min(values)),
+                "max": float(np.max(values)),
+                "rounds": len(values),
+            }
+        )
     table = pd.DataFrame(rows)
     quad = table.loc[table.what == "gymnasium.make('Quad2DTarget-v0')", "median steps/s"].item()
     cart = table.loc[table.what == "gymnasium.make('CartPole-v1')", "median steps/s"].item()
 
     def rate(what: str, n: int) -> float:
         return table.loc[(table.what == what) & (table.N == n), "median steps/s"].item() / 1e6
+
     stamp = utc_stamp()
     out_dir = ROOT / "benchmarks" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -132,22 +147,26 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     fmt = table.copy()
     for col in ("median steps/s", "min", "max"):
         fmt[col] = fmt[col].map(lambda v: f"{v / 1e6:.2f} M" if v >= 1e6 else f"{v / 1e3:.0f} k")
-    md = "\n".join([
-        f"Measured {stamp} on {machine()}, with `python benchmarks/bench_env.py --rounds {args.rounds}`"
-        " (results also in `benchmarks/results/env_speed.csv`). Machine load: "
-        f"{load_before} before, {load()} after; other jobs share the cores, so compare figures within this table.",
-        "",
-        fmt.to_markdown(index=False),
-        "",
-        f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 3).  ",
-        f"make_vec VectorEnv.step: **{rate('make_vec VectorEnv.step', 4096):.1f} M** env-steps/s at N = 4096 "
-        f"(target: >= 20 M), **{rate('make_vec VectorEnv.step', 64):.1f} M** at N = 64 (target: >= 6 M).  ",
-        f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default (from "
-        f"`_sim.PAR_MIN` = {_sim.PAR_MIN} drones the kernel's own pool on all {_sim.CPU_COUNT} cores, while it "
-        "measures faster than one thread; workers asleep between steps), "
-        + ", ".join(f"**{rate('Simulator.step, ' + label, 4096):.1f} M** on {label} forced" for label in THREAD_VARIANTS)
-        + " (target: >= 25 M).",
-    ])
+    md = "\n".join(
+        [
+            f"Measured {stamp} on {machine()}, with `python benchmarks/bench_env.py --rounds {args.rounds}`"
+            " (results also in `benchmarks/results/env_speed.csv`). Machine load: "
+            f"{load_before} before, {load()} after; other jobs share the cores, so compare figures within this table.",
+            "",
+            fmt.to_markdown(index=False),
+            "",
+            f"Single environment: Quad2DTarget-v0 / CartPole-v1 = **{quad / cart:.2f}x** (target: >= 3).  ",
+            f"make_vec VectorEnv.step: **{rate('make_vec VectorEnv.step', 4096):.1f} M** env-steps/s at N = 4096 "
+            f"(target: >= 20 M), **{rate('make_vec VectorEnv.step', 64):.1f} M** at N = 64 (target: >= 6 M).  ",
+            f"Kernel at N = 4096: **{rate('Simulator.step', 4096):.1f} M** with the package default (from "
+            f"`_sim.PAR_MIN` = {_sim.PAR_MIN} drones the kernel's own pool on all {_sim.CPU_COUNT} cores, while it "
+            "measures faster than one thread; workers asleep between steps), "
+            + ", ".join(
+                f"**{rate('Simulator.step, ' + label, 4096):.1f} M** on {label} forced" for label in THREAD_VARIANTS
+            )
+            + " (target: >= 25 M).",
+        ]
+    )
     print(md)
     if args.write:
         replace_section(ROOT / "BENCHMARKS.md", BEGIN, END, md, heading="## Environment speed")

@@ -63,11 +63,21 @@ def sample(eps: float, n: int, spec: DatasetSpec, library, seed: int) -> dict:
     recs = []
     for i in range(n):
         x0 = initial_state(seed, i, spec.box)
-        r = solve_one(x0, eps, spec.K, config=config, library=library, tf_bounds=spec.tf_bounds,
-                      tolerance=spec.tolerance)
-        recs.append((r.success, r.wall_time, r.solve_time, r.total_iterations, r.rung or "-",
-                     _cause_kind(r.cause) if r.cause else None, r.tf,
-                     r.verification.miss_position if r.success else np.nan))
+        r = solve_one(
+            x0, eps, spec.K, config=config, library=library, tf_bounds=spec.tf_bounds, tolerance=spec.tolerance
+        )
+        recs.append(
+            (
+                r.success,
+                r.wall_time,
+                r.solve_time,
+                r.total_iterations,
+                r.rung or "-",
+                _cause_kind(r.cause) if r.cause else None,
+                r.tf,
+                r.verification.miss_position if r.success else np.nan,
+            )
+        )
     ok = np.array([r[0] for r in recs])
     wall = np.array([r[1] for r in recs]) * 1e3
     ipopt = np.array([r[2] for r in recs]) * 1e3
@@ -75,11 +85,22 @@ def sample(eps: float, n: int, spec: DatasetSpec, library, seed: int) -> dict:
     tf = np.array([r[6] for r in recs])[ok]
     miss = np.array([r[7] for r in recs])[ok] * 1e3
     return {
-        "n": n, "converged": int(ok.sum()), "convergence": float(ok.mean()),
-        "wall_ms": {"median": _pct(wall, 50), "p95": _pct(wall, 95), "max": float(wall.max()), "mean": float(wall.mean())},
+        "n": n,
+        "converged": int(ok.sum()),
+        "convergence": float(ok.mean()),
+        "wall_ms": {
+            "median": _pct(wall, 50),
+            "p95": _pct(wall, 95),
+            "max": float(wall.max()),
+            "mean": float(wall.mean()),
+        },
         "ipopt_ms": {"median": _pct(ipopt, 50), "p95": _pct(ipopt, 95), "max": float(ipopt.max())},
         "iterations": {"median": _pct(iters, 50), "p95": _pct(iters, 95), "max": int(iters.max())},
-        "tf_s": {"min": float(tf.min()) if len(tf) else None, "median": _pct(tf, 50), "max": float(tf.max()) if len(tf) else None},
+        "tf_s": {
+            "min": float(tf.min()) if len(tf) else None,
+            "median": _pct(tf, 50),
+            "max": float(tf.max()) if len(tf) else None,
+        },
         "miss_mm": {"median": _pct(miss, 50), "p99": _pct(miss, 99), "max": float(miss.max()) if len(miss) else None},
         "rungs": dict(Counter(r[4] for r in recs).most_common()),
         "failures": dict(Counter(r[5] for r in recs if r[5]).most_common()),
@@ -91,8 +112,13 @@ def run(args) -> dict:
     work = Path(args.work_dir or tempfile.mkdtemp(prefix="bench_expert_"))
     for eps in args.eps:
         # without a dataset run the spec only sizes the library (capped at n)
-        spec = DatasetSpec(n=args.dataset_n if args.dataset_n > 0 else max(args.library_size, 1), eps=eps,
-                           seed=args.seed, K=args.K, library_size=args.library_size)
+        spec = DatasetSpec(
+            n=args.dataset_n if args.dataset_n > 0 else max(args.library_size, 1),
+            eps=eps,
+            seed=args.seed,
+            K=args.K,
+            library_size=args.library_size,
+        )
         out = work / f"eps{eps:g}"
         entry: dict = {}
         if args.dataset_n > 0:
@@ -120,7 +146,9 @@ def run(args) -> dict:
         if "dataset" in entry:
             d = entry["dataset"]
             entry["projected_250k_h"] = (d["library_s"] + PAPER_N / d["solves_per_s"]) / 3600
-            entry["projection_basis"] = f"dataset command, {args.workers} workers: library build + 250k / measured solves/s"
+            entry["projection_basis"] = (
+                f"dataset command, {args.workers} workers: library build + 250k / measured solves/s"
+            )
         else:
             w = entry["warm"]["wall_ms"]["mean"] / 1e3
             entry["projected_250k_h"] = (entry["library_build_s_one_core"] / 2 + PAPER_N * w / 2) / 3600
@@ -142,55 +170,92 @@ def write_markdown(results: dict, args, path: Path, started: str, load: tuple) -
         pass
     tol = Tolerance().resolve(DatasetSpec(n=1, eps=0.2).config())
     cmd = "python " + " ".join(shlex.quote(a) for a in [os.path.relpath(__file__, ROOT), *sys.argv[1:]])
-    L = ["## Optimal-control expert: speed and quality", "",
-         f"Command (from the repository root): `{cmd}`  ", f"Date: `{started}` (`date -u`)  ",
-         f"Machine: {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}; "
-         f"load average at start/end: {load[0]:.2f} / {load[1]:.2f} (the CPU was shared, timings are noisy)  ",
-         f"Problem: K = {args.K} Hermite-Simpson nodes, the paper's box, IPOPT (MUMPS), tol "
-         f"{WARM_OPTIONS['ipopt.tol']:g}; a solution counts only if IPOPT succeeds and its controls, flown open "
-         "loop through the environment's simulator (control period <= the env's dt), land within "
-         f"{tol.position:g} m / {tol.speed:g} m/s / {tol.angle:g} rad / {tol.rate:g} rad/s of the target.", "",
-         "### One core, one problem at a time (as a dataset worker)", "",
-         "| eps | warm start | problems | converged | time median / p95 / max (ms) | IPOPT median (ms) "
-         "| iterations median / p95 / max | re-integration miss median / p99 / max (mm) | rungs used "
-         "| failures by cause |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+    L = [
+        "## Optimal-control expert: speed and quality",
+        "",
+        f"Command (from the repository root): `{cmd}`  ",
+        f"Date: `{started}` (`date -u`)  ",
+        f"Machine: {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}; "
+        f"load average at start/end: {load[0]:.2f} / {load[1]:.2f} (the CPU was shared, timings are noisy)  ",
+        f"Problem: K = {args.K} Hermite-Simpson nodes, the paper's box, IPOPT (MUMPS), tol "
+        f"{WARM_OPTIONS['ipopt.tol']:g}; a solution counts only if IPOPT succeeds and its controls, flown open "
+        "loop through the environment's simulator (control period <= the env's dt), land within "
+        f"{tol.position:g} m / {tol.speed:g} m/s / {tol.angle:g} rad / {tol.rate:g} rad/s of the target.",
+        "",
+        "### One core, one problem at a time (as a dataset worker)",
+        "",
+        "| eps | warm start | problems | converged | time median / p95 / max (ms) | IPOPT median (ms) "
+        "| iterations median / p95 / max | re-integration miss median / p99 / max (mm) | rungs used "
+        "| failures by cause |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for eps, e in results["eps"].items():
-        for kind, label in (("warm", f"library ({e['library_size']} traj.)"), ("cold", "none (ladder: PD flight, straight lines, ...)")):
+        for kind, label in (
+            ("warm", f"library ({e['library_size']} traj.)"),
+            ("cold", "none (ladder: PD flight, straight lines, ...)"),
+        ):
             if kind not in e:
                 continue
             s = e[kind]
-            L.append(f"| {eps} | {label} | {s['n']} | {100 * s['convergence']:.2f} % | "
-                     f"{s['wall_ms']['median']:.1f} / {s['wall_ms']['p95']:.1f} / {s['wall_ms']['max']:.0f} | "
-                     f"{s['ipopt_ms']['median']:.1f} | {s['iterations']['median']:.0f} / {s['iterations']['p95']:.0f} / "
-                     f"{s['iterations']['max']} | {s['miss_mm']['median']:.1f} / {s['miss_mm']['p99']:.1f} / "
-                     f"{s['miss_mm']['max']:.1f} | {_fmt_failures(s['rungs'])} | {_fmt_failures(s['failures'])} |")
-    L += ["", "Time is the whole `solve_one` call (warm start, IPOPT, retries, verification); "
-          "IPOPT is the time inside the solver.", ""]
+            L.append(
+                f"| {eps} | {label} | {s['n']} | {100 * s['convergence']:.2f} % | "
+                f"{s['wall_ms']['median']:.1f} / {s['wall_ms']['p95']:.1f} / {s['wall_ms']['max']:.0f} | "
+                f"{s['ipopt_ms']['median']:.1f} | {s['iterations']['median']:.0f} / {s['iterations']['p95']:.0f} / "
+                f"{s['iterations']['max']} | {s['miss_mm']['median']:.1f} / {s['miss_mm']['p99']:.1f} / "
+                f"{s['miss_mm']['max']:.1f} | {_fmt_failures(s['rungs'])} | {_fmt_failures(s['failures'])} |"
+            )
+    L += [
+        "",
+        "Time is the whole `solve_one` call (warm start, IPOPT, retries, verification); "
+        "IPOPT is the time inside the solver.",
+        "",
+    ]
     if any("dataset" in e for e in results["eps"].values()):
-        L += ["### The dataset command", "",
-              "| eps | trajectories | workers | converged | library build (s) | solves/s | projected 250k (h) |",
-              "|---|---|---|---|---|---|---|"]
+        L += [
+            "### The dataset command",
+            "",
+            "| eps | trajectories | workers | converged | library build (s) | solves/s | projected 250k (h) |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for eps, e in results["eps"].items():
             if "dataset" in e:
                 d = e["dataset"]
-                L.append(f"| {eps} | {d['n']} | {d['workers']} | {100 * d['convergence']:.2f} % | "
-                         f"{d['library_s']:.0f} | {d['solves_per_s']:.1f} | {e['projected_250k_h']:.2f} |")
+                L.append(
+                    f"| {eps} | {d['n']} | {d['workers']} | {100 * d['convergence']:.2f} % | "
+                    f"{d['library_s']:.0f} | {d['solves_per_s']:.1f} | {e['projected_250k_h']:.2f} |"
+                )
         L += ["", "Projection: library build time + 250,000 / measured solves/s.", ""]
     L += ["### Against the targets", "", "| eps | target | measured | |", "|---|---|---|---|"]
     for eps, e in results["eps"].items():
         w = e["warm"]
         checks = [
-            (f"convergence >= {100 * TARGET_CONVERGENCE:.1f} % (paper: {100 * PAPER_CONVERGENCE:.1f} %)",
-             f"{100 * w['convergence']:.2f} %", w["convergence"] >= TARGET_CONVERGENCE),
-            (f"median time <= {TARGET_MEDIAN_MS:.0f} ms, one core", f"{w['wall_ms']['median']:.1f} ms",
-             w["wall_ms"]["median"] <= TARGET_MEDIAN_MS),
-            (f"250,000 trajectories <= {TARGET_HOURS:.0f} h on 2 cores", f"{e['projected_250k_h']:.2f} h",
-             e["projected_250k_h"] <= TARGET_HOURS),
+            (
+                f"convergence >= {100 * TARGET_CONVERGENCE:.1f} % (paper: {100 * PAPER_CONVERGENCE:.1f} %)",
+                f"{100 * w['convergence']:.2f} %",
+                w["convergence"] >= TARGET_CONVERGENCE,
+            ),
+            (
+                f"median time <= {TARGET_MEDIAN_MS:.0f} ms, one core",
+                f"{w['wall_ms']['median']:.1f} ms",
+                w["wall_ms"]["median"] <= TARGET_MEDIAN_MS,
+            ),
+            (
+                f"250,000 trajectories <= {TARGET_HOURS:.0f} h on 2 cores",
+                f"{e['projected_250k_h']:.2f} h",
+                e["projected_250k_h"] <= TARGET_HOURS,
+            ),
         ]
         L += [f"| {eps} | {t} | {m} | {'met' if ok else '**missed**'} |" for t, m, ok in checks]
-    L += ["", "<details><summary>raw results (JSON)</summary>", "", "```json",
-          json.dumps(results, indent=1), "```", "</details>", ""]
+    L += [
+        "",
+        "<details><summary>raw results (JSON)</summary>",
+        "",
+        "```json",
+        json.dumps(results, indent=1),
+        "```",
+        "</details>",
+        "",
+    ]
     path.write_text("\n".join(L))
     splice_into_benchmarks(path.read_text())
 

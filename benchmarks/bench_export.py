@@ -32,14 +32,20 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from policies.export import C_FLAGS, Network, c_name, compile_c, load_network, onnx_model, write_c  # noqa: E402
 from sections import cpu_model, publish, utc_stamp  # noqa: E402
+
+from policies.export import C_FLAGS, Network, c_name, compile_c, load_network, onnx_model, write_c  # noqa: E402
 
 BEGIN, END = "<!-- bench_export:begin -->", "<!-- bench_export:end -->"
 
 # STM32F405 (Crazyflie 2.x): Cortex-M4F at 168 MHz, single-precision FPU, 1 MB flash, 192 KB RAM.
-MCU = {"name": "STM32F405 (Cortex-M4F, 168 MHz)", "hz": 168e6, "flash": 1024 * 1024, "ram": 192 * 1024,
-       "loop_hz": 500.0}
+MCU = {
+    "name": "STM32F405 (Cortex-M4F, 168 MHz)",
+    "hz": 168e6,
+    "flash": 1024 * 1024,
+    "ram": 192 * 1024,
+    "loop_hz": 500.0,
+}
 # Assumed cycle costs there (no SIMD for float): the exported loop's multiply-accumulate is a load of
 # the weight, a load and a store of the accumulator and a VFMA; softplus is the export's polynomial
 # (about 25 flops and a 14-cycle VDIV); asinhf and tanhf are newlib's.
@@ -133,7 +139,10 @@ def torch_forward(net: Network):
         layers: list[torch.nn.Module] = []
         for k, (w, b) in enumerate(net.layers):
             lin = torch.nn.Linear(w.shape[1], w.shape[0])
-            lin.weight.data, lin.bias.data = torch.from_numpy(w.astype(np.float32)), torch.from_numpy(b.astype(np.float32))
+            lin.weight.data, lin.bias.data = (
+                torch.from_numpy(w.astype(np.float32)),
+                torch.from_numpy(b.astype(np.float32)),
+            )
             layers += [lin] + ([acts[net.activation]()] if k < len(net.layers) - 1 else [])
         mlp = torch.nn.Sequential(*layers).eval()
         mean, scale = torch.from_numpy(net.mean.astype(np.float32)), torch.from_numpy(net.scale.astype(np.float32))
@@ -155,14 +164,23 @@ def footprint(net: Network, build: Path) -> dict:
     _, c = write_c(net, build, name)
     obj = compile_c([c], build / f"{name}.o", ["-O2", "-c"], shared=False)
     try:  # Berkeley format: text (code and const data), data, bss
-        text = int(subprocess.run(["size", str(obj)], capture_output=True, text=True, check=True)
-                   .stdout.splitlines()[1].split()[0])
+        text = int(
+            subprocess.run(["size", str(obj)], capture_output=True, text=True, check=True)
+            .stdout.splitlines()[1]
+            .split()[0]
+        )
     except (OSError, subprocess.CalledProcessError, IndexError, ValueError):
         text = None
-    return {"parameters": net.parameters, "constant_bytes": 4 * net.constants, "working_bytes": 4 * net.work_floats,
-            "macs": net.macs, "softplus": net.transcendentals - len(net.asinh_scales)
-            - (2 if net.output == "sigmoid" else 0), "asinhf": len(net.asinh_scales),
-            "tanhf": 2 if net.output == "sigmoid" else 0, "host_object_text_bytes": text}
+    return {
+        "parameters": net.parameters,
+        "constant_bytes": 4 * net.constants,
+        "working_bytes": 4 * net.work_floats,
+        "macs": net.macs,
+        "softplus": net.transcendentals - len(net.asinh_scales) - (2 if net.output == "sigmoid" else 0),
+        "asinhf": len(net.asinh_scales),
+        "tanhf": 2 if net.output == "sigmoid" else 0,
+        "host_object_text_bytes": text,
+    }
 
 
 def mcu_fit(net: Network, fp: dict) -> dict:
@@ -170,14 +188,24 @@ def mcu_fit(net: Network, fp: dict) -> dict:
     act_cycles = CYCLES["softplus"] if net.activation == "softplus" else CYCLES["other activation"]
     if net.activation == "relu":
         act_cycles = 2
-    cycles = (fp["macs"] * CYCLES["mac"] + hidden * act_cycles + fp["asinhf"] * CYCLES["asinhf"]
-              + fp["tanhf"] * CYCLES["tanhf"])
+    cycles = (
+        fp["macs"] * CYCLES["mac"]
+        + hidden * act_cycles
+        + fp["asinhf"] * CYCLES["asinhf"]
+        + fp["tanhf"] * CYCLES["tanhf"]
+    )
     ms = cycles / MCU["hz"] * 1e3
     period_ms = 1e3 / MCU["loop_hz"]
     flash = fp["constant_bytes"] + CODE_BYTES
-    return {"cycles": cycles, "ms": ms, "loop_share": ms / period_ms, "flash_bytes": flash,
-            "flash_share": flash / MCU["flash"], "ram_share": fp["working_bytes"] / MCU["ram"],
-            "fits": bool(ms <= period_ms and flash <= MCU["flash"] and fp["working_bytes"] <= MCU["ram"])}
+    return {
+        "cycles": cycles,
+        "ms": ms,
+        "loop_share": ms / period_ms,
+        "flash_bytes": flash,
+        "flash_share": flash / MCU["flash"],
+        "ram_share": fp["working_bytes"] / MCU["ram"],
+        "fits": bool(ms <= period_ms and flash <= MCU["flash"] and fp["working_bytes"] <= MCU["ram"]),
+    }
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -198,21 +226,40 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     rows = []
     with tempfile.TemporaryDirectory(prefix="quad2d-bench-export-") as tmp:
         build = Path(tmp)
-        for label, flags in (("C float, gcc -O2", ["-O2"]), ("C float, gcc -O3 -march=native", ["-O3", "-march=native"])):
+        for label, flags in (
+            ("C float, gcc -O2", ["-O2"]),
+            ("C float, gcc -O3 -march=native", ["-O3", "-march=native"]),
+        ):
             rows.append({"what": label, **c_latency(net, flags, args.calls, build)})
-        rows.append({"what": "C double, gcc -O3 -march=native (reference arithmetic)",
-                     **c_latency(net, ["-O3", "-march=native"], args.calls, build, "double")})
+        rows.append(
+            {
+                "what": "C double, gcc -O3 -march=native (reference arithmetic)",
+                **c_latency(net, ["-O3", "-march=native"], args.calls, build, "double"),
+            }
+        )
         options = ort.SessionOptions()
         options.intra_op_num_threads = options.inter_op_num_threads = 1
         session = ort.InferenceSession(onnx_model(net).SerializeToString(), options, providers=["CPUExecutionProvider"])
-        rows.append({"what": f"onnxruntime {ort.__version__} (float, 1 thread)",
-                     **python_latency(lambda s: session.run(["u"], {"state": s}), states32, args.calls)})
-        rows.append({"what": f"NumPy {np.__version__} (policy.act, float64)",
-                     **python_latency(net.policy.act, states64, args.calls)})
+        rows.append(
+            {
+                "what": f"onnxruntime {ort.__version__} (float, 1 thread)",
+                **python_latency(lambda s: session.run(["u"], {"state": s}), states32, args.calls),
+            }
+        )
+        rows.append(
+            {
+                "what": f"NumPy {np.__version__} (policy.act, float64)",
+                **python_latency(net.policy.act, states64, args.calls),
+            }
+        )
         import torch
 
-        rows.append({"what": f"torch {torch.__version__} (float32, 1 thread)",
-                     **python_latency(torch_forward(net), states64, args.calls)})
+        rows.append(
+            {
+                "what": f"torch {torch.__version__} (float32, 1 thread)",
+                **python_latency(torch_forward(net), states64, args.calls),
+            }
+        )
         fp = footprint(net, build)
     fit = mcu_fit(net, fp)
     table = pd.DataFrame(rows)
@@ -226,47 +273,53 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         model_label = str(args.model)
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     widths = " x ".join(str(w) for w in net.widths)
-    md = "\n".join([
-        "## On-board export: latency and footprint",
-        "",
-        f"Measured {stamp} on {cpu_model()}, {os.cpu_count()} cores (load average {load} while measuring), "
-        f"Python {platform.python_version()}, gcc flags `{' '.join(C_FLAGS)}` plus those named, with "
-        f"`python benchmarks/bench_export.py {model_label} --calls {args.calls}` (results also in "
-        "`benchmarks/results/export_latency.csv`). Network: "
-        f"`{model_label}` ({net.kind}, layers {widths}, {net.activation}, "
-        f"{'asinh input features, ' if net.asinh_scales else ''}{fp['parameters']:,} parameters). "
-        "One single-state forward per call, median and p99 over the calls; the C is timed in a C harness "
-        "(its clock reads included, about 20-40 ns), the others from Python.",
-        "",
-        table.to_markdown(index=False, floatfmt=".2f"),
-        "",
-        f"Targets (at most 25k parameters: {'yes' if fp['parameters'] <= 25_000 else 'no'}, {fp['parameters']:,}): "
-        f"C at most 2 us: **{c_best:.2f} us** ({'met' if c_best <= 2 else 'not met'}); NumPy single-state at most "
-        f"10 us: **{numpy_us:.2f} us** ({'met' if numpy_us <= 10 else 'not met'}).",
-        "",
-        f"Footprint: {fp['constant_bytes']:,} bytes of float constants (weights, biases, normalisation"
-        f"{', asinh scales' if net.asinh_scales else ''}), {fp['working_bytes']:,} bytes of working memory "
-        f"(two stack buffers of the widest layer; nothing else, no heap), {fp['macs']:,} multiply-accumulates, "
-        f"{fp['softplus']} hidden activations, {fp['asinhf']} asinhf and {fp['tanhf']} tanhf per call"
-        + (f"; the x86-64 object at -O2 is {fp['host_object_text_bytes']:,} bytes of text (code and constants)."
-           if fp["host_object_text_bytes"] else "."),
-        "",
-        f"{MCU['name']}, 1 MB flash, 192 KB RAM, a {MCU['loop_hz']:.0f} Hz loop, by arithmetic: assuming "
-        f"{CYCLES['mac']} cycles per multiply-accumulate (no float SIMD: load the weight, load and store the "
-        f"accumulator, VFMA), {CYCLES['softplus']} per softplus (the export's polynomial with one VDIV), "
-        f"{CYCLES['asinhf']} per asinhf and {CYCLES['tanhf']} per tanhf (newlib), a forward is "
-        f"{fit['cycles']:,.0f} cycles = **{fit['ms']:.2f} ms**, {100 * fit['loop_share']:.0f} % of the "
-        f"{1e3 / MCU['loop_hz']:.0f} ms period; flash {fit['flash_bytes']:,} bytes with {CODE_BYTES} for code "
-        f"({100 * fit['flash_share']:.1f} % of 1 MB; the weights stay in flash as const); RAM "
-        f"{fp['working_bytes']:,} bytes of stack ({100 * fit['ram_share']:.2f} % of 192 KB). "
-        f"**{'Fits' if fit['fits'] else 'Does not fit'}.**",
-    ])
+    md = "\n".join(
+        [
+            "## On-board export: latency and footprint",
+            "",
+            f"Measured {stamp} on {cpu_model()}, {os.cpu_count()} cores (load average {load} while measuring), "
+            f"Python {platform.python_version()}, gcc flags `{' '.join(C_FLAGS)}` plus those named, with "
+            f"`python benchmarks/bench_export.py {model_label} --calls {args.calls}` (results also in "
+            "`benchmarks/results/export_latency.csv`). Network: "
+            f"`{model_label}` ({net.kind}, layers {widths}, {net.activation}, "
+            f"{'asinh input features, ' if net.asinh_scales else ''}{fp['parameters']:,} parameters). "
+            "One single-state forward per call, median and p99 over the calls; the C is timed in a C harness "
+            "(its clock reads included, about 20-40 ns), the others from Python.",
+            "",
+            table.to_markdown(index=False, floatfmt=".2f"),
+            "",
+            f"Targets (at most 25k parameters: {'yes' if fp['parameters'] <= 25_000 else 'no'}, {fp['parameters']:,}): "
+            f"C at most 2 us: **{c_best:.2f} us** ({'met' if c_best <= 2 else 'not met'}); NumPy single-state at most "
+            f"10 us: **{numpy_us:.2f} us** ({'met' if numpy_us <= 10 else 'not met'}).",
+            "",
+            f"Footprint: {fp['constant_bytes']:,} bytes of float constants (weights, biases, normalisation"
+            f"{', asinh scales' if net.asinh_scales else ''}), {fp['working_bytes']:,} bytes of working memory "
+            f"(two stack buffers of the widest layer; nothing else, no heap), {fp['macs']:,} multiply-accumulates, "
+            f"{fp['softplus']} hidden activations, {fp['asinhf']} asinhf and {fp['tanhf']} tanhf per call"
+            + (
+                f"; the x86-64 object at -O2 is {fp['host_object_text_bytes']:,} bytes of text (code and constants)."
+                if fp["host_object_text_bytes"]
+                else "."
+            ),
+            "",
+            f"{MCU['name']}, 1 MB flash, 192 KB RAM, a {MCU['loop_hz']:.0f} Hz loop, by arithmetic: assuming "
+            f"{CYCLES['mac']} cycles per multiply-accumulate (no float SIMD: load the weight, load and store the "
+            f"accumulator, VFMA), {CYCLES['softplus']} per softplus (the export's polynomial with one VDIV), "
+            f"{CYCLES['asinhf']} per asinhf and {CYCLES['tanhf']} per tanhf (newlib), a forward is "
+            f"{fit['cycles']:,.0f} cycles = **{fit['ms']:.2f} ms**, {100 * fit['loop_share']:.0f} % of the "
+            f"{1e3 / MCU['loop_hz']:.0f} ms period; flash {fit['flash_bytes']:,} bytes with {CODE_BYTES} for code "
+            f"({100 * fit['flash_share']:.1f} % of 1 MB; the weights stay in flash as const); RAM "
+            f"{fp['working_bytes']:,} bytes of stack ({100 * fit['ram_share']:.2f} % of 192 KB). "
+            f"**{'Fits' if fit['fits'] else 'Does not fit'}.**",
+        ]
+    )
     if args.write:
         out_dir = ROOT / "benchmarks" / "results"
         out_dir.mkdir(parents=True, exist_ok=True)
         table.assign(model=model_label, date=stamp).to_csv(out_dir / "export_latency.csv", index=False)
         pd.DataFrame([{**fp, **{f"mcu_{k}": v for k, v in fit.items()}, "model": model_label, "date": stamp}]).to_csv(
-            out_dir / "export_footprint.csv", index=False)
+            out_dir / "export_footprint.csv", index=False
+        )
     publish(md, BEGIN, END, args.write)
     return table
 

@@ -57,8 +57,16 @@ def epoch_seconds(model: str, rows: int, precision: str, flush: bool, batch: int
     if flush:  # before any parallel torch work: the worker threads inherit it
         torch.set_flush_denormal(True)
     splits = {"train": generated_pairs(rows, 0), "val": generated_pairs(1000, 1)}
-    config = BCConfig(epochs=1, batch_size=batch, lr=1e-5, loss="l1", precision=precision, flush_denormal=flush,
-                      threads=threads, seed=0)
+    config = BCConfig(
+        epochs=1,
+        batch_size=batch,
+        lr=1e-5,
+        loss="l1",
+        precision=precision,
+        flush_denormal=flush,
+        threads=threads,
+        seed=0,
+    )
     init = load_gcnet(ROOT / "policies" / "models" / model)
     return float(train_gcnet_bc(splits, config, progress=False, init=init)[1]["seconds"].iloc[-1])
 
@@ -78,13 +86,17 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[512])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "training_speed.csv")
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
-    parser.add_argument("--one", nargs=6, metavar=("MODEL", "ROWS", "PRECISION", "FLUSH", "BATCH", "THREADS"),
-                        help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--one", nargs=6, metavar=("MODEL", "ROWS", "PRECISION", "FLUSH", "BATCH", "THREADS"), help=argparse.SUPPRESS
+    )
     args = parser.parse_args(argv)
     if args.one:
         model, rows, precision, flush, batch, threads = args.one
-        print(json.dumps({"seconds": epoch_seconds(model, int(rows), precision, flush == "True", int(batch),
-                                                   int(threads))}))
+        print(
+            json.dumps(
+                {"seconds": epoch_seconds(model, int(rows), precision, flush == "True", int(batch), int(threads))}
+            )
+        )
         return pd.DataFrame()
     if args.rows < 1 or args.rounds < 1 or args.threads < 1 or min(args.batch_sizes) < 1:
         parser.error("--rows, --rounds, --threads and --batch-sizes must be >= 1")
@@ -99,25 +111,40 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             for batch in args.batch_sizes:
                 for precision, flush in modes:
                     samples.setdefault((name, batch, precision, flush), []).append(
-                        _in_fresh_process(name, args.rows, precision, flush, batch, args.threads))
+                        _in_fresh_process(name, args.rows, precision, flush, batch, args.threads)
+                    )
     rows = []
     for (name, batch, precision, flush), secs in samples.items():
         base = float(np.median(samples[(name, batch, "fp32", False)]))
         med = float(np.median(secs))
-        rows.append({"network (fine-tuned from its weights)": networks[name], "batch": batch, "precision": precision,
-                     "denormals": "flushed" if flush else "kept", "epoch s (median)": med,
-                     "pairs / s": args.rows / med, "speed-up": base / med})
+        rows.append(
+            {
+                "network (fine-tuned from its weights)": networks[name],
+                "batch": batch,
+                "precision": precision,
+                "denormals": "flushed" if flush else "kept",
+                "epoch s (median)": med,
+                "pairs / s": args.rows / med,
+                "speed-up": base / med,
+            }
+        )
     table = pd.DataFrame(rows)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out, index=False)
     command = "python benchmarks/bench_training.py" + "".join(f" {a}" for a in (argv or sys.argv[1:]) if a != "--write")
-    md = "\n".join([
-        "## Training speed", "",
-        f"Measured {utc_stamp()} on {cpu_model()}, {args.threads} torch threads, torch {torch.__version__}, with `{command}`"
-        f" ({args.rows} generated pairs an epoch, median of {args.rounds} interleaved rounds; results also in"
-        " `benchmarks/results/training_speed.csv`). Epoch: `train.bc`'s minibatch loop (L1, Adam, lr 1e-5), without"
-        " validation; speed-up: against fp32 with denormals kept, same network and batch.",
-        "", table.to_markdown(index=False, floatfmt=".3g"), ""])
+    md = "\n".join(
+        [
+            "## Training speed",
+            "",
+            f"Measured {utc_stamp()} on {cpu_model()}, {args.threads} torch threads, torch {torch.__version__}, with `{command}`"
+            f" ({args.rows} generated pairs an epoch, median of {args.rounds} interleaved rounds; results also in"
+            " `benchmarks/results/training_speed.csv`). Epoch: `train.bc`'s minibatch loop (L1, Adam, lr 1e-5), without"
+            " validation; speed-up: against fp32 with denormals kept, same network and batch.",
+            "",
+            table.to_markdown(index=False, floatfmt=".3g"),
+            "",
+        ]
+    )
     publish(md, BEGIN, END, args.write)
     return table
 

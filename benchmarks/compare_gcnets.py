@@ -114,14 +114,25 @@ def choose(table: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
     out["ship"] = False
     eps = out["eps"] if "eps" in out else pd.Series(0.2, index=out.index)
     for _, group in out.groupby(eps, sort=False):
-        best = min(group.index, key=lambda i: (short[out.index.get_loc(i)], -met[out.index.get_loc(i)],
-                                               np.nan_to_num(p95[out.index.get_loc(i)], nan=np.inf)))
+        best = min(
+            group.index,
+            key=lambda i: (
+                short[out.index.get_loc(i)],
+                -met[out.index.get_loc(i)],
+                np.nan_to_num(p95[out.index.get_loc(i)], nan=np.inf),
+            ),
+        )
         out.loc[best, "ship"] = True
     return out
 
 
-def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
-            config: Quad2DConfig = Quad2DConfig(), robust_n: int = 0) -> pd.DataFrame:
+def compare(
+    candidates: list[tuple[str, Path]],
+    seeds: list[int],
+    n: int,
+    config: Quad2DConfig = Quad2DConfig(),
+    robust_n: int = 0,
+) -> pd.DataFrame:
     """One row per candidate: stored validation and test MAE, box success / median / p95 gap per seed, delay margin,
     the worst arrival gap of the paper's three flight-test flights (nan if one fails), and with
     ``robust_n`` > 0 the worst robustness case over ``robust_n`` starts of the first non-zero seed."""
@@ -171,11 +182,20 @@ def compare(candidates: list[tuple[str, Path]], seeds: list[int], n: int,
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("candidates", nargs="+", type=parse_candidate, metavar="NAME=PATH")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[7, 1],
-                        help="box seeds, chosen on all but the leaderboard's 0 (default: 7 1)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[7, 1],
+        help="box seeds, chosen on all but the leaderboard's 0 (default: 7 1)",
+    )
     parser.add_argument("--n", type=int, default=1000, help="box starts per seed")
-    parser.add_argument("--robust-n", type=int, default=200,
-                        help="starts per robustness case, on the first choice seed (0: leave the suite out)")
+    parser.add_argument(
+        "--robust-n",
+        type=int,
+        default=200,
+        help="starts per robustness case, on the first choice seed (0: leave the suite out)",
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "compare_gcnets.csv")
     parser.add_argument("--write", action="store_true", help="replace the section of BENCHMARKS.md")
     args = parser.parse_args(argv)
@@ -188,20 +208,25 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     table.to_csv(args.out, index=False)
     stamp = utc_stamp()
     command = "python benchmarks/compare_gcnets.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    md = "\n".join([
-        "## Choosing a G&CNet", "",
-        f"Produced {stamp} on this machine by `{command}`. The choice is made on "
-        + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
-        + f", {args.n} box starts each; seed 0 is the leaderboard's. Held: arrived, then stayed in the arrival"
-        " region for the suites' hold window. Gap: arrival time over the expert's arrival time"
-        " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
-        " flights. Robustness worst: the lowest held success over the leaderboard's robustness cases"
-        f" ({args.robust_n} starts each). The rule ships, per eps, the candidate with the smallest total"
-        " shortfall against the arrive-and-hold targets (`TARGETS` in the script; each miss relative to its"
-        " target); MAE (the larger of u1 and u2, stored at training) is a diagnostic, not part of the rule.", "",
-        table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"), "",
-        "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
-    ])
+    md = "\n".join(
+        [
+            "## Choosing a G&CNet",
+            "",
+            f"Produced {stamp} on this machine by `{command}`. The choice is made on "
+            + (" and ".join(f"seed {s}" for s in args.seeds if s != 0) or "no seed (only the leaderboard's is given)")
+            + f", {args.n} box starts each; seed 0 is the leaderboard's. Held: arrived, then stayed in the arrival"
+            " region for the suites' hold window. Gap: arrival time over the expert's arrival time"
+            " minus one (the leaderboard's); flight-test worst gap: the largest over the paper's three flight-test"
+            " flights. Robustness worst: the lowest held success over the leaderboard's robustness cases"
+            f" ({args.robust_n} starts each). The rule ships, per eps, the candidate with the smallest total"
+            " shortfall against the arrive-and-hold targets (`TARGETS` in the script; each miss relative to its"
+            " target); MAE (the larger of u1 and u2, stored at training) is a diagnostic, not part of the rule.",
+            "",
+            table.drop(columns="path").to_markdown(index=False, floatfmt=".4g"),
+            "",
+            "Candidates: " + "; ".join(f"{name} = `{path}`" for name, path in args.candidates) + ".",
+        ]
+    )
     publish(md, BEGIN, END, args.write)
     return table
 

@@ -87,13 +87,18 @@ def summarise(table: pd.DataFrame, models: list[str]) -> pd.DataFrame:
         if len(ok):
             stored = ok[list(CONTROL_NAMES)].to_numpy()
             du = np.abs(ok[["fresh_u1", "fresh_u2"]].to_numpy() - stored)
-            row.update({"label |fresh - stored| mean": du.mean(), "median": np.median(du),
-                        "share > 0.1 %": 100 * (du > 0.1).mean(),
-                        "time left: fresh / stored - 1, median %":
-                            100 * np.median(ok["fresh_tf"] / (ok["tf"] - ok["t"]) - 1),
-                        "cost-to-go: fresh / stored - 1, median %":
-                            100 * np.median(ok["fresh_cost"] / ok["stored_cost_to_go"] - 1),
-                        "fresh >= 1 % cheaper, %": 100 * np.mean(ok["fresh_cost"] < 0.99 * ok["stored_cost_to_go"])})
+            row.update(
+                {
+                    "label |fresh - stored| mean": du.mean(),
+                    "median": np.median(du),
+                    "share > 0.1 %": 100 * (du > 0.1).mean(),
+                    "time left: fresh / stored - 1, median %": 100
+                    * np.median(ok["fresh_tf"] / (ok["tf"] - ok["t"]) - 1),
+                    "cost-to-go: fresh / stored - 1, median %": 100
+                    * np.median(ok["fresh_cost"] / ok["stored_cost_to_go"] - 1),
+                    "fresh >= 1 % cheaper, %": 100 * np.mean(ok["fresh_cost"] < 0.99 * ok["stored_cost_to_go"]),
+                }
+            )
             for m in models:
                 net = ok[[f"{m}: u1", f"{m}: u2"]].to_numpy()
                 row[f"{m}: MAE vs stored"] = np.abs(net - stored).mean()
@@ -110,7 +115,9 @@ def run(data: Path, n: int, seed: int, models: list[tuple[str, Path]], workers: 
     frame = load_splits(data, final_node=True)[0]["test"]
     picked = pick_nodes(frame, n, seed)
     by_traj = {tid: g for tid, g in frame[frame["traj_id"].isin(picked["traj_id"])].groupby("traj_id")}
-    picked["stored_cost_to_go"] = [cost_to_go(by_traj[t], k, spec.eps) for t, k in zip(picked["traj_id"], picked["node"])]
+    picked["stored_cost_to_go"] = [
+        cost_to_go(by_traj[t], k, spec.eps) for t, k in zip(picked["traj_id"], picked["node"])
+    ]
     states = picked[list(STATE_NAMES)].to_numpy(float)
     library = data / "library.npz"
     fresh = solve_states(states, spec, library if library.is_file() else None, workers)
@@ -123,13 +130,20 @@ def run(data: Path, n: int, seed: int, models: list[tuple[str, Path]], workers: 
 
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("cases", nargs="*", type=parse_case, metavar="NAME=MODEL:DATASET",
-                        help="a G&CNet to score at the re-solved states of DATASET")
+    parser.add_argument(
+        "cases",
+        nargs="*",
+        type=parse_case,
+        metavar="NAME=MODEL:DATASET",
+        help="a G&CNet to score at the re-solved states of DATASET",
+    )
     parser.add_argument("--data", type=Path, nargs="+", default=[], help="datasets to check without a model")
     parser.add_argument("--n", type=int, default=2000, help="states to re-solve per dataset")
     parser.add_argument("--seed", type=int, default=0, help="which nodes are picked")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--write", action="store_true", help="replace the section in BENCHMARKS.md, save the per-state tables")
+    parser.add_argument(
+        "--write", action="store_true", help="replace the section in BENCHMARKS.md, save the per-state tables"
+    )
     args = parser.parse_args(argv)
     datasets = list(dict.fromkeys([*(d for _, _, d in args.cases), *args.data]))
     if not datasets:
@@ -145,21 +159,30 @@ def main(argv: list[str] | None = None) -> str:
             parser.error(f"model {name!r}: no G&CNet at {path} (missing {', '.join(missing)})")
     command = "python benchmarks/label_consistency.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     lines = [
-        "## How consistent the expert's labels are", "",
+        "## How consistent the expert's labels are",
+        "",
         f"Produced {utc_stamp()} on this machine by `{command}`. Per dataset, {args.n} (trajectory, node) pairs of "
         f"the test split, uniform over the interior nodes (node 0 is the stored solve's own start, so it is left "
         f"out: the MAE here is over the other nodes); from each node's state the problem is solved again exactly "
         f"as a dataset start is, and the fresh label u(0) is compared with the stored one (both outputs pooled). "
         f"Time left and cost-to-go compare the fresh solve with the rest of the stored trajectory. Per-state "
-        f"tables: `benchmarks/results/label_consistency_*.parquet`.", ""]
+        f"tables: `benchmarks/results/label_consistency_*.parquet`.",
+        "",
+    ]
     for data in datasets:
         models = [(name, path) for name, path, d in args.cases if d == data]
         table = run(data, args.n, args.seed, models, args.workers)
         failed = table.loc[~table["solved"], "cause"].value_counts()
         spec = load_manifest(data)["spec"]
-        lines += [f"`{data}` (eps = {spec['eps']:g}, K = {spec['K']}): {int((~table['solved']).sum())} failed "
-                  f"re-solves" + (" (" + ", ".join(f"{c}: {k}" for c, k in failed.items()) + ")" if len(failed) else "")
-                  + ".", "", summarise(table, [m for m, _ in models]).to_markdown(index=False, floatfmt=".4g"), ""]
+        lines += [
+            f"`{data}` (eps = {spec['eps']:g}, K = {spec['K']}): {int((~table['solved']).sum())} failed "
+            f"re-solves"
+            + (" (" + ", ".join(f"{c}: {k}" for c, k in failed.items()) + ")" if len(failed) else "")
+            + ".",
+            "",
+            summarise(table, [m for m, _ in models]).to_markdown(index=False, floatfmt=".4g"),
+            "",
+        ]
         if args.write:
             RESULTS.mkdir(parents=True, exist_ok=True)
             table.to_parquet(RESULTS / f"label_consistency_{data.name}.parquet", index=False)

@@ -66,8 +66,11 @@ def profile(errors: np.ndarray, switch: np.ndarray) -> dict[str, float]:
     """The row of one model from its ``(n, 2)`` absolute errors and switch mask."""
     flat = np.sort(errors.ravel())[::-1]
     total = flat.sum()
-    row = {"test MAE": float(errors.mean()), "median |error|": float(np.median(flat)),
-           "p99 |error|": float(np.quantile(flat, 0.99))}
+    row = {
+        "test MAE": float(errors.mean()),
+        "median |error|": float(np.median(flat)),
+        "p99 |error|": float(np.quantile(flat, 0.99)),
+    }
     for q in (0.01, 0.05, 0.10):
         row[f"share of the error in the largest {q:.0%}"] = float(flat[: int(round(q * len(flat)))].sum() / total)
     row["switch nodes %"] = 100.0 * float(switch.mean())
@@ -89,8 +92,10 @@ def phase_masks(frame: pd.DataFrame) -> dict[str, np.ndarray]:
 
 def by_phase(errors: np.ndarray, frame: pd.DataFrame) -> dict[str, float]:
     """MAE over the nodes in each phase of the flight, t / t_f in [a, b) (the last one closed)."""
-    return {f"MAE at t/t_f in {name}": float(errors[inside].mean()) if inside.any() else float("nan")
-            for name, inside in phase_masks(frame).items()}
+    return {
+        f"MAE at t/t_f in {name}": float(errors[inside].mean()) if inside.any() else float("nan")
+        for name, inside in phase_masks(frame).items()
+    }
 
 
 def run(cases: list[tuple[str, Path, Path]]) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -119,15 +124,23 @@ def main(argv: list[str] | None = None) -> str:
             parser.error(f"case {name!r}: no G&CNet at {model} (missing {', '.join(missing)})")
     table, phases = run(args.cases)
     command = "python benchmarks/mae_profile.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-    md = "\n".join([
-        "## Where the MAE comes from", "",
-        f"Produced {utc_stamp()} on this machine by `{command}`. Errors |u_net - u_expert| over every node and "
-        f"output of each dataset's test split. Switch nodes: the expert's control on that output jumps by more "
-        f"than {SWITCH_JUMP} to a neighbouring node (a bang-bang switch lies between them).", "",
-        table.to_markdown(index=False, floatfmt=".4g"), "",
-        "MAE by the phase of the flight (t / t_f of the node; the nodes are evenly spaced in time, so each "
-        "phase holds its share of them):", "",
-        phases.to_markdown(index=False, floatfmt=".4g"), ""])
+    md = "\n".join(
+        [
+            "## Where the MAE comes from",
+            "",
+            f"Produced {utc_stamp()} on this machine by `{command}`. Errors |u_net - u_expert| over every node and "
+            f"output of each dataset's test split. Switch nodes: the expert's control on that output jumps by more "
+            f"than {SWITCH_JUMP} to a neighbouring node (a bang-bang switch lies between them).",
+            "",
+            table.to_markdown(index=False, floatfmt=".4g"),
+            "",
+            "MAE by the phase of the flight (t / t_f of the node; the nodes are evenly spaced in time, so each "
+            "phase holds its share of them):",
+            "",
+            phases.to_markdown(index=False, floatfmt=".4g"),
+            "",
+        ]
+    )
     return publish(md, BEGIN, END, args.write)
 
 

@@ -29,12 +29,19 @@ def rl_rows() -> list[dict]:
     rows = []
     for summary_file in sorted(MODELS.glob("*/summary.json")):
         s = json.loads(summary_file.read_text())
-        rows.append({"model": f"{summary_file.parent.name}/", "method": f"SB3 {s['algo'].upper()}",
-                     "env steps": s["env_steps"], "expert queries": 0, "wall time [min]": s["wall_time_s"] / 60,
-                     "shipped checkpoint [steps]": s.get("selected_checkpoint_steps", s["env_steps"]),
-                     f"box success (deterministic, {s['eval_starts']} starts)": s["success_rate"],
-                     "box median arrival [s]": s.get("median_arrival_time_s"),
-                     "command": s.get("command", "")})
+        rows.append(
+            {
+                "model": f"{summary_file.parent.name}/",
+                "method": f"SB3 {s['algo'].upper()}",
+                "env steps": s["env_steps"],
+                "expert queries": 0,
+                "wall time [min]": s["wall_time_s"] / 60,
+                "shipped checkpoint [steps]": s.get("selected_checkpoint_steps", s["env_steps"]),
+                f"box success (deterministic, {s['eval_starts']} starts)": s["success_rate"],
+                "box median arrival [s]": s.get("median_arrival_time_s"),
+                "command": s.get("command", ""),
+            }
+        )
     return rows
 
 
@@ -45,9 +52,17 @@ def imitation_rows() -> list[dict]:
         if not meta_file.is_file():
             continue
         m = json.loads(meta_file.read_text())["metadata"]
-        rows.append({"model": prefix, "method": m.get("algorithm", ""), "env steps": m.get("env_steps", 0),
-                     "expert queries": m.get("expert_queries", 0), "wall time [min]": m.get("wall_s", float("nan")) / 60,
-                     "demonstration pairs": m.get("samples"), "command": m.get("command", "")})
+        rows.append(
+            {
+                "model": prefix,
+                "method": m.get("algorithm", ""),
+                "env steps": m.get("env_steps", 0),
+                "expert queries": m.get("expert_queries", 0),
+                "wall time [min]": m.get("wall_s", float("nan")) / 60,
+                "demonstration pairs": m.get("samples"),
+                "command": m.get("command", ""),
+            }
+        )
     return rows
 
 
@@ -56,17 +71,27 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args(argv)
     stamp = utc_stamp()
-    parts = ["## Learning baselines", "",
-             f"Read {stamp} by `python benchmarks/report_baselines.py` from the files the training commands"
-             " wrote next to the models (wall time: this machine, 2 cores shared with other jobs while they ran).", ""]
-    for title, rows in (("Reinforcement learning (Stable-Baselines3)", rl_rows()),
-                        ("Imitation learning (imitation 1.0.1, in the imitation install)", imitation_rows())):
+    parts = [
+        "## Learning baselines",
+        "",
+        f"Read {stamp} by `python benchmarks/report_baselines.py` from the files the training commands"
+        " wrote next to the models (wall time: this machine, 2 cores shared with other jobs while they ran).",
+        "",
+    ]
+    for title, rows in (
+        ("Reinforcement learning (Stable-Baselines3)", rl_rows()),
+        ("Imitation learning (imitation 1.0.1, in the imitation install)", imitation_rows()),
+    ):
         parts += [f"### {title}", ""]
         if rows:
             table = pd.DataFrame(rows)
             commands = table.pop("command")
-            parts += [table.to_markdown(index=False, floatfmt=".3g"), "",
-                      *[f"- `{m}`: `{c}`" for m, c in zip(table.model, commands)], ""]
+            parts += [
+                table.to_markdown(index=False, floatfmt=".3g"),
+                "",
+                *[f"- `{m}`: `{c}`" for m, c in zip(table.model, commands)],
+                "",
+            ]
         else:
             parts += ["(none shipped)", ""]
     md = "\n".join(parts)

@@ -70,9 +70,12 @@ def _extra_data(meta: dict) -> list[str]:
         for extra in node.get("extra_datasets") or []:
             counts = extra.get("trajectories") or {}
             box = json.dumps(extra.get("box")).replace(" ", "") if extra.get("box") else None
-            text = (f"`python -m expert.dataset --n {counts.get('trajectories_done', '?')} --eps {meta.get('eps')}"
-                    f" --out {extra['dataset']} --seed {extra.get('dataset_seed')}"
-                    + (f" --box '{box}'" if box else "") + f"` ({counts.get('trajectories_solved', '?')} solved)")
+            text = (
+                f"`python -m expert.dataset --n {counts.get('trajectories_done', '?')} --eps {meta.get('eps')}"
+                f" --out {extra['dataset']} --seed {extra.get('dataset_seed')}"
+                + (f" --box '{box}'" if box else "")
+                + f"` ({counts.get('trajectories_solved', '?')} solved)"
+            )
             if text not in out:
                 out.append(text)
         node = node.get("init")
@@ -88,9 +91,17 @@ def main(argv: list[str] | None = None) -> str:
         meta = parse_header(json.loads(meta_path.read_text())).metadata  # either description layout
         counts = meta.get("trajectories") or {}
         for rec in meta.get("mae", []):
-            rows.append({"model": meta_path.stem, "eps": meta.get("eps"), "split": rec["split"],
-                         "pairs": rec["pairs"], "MAE u1": rec["mae_u1"], "MAE u2": rec["mae_u2"],
-                         "<= 0.005": "yes" if max(rec["mae_u1"], rec["mae_u2"]) <= TARGET else "no"})
+            rows.append(
+                {
+                    "model": meta_path.stem,
+                    "eps": meta.get("eps"),
+                    "split": rec["split"],
+                    "pairs": rec["pairs"],
+                    "MAE u1": rec["mae_u1"],
+                    "MAE u2": rec["mae_u2"],
+                    "<= 0.005": "yes" if max(rec["mae_u1"], rec["mae_u2"]) <= TARGET else "no",
+                }
+            )
         seed = meta.get("dataset_seed")
         manifest = ROOT / str(meta.get("dataset")) / "manifest.json"
         if seed is None and manifest.is_file():
@@ -99,23 +110,33 @@ def main(argv: list[str] | None = None) -> str:
             f"- `{meta_path.stem}`: data `python -m expert.dataset --n {counts.get('trajectories_done', '?')} "
             f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
             f"({counts.get('trajectories_solved', '?')} solved)"
-            + "".join(f" and {e}" for e in _extra_data(meta)) + ", then "
-            + "".join(f"{c}, then " for c in _init_chain(meta)) + f"`{meta.get('command')}`"
-            + _copied_to(meta, f"policies/models/{meta_path.stem}"))
+            + "".join(f" and {e}" for e in _extra_data(meta))
+            + ", then "
+            + "".join(f"{c}, then " for c in _init_chain(meta))
+            + f"`{meta.get('command')}`"
+            + _copied_to(meta, f"policies/models/{meta_path.stem}")
+        )
     table = pd.DataFrame(rows)
     stamp = utc_stamp()
-    md = "\n".join([
-        "## Shipped G&CNets", "",
-        f"Read {stamp} from `policies/models/*.json` by `python benchmarks/report_models.py`;"
-        " the numbers were computed by the training command at the end of training.", "",
-        "Pairs are every node of every trajectory but the last, where the drone is at rest on the target"
-        " and the optimal control is not a function of the state (see `train/bc.py`); networks trained"
-        " before that rule (metadata without `final_node`) were scored on all 81 nodes.", "",
-        *commands, "",
-        table.to_markdown(index=False, floatfmt=".4f") if len(table) else "(no shipped model)", "",
-        f"Paper (eps = 0.2): MAE u1/u2 {PAPER['train'][0]}/{PAPER['train'][1]} train, "
-        f"{PAPER['test'][0]}/{PAPER['test'][1]} test. Target here: <= {TARGET} on each output.",
-    ])
+    md = "\n".join(
+        [
+            "## Shipped G&CNets",
+            "",
+            f"Read {stamp} from `policies/models/*.json` by `python benchmarks/report_models.py`;"
+            " the numbers were computed by the training command at the end of training.",
+            "",
+            "Pairs are every node of every trajectory but the last, where the drone is at rest on the target"
+            " and the optimal control is not a function of the state (see `train/bc.py`); networks trained"
+            " before that rule (metadata without `final_node`) were scored on all 81 nodes.",
+            "",
+            *commands,
+            "",
+            table.to_markdown(index=False, floatfmt=".4f") if len(table) else "(no shipped model)",
+            "",
+            f"Paper (eps = 0.2): MAE u1/u2 {PAPER['train'][0]}/{PAPER['train'][1]} train, "
+            f"{PAPER['test'][0]}/{PAPER['test'][1]} test. Target here: <= {TARGET} on each output.",
+        ]
+    )
     return publish(md, BEGIN, END, args.write)
 
 

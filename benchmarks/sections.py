@@ -22,7 +22,7 @@ def replace_section(path: Path, begin: str, end: str, body: str, heading: str = 
 
 def utc_stamp() -> str:
     """The date line every generated figure carries: ``YYYY-MM-DD HH:MM UTC``."""
-    return dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def publish(md: str, begin: str, end: str, write: bool, path: Path | None = None) -> str:

@@ -54,16 +54,28 @@ def verify(model_path: Path) -> pd.DataFrame:
             parts.append(pd.DataFrame([{**base, "split": s, "status": "dataset not on this machine"} for s in names]))
             continue
         splits = load_splits(ROOT / folder)[0]
-        here = mae_by_split(model, {s: splits["test" if s.startswith("test:") else s] for s in names}).set_index("split")
+        here = mae_by_split(model, {s: splits["test" if s.startswith("test:") else s] for s in names}).set_index(
+            "split"
+        )
         old = recorded.loc[names]
         diff = (here[["mae_u1", "mae_u2"]] - old[["mae_u1", "mae_u2"]]).abs().max(axis=1)
         same = (diff < 1e-7) & (here["pairs"] == old["pairs"])
-        parts.append(pd.DataFrame({**base, "split": names, "pairs": here["pairs"].to_numpy(int),
-                                   "stored pairs": old["pairs"].to_numpy(int),
-                                   "stored MAE u1": old["mae_u1"].to_numpy(), "stored MAE u2": old["mae_u2"].to_numpy(),
-                                   "MAE u1 here": here["mae_u1"].to_numpy(), "MAE u2 here": here["mae_u2"].to_numpy(),
-                                   "largest difference": diff.to_numpy(),
-                                   "status": np.where(same.to_numpy(), "same", "differs")}))
+        parts.append(
+            pd.DataFrame(
+                {
+                    **base,
+                    "split": names,
+                    "pairs": here["pairs"].to_numpy(int),
+                    "stored pairs": old["pairs"].to_numpy(int),
+                    "stored MAE u1": old["mae_u1"].to_numpy(),
+                    "stored MAE u2": old["mae_u2"].to_numpy(),
+                    "MAE u1 here": here["mae_u1"].to_numpy(),
+                    "MAE u2 here": here["mae_u2"].to_numpy(),
+                    "largest difference": diff.to_numpy(),
+                    "status": np.where(same.to_numpy(), "same", "differs"),
+                }
+            )
+        )
     return pd.concat(parts, ignore_index=True)
 
 
@@ -78,13 +90,19 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             parser.error(f"no G&CNet at {path} (missing {', '.join(missing)})")
     table = pd.concat([verify(path) for path in args.models], ignore_index=True)
     command = "python benchmarks/verify_datasets.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    md = "\n".join([
-        "## Do the datasets reproduce the shipped networks?", "",
-        f"Produced {utc_stamp()} on this machine by `{command.strip()}`. The MAE each network stored at training"
-        " against its MAE on the dataset folders of this machine, made again with the commands in \"Shipped"
-        " G&CNets\" (same splits: seed 0, last node left out). \"same\": equal pair counts and a difference"
-        " below 1e-7.", "",
-        table.to_markdown(index=False, floatfmt=".6g"), ""])
+    md = "\n".join(
+        [
+            "## Do the datasets reproduce the shipped networks?",
+            "",
+            f"Produced {utc_stamp()} on this machine by `{command.strip()}`. The MAE each network stored at training"
+            ' against its MAE on the dataset folders of this machine, made again with the commands in "Shipped'
+            ' G&CNets" (same splits: seed 0, last node left out). "same": equal pair counts and a difference'
+            " below 1e-7.",
+            "",
+            table.to_markdown(index=False, floatfmt=".6g"),
+            "",
+        ]
+    )
     publish(md, BEGIN, END, args.write)
     return table
 

@@ -50,8 +50,16 @@ from quad2d_env.courses import NAMED_COURSES, Course, random_course
 from .suites import HOLD, with_hold
 from .workspace import cache_dir
 
-__all__ = ["COURSE_DELAYS", "COURSE_EPS", "COURSE_TIME_LIMIT", "course_suite", "course_summary", "suite_courses",
-           "fly_courses", "course_optimum"]
+__all__ = [
+    "COURSE_DELAYS",
+    "COURSE_EPS",
+    "COURSE_TIME_LIMIT",
+    "course_suite",
+    "course_summary",
+    "suite_courses",
+    "fly_courses",
+    "course_optimum",
+]
 
 COURSE_DELAYS = (0.0, 0.018)
 """The suite's actuation delays, s."""
@@ -66,13 +74,16 @@ CoursePolicyFactory = Callable[[Quad2DConfig], object]
 """A config to a course-flying policy: ``act(obs)`` on ``Quad2DWaypoints-v0`` observations, with
 ``set_courses(courses)`` and ``reset(index)`` where it has them (see :func:`fly_courses`)."""
 
+
 def suite_courses(n_random: int, seed: int, config: Quad2DConfig = Quad2DConfig(), named: bool = True) -> list[Course]:
     """The named courses (unless ``named=False``), then ``random_course(seed + i)`` for ``i < n_random``."""
     if isinstance(n_random, bool) or not isinstance(n_random, (int, np.integer)) or n_random < 0:
         raise ValueError(f"n_random must be an integer >= 0, got {n_random!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    return list(NAMED_COURSES.values() if named else []) + [random_course(int(seed) + i, config=config) for i in range(n_random)]
+    return list(NAMED_COURSES.values() if named else []) + [
+        random_course(int(seed) + i, config=config) for i in range(n_random)
+    ]
 
 
 def _flight_config(config: Quad2DConfig, delay: float, hold: float, time_limit: float) -> Quad2DConfig:
@@ -117,13 +128,22 @@ def fly_courses(policy, config: Quad2DConfig, courses: Sequence[Course]) -> pd.D
         obs = np.where(live[:, None], new_obs, obs)
         if not live.any():
             break
-    return pd.DataFrame({"course": [c.name for c in courses], "completed": completed, "gates_passed": gates,
-                         "failed": failed, "course_time": np.where(completed, arrival, np.nan), "end_time": end})
+    return pd.DataFrame(
+        {
+            "course": [c.name for c in courses],
+            "completed": completed,
+            "gates_passed": gates,
+            "failed": failed,
+            "course_time": np.where(completed, arrival, np.nan),
+            "end_time": end,
+        }
+    )
 
 
 def _course_key(course: Course, eps: float, K: int, config: Quad2DConfig) -> int:
-    values = np.concatenate([course.start, course.gates.ravel(),
-                             [course.radius, eps, K, config.arrival_radius, config.arrival_speed]])
+    values = np.concatenate(
+        [course.start, course.gates.ravel(), [course.radius, eps, K, config.arrival_radius, config.arrival_speed]]
+    )
     return int(pd.util.hash_array(np.round(values, 12)).sum() % (2**61))
 
 
@@ -140,8 +160,14 @@ def _optimal_arrival(solution, config: Quad2DConfig) -> float:
     return offset + arrival_time(t, x, solution.waypoints[-1], config.arrival_radius, config.arrival_speed)
 
 
-def course_optimum(courses: Sequence[Course], eps: float, K: int = 81, config: Quad2DConfig = Quad2DConfig(),
-                   cache: Path | str | None = "default", progress: bool = False) -> pd.DataFrame:
+def course_optimum(
+    courses: Sequence[Course],
+    eps: float,
+    K: int = 81,
+    config: Quad2DConfig = Quad2DConfig(),
+    cache: Path | str | None = "default",
+    progress: bool = False,
+) -> pd.DataFrame:
     """The multi-phase expert per course: ``course``, ``optimal_time`` (first arrival), ``optimal_total`` (at rest),
     ``stop_to_stop_time`` (nan where it failed) and ``solved``. Cached per course (see the module docstring)."""
     from tqdm.auto import tqdm
@@ -151,14 +177,22 @@ def course_optimum(courses: Sequence[Course], eps: float, K: int = 81, config: Q
     folder = None if cache is None else (cache_dir() if cache == "default" else Path(cache)) / "course_optimum"
     rows = []
     for course in tqdm(courses, desc=f"course optimum (eps={eps:g})", disable=not progress, unit="course"):
-        path = None if folder is None else folder / f"{course.name}_eps{eps:g}_K{K}_{_course_key(course, eps, K, config):x}.csv"
+        path = (
+            None
+            if folder is None
+            else folder / f"{course.name}_eps{eps:g}_K{K}_{_course_key(course, eps, K, config):x}.csv"
+        )
         if path is not None and path.is_file():
             rows.append(pd.read_csv(path).iloc[0].to_dict())
             continue
         s = solve_course_of(course, eps, K, config=config)
-        row = {"course": course.name, "solved": bool(s.success),
-               "optimal_time": _optimal_arrival(s, config) if s.success else math.nan,
-               "optimal_total": s.total_time, "stop_to_stop_time": s.stop_to_stop_time}
+        row = {
+            "course": course.name,
+            "solved": bool(s.success),
+            "optimal_time": _optimal_arrival(s, config) if s.success else math.nan,
+            "optimal_total": s.total_time,
+            "stop_to_stop_time": s.stop_to_stop_time,
+        }
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             pd.DataFrame([row]).to_csv(path, index=False)
@@ -169,10 +203,21 @@ def course_optimum(courses: Sequence[Course], eps: float, K: int = 81, config: Q
     return table
 
 
-def course_suite(policies: Mapping[str, CoursePolicyFactory], config: Quad2DConfig = Quad2DConfig(), n_random: int = 200,
-                 seed: int = 0, delays: Sequence[float] = COURSE_DELAYS, *, hold: float = HOLD,
-                 time_limit: float = COURSE_TIME_LIMIT, eps: float = COURSE_EPS, K: int = 81,
-                 cache: Path | str | None = "default", progress: bool = False, named: bool = True) -> pd.DataFrame:
+def course_suite(
+    policies: Mapping[str, CoursePolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    n_random: int = 200,
+    seed: int = 0,
+    delays: Sequence[float] = COURSE_DELAYS,
+    *,
+    hold: float = HOLD,
+    time_limit: float = COURSE_TIME_LIMIT,
+    eps: float = COURSE_EPS,
+    K: int = 81,
+    cache: Path | str | None = "default",
+    progress: bool = False,
+    named: bool = True,
+) -> pd.DataFrame:
     """One row per (policy, delay, course); columns in the module docstring, plus ``policy``, ``delay``,
     ``kind`` (``named`` or ``random``) and ``eps`` (the expert's weight used for the gap).
 
@@ -226,11 +271,13 @@ def course_summary(results: pd.DataFrame) -> pd.DataFrame:
     """Per (policy, delay, kind): ``courses``, ``completion`` (%), mean ``course_time``, mean and max ``gap`` (%,
     completed courses), and ``faster_than_diffgc`` (% of courses)."""
     grouped = results.groupby(["policy", "delay", "kind"], sort=False)
-    return pd.DataFrame({
-        "courses": grouped.size(),
-        "completion": 100.0 * grouped["completed"].mean(),
-        "course_time": grouped["course_time"].mean(),
-        "gap_mean": 100.0 * grouped["gap"].mean(),
-        "gap_max": 100.0 * grouped["gap"].max(),
-        "faster_than_diffgc": 100.0 * grouped["faster_than_diffgc"].mean(),
-    }).reset_index()
+    return pd.DataFrame(
+        {
+            "courses": grouped.size(),
+            "completion": 100.0 * grouped["completed"].mean(),
+            "course_time": grouped["course_time"].mean(),
+            "gap_mean": 100.0 * grouped["gap"].mean(),
+            "gap_max": 100.0 * grouped["gap"].max(),
+            "faster_than_diffgc": 100.0 * grouped["faster_than_diffgc"].mean(),
+        }
+    ).reset_index()

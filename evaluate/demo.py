@@ -24,7 +24,6 @@ from quad2d_env.quad2d_target import Quad2DTargetEnv
 from quad2d_env.rendering import plot_trajectory
 
 
-
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="folder for CSV and PNG files")
@@ -41,8 +40,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     policy = CascadedPD(base.config.params)
     flights: dict[str, pd.DataFrame] = {}
     for xt, zt in FLIGHT_TEST_TARGETS:
-        flights[f"flight-test to ({xt:g}, {zt:g})"] = fly(env, policy,
-                                                         options={"state": FLIGHT_TEST_START, "target": (xt, zt)})
+        flights[f"flight-test to ({xt:g}, {zt:g})"] = fly(
+            env, policy, options={"state": FLIGHT_TEST_START, "target": (xt, zt)}
+        )
     for k in range(args.episodes):
         flights[f"paper box, seed {args.seed + k}"] = fly(env, policy, seed=args.seed + k)
 
@@ -50,21 +50,29 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     axes = None
     for name, frame in flights.items():
         last = frame.iloc[-2]
-        summary.append({
-            "flight": name,
-            "start (x, z)": f"({frame.x.iloc[0]:.2f}, {frame.z.iloc[0]:.2f})",
-            "target (x, z)": "({:.2f}, {:.2f})".format(*frame.attrs["target"]),
-            "outcome": "arrived" if last.arrived else ("failed" if last.failed else "time limit"),
-            "time [s]": frame.t.iloc[-1],
-            "return": frame.reward.sum(),
-            "max |pitch| [deg]": np.degrees(frame.theta.abs().max()),
-        })
-        frame.to_csv(args.out / f"{name.replace(' ', '_').replace(',', '').replace('(', '').replace(')', '')}.csv",
-                     index=False)
+        summary.append(
+            {
+                "flight": name,
+                "start (x, z)": f"({frame.x.iloc[0]:.2f}, {frame.z.iloc[0]:.2f})",
+                "target (x, z)": "({:.2f}, {:.2f})".format(*frame.attrs["target"]),
+                "outcome": "arrived" if last.arrived else ("failed" if last.failed else "time limit"),
+                "time [s]": frame.t.iloc[-1],
+                "return": frame.reward.sum(),
+                "max |pitch| [deg]": np.degrees(frame.theta.abs().max()),
+            }
+        )
+        frame.to_csv(
+            args.out / f"{name.replace(' ', '_').replace(',', '').replace('(', '').replace(')', '')}.csv", index=False
+        )
         if name.startswith("flight-test"):
-            fig = plot_trajectory(frame.t.to_numpy(), frame[list(quad2d_env.STATE_NAMES)].to_numpy(),
-                                  frame[["u1", "u2"]].to_numpy()[:-1], target=frame.attrs["target"],
-                                  label=name.removeprefix("flight-test "), axes=axes)
+            fig = plot_trajectory(
+                frame.t.to_numpy(),
+                frame[list(quad2d_env.STATE_NAMES)].to_numpy(),
+                frame[["u1", "u2"]].to_numpy()[:-1],
+                target=frame.attrs["target"],
+                label=name.removeprefix("flight-test "),
+                axes=axes,
+            )
             axes = fig.axes
             axes[0].plot(*frame.attrs["target"], "g+", ms=14, mew=2)
     fig.suptitle("Cascaded PD reference controller, paper's flight-test scenario")

@@ -117,13 +117,23 @@ def _margin_cell(make, config: Quad2DConfig) -> float:
         return np.nan  # unstable at hover without delay, or no smooth Jacobian
 
 
-def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = SUITES,
-                    config: Quad2DConfig = Quad2DConfig(), box_n: int = BOX_N, delay_n: int = 100,
-                    grid: tuple[int, int] = (10, 6), seed: int = 0, reference=None, robust_n: int = 100,
-                    optimal_tf: Mapping[str, pd.DataFrame] | Callable[[int, int], Mapping[str, pd.DataFrame]] | None = None,
-                    log=print,
-                    hold: float = S.HOLD, workers: int = 1, flight_paths: bool = False,
-                    progress: bool = False) -> tuple[pd.DataFrame, dict]:
+def run_leaderboard(
+    policies: Mapping[str, Callable],
+    suites: tuple[str, ...] = SUITES,
+    config: Quad2DConfig = Quad2DConfig(),
+    box_n: int = BOX_N,
+    delay_n: int = 100,
+    grid: tuple[int, int] = (10, 6),
+    seed: int = 0,
+    reference=None,
+    robust_n: int = 100,
+    optimal_tf: Mapping[str, pd.DataFrame] | Callable[[int, int], Mapping[str, pd.DataFrame]] | None = None,
+    log=print,
+    hold: float = S.HOLD,
+    workers: int = 1,
+    flight_paths: bool = False,
+    progress: bool = False,
+) -> tuple[pd.DataFrame, dict]:
     """Run the suites and return (ranked table, {suite: per-case table}); margins in ``table.attrs``.
 
     Every (suite, case, policy) flight is a cell (:class:`evaluate.suites.Cell`); all cells run
@@ -156,8 +166,9 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
             plans[suite] = S.robustness_plan(chosen, config, n=robust_n, seed=seed, hold=hold)
     if "delay" in suites or "delay-sweep" in suites:
         named = [n for n, make in policies.items() if "delay" in getattr(make, "suites", SUITES)]
-        plans["margins"] = S.Plan([S.Cell(n, _margin_cell, (config,)) for n in named],
-                                  lambda values: dict(zip(named, values)))
+        plans["margins"] = S.Plan(
+            [S.Cell(n, _margin_cell, (config,)) for n in named], lambda values: dict(zip(named, values))
+        )
     if flight_paths and "flight-test" in suites:
         plans["paths"] = S.flight_path_plan(policies, config)
     everything = dict(policies)
@@ -169,14 +180,16 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
     at = 0
     extras: dict = {}
     for suite, plan in plans.items():
-        part = results_all[at: at + len(plan.cells)]
+        part = results_all[at : at + len(plan.cells)]
         at += len(plan.cells)
         if suite in SUITES:
             results[suite] = plan.assemble(part)
         else:
             extras[suite] = plan.assemble(part)
-    log(f"  {len(cells)} flights ({', '.join(results)}) in {time.perf_counter() - start:.1f} s"
-        f" with {workers} worker{'s' if workers != 1 else ''}")
+    log(
+        f"  {len(cells)} flights ({', '.join(results)}) in {time.perf_counter() - start:.1f} s"
+        f" with {workers} worker{'s' if workers != 1 else ''}"
+    )
     margins = extras.get("margins", {})
     table = rank(results, margins)
     table.attrs["margins"] = margins
@@ -185,9 +198,14 @@ def run_leaderboard(policies: Mapping[str, Callable], suites: tuple[str, ...] = 
     return table, results
 
 
-def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Callable], config: Quad2DConfig,
-                 out: Path, margins: Mapping[str, float] | None = None,
-                 paths: Mapping[str, list] | None = None) -> list[Path]:
+def plot_results(
+    results: Mapping[str, pd.DataFrame],
+    policies: Mapping[str, Callable],
+    config: Quad2DConfig,
+    out: Path,
+    margins: Mapping[str, float] | None = None,
+    paths: Mapping[str, list] | None = None,
+) -> list[Path]:
     """Figures: sigma heatmaps, flight-test paths, box arrival-time CDFs, success against delay,
     the delay sweep with each policy's hover delay margin marked on its curve.
 
@@ -203,16 +221,29 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
         grid = results["sigma-grid"]
         names = [n for n in grid.policy.unique() if n != "DiffG&C"]
         if names:
-            fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 3.8), squeeze=False,
-                                     constrained_layout=True)
+            fig, axes = plt.subplots(
+                1, len(names), figsize=(5.2 * len(names), 3.8), squeeze=False, constrained_layout=True
+            )
             for ax, name in zip(axes[0], names):
                 g = grid[grid.policy == name].pivot(index="z_f", columns="x_f", values="sigma") * 100
-                im = ax.imshow(g.to_numpy(), origin="lower", cmap="RdBu", vmin=-60, vmax=60, aspect="auto",
-                               extent=(g.columns.min() - 0.5, g.columns.max() + 0.5, g.index.min() - 0.5,
-                                       g.index.max() + 0.5))
+                im = ax.imshow(
+                    g.to_numpy(),
+                    origin="lower",
+                    cmap="RdBu",
+                    vmin=-60,
+                    vmax=60,
+                    aspect="auto",
+                    extent=(g.columns.min() - 0.5, g.columns.max() + 0.5, g.index.min() - 0.5, g.index.max() + 0.5),
+                )
                 for (zi, xi), v in np.ndenumerate(g.to_numpy()):
-                    ax.text(g.columns[xi], g.index[zi], "x" if np.isnan(v) else f"{v:.0f}", ha="center",
-                            va="center", fontsize=7)
+                    ax.text(
+                        g.columns[xi],
+                        g.index[zi],
+                        "x" if np.isnan(v) else f"{v:.0f}",
+                        ha="center",
+                        va="center",
+                        fontsize=7,
+                    )
                 ax.set(title=f"sigma [%] of {name} vs DiffG&C", xlabel="x_f [m]", ylabel="z_f [m]")
             fig.colorbar(im, ax=axes[0].tolist(), label="sigma [%] (> 0: faster than DiffG&C)")
             written.append(out / "sigma_grid.png")
@@ -267,16 +298,24 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
         fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
         for name, g in results["delay-sweep"].groupby("policy", sort=False):
             s = g.groupby("delay_ms").success.mean() * 100
-            line, = ax.plot(s.index, s.to_numpy(), "o-", ms=3, label=name)
+            (line,) = ax.plot(s.index, s.to_numpy(), "o-", ms=3, label=name)
             tau = 1000.0 * (margins or {}).get(name, np.nan)
             if np.isfinite(tau) and tau <= s.index.max():
-                ax.plot([tau], [np.interp(tau, s.index, s.to_numpy())], "D", ms=8, mfc="none",
-                        color=line.get_color())
+                ax.plot([tau], [np.interp(tau, s.index, s.to_numpy())], "D", ms=8, mfc="none", color=line.get_color())
             elif np.isfinite(tau):
-                ax.annotate(f"{tau:.0f} ms", (s.index.max(), s.iloc[-1]), fontsize=7, color=line.get_color(),
-                            textcoords="offset points", xytext=(4, 0))
-        ax.set(xlabel="actuation delay [ms]", ylabel="box held success [%]",
-               title="arrive and hold against delay (diamond: hover delay margin)")
+                ax.annotate(
+                    f"{tau:.0f} ms",
+                    (s.index.max(), s.iloc[-1]),
+                    fontsize=7,
+                    color=line.get_color(),
+                    textcoords="offset points",
+                    xytext=(4, 0),
+                )
+        ax.set(
+            xlabel="actuation delay [ms]",
+            ylabel="box held success [%]",
+            title="arrive and hold against delay (diamond: hover delay margin)",
+        )
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         written.append(out / "delay_sweep.png")
@@ -284,8 +323,9 @@ def plot_results(results: Mapping[str, pd.DataFrame], policies: Mapping[str, Cal
         plt.close(fig)
     if "robustness" in results:
         table = robustness_table(results["robustness"])
-        fig, ax = plt.subplots(figsize=(3.0 + 0.9 * (table.shape[1] - 1), 3.0 + 0.45 * len(table)),
-                               constrained_layout=True)
+        fig, ax = plt.subplots(
+            figsize=(3.0 + 0.9 * (table.shape[1] - 1), 3.0 + 0.45 * len(table)), constrained_layout=True
+        )
         values = table.drop(columns="policy").to_numpy(float)
         ax.imshow(values, cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
         for (i, j), v in np.ndenumerate(values):
@@ -320,8 +360,10 @@ def flight_test_tables(flight: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame
     targets = list(dict.fromkeys(flight.target))
     times = flight.pivot_table(index="policy", columns="target", values="arrival_time", aggfunc="mean")
     errors = flight.pivot_table(index="policy", columns="target", values="tracking_error", aggfunc="mean")
-    return (times.reindex(index=order, columns=targets).reset_index(),
-            errors.reindex(index=order, columns=targets).reset_index())
+    return (
+        times.reindex(index=order, columns=targets).reset_index(),
+        errors.reindex(index=order, columns=targets).reset_index(),
+    )
 
 
 def run_course_suite(out: Path, n_random: int, seed: int, models: Path) -> pd.DataFrame:
@@ -335,8 +377,9 @@ def run_course_suite(out: Path, n_random: int, seed: int, models: Path) -> pd.Da
     summary = course_summary(results)
     results.to_csv(out / "course.csv", index=False)
     summary.to_csv(out / "course_summary.csv", index=False)
-    named = results[results.kind == "named"].pivot_table(index=["policy", "delay"], columns="course",
-                                                         values="course_time", sort=False)
+    named = results[results.kind == "named"].pivot_table(
+        index=["policy", "delay"], columns="course", values="course_time", sort=False
+    )
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(summary.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
         print("\nCourse time [s] on the named courses:\n" + named.to_string(float_format=lambda v: f"{v:.2f}"))
@@ -346,8 +389,13 @@ def run_course_suite(out: Path, n_random: int, seed: int, models: Path) -> pd.Da
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policies", nargs="+", default=None, help="default: every shipped controller")
-    parser.add_argument("--suites", nargs="+", default=list(SUITES), choices=[*SUITES, COURSE],
-                        help=f"default: {' '.join(SUITES)}; {COURSE!r} (Quad2DWaypoints-v0 courses) on request")
+    parser.add_argument(
+        "--suites",
+        nargs="+",
+        default=list(SUITES),
+        choices=[*SUITES, COURSE],
+        help=f"default: {' '.join(SUITES)}; {COURSE!r} (Quad2DWaypoints-v0 courses) on request",
+    )
     parser.add_argument("--course-n", type=int, default=200, help="random courses of the course suite")
     parser.add_argument("--box-n", type=int, default=BOX_N, help="starts from the paper's box (default %(default)s)")
     parser.add_argument("--delay-n", type=int, default=100)
@@ -357,13 +405,21 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--out", type=Path, default=Path("outputs/leaderboard"))
     parser.add_argument("--models", type=Path, default=None, help="folder of G&CNet files (default: the shipped ones)")
     parser.add_argument("--no-expert", action="store_true", help="skip the expert's references and optimal times")
-    parser.add_argument("--hold", type=float, default=S.HOLD,
-                        help="hold window [s]: success is arriving and staying this long (default %(default)s)")
-    parser.add_argument("--write", action="store_true",
-                        help="replace LEADERBOARD.md with this run (only the default full run may)")
-    parser.add_argument("--workers", type=int, default=S.default_workers(),
-                        help="processes flying the suites (default: every core, %(default)s); the tables do not "
-                             "depend on it")
+    parser.add_argument(
+        "--hold",
+        type=float,
+        default=S.HOLD,
+        help="hold window [s]: success is arriving and staying this long (default %(default)s)",
+    )
+    parser.add_argument(
+        "--write", action="store_true", help="replace LEADERBOARD.md with this run (only the default full run may)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=S.default_workers(),
+        help="processes flying the suites (default: every core, %(default)s); the tables do not depend on it",
+    )
     args = parser.parse_args(argv)
     if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1 or args.workers < 1:
         parser.error("--box-n, --delay-n, --robust-n, --grid and --workers must be positive")
@@ -375,12 +431,27 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error(f"--models {args.models}: no such folder")
     if args.write:
         defaults = parser.parse_args([])
-        changed = [f"--{k.replace('_', '-')}" for k in ("policies", "suites", "box_n", "delay_n", "robust_n", "grid",
-                                                        "seed", "models", "no_expert", "hold")
-                   if getattr(args, k) != getattr(defaults, k) and not (k == "grid" and list(args.grid) == list(defaults.grid))]
+        changed = [
+            f"--{k.replace('_', '-')}"
+            for k in (
+                "policies",
+                "suites",
+                "box_n",
+                "delay_n",
+                "robust_n",
+                "grid",
+                "seed",
+                "models",
+                "no_expert",
+                "hold",
+            )
+            if getattr(args, k) != getattr(defaults, k) and not (k == "grid" and list(args.grid) == list(defaults.grid))
+        ]
         if changed:
-            parser.error(f"--write replaces LEADERBOARD.md, which holds the default full run only; drop {changed} "
-                         "(or leave out --write and read the tables in --out)")
+            parser.error(
+                f"--write replaces LEADERBOARD.md, which holds the default full run only; drop {changed} "
+                "(or leave out --write and read the tables in --out)"
+            )
         try:
             require_repository("--write")
         except RuntimeError as err:
@@ -399,6 +470,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
 
         def optimal_tf(n, seed):
             return optimal_tf_for_box(policies, n, seed, workers=args.workers)
+
     args.out.mkdir(parents=True, exist_ok=True)
     if COURSE in args.suites:
         courses = run_course_suite(args.out, args.course_n, args.seed, args.models or MODELS)
@@ -406,33 +478,62 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             return courses
     args.suites = [s for s in args.suites if s != COURSE]
     print(f"leaderboard: {list(policies)} on {args.suites}")
-    table, results = run_leaderboard(policies, tuple(args.suites), box_n=args.box_n, delay_n=args.delay_n,
-                                     grid=tuple(args.grid), seed=args.seed, reference=reference,
-                                     optimal_tf=optimal_tf, robust_n=args.robust_n, hold=args.hold,
-                                     workers=args.workers, flight_paths=True, progress=True)
+    table, results = run_leaderboard(
+        policies,
+        tuple(args.suites),
+        box_n=args.box_n,
+        delay_n=args.delay_n,
+        grid=tuple(args.grid),
+        seed=args.seed,
+        reference=reference,
+        optimal_tf=optimal_tf,
+        robust_n=args.robust_n,
+        hold=args.hold,
+        workers=args.workers,
+        flight_paths=True,
+        progress=True,
+    )
     table.to_csv(args.out / "leaderboard.csv", index=False)
     (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")
     for suite, frame in results.items():
         frame.to_csv(args.out / f"{suite}.csv", index=False)
-    plots = plot_results(results, policies, Quad2DConfig(), args.out, table.attrs.get("margins"),
-                         table.attrs.get("flight_paths"))
+    plots = plot_results(
+        results, policies, Quad2DConfig(), args.out, table.attrs.get("margins"), table.attrs.get("flight_paths")
+    )
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"\ntables and plots in {args.out}/: " + ", ".join(p.name for p in plots))
     extra = []
     if "flight-test" in results:
         times, errors = flight_test_tables(results["flight-test"])
-        extra = ["## Flight-test scenario (the paper's Tables I and II, in simulation)", "",
-                 "Arrival time [s], start [0, -1.5]:", "", _markdown(times), "",
-                 "Tracking error [m] against each policy's own reference:", "", _markdown(errors), ""]
+        extra = [
+            "## Flight-test scenario (the paper's Tables I and II, in simulation)",
+            "",
+            "Arrival time [s], start [0, -1.5]:",
+            "",
+            _markdown(times),
+            "",
+            "Tracking error [m] against each policy's own reference:",
+            "",
+            _markdown(errors),
+            "",
+        ]
     if "robustness" in results:
         cases = "; ".join(f"{k}: {v}" for k, v in S.ROBUSTNESS_CASES.items() if v)
-        extra += ["## Robustness (box starts under model mismatch the policies do not know about)", "",
-                  f"Box success [%] over {args.robust_n} starts per case:", "",
-                  _markdown(robustness_table(results["robustness"])), "",
-                  "Median arrival time [s] of the successful flights:", "",
-                  _markdown(robustness_table(results["robustness"], "arrival_time")), "",
-                  f"Cases (`evaluate.suites.ROBUSTNESS_CASES`; QuadParams factors under `scale`): {cases}.", ""]
+        extra += [
+            "## Robustness (box starts under model mismatch the policies do not know about)",
+            "",
+            f"Box success [%] over {args.robust_n} starts per case:",
+            "",
+            _markdown(robustness_table(results["robustness"])),
+            "",
+            "Median arrival time [s] of the successful flights:",
+            "",
+            _markdown(robustness_table(results["robustness"], "arrival_time")),
+            "",
+            f"Cases (`evaluate.suites.ROBUSTNESS_CASES`; QuadParams factors under `scale`): {cases}.",
+            "",
+        ]
     if extra:
         print("\n" + "\n".join(extra))
     if args.write:
@@ -446,23 +547,31 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         extra += ["## Plots", "", *[f"![{p.stem}](docs/leaderboard/{p.name})" for p in plots], ""]
         stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
         command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
-        text = "\n".join([
-            "# Leaderboard", "",
-            f"Produced {stamp} on {machine_line()} by `{command.strip()}`"
-            f" (seed {args.seed}; per-case tables and plots in `{args.out}/`). Do not edit by hand.", "",
-            f"Policies evaluated: {', '.join(table.policy)}.", "",
-            "Arrival: within 0.1 m of the target at most 0.1 m/s (the environment defaults), the same for every"
-            f" policy. Success: arrived, then stayed inside that region for {args.hold:g} s (arrive and hold;"
-            " leaving restarts the clock), without leaving the flight box or exceeding the pitch limit, within"
-            f" 20 s + {args.hold:g} s. Reached once: arrived at least once without failing. Arrival time: the first"
-            " arrival. Sweep: the largest delay of the 0-60 ms sweep up to which held success stays >= 98 %;"
-            " delay margin: the hover delay margin of the linearised loop."
-            " Gap: arrival time over the arrival time of the expert's optimal trajectory (same criterion) minus one;"
-            " gap to t_f: over the optimal final time. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
-            f" the paper's grid. Box: {args.box_n} random starts from the paper's box; delay suite: {args.delay_n}."
-            " Ranked by box success, then box median arrival time.", "",
-            _markdown(table), "", *extra,
-        ])
+        text = "\n".join(
+            [
+                "# Leaderboard",
+                "",
+                f"Produced {stamp} on {machine_line()} by `{command.strip()}`"
+                f" (seed {args.seed}; per-case tables and plots in `{args.out}/`). Do not edit by hand.",
+                "",
+                f"Policies evaluated: {', '.join(table.policy)}.",
+                "",
+                "Arrival: within 0.1 m of the target at most 0.1 m/s (the environment defaults), the same for every"
+                f" policy. Success: arrived, then stayed inside that region for {args.hold:g} s (arrive and hold;"
+                " leaving restarts the clock), without leaving the flight box or exceeding the pitch limit, within"
+                f" 20 s + {args.hold:g} s. Reached once: arrived at least once without failing. Arrival time: the first"
+                " arrival. Sweep: the largest delay of the 0-60 ms sweep up to which held success stays >= 98 %;"
+                " delay margin: the hover delay margin of the linearised loop."
+                " Gap: arrival time over the arrival time of the expert's optimal trajectory (same criterion) minus one;"
+                " gap to t_f: over the optimal final time. Sigma: (t_DiffG&C - t) / t_DiffG&C on"
+                f" the paper's grid. Box: {args.box_n} random starts from the paper's box; delay suite: {args.delay_n}."
+                " Ranked by box success, then box median arrival time.",
+                "",
+                _markdown(table),
+                "",
+                *extra,
+            ]
+        )
         (root / "LEADERBOARD.md").write_text(text)
     return table
 

@@ -44,13 +44,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--grid", type=int, nargs=2, default=(10, 6), metavar=("NX", "NZ"))
     parser.add_argument("--policies", nargs="+", default=None, help="default: every controller")
     parser.add_argument("--write", action="store_true", help="also update LEADERBOARD.md")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="processes for the leaderboard's flights (default: every core)")
+    parser.add_argument(
+        "--workers", type=int, default=None, help="processes for the leaderboard's flights (default: every core)"
+    )
     args = parser.parse_args(argv)
     if args.trajectories < 10 or args.epochs < 1:
         parser.error("--trajectories must be >= 10 and --epochs >= 1")
-    board = ["-m", "evaluate.leaderboard", "--out", str(args.out / "leaderboard"), "--seed", str(args.seed),
-             "--box-n", str(args.box_n), "--delay-n", str(args.delay_n), "--grid", *map(str, args.grid)]
+    board = [
+        "-m",
+        "evaluate.leaderboard",
+        "--out",
+        str(args.out / "leaderboard"),
+        "--seed",
+        str(args.seed),
+        "--box-n",
+        str(args.box_n),
+        "--delay-n",
+        str(args.delay_n),
+        "--grid",
+        *map(str, args.grid),
+    ]
     if args.policies:
         board += ["--policies", *args.policies]
     if args.workers is not None:
@@ -59,10 +72,34 @@ def main(argv: list[str] | None = None) -> None:
         models = args.out / "models"
         for eps in EPS:
             data = args.out / "data" / f"eps{eps:g}"
-            _run(["-m", "expert.dataset", "--n", str(args.trajectories), "--eps", f"{eps:g}", "--seed",
-                  str(args.seed), "--out", str(data)])
-            _run(["-m", "train.bc", "--data", str(data), "--out", str(shipped_gcnet(eps, models)),
-                  "--epochs", str(args.epochs), "--seed", str(args.seed)])
+            _run(
+                [
+                    "-m",
+                    "expert.dataset",
+                    "--n",
+                    str(args.trajectories),
+                    "--eps",
+                    f"{eps:g}",
+                    "--seed",
+                    str(args.seed),
+                    "--out",
+                    str(data),
+                ]
+            )
+            _run(
+                [
+                    "-m",
+                    "train.bc",
+                    "--data",
+                    str(data),
+                    "--out",
+                    str(shipped_gcnet(eps, models)),
+                    "--epochs",
+                    str(args.epochs),
+                    "--seed",
+                    str(args.seed),
+                ]
+            )
         board += ["--models", str(models)]
     elif args.write:
         board.append("--write")

@@ -42,8 +42,14 @@ def arrival_time(t: np.ndarray, states: np.ndarray, target, radius: float = 0.1,
     return float(np.asarray(t)[k]) if k is not None else float("nan")
 
 
-def tracking_error(t: np.ndarray, positions: np.ndarray, t_ref: np.ndarray, ref_positions: np.ndarray,
-                   target, until: float | None = None) -> float:
+def tracking_error(
+    t: np.ndarray,
+    positions: np.ndarray,
+    t_ref: np.ndarray,
+    ref_positions: np.ndarray,
+    target,
+    until: float | None = None,
+) -> float:
     """Mean distance between flown and reference positions over samples with ``t <= until``.
 
     The reference is interpolated linearly in time and held at the target after its end.

@@ -26,6 +26,7 @@ from .workspace import cache_dir
 
 __all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf", "relative_start"]
 
+
 def relative_start(start: np.ndarray, target: np.ndarray) -> np.ndarray:
     """The state ``start`` relative to ``target`` (x, z shifted): what the expert and the policies see."""
     rel = np.array(start, dtype=float)
@@ -80,8 +81,9 @@ def _solve_rows(starts: np.ndarray, eps: float, config: Quad2DConfig) -> list[di
     rows = []
     for x0 in starts:
         r = solve_one(x0, eps, config=config)
-        rows.append({"tf": r.tf if r.success else np.nan,
-                     "arrival": _optimal_arrival(r, config) if r.success else np.nan})
+        rows.append(
+            {"tf": r.tf if r.success else np.nan, "arrival": _optimal_arrival(r, config) if r.success else np.nan}
+        )
     return rows
 
 
@@ -91,7 +93,7 @@ def _solve(starts: np.ndarray, eps: float, config: Quad2DConfig, progress: bool,
 
     bar = tqdm(total=len(starts), desc=f"expert t_f (eps={eps:g})", disable=not progress, unit="solve")
     size = max(1, min(10, -(-len(starts) // (4 * max(workers, 1)))))  # several chunks per worker, at most 10 starts
-    chunks = [starts[i: i + size] for i in range(0, len(starts), size)]
+    chunks = [starts[i : i + size] for i in range(0, len(starts), size)]
     rows: list[dict] = []
     if workers <= 1 or len(chunks) <= 1:
         for chunk in chunks:
@@ -121,16 +123,25 @@ def _shipped(name: str, starts: np.ndarray, eps: float, config: Quad2DConfig) ->
         table = pd.read_csv(fh)
     picks = np.unique(np.linspace(0, len(starts) - 1, SPOT_CHECKS).round().astype(int))
     fresh = pd.DataFrame(_solve_rows(starts[picks], eps, config))
-    if len(table) != len(starts) or not np.allclose(fresh.to_numpy(float), table.iloc[picks].to_numpy(float),
-                                                    rtol=1e-6, atol=1e-6, equal_nan=True):
-        warnings.warn(f"the shipped expert times {name} do not match the expert at starts {picks.tolist()}: "
-                      "solving them all", stacklevel=3)
+    if len(table) != len(starts) or not np.allclose(
+        fresh.to_numpy(float), table.iloc[picks].to_numpy(float), rtol=1e-6, atol=1e-6, equal_nan=True
+    ):
+        warnings.warn(
+            f"the shipped expert times {name} do not match the expert at starts {picks.tolist()}: solving them all",
+            stacklevel=3,
+        )
         return None
     return table
 
 
-def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "default", progress: bool = True,
-              config: Quad2DConfig = Quad2DConfig(), workers: int = 1) -> pd.DataFrame:
+def expert_tf(
+    starts: np.ndarray,
+    eps: float,
+    cache: Path | None | str = "default",
+    progress: bool = True,
+    config: Quad2DConfig = Quad2DConfig(),
+    workers: int = 1,
+) -> pd.DataFrame:
     """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed).
 
     Cached on disk, keyed by the starts, eps and the arrival criterion. On a cache miss the
@@ -152,8 +163,9 @@ def expert_tf(starts: np.ndarray, eps: float, cache: Path | None | str = "defaul
     return table
 
 
-def optimal_tf_for_box(policies: Mapping[str, Callable], n: int, seed: int,
-                       config: Quad2DConfig = Quad2DConfig(), workers: int = 1) -> dict[str, pd.DataFrame]:
+def optimal_tf_for_box(
+    policies: Mapping[str, Callable], n: int, seed: int, config: Quad2DConfig = Quad2DConfig(), workers: int = 1
+) -> dict[str, pd.DataFrame]:
     """For each policy with an eps: the expert's t_f and arrival time over the box suite's starts."""
     starts = box_starts(config, n, seed)
     out = {}

@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Callable
 
 from policies.cascaded_pd import CascadedPD
 from policies.diffgc import DiffGC
 from policies.gcnet import GCNetPolicy, model_files
 from quad2d_env.config import Quad2DConfig
 
-__all__ = ["MODELS", "IMITATION_MODELS", "GOAL_GCNET", "shipped_gcnet", "available_policies", "make_factories",
-           "course_factories"]
+__all__ = [
+    "MODELS",
+    "IMITATION_MODELS",
+    "GOAL_GCNET",
+    "shipped_gcnet",
+    "available_policies",
+    "make_factories",
+    "course_factories",
+]
 
 MODELS = Path(str(resources.files("policies").joinpath("models")))
 """Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
@@ -137,9 +144,9 @@ def course_factories(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig]
 
         network = GCNetPolicy.load(path, "G&CNet-goal(eps=0.2)")
         planner = expert_planner(0.2)  # one factory for every delay flown: each course is solved once
-        out["G&CNet-goal(eps=0.2) + expert pass velocities"] = \
-            lambda cfg: WaypointPolicy(network, planner, dt=cfg.dt)
-        out["G&CNet-goal(eps=0.2) + closed-form pass velocities"] = \
-            lambda cfg: WaypointPolicy(network, closed_form(cfg), dt=cfg.dt)
+        out["G&CNet-goal(eps=0.2) + expert pass velocities"] = lambda cfg: WaypointPolicy(network, planner, dt=cfg.dt)
+        out["G&CNet-goal(eps=0.2) + closed-form pass velocities"] = lambda cfg: WaypointPolicy(
+            network, closed_form(cfg), dt=cfg.dt
+        )
     out["DiffG&C"] = lambda cfg: DiffGCCourse(cfg)
     return out

@@ -44,8 +44,14 @@ def fly(env: gym.Env, policy, seed: int | None = None, options: dict | None = No
         action = np.asarray(act(obs), dtype=np.float32)
         row = {"t": info["t"], **dict(zip(STATE_NAMES, info["state"])), **dict(zip(CONTROL_NAMES, action))}
         obs, reward, terminated, truncated, info = env.step(action)
-        row.update(reward=reward, arrived=info["arrived"], failed=info["failed"], held=info["held"],
-                   terminated=terminated, truncated=truncated)
+        row.update(
+            reward=reward,
+            arrived=info["arrived"],
+            failed=info["failed"],
+            held=info["held"],
+            terminated=terminated,
+            truncated=truncated,
+        )
         rows.append(row)
         if terminated or truncated:
             break
@@ -96,8 +102,9 @@ class Flights:
         return self.t[: k + 1], self.states[i, : k + 1], self.controls[i, :k]
 
 
-def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndarray,
-              params: list | None = None) -> Flights:
+def fly_batch(
+    policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndarray, params: list | None = None
+) -> Flights:
     """Fly ``policy`` from every (state, target) pair at once in the native batch.
 
     The policy is called on the batch of observations (``policy((n, 6))``) and is
@@ -115,8 +122,7 @@ def fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndar
         return _fly_batch(policy, config, states, targets, params)
 
 
-def _fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndarray,
-               params: list | None) -> Flights:
+def _fly_batch(policy, config: Quad2DConfig, states: np.ndarray, targets: np.ndarray, params: list | None) -> Flights:
     states = np.atleast_2d(np.asarray(states, dtype=float))
     n = len(states)
     targets = np.broadcast_to(np.asarray(targets, dtype=float), (n, 2)).copy()

@@ -35,8 +35,9 @@ def _sorted_moduli(A, B, K, w):
     return lam[np.argsort(-np.abs(lam))]
 
 
-def delay_margin_linear(A: np.ndarray, B: np.ndarray, K: np.ndarray,
-                        w_range: tuple[float, float] = (1e-3, 1e4), points: int = 4000) -> float:
+def delay_margin_linear(
+    A: np.ndarray, B: np.ndarray, K: np.ndarray, w_range: tuple[float, float] = (1e-3, 1e4), points: int = 4000
+) -> float:
     """Smallest delay that destabilises ``x' = A x + B K x(t - tau)``; inf if none.
 
     Raises ``ValueError`` if the loop is unstable already without delay.
@@ -51,7 +52,9 @@ def delay_margin_linear(A: np.ndarray, B: np.ndarray, K: np.ndarray,
     for branch in range(moduli.shape[1]):
         g = moduli[:, branch]
         for k in np.flatnonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0):
-            w = brentq(lambda v, branch=branch: np.abs(_sorted_moduli(A, B, K, v))[branch] - 1.0, ws[k], ws[k + 1], xtol=1e-12)
+            w = brentq(
+                lambda v, branch=branch: np.abs(_sorted_moduli(A, B, K, v))[branch] - 1.0, ws[k], ws[k + 1], xtol=1e-12
+            )
             phase = np.angle(_sorted_moduli(A, B, K, w)[branch])
             # e^{-j w tau} lambda = 1  <=>  w tau = arg(lambda) (mod 2 pi)
             best = min(best, np.mod(phase, 2 * np.pi) / w)
@@ -67,13 +70,15 @@ def _jacobian(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 
     return np.stack(cols, axis=1)
 
 
-def hover_equilibrium(policy: Callable[[np.ndarray], np.ndarray], params: QuadParams = QuadParams(),
-                      iterations: int = 50) -> np.ndarray:
+def hover_equilibrium(
+    policy: Callable[[np.ndarray], np.ndarray], params: QuadParams = QuadParams(), iterations: int = 50
+) -> np.ndarray:
     """The closed loop's rest point near the target (relative state), by Newton on f(x, pi(x)) = 0.
 
     A learned policy does not hover exactly at the origin; position offsets and
     a small pitch make up the difference. Velocities and pitch rate are zero.
     """
+
     def residual(v):  # v = (ex, ez, theta)
         x = np.array([v[0], v[1], 0.0, 0.0, v[2], 0.0])
         return dynamics(x, np.asarray(policy(x), dtype=float), params)[[2, 3, 5]]

@@ -44,11 +44,38 @@ from quad2d_env.config import Quad2DConfig
 from .metrics import control_effort, optimality_gap, sigma, tracking_error
 from .rollout import Flights, fly_batch
 
-__all__ = ["PolicyFactory", "ReferenceFn", "sigma_grid", "flight_test", "paper_box", "delays", "robustness",
-           "ROBUSTNESS_CASES", "perturbed", "HOLD", "SWEEP_DELAYS", "delay_sweep", "with_hold",
-           "FLIGHT_TEST_START", "FLIGHT_TEST_TARGETS", "SIGMA_START", "box_starts", "flight_metrics",
-           "box_metrics", "Cell", "Plan", "run_cells", "default_workers", "sigma_grid_plan", "flight_test_plan",
-           "flight_path_plan", "paper_box_plan", "delays_plan", "delay_sweep_plan", "robustness_plan"]
+__all__ = [
+    "PolicyFactory",
+    "ReferenceFn",
+    "sigma_grid",
+    "flight_test",
+    "paper_box",
+    "delays",
+    "robustness",
+    "ROBUSTNESS_CASES",
+    "perturbed",
+    "HOLD",
+    "SWEEP_DELAYS",
+    "delay_sweep",
+    "with_hold",
+    "FLIGHT_TEST_START",
+    "FLIGHT_TEST_TARGETS",
+    "SIGMA_START",
+    "box_starts",
+    "flight_metrics",
+    "box_metrics",
+    "Cell",
+    "Plan",
+    "run_cells",
+    "default_workers",
+    "sigma_grid_plan",
+    "flight_test_plan",
+    "flight_path_plan",
+    "paper_box_plan",
+    "delays_plan",
+    "delay_sweep_plan",
+    "robustness_plan",
+]
 
 PolicyFactory = Callable[[Quad2DConfig], Callable]
 ReferenceFn = Callable[[str, object, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
@@ -78,9 +105,15 @@ def flight_metrics(flights: Flights, config: Quad2DConfig) -> pd.DataFrame:
         t, _, controls = flights.flight(i)
         success = bool(flights.success[i])
         t_arr = float(flights.arrival_time[i]) if success else np.nan
-        rows.append({"success": success, "reached": bool(flights.reached[i]), "arrival_time": t_arr,
-                     "effort": control_effort(t, controls, until=t_arr) if success else np.nan,
-                     "failed": bool(flights.failed[i])})
+        rows.append(
+            {
+                "success": success,
+                "reached": bool(flights.reached[i]),
+                "arrival_time": t_arr,
+                "effort": control_effort(t, controls, until=t_arr) if success else np.nan,
+                "failed": bool(flights.failed[i]),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -132,7 +165,7 @@ def _chain(plans: list[Plan], combine: Callable[[list[pd.DataFrame]], pd.DataFra
     def assemble(results):
         tables, at = [], 0
         for plan, size in zip(plans, sizes):
-            tables.append(plan.assemble(results[at: at + size]))
+            tables.append(plan.assemble(results[at : at + size]))
             at += size
         return combine(tables)
 
@@ -169,8 +202,13 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-def run_cells(cells: list[Cell], policies: Mapping[str, PolicyFactory], workers: int = 1,
-              progress: bool = False, done: Callable[[int], None] | None = None) -> list:
+def run_cells(
+    cells: list[Cell],
+    policies: Mapping[str, PolicyFactory],
+    workers: int = 1,
+    progress: bool = False,
+    done: Callable[[int], None] | None = None,
+) -> list:
     """The results of ``cells``, in order, each computed once (equal :meth:`Cell.key`).
 
     ``workers`` > 1 runs them in that many forked processes, largest ``cost`` first; a cell
@@ -201,8 +239,9 @@ def run_cells(cells: list[Cell], policies: Mapping[str, PolicyFactory], workers:
 
         _POLICIES = policies
         try:
-            with ProcessPoolExecutor(min(workers, len(remote)), mp_context=mp.get_context("fork"),
-                                     initializer=_worker_init) as pool:
+            with ProcessPoolExecutor(
+                min(workers, len(remote)), mp_context=mp.get_context("fork"), initializer=_worker_init
+            ) as pool:
                 order = sorted(remote, key=lambda u: -todo[u].cost)
                 futures = {pool.submit(_run_cell, todo[u]): u for u in order}
                 for u in local:
@@ -242,8 +281,14 @@ def _slow(make: PolicyFactory) -> bool:
     return hasattr(make, "suites")
 
 
-def sigma_grid_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                    nx: int = 10, nz: int = 6, baseline: str = "DiffG&C", hold: float = HOLD) -> Plan:
+def sigma_grid_plan(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    nx: int = 10,
+    nz: int = 6,
+    baseline: str = "DiffG&C",
+    hold: float = HOLD,
+) -> Plan:
     """:func:`sigma_grid` as a :class:`Plan`."""
     if baseline not in policies:
         raise ValueError(f"sigma needs the baseline {baseline!r} among the policies, got {sorted(policies)}")
@@ -262,15 +307,22 @@ def sigma_grid_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig 
             frames.append(m)
         table = pd.concat(frames, ignore_index=True)
         base = table[table.policy == baseline].set_index(["x_f", "z_f"]).arrival_time
-        table["sigma"] = sigma(base.reindex(pd.MultiIndex.from_frame(table[["x_f", "z_f"]])).to_numpy(),
-                               table.arrival_time.to_numpy())
+        table["sigma"] = sigma(
+            base.reindex(pd.MultiIndex.from_frame(table[["x_f", "z_f"]])).to_numpy(), table.arrival_time.to_numpy()
+        )
         return table
 
     return Plan(cells, assemble)
 
 
-def sigma_grid(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-               nx: int = 10, nz: int = 6, baseline: str = "DiffG&C", hold: float = HOLD) -> pd.DataFrame:
+def sigma_grid(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    nx: int = 10,
+    nz: int = 6,
+    baseline: str = "DiffG&C",
+    hold: float = HOLD,
+) -> pd.DataFrame:
     """Arrival times over the paper's target grid and sigma against ``baseline`` (which must be in ``policies``)."""
     return sigma_grid_plan(policies, config, nx, nz, baseline, hold).run(policies)
 
@@ -290,9 +342,14 @@ def _flight_test_cell(make, name, build, flown, starts, targets, hold, reference
     return m
 
 
-def flight_test_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                     reference: ReferenceFn | None = None, repeats: int = 1, hold: float = HOLD,
-                     build: Quad2DConfig | None = None) -> Plan:
+def flight_test_plan(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    reference: ReferenceFn | None = None,
+    repeats: int = 1,
+    hold: float = HOLD,
+    build: Quad2DConfig | None = None,
+) -> Plan:
     """:func:`flight_test` as a :class:`Plan` (policies built for ``build``, default ``config``)."""
     build = config if build is None else build
     starts = np.tile(FLIGHT_TEST_START, (len(FLIGHT_TEST_TARGETS) * repeats, 1))
@@ -303,13 +360,15 @@ def flight_test_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig
         rows = [slice(i, i + 1) for i in range(n)] if _slow(make) else [slice(0, n)]
         parts.append((name, len(rows)))
         cost = 1000.0 if _slow(make) else float(n)
-        cells += [Cell(name, _flight_test_cell, (name, build, config, starts[r], targets[r], hold, reference), cost)
-                  for r in rows]
+        cells += [
+            Cell(name, _flight_test_cell, (name, build, config, starts[r], targets[r], hold, reference), cost)
+            for r in rows
+        ]
 
     def assemble(results):
         frames, at = [], 0
         for name, count in parts:
-            m = pd.concat(results[at: at + count], ignore_index=True)
+            m = pd.concat(results[at : at + count], ignore_index=True)
             at += count
             m.insert(0, "policy", name)
             m.insert(1, "target", [f"({x:g}, {z:g})" for x, z in targets])
@@ -319,8 +378,13 @@ def flight_test_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig
     return Plan(cells, assemble)
 
 
-def flight_test(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                reference: ReferenceFn | None = None, repeats: int = 1, hold: float = HOLD) -> pd.DataFrame:
+def flight_test(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    reference: ReferenceFn | None = None,
+    repeats: int = 1,
+    hold: float = HOLD,
+) -> pd.DataFrame:
     """The paper's real-flight scenario in simulation: arrival time and tracking error per target.
 
     ``reference`` supplies each policy's reference trajectory (the expert's
@@ -349,7 +413,7 @@ def flight_path_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig
     def assemble(results):
         paths, at = {}, 0
         for name, count in parts:
-            paths[name] = [p for part in results[at: at + count] for p in part]
+            paths[name] = [p for part in results[at : at + count] for p in part]
             at += count
         return paths
 
@@ -367,9 +431,15 @@ def box_metrics(flights: Flights, config: Quad2DConfig, optimal_tf: pd.DataFrame
     return _with_gap(flight_metrics(flights, config), optimal_tf)
 
 
-def paper_box_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
-                   seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None, hold: float = HOLD,
-                   build: Quad2DConfig | None = None) -> Plan:
+def paper_box_plan(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    n: int = 200,
+    seed: int = 0,
+    optimal_tf: Mapping[str, pd.DataFrame] | None = None,
+    hold: float = HOLD,
+    build: Quad2DConfig | None = None,
+) -> Plan:
     """:func:`paper_box` as a :class:`Plan` (policies built for ``build``, default ``config``)."""
     build = config if build is None else build
     starts = box_starts(config, n, seed)
@@ -398,9 +468,14 @@ def _with_gap(m: pd.DataFrame, optimal_tf: pd.DataFrame | None) -> pd.DataFrame:
     return m
 
 
-def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 200,
-              seed: int = 0, optimal_tf: Mapping[str, pd.DataFrame] | None = None,
-              hold: float = HOLD) -> pd.DataFrame:
+def paper_box(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    n: int = 200,
+    seed: int = 0,
+    optimal_tf: Mapping[str, pd.DataFrame] | None = None,
+    hold: float = HOLD,
+) -> pd.DataFrame:
     """Random starts from the paper's box: success, arrival time, optimality gap.
 
     ``optimal_tf[name]`` holds, for each start, the expert's ``tf`` and its
@@ -413,15 +488,23 @@ def paper_box(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad
     return paper_box_plan(policies, config, n, seed, optimal_tf, hold).run(policies)
 
 
-def delays_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                taus: tuple[float, ...] = (0.0, 0.018, 0.036), n: int = 100, seed: int = 0,
-                reference: ReferenceFn | None = None, hold: float = HOLD) -> Plan:
+def delays_plan(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    taus: tuple[float, ...] = (0.0, 0.018, 0.036),
+    n: int = 100,
+    seed: int = 0,
+    reference: ReferenceFn | None = None,
+    hold: float = HOLD,
+) -> Plan:
     """:func:`delays` as a :class:`Plan`."""
     plans = []
     for tau in taus:
         delayed = dataclasses.replace(config, delay=tau)
-        plans += [paper_box_plan(policies, delayed, n=n, seed=seed, hold=hold, build=config),
-                  flight_test_plan(policies, delayed, reference, hold=hold, build=config)]
+        plans += [
+            paper_box_plan(policies, delayed, n=n, seed=seed, hold=hold, build=config),
+            flight_test_plan(policies, delayed, reference, hold=hold, build=config),
+        ]
 
     def combine(tables):
         frames = []
@@ -437,9 +520,15 @@ def delays_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Qu
     return _chain(plans, combine)
 
 
-def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-           taus: tuple[float, ...] = (0.0, 0.018, 0.036), n: int = 100, seed: int = 0,
-           reference: ReferenceFn | None = None, hold: float = HOLD) -> pd.DataFrame:
+def delays(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    taus: tuple[float, ...] = (0.0, 0.018, 0.036),
+    n: int = 100,
+    seed: int = 0,
+    reference: ReferenceFn | None = None,
+    hold: float = HOLD,
+) -> pd.DataFrame:
     """The box and the flight test with the actuation delayed by each tau.
 
     The policies are built for the nominal (undelayed) configuration: they do
@@ -451,12 +540,19 @@ def delays(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DC
 _NO_GAP = ["optimal_tf", "optimal_arrival", "gap", "gap_tf"]
 
 
-def delay_sweep_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                     taus: tuple[float, ...] = SWEEP_DELAYS, n: int = 100, seed: int = 0,
-                     hold: float = HOLD) -> Plan:
+def delay_sweep_plan(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    taus: tuple[float, ...] = SWEEP_DELAYS,
+    n: int = 100,
+    seed: int = 0,
+    hold: float = HOLD,
+) -> Plan:
     """:func:`delay_sweep` as a :class:`Plan`."""
-    plans = [paper_box_plan(policies, dataclasses.replace(config, delay=tau), n=n, seed=seed, hold=hold,
-                            build=config) for tau in taus]
+    plans = [
+        paper_box_plan(policies, dataclasses.replace(config, delay=tau), n=n, seed=seed, hold=hold, build=config)
+        for tau in taus
+    ]
 
     def combine(tables):
         for box, tau in zip(tables, taus):
@@ -466,9 +562,14 @@ def delay_sweep_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig
     return _chain(plans, combine)
 
 
-def delay_sweep(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(),
-                taus: tuple[float, ...] = SWEEP_DELAYS, n: int = 100, seed: int = 0,
-                hold: float = HOLD) -> pd.DataFrame:
+def delay_sweep(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    taus: tuple[float, ...] = SWEEP_DELAYS,
+    n: int = 100,
+    seed: int = 0,
+    hold: float = HOLD,
+) -> pd.DataFrame:
     """The box's starts at each delay of ``taus`` (0 to 60 ms by default), policies built nominal.
 
     One row per (policy, delay, start): ``success`` (arrived and held), ``reached``, arrival time.
@@ -491,8 +592,11 @@ ROBUSTNESS_CASES: dict[str, dict] = {
     "pitch bias -3 deg": {"observation_bias": (0.0, 0.0, 0.0, 0.0, -0.0524, 0.0)},
     "delay 36 ms": {"delay": 0.036},
     "all: mass +5%, thrust -5%, lag 20 ms, bias +3 deg, delay 18 ms": {
-        "scale": {"mass": 1.05, "thrust_min": 0.95, "thrust_max": 0.95}, "motor_time_constant": 0.02,
-        "observation_bias": (0.0, 0.0, 0.0, 0.0, 0.0524, 0.0), "delay": 0.018},
+        "scale": {"mass": 1.05, "thrust_min": 0.95, "thrust_max": 0.95},
+        "motor_time_constant": 0.02,
+        "observation_bias": (0.0, 0.0, 0.0, 0.0, 0.0524, 0.0),
+        "delay": 0.018,
+    },
 }
 """The robustness suite's cases. The errors are small because the drone has little margin:
 the rotors' thrust range is a third of their minimum thrust, so the hover throttle is 0.25.
@@ -510,13 +614,21 @@ def perturbed(config: Quad2DConfig, case: Mapping) -> Quad2DConfig:
     return dataclasses.replace(config, params=config.params.scaled(**scale), **case)
 
 
-def robustness_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 100,
-                    seed: int = 0, cases: Mapping[str, Mapping] | None = None, hold: float = HOLD) -> Plan:
+def robustness_plan(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    n: int = 100,
+    seed: int = 0,
+    cases: Mapping[str, Mapping] | None = None,
+    hold: float = HOLD,
+) -> Plan:
     """:func:`robustness` as a :class:`Plan`."""
     cases = ROBUSTNESS_CASES if cases is None else cases
     labels = list(cases)
-    plans = [paper_box_plan(policies, perturbed(config, cases[label]), n=n, seed=seed, hold=hold, build=config)
-             for label in labels]
+    plans = [
+        paper_box_plan(policies, perturbed(config, cases[label]), n=n, seed=seed, hold=hold, build=config)
+        for label in labels
+    ]
 
     def combine(tables):
         for box, label in zip(tables, labels):
@@ -526,8 +638,14 @@ def robustness_plan(policies: Mapping[str, PolicyFactory], config: Quad2DConfig 
     return _chain(plans, combine)
 
 
-def robustness(policies: Mapping[str, PolicyFactory], config: Quad2DConfig = Quad2DConfig(), n: int = 100,
-               seed: int = 0, cases: Mapping[str, Mapping] | None = None, hold: float = HOLD) -> pd.DataFrame:
+def robustness(
+    policies: Mapping[str, PolicyFactory],
+    config: Quad2DConfig = Quad2DConfig(),
+    n: int = 100,
+    seed: int = 0,
+    cases: Mapping[str, Mapping] | None = None,
+    hold: float = HOLD,
+) -> pd.DataFrame:
     """The box's starts flown under each case of ``cases`` (default :data:`ROBUSTNESS_CASES`).
 
     The policies are built for the nominal ``config`` and never learn the case:

@@ -24,8 +24,10 @@ def require_repository(what: str) -> Path:
     """The source checkout; ``RuntimeError`` naming ``what`` needs it when running from an installed copy."""
     root = repository()
     if root is None:
-        raise RuntimeError(f"{what} rewrites the repository's documents, so it needs a source checkout "
-                           f"(this copy of quad2d is installed at {Path(__file__).resolve().parents[1]})")
+        raise RuntimeError(
+            f"{what} rewrites the repository's documents, so it needs a source checkout "
+            f"(this copy of quad2d is installed at {Path(__file__).resolve().parents[1]})"
+        )
     return root
 
 

@@ -10,15 +10,38 @@
 * :mod:`expert.dataset`: ``python -m expert.dataset``, the paper-scale dataset (Parquet shards).
 """
 
-from .policy import ExpertPolicy
 from .course_ocp import CourseSolution, solve_course
-from .quadrotor_ocp import (ExpertResult, FinalCondition, QuadrotorOCP, Tolerance, Verification, get_ocp, solve_one,
-                            verify)
+from .policy import ExpertPolicy
+from .quadrotor_ocp import (
+    ExpertResult,
+    FinalCondition,
+    QuadrotorOCP,
+    Tolerance,
+    Verification,
+    get_ocp,
+    solve_one,
+    verify,
+)
 from .transcription import OCP, Guess, HermiteSimpson, HSSolution
 from .warmstart import SolutionLibrary, Trajectory, tail_guess
 
 __all__ = [
-    "ExpertPolicy", "ExpertResult", "QuadrotorOCP", "Tolerance", "Verification", "get_ocp", "solve_one",
-    "verify", "FinalCondition", "CourseSolution", "solve_course", "OCP", "Guess", "HermiteSimpson", "HSSolution",
-    "SolutionLibrary", "Trajectory", "tail_guess",
+    "ExpertPolicy",
+    "ExpertResult",
+    "QuadrotorOCP",
+    "Tolerance",
+    "Verification",
+    "get_ocp",
+    "solve_one",
+    "verify",
+    "FinalCondition",
+    "CourseSolution",
+    "solve_course",
+    "OCP",
+    "Guess",
+    "HermiteSimpson",
+    "HSSolution",
+    "SolutionLibrary",
+    "Trajectory",
+    "tail_guess",
 ]

@@ -45,8 +45,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -56,14 +57,29 @@ from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.simulator import Simulator
 
 from .quadrotor_ocp import (
-    COLD_OPTIONS, DEFAULT_TF_BOUNDS, ExpertResult, Tolerance, _check_config, _check_eps, check_initial_state, get_ocp,
+    COLD_OPTIONS,
+    DEFAULT_TF_BOUNDS,
+    ExpertResult,
+    Tolerance,
+    _check_config,
+    _check_eps,
+    check_initial_state,
+    get_ocp,
     solve_one,
 )
 from .retry import Attempt
 from .transcription import IPOPT_DEFAULTS, HSSolution, segment_function
 
-__all__ = ["CourseSolution", "CourseTrajectory", "CourseVerification", "solve_course",
-           "solve_course_of", "verify_course", "check_waypoints", "COURSE_OPTIONS"]
+__all__ = [
+    "CourseSolution",
+    "CourseTrajectory",
+    "CourseVerification",
+    "solve_course",
+    "solve_course_of",
+    "verify_course",
+    "check_waypoints",
+    "COURSE_OPTIONS",
+]
 
 COURSE_OPTIONS: dict[str, Any] = {**COLD_OPTIONS, "ipopt.max_iter": 1000}
 """IPOPT options of the multi-phase NLP: the single problem's, with more iterations (a longer problem)."""
@@ -125,9 +141,11 @@ class CourseVerification:
     """At the end: |q|, rad/s."""
 
     def describe(self) -> str:
-        return (f"re-integration missed the planned passes by up to {np.max(self.miss_position):.3g} m and "
-                f"{np.max(self.miss_speed):.3g} m/s (gate distances {np.round(self.gate_distance, 3).tolist()} m), "
-                f"and ended {self.miss_angle:.3g} rad, {self.miss_rate:.3g} rad/s from level")
+        return (
+            f"re-integration missed the planned passes by up to {np.max(self.miss_position):.3g} m and "
+            f"{np.max(self.miss_speed):.3g} m/s (gate distances {np.round(self.gate_distance, 3).tolist()} m), "
+            f"and ended {self.miss_angle:.3g} rad, {self.miss_rate:.3g} rad/s from level"
+        )
 
 
 @dataclass(frozen=True)
@@ -178,8 +196,9 @@ class CourseSolution:
 # ---------------------------------------------------------------------------
 # Input checks
 # ---------------------------------------------------------------------------
-def check_waypoints(start: ArrayLike, waypoints: Any, config: Quad2DConfig | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def check_waypoints(
+    start: ArrayLike, waypoints: Any, config: Quad2DConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """``(start, waypoints)`` as arrays, or ``ValueError`` naming what is wrong.
 
     ``waypoints`` must be ``(n, 2)`` finite positions, n >= 1; the start within
@@ -204,8 +223,10 @@ def check_waypoints(start: ArrayLike, waypoints: Any, config: Quad2DConfig | Non
     if len(far):
         k = int(far[0])
         what = "the start" if k == 0 else f"waypoint {k - 1}"
-        raise ValueError(f"waypoint {k} at {wp[k].tolist()} is outside the flight box: further than "
-                         f"flight_box={config.flight_box} from {what} (|dx|, |dz| = {legs[k].round(3).tolist()})")
+        raise ValueError(
+            f"waypoint {k} at {wp[k].tolist()} is outside the flight box: further than "
+            f"flight_box={config.flight_box} from {what} (|dx|, |dz| = {legs[k].round(3).tolist()})"
+        )
     return start, wp
 
 
@@ -243,11 +264,11 @@ class _CourseNLP:
         w = ca.SX.sym("w", n + M * nx + n * K * nu)
         p = ca.SX.sym("p", 1 + 2 * n)
         T = w[:n]
-        X = ca.reshape(w[n:n + M * nx], nx, M)
-        U = ca.reshape(w[n + M * nx:], nu, n * K)
+        X = ca.reshape(w[n : n + M * nx], nx, M)
+        U = ca.reshape(w[n + M * nx :], nu, n * K)
         # Segment j of phase i: nodes i S + j, i S + j + 1; controls from the phase's own block.
-        ua = ca.horzcat(*[U[:, i * K:i * K + S] for i in range(n)])
-        ub = ca.horzcat(*[U[:, i * K + 1:(i + 1) * K] for i in range(n)])
+        ua = ca.horzcat(*[U[:, i * K : i * K + S] for i in range(n)])
+        ub = ca.horzcat(*[U[:, i * K + 1 : (i + 1) * K] for i in range(n)])
         h = ca.horzcat(*[ca.repmat(T[i] / S, 1, S) for i in range(n)])
         defects, quads, Xm, _, _ = seg(X[:, :-1], X[:, 1:], ua, ub, h, p[0])
         self.midpoints = ca.Function("course_midpoints", [w, p], [Xm.T])
@@ -256,8 +277,9 @@ class _CourseNLP:
             J = J + ocp.mayer(T[i], X[:, (i + 1) * S], p[0])
         g = [ca.vec(defects)]
         if gated:  # squared distance of each gate pass (all but the last waypoint) from its waypoint
-            g += [(X[0, (i + 1) * S] - p[1 + 2 * i]) ** 2 + (X[1, (i + 1) * S] - p[2 + 2 * i]) ** 2
-                  for i in range(n - 1)]
+            g += [
+                (X[0, (i + 1) * S] - p[1 + 2 * i]) ** 2 + (X[1, (i + 1) * S] - p[2 + 2 * i]) ** 2 for i in range(n - 1)
+            ]
         self.n_defect = int(defects.numel())
         opts = {**IPOPT_DEFAULTS, "expand": True, **COURSE_OPTIONS}
         self.solver = ca.nlpsol("course", "ipopt", {"x": w, "p": p, "f": J, "g": ca.vertcat(*g)}, opts)
@@ -266,18 +288,19 @@ class _CourseNLP:
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n, M, K, nx, nu = self.n, self.M, self.K, self.nx, self.nu
-        return w[:n], w[n:n + M * nx].reshape(M, nx), w[n + M * nx:].reshape(n, K, nu)
+        return w[:n], w[n : n + M * nx].reshape(M, nx), w[n + M * nx :].reshape(n, K, nu)
 
     def pack(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         return np.concatenate([np.ravel(T), np.ravel(X), np.ravel(U)])
 
-    def bounds(self, start: np.ndarray, wp: np.ndarray, radius: float, box: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def bounds(
+        self, start: np.ndarray, wp: np.ndarray, radius: float, box: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n, S, M, nx = self.n, self.K - 1, self.M, self.nx
         Xlo, Xhi = np.full((M, nx), -np.inf), np.full((M, nx), np.inf)
         for i in range(n):  # the flight box around the waypoint being flown to
-            Xlo[i * S + 1:(i + 1) * S + 1, :2] = wp[i] - box
-            Xhi[i * S + 1:(i + 1) * S + 1, :2] = wp[i] + box
+            Xlo[i * S + 1 : (i + 1) * S + 1, :2] = wp[i] - box
+            Xhi[i * S + 1 : (i + 1) * S + 1, :2] = wp[i] + box
         Xlo[0] = Xhi[0] = start
         if not self.gated:
             for i in range(n - 1):
@@ -287,7 +310,7 @@ class _CourseNLP:
         Ulo, Uhi = np.broadcast_to(ulo, (n, self.K, self.nu)), np.broadcast_to(uhi, (n, self.K, self.nu))
         Tlo, Thi = np.full(n, DEFAULT_TF_BOUNDS[0]), np.full(n, DEFAULT_TF_BOUNDS[1])
         lbg = np.zeros(self.n_defect + (n - 1 if self.gated else 0))
-        ubg = np.concatenate([np.zeros(self.n_defect), np.full(n - 1 if self.gated else 0, radius ** 2)])
+        ubg = np.concatenate([np.zeros(self.n_defect), np.full(n - 1 if self.gated else 0, radius**2)])
         return self.pack(Tlo, Xlo, Ulo), self.pack(Thi, Xhi, Uhi), lbg, ubg
 
 
@@ -308,8 +331,9 @@ def _rest_at(point: np.ndarray) -> np.ndarray:
     return np.array([point[0], point[1], 0.0, 0.0, 0.0, 0.0])
 
 
-def _solve_legs(start: np.ndarray, wp: np.ndarray, eps: float, K: int, config: Quad2DConfig,
-                tolerance: Tolerance | None) -> list[ExpertResult]:
+def _solve_legs(
+    start: np.ndarray, wp: np.ndarray, eps: float, K: int, config: Quad2DConfig, tolerance: Tolerance | None
+) -> list[ExpertResult]:
     """Every leg flown stop-to-stop by the single-target expert (relative to the leg's waypoint)."""
     legs = []
     for i in range(len(wp)):
@@ -322,7 +346,7 @@ def _legs_guess(nlp: _CourseNLP, legs: Sequence[ExpertResult], wp: np.ndarray) -
     S = nlp.K - 1
     X = np.empty((nlp.M, nlp.nx))
     for i, leg in enumerate(legs):
-        X[i * S:(i + 1) * S + 1] = leg.x + _rest_at(wp[i]) * [1, 1, 0, 0, 0, 0]
+        X[i * S : (i + 1) * S + 1] = leg.x + _rest_at(wp[i]) * [1, 1, 0, 0, 0, 0]
     return np.array([leg.tf for leg in legs]), X, np.stack([leg.u for leg in legs])
 
 
@@ -336,8 +360,8 @@ def _straight_guess(nlp: _CourseNLP, start: np.ndarray, wp: np.ndarray) -> tuple
     for i in range(nlp.n):
         d = points[i + 1] - points[i]
         T[i] = 1.35 + 0.19 * float(np.hypot(*d))  # the single problem's fit, at rest
-        X[i * S + 1:(i + 1) * S + 1, :2] = points[i] + s * d
-        X[i * S + 1:(i + 1) * S + 1, 2:4] = d / T[i]
+        X[i * S + 1 : (i + 1) * S + 1, :2] = points[i] + s * d
+        X[i * S + 1 : (i + 1) * S + 1, 2:4] = d / T[i]
     X[-1] = _rest_at(wp[-1])
     return T, X, np.full((nlp.n, nlp.K, nlp.nu), nlp.hover)
 
@@ -345,9 +369,14 @@ def _straight_guess(nlp: _CourseNLP, start: np.ndarray, wp: np.ndarray) -> tuple
 # ---------------------------------------------------------------------------
 # Verification
 # ---------------------------------------------------------------------------
-def verify_course(trajectory: CourseTrajectory, waypoints: np.ndarray, gate_radius: float = 0.0,
-                  config: Quad2DConfig | None = None, tolerance: Tolerance | None = None,
-                  max_dt: float | None = None) -> CourseVerification:
+def verify_course(
+    trajectory: CourseTrajectory,
+    waypoints: np.ndarray,
+    gate_radius: float = 0.0,
+    config: Quad2DConfig | None = None,
+    tolerance: Tolerance | None = None,
+    max_dt: float | None = None,
+) -> CourseVerification:
     """Fly the course's controls open loop, phase after phase, through the environment's simulator.
 
     As :func:`~expert.quadrotor_ocp.verify` for each phase, but the simulated state is
@@ -383,32 +412,65 @@ def verify_course(trajectory: CourseTrajectory, waypoints: np.ndarray, gate_radi
         gate_d[i] = float(np.hypot(*(state[:2] - wp[i])))
     miss_a, miss_r = abs(float(state[4])), abs(float(state[5]))
     gates_ok = bool(np.all(gate_d[:-1] <= gate_radius + tol.position))
-    ok = (bool(np.all(miss_p <= tol.position) and np.all(miss_v <= tol.speed)) and gates_ok
-          and gate_d[-1] <= tol.position and miss_a <= tol.angle and miss_r <= tol.rate)
+    ok = (
+        bool(np.all(miss_p <= tol.position) and np.all(miss_v <= tol.speed))
+        and gates_ok
+        and gate_d[-1] <= tol.position
+        and miss_a <= tol.angle
+        and miss_r <= tol.rate
+    )
     return CourseVerification(ok, miss_p, miss_v, gate_d, miss_a, miss_r)
 
 
 # ---------------------------------------------------------------------------
 # The solve
 # ---------------------------------------------------------------------------
-def _phases(nlp: _CourseNLP, w: np.ndarray, p: np.ndarray, U: np.ndarray, status: str,
-            iterations: int, solve_time: float, max_defect: float) -> CourseTrajectory:
+def _phases(
+    nlp: _CourseNLP,
+    w: np.ndarray,
+    p: np.ndarray,
+    U: np.ndarray,
+    status: str,
+    iterations: int,
+    solve_time: float,
+    max_defect: float,
+) -> CourseTrajectory:
     """The solution as one :class:`HSSolution` per phase (``cost`` NaN: the course has one cost)."""
     T, X, _ = nlp.unpack(w)
     Xm = np.array(nlp.midpoints(w, p))
     S, phases = nlp.K - 1, []
     for i in range(nlp.n):
         u = U[i]
-        phases.append(HSSolution(t=T[i] * np.linspace(0.0, 1.0, nlp.K), x=X[i * S:(i + 1) * S + 1], u=u,
-                                 x_mid=Xm[i * S:(i + 1) * S], u_mid=(u[:-1] + u[1:]) / 2, tf=float(T[i]),
-                                 cost=math.nan, success=True, status=status, iterations=iterations,
-                                 solve_time=solve_time, max_defect=max_defect))
+        phases.append(
+            HSSolution(
+                t=T[i] * np.linspace(0.0, 1.0, nlp.K),
+                x=X[i * S : (i + 1) * S + 1],
+                u=u,
+                x_mid=Xm[i * S : (i + 1) * S],
+                u_mid=(u[:-1] + u[1:]) / 2,
+                tf=float(T[i]),
+                cost=math.nan,
+                success=True,
+                status=status,
+                iterations=iterations,
+                solve_time=solve_time,
+                max_defect=max_defect,
+            )
+        )
     return CourseTrajectory(tuple(phases))
 
 
-def solve_course(start: ArrayLike, waypoints: Any, eps: float, K: int = 81, *,
-                 gate_radius: float | None = None, config: Quad2DConfig | None = None,
-                 tolerance: Tolerance | None = None, legs: bool = True) -> CourseSolution:
+def solve_course(
+    start: ArrayLike,
+    waypoints: Any,
+    eps: float,
+    K: int = 81,
+    *,
+    gate_radius: float | None = None,
+    config: Quad2DConfig | None = None,
+    tolerance: Tolerance | None = None,
+    legs: bool = True,
+) -> CourseSolution:
     """The optimal flight from ``start`` through ``waypoints``, stopping at rest at the last.
 
     Args:
@@ -442,7 +504,8 @@ def solve_course(start: ArrayLike, waypoints: Any, eps: float, K: int = 81, *,
     legs_ok = bool(leg_results) and all(r.success for r in leg_results)
     stop_to_stop = float(sum(r.tf for r in leg_results)) if legs_ok else math.nan
     guesses = ([("stop_to_stop", lambda: _legs_guess(nlp, leg_results, wp))] if legs_ok else []) + [
-        ("straight_line", lambda: _straight_guess(nlp, start, wp))]
+        ("straight_line", lambda: _straight_guess(nlp, start, wp))
+    ]
 
     attempts: list[Attempt] = []
     iters, secs = 0, 0.0
@@ -456,13 +519,14 @@ def solve_course(start: ArrayLike, waypoints: Any, eps: float, K: int = 81, *,
         status, it = str(stats.get("return_status", "unknown")), int(stats.get("iter_count", -1))
         iters, secs = iters + max(it, 0), secs + elapsed
         w = np.asarray(out["x"]).ravel()
-        if not (bool(stats.get("success", False)) and status != "Solved_To_Acceptable_Level"
-                and np.all(np.isfinite(w))):
+        if not (
+            bool(stats.get("success", False)) and status != "Solved_To_Acceptable_Level" and np.all(np.isfinite(w))
+        ):
             attempts.append(Attempt(name, status, it, elapsed, False, False))
             continue
         T, X, U = nlp.unpack(w)
         U = np.clip(U, *nlp.u_bounds)  # IPOPT may relax bounds by ~1e-8
-        defect = float(np.max(np.abs(np.asarray(out["g"]).ravel()[:nlp.n_defect])))
+        defect = float(np.max(np.abs(np.asarray(out["g"]).ravel()[: nlp.n_defect])))
         traj = _phases(nlp, w, p, U, status, it, elapsed, defect)
         ver = verify_course(traj, wp, radius, config, tolerance)
         attempts.append(Attempt(name, status, it, elapsed, True, ver.ok, "" if ver.ok else ver.describe()))
@@ -470,24 +534,56 @@ def solve_course(start: ArrayLike, waypoints: Any, eps: float, K: int = 81, *,
             accepted = (name, status, float(out["f"]), T, X, traj, ver)
             break
         last_ver = ver
-    common: dict[str, Any] = dict(start=start, waypoints=wp, eps=eps, K=K, gate_radius=radius, stop_to_stop_time=stop_to_stop,
-                  iterations=iters, solve_time=secs, attempts=tuple(attempts), legs=tuple(leg_results))
+    common: dict[str, Any] = dict(
+        start=start,
+        waypoints=wp,
+        eps=eps,
+        K=K,
+        gate_radius=radius,
+        stop_to_stop_time=stop_to_stop,
+        iterations=iters,
+        solve_time=secs,
+        attempts=tuple(attempts),
+        legs=tuple(leg_results),
+    )
     if accepted is None:
         bad = [a for a in attempts if a.solver_ok]
-        cause = (f"verification: {bad[-1].detail}" if bad else f"solver: {attempts[-1].status}")
+        cause = f"verification: {bad[-1].detail}" if bad else f"solver: {attempts[-1].status}"
         nan = np.full(n, math.nan)
-        return CourseSolution(success=False, status=attempts[-1].status, guess="", cause=cause,
-                              total_time=math.nan, cost=math.nan, phase_times=nan, pass_times=nan.copy(),
-                              pass_states=np.full((n, 6), math.nan), pass_velocities=np.full((n, 2), math.nan),
-                              verification=last_ver if bad else None, wall_time=time.perf_counter() - t_start,
-                              **common)
+        return CourseSolution(
+            success=False,
+            status=attempts[-1].status,
+            guess="",
+            cause=cause,
+            total_time=math.nan,
+            cost=math.nan,
+            phase_times=nan,
+            pass_times=nan.copy(),
+            pass_states=np.full((n, 6), math.nan),
+            pass_velocities=np.full((n, 2), math.nan),
+            verification=last_ver if bad else None,
+            wall_time=time.perf_counter() - t_start,
+            **common,
+        )
     name, status, cost, T, X, traj, ver = accepted
     S = K - 1
     passes = X[S::S]
-    return CourseSolution(success=True, status=status, guess=name, cause=None, total_time=float(np.sum(T)),
-                          cost=cost, phase_times=np.array(T), pass_times=np.cumsum(T), pass_states=passes,
-                          pass_velocities=passes[:, 2:4].copy(), verification=ver, trajectory=traj,
-                          wall_time=time.perf_counter() - t_start, **common)
+    return CourseSolution(
+        success=True,
+        status=status,
+        guess=name,
+        cause=None,
+        total_time=float(np.sum(T)),
+        cost=cost,
+        phase_times=np.array(T),
+        pass_times=np.cumsum(T),
+        pass_states=passes,
+        pass_velocities=passes[:, 2:4].copy(),
+        verification=ver,
+        trajectory=traj,
+        wall_time=time.perf_counter() - t_start,
+        **common,
+    )
 
 
 def solve_course_of(course: Any, eps: float, K: int = 81, *, gates: bool = True, **kwargs: Any) -> CourseSolution:

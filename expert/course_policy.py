@@ -40,15 +40,23 @@ class ExpertPassVelocities:
             then no optimal pass velocities to give.
     """
 
-    def __init__(self, course: Course, eps: float, K: int = 81, config: Quad2DConfig | None = None,
-                 solution: CourseSolution | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        course: Course,
+        eps: float,
+        K: int = 81,
+        config: Quad2DConfig | None = None,
+        solution: CourseSolution | None = None,
+        **kwargs: Any,
+    ) -> None:
         if not isinstance(course, Course):
             raise ValueError(f"course must be a quad2d_env.courses.Course, got {type(course).__name__}")
         self.course, self.eps = course, float(eps)
         self.solution = solution if solution is not None else solve_course_of(course, eps, K, config=config, **kwargs)
         if not self.solution.success:
-            raise RuntimeError(f"the multi-phase expert did not solve course {course.name!r} (eps={eps:g}): "
-                               f"{self.solution.cause}")
+            raise RuntimeError(
+                f"the multi-phase expert did not solve course {course.name!r} (eps={eps:g}): {self.solution.cause}"
+            )
 
     def pass_velocity(self, gate_index: int) -> tuple[float, float]:
         vx, vz = self.solution.pass_velocities[check_gate_index(self.course, gate_index)]
@@ -69,4 +77,5 @@ def expert_planner(eps: float, **kwargs: Any) -> Callable[[Course], ExpertPassVe
         if key not in solved:
             solved[key] = ExpertPassVelocities(course, eps, **kwargs)
         return solved[key]
+
     return make

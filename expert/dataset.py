@@ -77,9 +77,21 @@ from .dataset_worker import solve_trajectories
 from .quadrotor_ocp import DEFAULT_TF_BOUNDS
 
 __all__ = [
-    "DatasetSpec", "initial_state", "solve_trajectories", "generate", "load_dataset", "load_failures",
-    "load_manifest", "split_ids", "main", "FORMAT", "Interrupted", "check_out", "dataset_status",
-    "final_velocity", "data_columns",
+    "DatasetSpec",
+    "initial_state",
+    "solve_trajectories",
+    "generate",
+    "load_dataset",
+    "load_failures",
+    "load_manifest",
+    "split_ids",
+    "main",
+    "FORMAT",
+    "Interrupted",
+    "check_out",
+    "dataset_status",
+    "final_velocity",
+    "data_columns",
 ]
 
 
@@ -90,8 +102,6 @@ def _parse_box(text: str | None) -> tuple:
     return tuple(tuple(float(v) for v in pair) for pair in values)
 
 
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m expert.dataset", description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, required=True, help="number of trajectories")
@@ -100,14 +110,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--K", type=int, default=81, help="Hermite-Simpson nodes (the paper: 81)")
     p.add_argument("--shard-size", type=int, default=256)
-    p.add_argument("--library-size", type=int, default=4096,
-                   help="warm-start library problems, capped at --n (0: none)")
-    p.add_argument("--box", default=None,
-                   help='initial-state box as JSON, 6 [low, high] pairs (default: the paper\'s)')
+    p.add_argument(
+        "--library-size", type=int, default=4096, help="warm-start library problems, capped at --n (0: none)"
+    )
+    p.add_argument("--box", default=None, help="initial-state box as JSON, 6 [low, high] pairs (default: the paper's)")
     p.add_argument("--tf-bounds", type=float, nargs=2, default=DEFAULT_TF_BOUNDS, metavar=("MIN", "MAX"))
-    p.add_argument("--final-speed", type=float, nargs="+", default=None, metavar="SPEED",
-                   help="end at a velocity of speed uniform in [0, MAX] (or [MIN, MAX]), direction uniform, "
-                        "m/s (default: at rest)")
+    p.add_argument(
+        "--final-speed",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="SPEED",
+        help="end at a velocity of speed uniform in [0, MAX] (or [MIN, MAX]), direction uniform, "
+        "m/s (default: at rest)",
+    )
     p.add_argument("--free-attitude", action="store_true", help="leave the final pitch and pitch rate free")
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
@@ -119,10 +135,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, json.JSONDecodeError) as exc:
         p.error(f"--box must be JSON of 6 [low, high] pairs, e.g. '[[-1, 1], ...]': {exc}")
     try:
-        spec = DatasetSpec(n=a.n, eps=a.eps, seed=a.seed, K=a.K, shard_size=a.shard_size,
-                           box=box, tf_bounds=tuple(a.tf_bounds), library_size=a.library_size,
-                           final_speed=None if a.final_speed is None else tuple(a.final_speed),
-                           free_attitude=a.free_attitude)
+        spec = DatasetSpec(
+            n=a.n,
+            eps=a.eps,
+            seed=a.seed,
+            K=a.K,
+            shard_size=a.shard_size,
+            box=box,
+            tf_bounds=tuple(a.tf_bounds),
+            library_size=a.library_size,
+            final_speed=None if a.final_speed is None else tuple(a.final_speed),
+            free_attitude=a.free_attitude,
+        )
     except (ValueError, TypeError) as exc:
         p.error(str(exc))
     if a.workers is not None and a.workers < 1:
@@ -132,8 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, json.JSONDecodeError) as exc:
         p.error(f"--out: {exc}")
     try:
-        manifest = generate(spec, a.out, workers=a.workers, backend=a.backend, ray_address=a.ray_address,
-                            progress=not a.no_progress)
+        manifest = generate(
+            spec, a.out, workers=a.workers, backend=a.backend, ray_address=a.ray_address, progress=not a.no_progress
+        )
     except Interrupted as exc:
         print(f"{p.prog}: {exc}", file=sys.stderr)
         return 130  # the shell's status for a SIGINT

@@ -27,8 +27,9 @@ class _Executor:
             # spawn: no state (CasADi, threads) copied from the parent.
             ctx = mp.get_context("spawn")
             self._stop = ctx.Event()
-            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                             initargs=(self._stop,))
+            self._pool = ProcessPoolExecutor(
+                max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(self._stop,)
+            )
         elif backend == "ray":
             import ray
 
@@ -82,4 +83,3 @@ class _Executor:
             self._pool.shutdown(cancel_futures=True)
         if self._ray_started:
             self._ray.shutdown()
-

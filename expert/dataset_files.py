@@ -51,6 +51,7 @@ def _shard_paths(out: Path, shard: int) -> tuple[Path, Path]:
     d = out / "shards"
     return d / f"shard-{shard:05d}.parquet", d / f"failures-{shard:05d}.parquet"
 
+
 def load_manifest(out: str | Path) -> dict:
     """The dataset's ``manifest.json`` at ``out``, as a dict."""
     return json.loads((Path(out) / "manifest.json").read_text())
@@ -94,4 +95,3 @@ def _discard_unreadable_shards(out: Path, spec: DatasetSpec, log: Callable[[str]
         for p in (data_path, fail_path):
             if p.exists():
                 os.replace(p, p.with_name(p.name + ".unreadable"))
-

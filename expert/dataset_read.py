@@ -14,22 +14,23 @@ from .dataset_spec import FAILURE_COLUMNS, DatasetSpec, _dtypes, _empty_data
 __all__ = ["load_dataset", "load_failures", "split_ids", "dataset_status"]
 
 
-def _read(out: Path, pattern: str, empty: Callable[[], pd.DataFrame], columns: list[str] | None = None
-          ) -> pd.DataFrame:
+def _read(out: Path, pattern: str, empty: Callable[[], pd.DataFrame], columns: list[str] | None = None) -> pd.DataFrame:
     files = sorted((Path(out) / "shards").glob(pattern))
     if not files:
         return empty() if columns is None else empty()[columns]
     frames = []
     for f in files:
         if why := _unreadable(f):
-            raise ValueError(f"shard file {f} is unreadable ({why}); "
-                             "rerun the dataset command on this folder to solve it again")
+            raise ValueError(
+                f"shard file {f} is unreadable ({why}); rerun the dataset command on this folder to solve it again"
+            )
         frames.append(pd.read_parquet(f, columns=columns))
     return pd.concat(frames, ignore_index=True)
 
 
-def load_dataset(out: str | Path, split: str | None = None, seed: int = 0,
-                 columns: Sequence[str] | None = None) -> pd.DataFrame:
+def load_dataset(
+    out: str | Path, split: str | None = None, seed: int = 0, columns: Sequence[str] | None = None
+) -> pd.DataFrame:
     """All state-control rows (sorted by trajectory and node), or one split of them.
 
     ``columns`` limits what is read (``traj_id`` and ``node`` are always included),
@@ -50,8 +51,9 @@ def load_failures(out: str | Path) -> pd.DataFrame:
     return _read(Path(out), "failures-*.parquet", empty).sort_values("traj_id", ignore_index=True)
 
 
-def split_ids(traj_ids: Iterable[int], seed: int = 0, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
-              ) -> dict[str, np.ndarray]:
+def split_ids(
+    traj_ids: Iterable[int], seed: int = 0, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+) -> dict[str, np.ndarray]:
     """The paper's 80/10/10 split by trajectory: a seeded permutation of the sorted ids.
 
     Deterministic: the same ids and seed give the same split, whatever their order.
@@ -66,7 +68,6 @@ def split_ids(traj_ids: Iterable[int], seed: int = 0, fractions: tuple[float, fl
     return {name: np.sort(p) for name, p in zip(("train", "val", "test"), parts)}
 
 
-
 def _count(out: Path, spec: DatasetSpec) -> dict:
     import pyarrow.parquet as pq
 
@@ -78,15 +79,23 @@ def _count(out: Path, spec: DatasetSpec) -> dict:
             try:
                 rows += pq.ParquetFile(data_path).metadata.num_rows
             except Exception as err:
-                raise ValueError(f"shard file {data_path} is unreadable ({type(err).__name__}: {err}); "
-                                 "rerun the dataset command to solve it again") from None
+                raise ValueError(
+                    f"shard file {data_path} is unreadable ({type(err).__name__}: {err}); "
+                    "rerun the dataset command to solve it again"
+                ) from None
     fails = load_failures(out)
     by_cause = fails["cause"].map(_cause_kind).value_counts().to_dict() if len(fails) else {}
     done = sum(len(spec.shard_ids(s)) for s in range(spec.n_shards) if _shard_paths(out, s)[0].exists())
-    return {"shards_done": shards, "n_shards": spec.n_shards, "trajectories_done": done,
-            "trajectories_solved": rows // spec.K, "trajectories_failed": len(fails), "rows": rows,
-            "convergence": (rows // spec.K) / done if done else None,
-            "failures_by_cause": {str(k): int(v) for k, v in by_cause.items()}}
+    return {
+        "shards_done": shards,
+        "n_shards": spec.n_shards,
+        "trajectories_done": done,
+        "trajectories_solved": rows // spec.K,
+        "trajectories_failed": len(fails),
+        "rows": rows,
+        "convergence": (rows // spec.K) / done if done else None,
+        "failures_by_cause": {str(k): int(v) for k, v in by_cause.items()},
+    }
 
 
 def dataset_status(out: str | Path) -> tuple[dict, dict, list[str]]:
@@ -107,12 +116,13 @@ def dataset_status(out: str | Path) -> tuple[dict, dict, list[str]]:
     recorded = manifest.get("counts") or {}
     differ = [k for k in ("rows", "trajectories_done", "trajectories_failed") if recorded.get(k) != counts[k]]
     if manifest.get("complete") and differ:
-        problems.append("its shards disagree with the manifest's counts: "
-                        + ", ".join(f"{k} {counts[k]} on disk, {recorded.get(k)} recorded" for k in differ))
+        problems.append(
+            "its shards disagree with the manifest's counts: "
+            + ", ".join(f"{k} {counts[k]} on disk, {recorded.get(k)} recorded" for k in differ)
+        )
     return manifest, counts, problems
 
 
 def _cause_kind(cause: str) -> str:
     """``solver: Infeasible_Problem_Detected`` stays; verification details are dropped."""
     return cause if cause.startswith("solver:") else cause.split(":")[0]
-

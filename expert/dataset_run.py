@@ -45,7 +45,6 @@ def _package_version() -> str:
         return getattr(quad2d_env, "__version__", "unknown")
 
 
-
 def _library_stages(size: int) -> list[tuple[int, int]]:
     bounds = [s for s in LIBRARY_STAGES if s < size] + [size] if size > 0 else []
     return [(a, b) for a, b in zip([0] + bounds[:-1], bounds)]
@@ -76,9 +75,10 @@ def _build_library(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[s
             t0 = time.perf_counter()
             ids = list(range(a, b))
             chunk = max(1, math.ceil(len(ids) / (4 * ex.workers)))
-            blocks = [ids[i:i + chunk] for i in range(0, len(ids), chunk)]
+            blocks = [ids[i : i + chunk] for i in range(0, len(ids), chunk)]
             for _, _, solved, *_ in ex.map_unordered(
-                    _run_library_block, [(spec.to_json(), blk, lib_key, lib_src) for blk in blocks]):
+                _run_library_block, [(spec.to_json(), blk, lib_key, lib_src) for blk in blocks]
+            ):
                 trajs.update(solved)
             if not trajs:
                 raise RuntimeError("no library problem converged; check the box and tf bounds")
@@ -107,14 +107,29 @@ def check_out(out: str | Path, spec: DatasetSpec) -> None:
 def _new_manifest(spec: DatasetSpec) -> dict:
     """The manifest a run starts with (``complete: false``): the spec, the config, the solver."""
     manifest = {
-        "format": FORMAT, "package_version": _package_version(), "spec": spec.to_json(),
-        "content_key": spec.content_key(), "eps": spec.eps, "seed": spec.seed, "K": spec.K,
-        "config": {"params": dataclasses.asdict(spec.params), "initial_box": [list(b) for b in spec.box],
-                   "substeps": spec.config().substeps},
-        "verification": {"simulator": "quad2d_env.simulator.Simulator", "max_control_period_s": spec.config().dt,
-                         "tolerance": dataclasses.asdict(spec.tolerance.resolve(spec.config()))},
-        "solver": {"name": "ipopt", "cold_options": COLD_OPTIONS, "warm_options": WARM_OPTIONS,
-                   "transcription": "Hermite-Simpson (compressed), piecewise-linear controls"},
+        "format": FORMAT,
+        "package_version": _package_version(),
+        "spec": spec.to_json(),
+        "content_key": spec.content_key(),
+        "eps": spec.eps,
+        "seed": spec.seed,
+        "K": spec.K,
+        "config": {
+            "params": dataclasses.asdict(spec.params),
+            "initial_box": [list(b) for b in spec.box],
+            "substeps": spec.config().substeps,
+        },
+        "verification": {
+            "simulator": "quad2d_env.simulator.Simulator",
+            "max_control_period_s": spec.config().dt,
+            "tolerance": dataclasses.asdict(spec.tolerance.resolve(spec.config())),
+        },
+        "solver": {
+            "name": "ipopt",
+            "cold_options": COLD_OPTIONS,
+            "warm_options": WARM_OPTIONS,
+            "transcription": "Hermite-Simpson (compressed), piecewise-linear controls",
+        },
         "complete": False,
     }
     if spec.has_final_velocity or spec.free_attitude:
@@ -122,7 +137,8 @@ def _new_manifest(spec: DatasetSpec) -> dict:
             "speed_range_m_s": None if spec.final_speed is None else list(spec.final_speed),
             "direction": "uniform in [0, 2 pi) from +x towards +z" if spec.final_speed is not None else None,
             "free_attitude": spec.free_attitude,
-            "columns": FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else []}
+            "columns": FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else [],
+        }
     return manifest
 
 
@@ -131,15 +147,24 @@ def _finish_manifest(manifest: dict, out: Path, spec: DatasetSpec, run: dict) ->
     manifest["counts"] = _count(out, spec)
     if (out / "library.npz").exists():
         with np.load(out / "library.npz") as z:
-            manifest["library"] = {"problems": spec.library_n, "solved": int(len(z["tf"])),
-                                   "stages": [b for _, b in _library_stages(spec.library_n)]}
+            manifest["library"] = {
+                "problems": spec.library_n,
+                "solved": int(len(z["tf"])),
+                "stages": [b for _, b in _library_stages(spec.library_n)],
+            }
     manifest["complete"] = manifest["counts"]["shards_done"] == spec.n_shards
     manifest["last_run"] = run
 
 
-def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, backend: str = "local",
-             ray_address: str | None = None, progress: bool = True, log: Callable[[str], None] | None = None
-             ) -> dict:
+def generate(
+    spec: DatasetSpec,
+    out: str | Path,
+    workers: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> dict:
     """Generate (or resume) the dataset ``spec`` into ``out``; returns the final manifest.
 
     Raises:
@@ -168,21 +193,34 @@ def generate(spec: DatasetSpec, out: str | Path, workers: int | None = None, bac
         manifest["counts"] = _count(out, spec)
         _write_manifest(out, manifest)  # complete: false, with what is on disk
         c = manifest["counts"]
-        raise Interrupted(f"interrupted: {c['shards_done']} of {c['n_shards']} shards are written in {out}; "
-                          "run the same command again to resume") from None
+        raise Interrupted(
+            f"interrupted: {c['shards_done']} of {c['n_shards']} shards are written in {out}; "
+            "run the same command again to resume"
+        ) from None
     finally:
         ex.close()
-    _finish_manifest(manifest, out, spec, {
-        "backend": backend, "workers": workers, "wall_s": time.perf_counter() - started,
-        "library_s": library_s, "solve_s": solve_s, "trajectories": solved_in_run,
-        "solves_per_s": solved_in_run / solve_s if solve_s > 0 else None,
-        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+    _finish_manifest(
+        manifest,
+        out,
+        spec,
+        {
+            "backend": backend,
+            "workers": workers,
+            "wall_s": time.perf_counter() - started,
+            "library_s": library_s,
+            "solve_s": solve_s,
+            "trajectories": solved_in_run,
+            "solves_per_s": solved_in_run / solve_s if solve_s > 0 else None,
+            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        },
+    )
     _write_manifest(out, manifest)
     return manifest
 
 
-def _solve_all(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str], None], progress: bool,
-               started: float) -> tuple:
+def _solve_all(
+    out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str], None], progress: bool, started: float
+) -> tuple:
     """The library, then every missing shard; returns (library seconds, shard seconds, trajectories solved)."""
     from tqdm import tqdm
 
@@ -191,11 +229,18 @@ def _solve_all(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str],
     _discard_unreadable_shards(out, spec, log)
     todo = [s for s in range(spec.n_shards) if not _shard_paths(out, s)[0].exists()]
     done_before = spec.n - sum(len(spec.shard_ids(s)) for s in todo)
-    bar = tqdm(total=spec.n, initial=done_before, unit="traj", disable=not progress, dynamic_ncols=True,
-               desc=f"eps={spec.eps:g}")
+    bar = tqdm(
+        total=spec.n,
+        initial=done_before,
+        unit="traj",
+        disable=not progress,
+        dynamic_ncols=True,
+        desc=f"eps={spec.eps:g}",
+    )
     t0, solved_now, ok_now = time.perf_counter(), 0, 0
     for _, shard, rows, fails, n_ids, _secs in ex.map_unordered(
-            _run_shard, [(spec.to_json(), s, lib_key, lib_src) for s in todo]):
+        _run_shard, [(spec.to_json(), s, lib_key, lib_src) for s in todo]
+    ):
         data_path, fail_path = _shard_paths(out, shard)
         _write_parquet(fail_path, fails)  # failures first: the data file marks the shard done
         _write_parquet(data_path, rows)
@@ -206,4 +251,3 @@ def _solve_all(out: Path, spec: DatasetSpec, ex: _Executor, log: Callable[[str],
         bar.update(n_ids)
     bar.close()
     return library_s, time.perf_counter() - t0, solved_now
-

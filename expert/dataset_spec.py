@@ -25,8 +25,14 @@ from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 from .quadrotor_ocp import DEFAULT_TF_BOUNDS, Tolerance
 
 __all__ = [
-    "FORMAT", "DatasetSpec", "final_velocity", "initial_state", "data_columns", "DATA_COLUMNS",
-    "FAILURE_COLUMNS", "FINAL_VELOCITY_COLUMNS",
+    "FORMAT",
+    "DatasetSpec",
+    "final_velocity",
+    "initial_state",
+    "data_columns",
+    "DATA_COLUMNS",
+    "FAILURE_COLUMNS",
+    "FINAL_VELOCITY_COLUMNS",
 ]
 
 FORMAT = "quad2d-expert-dataset/1"
@@ -101,9 +107,15 @@ class DatasetSpec:
 
     def to_json(self) -> dict:
         d = {
-            "n": self.n, "eps": self.eps, "seed": self.seed, "K": self.K, "shard_size": self.shard_size,
-            "box": [list(b) for b in self.box], "tf_bounds": list(self.tf_bounds),
-            "library_size": self.library_size, "params": dataclasses.asdict(self.params),
+            "n": self.n,
+            "eps": self.eps,
+            "seed": self.seed,
+            "K": self.K,
+            "shard_size": self.shard_size,
+            "box": [list(b) for b in self.box],
+            "tf_bounds": list(self.tf_bounds),
+            "library_size": self.library_size,
+            "params": dataclasses.asdict(self.params),
             "tolerance": dataclasses.asdict(self.tolerance),
         }
         # Only when set: a dataset at rest keeps the spec (and content key) it had before these options.
@@ -116,11 +128,20 @@ class DatasetSpec:
     @classmethod
     def from_json(cls, d: dict) -> DatasetSpec:
         fs = d.get("final_speed")
-        return cls(n=d["n"], eps=d["eps"], seed=d["seed"], K=d["K"], shard_size=d["shard_size"],
-                   box=tuple(tuple(b) for b in d["box"]), tf_bounds=tuple(d["tf_bounds"]),
-                   library_size=d["library_size"], params=QuadParams(**d["params"]),
-                   tolerance=Tolerance(**d["tolerance"]), final_speed=None if fs is None else tuple(fs),
-                   free_attitude=bool(d.get("free_attitude", False)))
+        return cls(
+            n=d["n"],
+            eps=d["eps"],
+            seed=d["seed"],
+            K=d["K"],
+            shard_size=d["shard_size"],
+            box=tuple(tuple(b) for b in d["box"]),
+            tf_bounds=tuple(d["tf_bounds"]),
+            library_size=d["library_size"],
+            params=QuadParams(**d["params"]),
+            tolerance=Tolerance(**d["tolerance"]),
+            final_speed=None if fs is None else tuple(fs),
+            free_attitude=bool(d.get("free_attitude", False)),
+        )
 
     @property
     def has_final_velocity(self) -> bool:
@@ -152,30 +173,44 @@ def final_velocity(seed: int, traj_id: int, speed: Sequence[float], stream: int 
 
     Speed uniform in ``speed = (min, max)``, direction uniform in [0, 2 pi) from +x towards +z.
     """
-    rng = np.random.default_rng(np.random.SeedSequence(
-        int(seed), spawn_key=(_FINAL_VELOCITY_STREAM, int(stream), int(traj_id))))
+    rng = np.random.default_rng(
+        np.random.SeedSequence(int(seed), spawn_key=(_FINAL_VELOCITY_STREAM, int(stream), int(traj_id)))
+    )
     v = rng.uniform(float(speed[0]), float(speed[1]))
     a = rng.uniform(0.0, 2 * math.pi)
     return np.array([v * math.cos(a), v * math.sin(a)])
 
 
-def _final_velocities(spec: DatasetSpec, ids: Sequence[int] | np.ndarray, stream: int = _DATA_STREAM) -> np.ndarray | None:
+def _final_velocities(
+    spec: DatasetSpec, ids: Sequence[int] | np.ndarray, stream: int = _DATA_STREAM
+) -> np.ndarray | None:
     if spec.final_speed is None:
         return None
     return np.stack([final_velocity(spec.seed, i, spec.final_speed, stream) for i in ids]).reshape(-1, 2)
 
 
-def initial_state(seed: int, traj_id: int, box: Sequence[Sequence[float]] = PAPER_INITIAL_BOX,
-                  stream: int = _DATA_STREAM) -> np.ndarray:
+def initial_state(
+    seed: int, traj_id: int, box: Sequence[Sequence[float]] = PAPER_INITIAL_BOX, stream: int = _DATA_STREAM
+) -> np.ndarray:
     """The initial state of trajectory ``traj_id``: uniform in ``box``, from ``(seed, id)`` alone."""
     b = np.asarray(box, dtype=float)
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(stream), int(traj_id))))
     return rng.uniform(b[:, 0], b[:, 1])
 
 
-
-DATA_COLUMNS = ["traj_id", "node", "t", *STATE_NAMES, *CONTROL_NAMES, "tf", "eps", "cost", "status", "rung",
-                "iterations"]
+DATA_COLUMNS = [
+    "traj_id",
+    "node",
+    "t",
+    *STATE_NAMES,
+    *CONTROL_NAMES,
+    "tf",
+    "eps",
+    "cost",
+    "status",
+    "rung",
+    "iterations",
+]
 FAILURE_COLUMNS = ["traj_id", *(f"{n}0" for n in STATE_NAMES), "eps", "cause", "status", "attempts", "rungs"]
 FINAL_VELOCITY_COLUMNS = ["vx_f", "vz_f"]
 

@@ -51,8 +51,9 @@ def _library(key: str | None, source: Any) -> SolutionLibrary | None:
     return _LIBRARY_CACHE[key]
 
 
-def _checked_final_velocities(spec: DatasetSpec, ids: Sequence[int] | np.ndarray, final_velocities: np.ndarray | None
-                              ) -> np.ndarray | None:
+def _checked_final_velocities(
+    spec: DatasetSpec, ids: Sequence[int] | np.ndarray, final_velocities: np.ndarray | None
+) -> np.ndarray | None:
     """The final velocities ``(len(ids), 2)`` the trajectories end at, or None for a dataset at rest."""
     if final_velocities is not None and not spec.has_final_velocity:
         raise ValueError("final_velocities given for a dataset spec without final_speed")
@@ -67,21 +68,30 @@ def _checked_final_velocities(spec: DatasetSpec, ids: Sequence[int] | np.ndarray
 def _solution_block(r: Any, tid: int, vf: np.ndarray | None, spec: DatasetSpec) -> pd.DataFrame:
     """The ``K`` data rows of trajectory ``tid``'s accepted solution ``r``."""
     u = np.clip(r.u, 0.0, 1.0)  # IPOPT may relax bounds by ~1e-8
-    block = {"traj_id": np.full(spec.K, tid, dtype=np.int64),
-             "node": np.arange(spec.K, dtype=np.int32), "t": r.t}
+    block = {"traj_id": np.full(spec.K, tid, dtype=np.int64), "node": np.arange(spec.K, dtype=np.int32), "t": r.t}
     block.update({n: r.x[:, i] for i, n in enumerate(STATE_NAMES)})
     block.update({n: u[:, i] for i, n in enumerate(CONTROL_NAMES)})
-    block.update(tf=np.full(spec.K, r.tf), eps=np.full(spec.K, spec.eps),
-                 cost=np.full(spec.K, r.cost), status=[r.status] * spec.K,
-                 rung=[r.rung] * spec.K, iterations=np.full(spec.K, r.iterations, np.int32))
+    block.update(
+        tf=np.full(spec.K, r.tf),
+        eps=np.full(spec.K, spec.eps),
+        cost=np.full(spec.K, r.cost),
+        status=[r.status] * spec.K,
+        rung=[r.rung] * spec.K,
+        iterations=np.full(spec.K, r.iterations, np.int32),
+    )
     if vf is not None:
         block.update(vx_f=np.full(spec.K, vf[0]), vz_f=np.full(spec.K, vf[1]))
     return pd.DataFrame(block)
 
 
-def _solve_one_trajectory(tid: int, x0: np.ndarray, vf: np.ndarray | None, spec: DatasetSpec,
-                          config: Quad2DConfig, library: SolutionLibrary | None
-                          ) -> tuple[pd.DataFrame | None, dict | None]:
+def _solve_one_trajectory(
+    tid: int,
+    x0: np.ndarray,
+    vf: np.ndarray | None,
+    spec: DatasetSpec,
+    config: Quad2DConfig,
+    library: SolutionLibrary | None,
+) -> tuple[pd.DataFrame | None, dict | None]:
     """``(data rows, None)`` for an accepted solution, else ``(None, the failure's cause fields)``."""
     try:
         check_initial_state(x0, spec.box)
@@ -90,25 +100,37 @@ def _solve_one_trajectory(tid: int, x0: np.ndarray, vf: np.ndarray | None, spec:
     except ValueError as exc:
         return None, dict(cause=f"invalid_input: {exc}", status="not_run", attempts=0, rungs="")
     try:
-        r = solve_one(x0, spec.eps, spec.K, config=config, library=library,
-                      tf_bounds=spec.tf_bounds, tolerance=spec.tolerance,
-                      final_velocity=vf, free_attitude=spec.free_attitude)
+        r = solve_one(
+            x0,
+            spec.eps,
+            spec.K,
+            config=config,
+            library=library,
+            tf_bounds=spec.tf_bounds,
+            tolerance=spec.tolerance,
+            final_velocity=vf,
+            free_attitude=spec.free_attitude,
+        )
         rungs = ",".join(a.rung for a in r.attempts)
         if not r.success:
             return None, dict(cause=r.cause, status=r.status, attempts=len(r.attempts), rungs=rungs)
         if not (np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u)) and np.isfinite(r.tf)):
-            return None, dict(cause="invalid_output: non-finite solution", status=r.status,
-                              attempts=len(r.attempts), rungs=rungs)
+            return None, dict(
+                cause="invalid_output: non-finite solution", status=r.status, attempts=len(r.attempts), rungs=rungs
+            )
         return _solution_block(r, tid, vf, spec), None
     except Exception as exc:  # one broken problem must never end the run
-        return None, dict(cause=f"exception: {type(exc).__name__}: {exc}", status="exception",
-                          attempts=0, rungs="")
+        return None, dict(cause=f"exception: {type(exc).__name__}: {exc}", status="exception", attempts=0, rungs="")
 
 
-def solve_trajectories(ids: Sequence[int] | np.ndarray, states: np.ndarray, spec: DatasetSpec,
-                       library: SolutionLibrary | None = None,
-                       on_solved: Callable[[int], None] | None = None,
-                       final_velocities: np.ndarray | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+def solve_trajectories(
+    ids: Sequence[int] | np.ndarray,
+    states: np.ndarray,
+    spec: DatasetSpec,
+    library: SolutionLibrary | None = None,
+    on_solved: Callable[[int], None] | None = None,
+    final_velocities: np.ndarray | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Solve trajectories ``ids`` from ``states``; never raises for one bad problem.
 
     Returns ``(rows, failures)``: ``K`` rows per solved trajectory (columns
@@ -138,8 +160,12 @@ def solve_trajectories(ids: Sequence[int] | np.ndarray, states: np.ndarray, spec
         if block is not None:
             blocks.append(block)
         if fail is not None:
-            row = {"traj_id": tid, **{f"{n}0": float(v) for n, v in zip(STATE_NAMES, np.ravel(x0)[:6])},
-                   "eps": spec.eps, **fail}
+            row = {
+                "traj_id": tid,
+                **{f"{n}0": float(v) for n, v in zip(STATE_NAMES, np.ravel(x0)[:6])},
+                "eps": spec.eps,
+                **fail,
+            }
             if vf is not None:
                 row.update(vx_f=float(vf[0]), vz_f=float(vf[1]))
             failures.append(row)
@@ -174,11 +200,19 @@ def _run_library_block(spec_json: dict, ids: list[int], lib_key: str | None, lib
         x0 = initial_state(spec.seed, j, spec.box, stream=_LIBRARY_STREAM)
         vf = None if spec.final_speed is None else final_velocity(spec.seed, j, spec.final_speed, _LIBRARY_STREAM)
         try:
-            r = solve_one(x0, spec.eps, spec.K, config=config, library=library, tf_bounds=spec.tf_bounds,
-                          tolerance=spec.tolerance, final_velocity=vf, free_attitude=spec.free_attitude)
+            r = solve_one(
+                x0,
+                spec.eps,
+                spec.K,
+                config=config,
+                library=library,
+                tf_bounds=spec.tf_bounds,
+                tolerance=spec.tolerance,
+                final_velocity=vf,
+                free_attitude=spec.free_attitude,
+            )
         except Exception:
             continue
         if r.success and r.solution is not None:
             out.append((j, Trajectory.from_solution(r.solution)))
     return "library", ids, out, None, len(ids), 0.0
-

@@ -44,8 +44,15 @@ class ExpertPolicy:
 
     name = "expert"
 
-    def __init__(self, eps: float = 0.2, K: int = 81, config: Quad2DConfig | None = None,
-                 library: Any = None, min_horizon: float = 0.05, tolerance: Tolerance | None = None) -> None:
+    def __init__(
+        self,
+        eps: float = 0.2,
+        K: int = 81,
+        config: Quad2DConfig | None = None,
+        library: Any = None,
+        min_horizon: float = 0.05,
+        tolerance: Tolerance | None = None,
+    ) -> None:
         self.config = Quad2DConfig() if config is None else config
         if not 0.0 <= float(eps) <= 1.0:
             raise ValueError(f"eps must lie in [0, 1], got {eps!r}")
@@ -71,8 +78,9 @@ class ExpertPolicy:
 
     def _solve(self, state: np.ndarray, guess=None) -> ExpertResult:
         self.solves += 1
-        return solve_one(state, self.eps, self.K, config=self.config, guess=guess, library=self.library,
-                         tolerance=self.tolerance)
+        return solve_one(
+            state, self.eps, self.K, config=self.config, guess=guess, library=self.library, tolerance=self.tolerance
+        )
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """The throttle ``(2,)`` for one observation, or :meth:`label` for a batch ``(n, 6)``."""

@@ -31,8 +31,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence, cast
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,8 +45,17 @@ from quad2d_env.simulator import Simulator
 from .transcription import OCP, Guess, HermiteSimpson, HSSolution
 
 __all__ = [
-    "Tolerance", "Verification", "verify", "QuadrotorOCP", "ExpertResult", "solve_one", "get_ocp",
-    "WARM_OPTIONS", "DEFAULT_TF_BOUNDS", "FinalCondition", "REST",
+    "Tolerance",
+    "Verification",
+    "verify",
+    "QuadrotorOCP",
+    "ExpertResult",
+    "solve_one",
+    "get_ocp",
+    "WARM_OPTIONS",
+    "DEFAULT_TF_BOUNDS",
+    "FinalCondition",
+    "REST",
 ]
 
 DEFAULT_TF_BOUNDS = (0.01, 30.0)
@@ -82,11 +92,14 @@ class Tolerance:
     rate: float = 0.1
     """|q|, rad/s."""
 
-    def resolve(self, config: Quad2DConfig) -> "Tolerance":
+    def resolve(self, config: Quad2DConfig) -> Tolerance:
         """This tolerance with the config's arrival criterion filled in."""
-        return Tolerance(config.arrival_radius if self.position is None else float(self.position),
-                         config.arrival_speed if self.speed is None else float(self.speed),
-                         float(self.angle), float(self.rate))
+        return Tolerance(
+            config.arrival_radius if self.position is None else float(self.position),
+            config.arrival_speed if self.speed is None else float(self.speed),
+            float(self.angle),
+            float(self.rate),
+        )
 
 
 @dataclass(frozen=True)
@@ -102,8 +115,10 @@ class Verification:
     """The control period used, s."""
 
     def describe(self) -> str:
-        return (f"re-integration missed the target by {self.miss_position:.3g} m, "
-                f"{self.miss_speed:.3g} m/s, {self.miss_angle:.3g} rad, {self.miss_rate:.3g} rad/s")
+        return (
+            f"re-integration missed the target by {self.miss_position:.3g} m, "
+            f"{self.miss_speed:.3g} m/s, {self.miss_angle:.3g} rad, {self.miss_rate:.3g} rad/s"
+        )
 
 
 @dataclass(frozen=True)
@@ -175,15 +190,28 @@ def _check_config(config: Quad2DConfig) -> Quad2DConfig:
     if _IDEAL[0] is config:
         return _IDEAL[1]
     big = 1e6
-    ideal = dataclasses.replace(config, delay=0.0, motor_time_constant=0.0, throttle_limits=(0.0, 1.0),
-                               flight_box=(big, big), max_pitch=big, max_episode_time=big,
-                               param_noise={}, target=(0.0, 0.0))
+    ideal = dataclasses.replace(
+        config,
+        delay=0.0,
+        motor_time_constant=0.0,
+        throttle_limits=(0.0, 1.0),
+        flight_box=(big, big),
+        max_pitch=big,
+        max_episode_time=big,
+        param_noise={},
+        target=(0.0, 0.0),
+    )
     _IDEAL[:] = [config, ideal]
     return ideal
 
 
-def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Tolerance | None = None,
-           max_dt: float | None = None, final: FinalCondition | None = None) -> Verification:
+def verify(
+    sol: HSSolution,
+    config: Quad2DConfig | None = None,
+    tolerance: Tolerance | None = None,
+    max_dt: float | None = None,
+    final: FinalCondition | None = None,
+) -> Verification:
     """Fly the solution's controls open loop through the environment's simulator.
 
     Each segment of length ``h`` is split into ``m = ceil(h / max_dt)`` control
@@ -220,8 +248,12 @@ def verify(sol: HSSolution, config: Quad2DConfig | None = None, tolerance: Toler
     if not np.all(np.isfinite(e)):
         return Verification(False, math.inf, math.inf, math.inf, math.inf, dt)
     miss = (float(np.hypot(e[0], e[1])), float(np.hypot(e[2], e[3])), abs(float(e[4])), abs(float(e[5])))
-    ok = (miss[0] <= tolerance.position and miss[1] <= tolerance.speed
-          and miss[2] <= tolerance.angle and miss[3] <= tolerance.rate)
+    ok = (
+        miss[0] <= tolerance.position
+        and miss[1] <= tolerance.speed
+        and miss[2] <= tolerance.angle
+        and miss[3] <= tolerance.rate
+    )
     return Verification(ok, *miss, dt=dt)
 
 
@@ -238,9 +270,13 @@ class QuadrotorOCP:
         options: extra IPOPT options for both solvers.
     """
 
-    def __init__(self, params: QuadParams | None = None, K: int = 81,
-                 tf_bounds: tuple[float, float] = DEFAULT_TF_BOUNDS,
-                 options: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        params: QuadParams | None = None,
+        K: int = 81,
+        tf_bounds: tuple[float, float] = DEFAULT_TF_BOUNDS,
+        options: dict[str, Any] | None = None,
+    ) -> None:
         self.params = QuadParams() if params is None else params
         if not isinstance(self.params, QuadParams):
             raise ValueError(f"params must be a QuadParams, got {type(self.params).__name__}")
@@ -267,16 +303,14 @@ class QuadrotorOCP:
         x0 = np.asarray(x0, float)
         return float(1.35 + 0.19 * np.hypot(x0[0], x0[1]) + 0.14 * np.hypot(x0[2], x0[3]))
 
-    def straight_line(self, x0: ArrayLike, tf: float | None = None,
-                      final: FinalCondition | None = None) -> Guess:
+    def straight_line(self, x0: ArrayLike, tf: float | None = None, final: FinalCondition | None = None) -> Guess:
         """States on the straight line to the target (to ``final.xf``), hover throttle."""
         tf = self.tf_guess(x0) if tf is None else tf
         final = _final(final)
         xf = np.zeros(6) if final is None else final.xf
         return self.cold.linear_guess(x0, xf, tf, [self.hover, self.hover])
 
-    def pd_rollout(self, x0: ArrayLike, max_time: float = 15.0,
-                   final: FinalCondition | None = None) -> Guess:
+    def pd_rollout(self, x0: ArrayLike, max_time: float = 15.0, final: FinalCondition | None = None) -> Guess:
         """A dynamically feasible guess: fly the cascaded PD controller from ``x0`` to the target.
 
         The flight (env control period, the env's simulator) is resampled onto the
@@ -313,8 +347,14 @@ class QuadrotorOCP:
         interp = lambda y: np.stack([np.interp(tn, t, y[:, c]) for c in range(y.shape[1])], axis=1)  # noqa: E731
         return Guess(tf=T, x=interp(x), u=interp(u))
 
-    def solve(self, x0: ArrayLike, eps: float, guess: Guess | None = None,
-              tf_bounds: tuple[float, float] | None = None, final: FinalCondition | None = None) -> HSSolution:
+    def solve(
+        self,
+        x0: ArrayLike,
+        eps: float,
+        guess: Guess | None = None,
+        tf_bounds: tuple[float, float] | None = None,
+        final: FinalCondition | None = None,
+    ) -> HSSolution:
         """One IPOPT solve (no retries, no verification) to ``final`` (default: at rest)."""
         final = _final(final)
         guess = self.straight_line(x0, final=final) if guess is None else guess
@@ -421,12 +461,23 @@ def check_initial_state(x0: ArrayLike, box: Sequence[Sequence[float]] | None = N
     return arr
 
 
-def solve_one(x0: ArrayLike, eps: float, K: int = 81, *, params: QuadParams | None = None,
-              config: Quad2DConfig | None = None, guess: Guess | None = None, library: Any = None,
-              tf_bounds: tuple[float, float] | None = None, retry: bool = True,
-              tolerance: Tolerance | None = None, box: Sequence[Sequence[float]] | None = None,
-              rungs: Sequence[str] | None = None, final_velocity: ArrayLike | None = None,
-              free_attitude: bool = False) -> ExpertResult:
+def solve_one(
+    x0: ArrayLike,
+    eps: float,
+    K: int = 81,
+    *,
+    params: QuadParams | None = None,
+    config: Quad2DConfig | None = None,
+    guess: Guess | None = None,
+    library: Any = None,
+    tf_bounds: tuple[float, float] | None = None,
+    retry: bool = True,
+    tolerance: Tolerance | None = None,
+    box: Sequence[Sequence[float]] | None = None,
+    rungs: Sequence[str] | None = None,
+    final_velocity: ArrayLike | None = None,
+    free_attitude: bool = False,
+) -> ExpertResult:
     """Solve the paper's problem from relative state ``x0`` with weight ``eps``.
 
     Args:
@@ -471,24 +522,62 @@ def solve_one(x0: ArrayLike, eps: float, K: int = 81, *, params: QuadParams | No
     # final=None for the paper's end: the ladder and verify run exactly as before final conditions existed.
     fin = _final(final)
     extra: dict[str, Any] = {} if fin is None else {"final": fin}
-    outcome = solve_with_ladder(ocp, x0, eps, guess=guess, library=library, tf_bounds=tf_bounds,
-                                retry=retry, rungs=rungs, verifier=lambda s: verify(s, config, tolerance, **extra),
-                                **extra)
+    outcome = solve_with_ladder(
+        ocp,
+        x0,
+        eps,
+        guess=guess,
+        library=library,
+        tf_bounds=tf_bounds,
+        retry=retry,
+        rungs=rungs,
+        verifier=lambda s: verify(s, config, tolerance, **extra),
+        **extra,
+    )
     sol, ver = outcome.solution, outcome.verification
     attempts = tuple(outcome.attempts)
     last = attempts[-1] if attempts else None
     common: dict[str, Any] = dict(
-        x0=x0, eps=eps, K=int(K), attempts=attempts, cause=outcome.cause, final=final,
+        x0=x0,
+        eps=eps,
+        K=int(K),
+        attempts=attempts,
+        cause=outcome.cause,
+        final=final,
         total_iterations=sum(a.iterations for a in attempts),
         solve_time=sum(a.solve_time for a in attempts),
         wall_time=time.perf_counter() - start,
     )
     if sol is None:
         empty = np.empty((0,))
-        return ExpertResult(t=empty, x=empty.reshape(0, 6), u=empty.reshape(0, 2), x_mid=empty.reshape(0, 6),
-                            u_mid=empty.reshape(0, 2), tf=math.nan, cost=math.nan, success=False,
-                            status=last.status if last else "not_run", rung="",
-                            iterations=last.iterations if last else 0, verification=ver, **common)
-    return ExpertResult(t=sol.t, x=sol.x, u=sol.u, x_mid=sol.x_mid, u_mid=sol.u_mid, tf=sol.tf, cost=sol.cost,
-                        success=True, status=sol.status, rung=outcome.rung, iterations=sol.iterations,
-                        verification=ver, solution=sol, **common)
+        return ExpertResult(
+            t=empty,
+            x=empty.reshape(0, 6),
+            u=empty.reshape(0, 2),
+            x_mid=empty.reshape(0, 6),
+            u_mid=empty.reshape(0, 2),
+            tf=math.nan,
+            cost=math.nan,
+            success=False,
+            status=last.status if last else "not_run",
+            rung="",
+            iterations=last.iterations if last else 0,
+            verification=ver,
+            **common,
+        )
+    return ExpertResult(
+        t=sol.t,
+        x=sol.x,
+        u=sol.u,
+        x_mid=sol.x_mid,
+        u_mid=sol.u_mid,
+        tf=sol.tf,
+        cost=sol.cost,
+        success=True,
+        status=sol.status,
+        rung=outcome.rung,
+        iterations=sol.iterations,
+        verification=ver,
+        solution=sol,
+        **common,
+    )

@@ -41,19 +41,33 @@ def _solve(state: np.ndarray) -> dict:
     if not np.all(np.isfinite(state)):
         return {**fail, "cause": "invalid_input: non-finite state"}
     try:
-        r = solve_one(state, spec.eps, spec.K, config=spec.config(), library=_WORKER["library"],
-                      tf_bounds=spec.tf_bounds, tolerance=spec.tolerance)
+        r = solve_one(
+            state,
+            spec.eps,
+            spec.K,
+            config=spec.config(),
+            library=_WORKER["library"],
+            tf_bounds=spec.tf_bounds,
+            tolerance=spec.tolerance,
+        )
     except Exception as exc:  # one bad state is recorded, never ends the run
         return {**fail, "cause": f"exception: {type(exc).__name__}: {exc}"}
     if not r.success:
         return {**fail, "cause": str(r.cause)}
     u0 = np.clip(r.u[0], 0.0, 1.0)  # IPOPT may relax the bounds by ~1e-8
-    return {"solved": True, "cause": "", "fresh_u1": float(u0[0]), "fresh_u2": float(u0[1]),
-            "fresh_tf": float(r.tf), "fresh_cost": float(r.cost)}
+    return {
+        "solved": True,
+        "cause": "",
+        "fresh_u1": float(u0[0]),
+        "fresh_u2": float(u0[1]),
+        "fresh_tf": float(r.tf),
+        "fresh_cost": float(r.cost),
+    }
 
 
-def solve_states(states: np.ndarray, spec: DatasetSpec, library: str | Path | None = None, workers: int = 1,
-                 progress: bool = True) -> pd.DataFrame:
+def solve_states(
+    states: np.ndarray, spec: DatasetSpec, library: str | Path | None = None, workers: int = 1, progress: bool = True
+) -> pd.DataFrame:
     """The expert's solve from each relative state ``(n, 6)``: a row per state, in order (:data:`RELABEL_COLUMNS`)."""
     states = np.atleast_2d(np.asarray(states, dtype=float))
     if states.ndim != 2 or states.shape[1] != 6:
@@ -62,9 +76,11 @@ def solve_states(states: np.ndarray, spec: DatasetSpec, library: str | Path | No
         raise ValueError(f"workers must be >= 1, got {workers}")
     if spec.has_final_velocity or spec.free_attitude:
         # A relabel would need each visited state's desired final velocity; solving to rest would mislabel it.
-        raise ValueError("relabelling supports datasets that end at rest only; this spec has a final "
-                         f"velocity or free attitude (final_speed={spec.final_speed}, "
-                         f"free_attitude={spec.free_attitude})")
+        raise ValueError(
+            "relabelling supports datasets that end at rest only; this spec has a final "
+            f"velocity or free attitude (final_speed={spec.final_speed}, "
+            f"free_attitude={spec.free_attitude})"
+        )
     if library is not None and not Path(library).is_file():
         raise FileNotFoundError(f"no warm-start library at {library}")
     args = (spec.to_json(), None if library is None else str(library))

@@ -31,8 +31,9 @@ the ladder to the named ones (in this order).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -41,8 +42,18 @@ from .warmstart import Trajectory, tail_guess
 
 __all__ = ["Attempt", "LadderOutcome", "solve_with_ladder", "RUNGS"]
 
-RUNGS = ("given", "neighbour", "pd_rollout", "straight_line", "straight_line_short", "straight_line_long",
-         "eps_continuation", "velocity_continuation", "neighbour_2", "neighbour_3")
+RUNGS = (
+    "given",
+    "neighbour",
+    "pd_rollout",
+    "straight_line",
+    "straight_line_short",
+    "straight_line_long",
+    "eps_continuation",
+    "velocity_continuation",
+    "neighbour_2",
+    "neighbour_3",
+)
 VELOCITY_STEPS = (0.0, 0.25, 0.5, 0.75, 1.0)
 """Fractions of the final velocity solved in turn by the ``velocity_continuation`` rung."""
 
@@ -75,10 +86,19 @@ def _continuation_eps(eps: float) -> list[float]:
     return [easy, mid, eps] if easy - eps > 0.35 else [easy, eps]
 
 
-def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | None = None,
-                      library: Any = None, tf_bounds: tuple[float, float] | None = None,
-                      retry: bool = True, verifier: Callable[[HSSolution], Any],
-                      rungs: Sequence[str] | None = None, final: Any = None) -> LadderOutcome:
+def solve_with_ladder(
+    ocp: Any,
+    x0: np.ndarray,
+    eps: float,
+    *,
+    guess: Guess | None = None,
+    library: Any = None,
+    tf_bounds: tuple[float, float] | None = None,
+    retry: bool = True,
+    verifier: Callable[[HSSolution], Any],
+    rungs: Sequence[str] | None = None,
+    final: Any = None,
+) -> LadderOutcome:
     """Go down :data:`RUNGS` until one passes IPOPT and ``verifier``.
 
     ``ocp`` is a :class:`~expert.quadrotor_ocp.QuadrotorOCP`; ``verifier(sol)``
@@ -135,6 +155,7 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
     def single(g_fn: Callable[[], Guess]) -> Callable[[], Iterator[tuple[float, Guess | None]]]:
         def make():
             yield eps, g_fn()
+
         return make
 
     def continuation():
@@ -167,6 +188,7 @@ def solve_with_ladder(ocp: Any, x0: np.ndarray, eps: float, *, guess: Guess | No
         if final is not None:
             ladder.append(("velocity_continuation", velocity_continuation))
         if library is not None:
+
             def neighbour(r: int) -> Callable[[], Guess]:
                 return lambda: library.guess(x0, ocp.K, rank=r, **lk)
 

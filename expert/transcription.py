@@ -44,8 +44,9 @@ Example: plug in another model, a time-optimal double integrator ``x'' = u``::
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -247,8 +248,15 @@ class HermiteSimpson:
         accept_acceptable: count IPOPT's ``Solved_To_Acceptable_Level`` as success.
     """
 
-    def __init__(self, ocp: OCP, K: int = 81, control: str = "linear", solver: str = "ipopt",
-                 options: dict[str, Any] | None = None, accept_acceptable: bool = False) -> None:
+    def __init__(
+        self,
+        ocp: OCP,
+        K: int = 81,
+        control: str = "linear",
+        solver: str = "ipopt",
+        options: dict[str, Any] | None = None,
+        accept_acceptable: bool = False,
+    ) -> None:
         if isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 2:
             raise ValueError(f"K must be an integer >= 2, got {K!r}")
         if control not in ("linear", "quadratic"):
@@ -267,9 +275,9 @@ class HermiteSimpson:
         w = ca.SX.sym("w", 1 + K * nx + K * nu + self._n_um)
         p = ca.SX.sym("p", n_p)
         tf = w[0]
-        X = ca.reshape(w[1:1 + K * nx], nx, K)
-        U = ca.reshape(w[1 + K * nx:1 + K * (nx + nu)], nu, K)
-        extra = [ca.reshape(w[1 + K * (nx + nu):], nu, K - 1)] if quadratic else []
+        X = ca.reshape(w[1 : 1 + K * nx], nx, K)
+        U = ca.reshape(w[1 + K * nx : 1 + K * (nx + nu)], nu, K)
+        extra = [ca.reshape(w[1 + K * (nx + nu) :], nu, K - 1)] if quadratic else []
         defects, quads, Xm, Um, beziers = segs(X[:, :-1], X[:, 1:], U[:, :-1], U[:, 1:], tf / (K - 1), p, *extra)
         self._midpoints = ca.Function("hs_midpoints", [w, p], [Xm.T, Um.T])
         # Segment-major constraint order keeps the Jacobian banded.
@@ -300,13 +308,14 @@ class HermiteSimpson:
             parts.append(np.ravel((uu[:-1] + uu[1:]) / 2 if u_mid is None else u_mid))
         return np.concatenate(parts)
 
-    def unpack(self, w: np.ndarray, p: np.ndarray | None = None
-               ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def unpack(
+        self, w: np.ndarray, p: np.ndarray | None = None
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(tf, x, u, x_mid, u_mid)`` from a decision vector (midpoints by the transcription)."""
         K, nx, nu = self.K, self.nx, self.nu
         w = np.asarray(w, dtype=float).ravel()
-        x = w[1:1 + K * nx].reshape(K, nx)
-        u = w[1 + K * nx:1 + K * (nx + nu)].reshape(K, nu)
+        x = w[1 : 1 + K * nx].reshape(K, nx)
+        u = w[1 + K * nx : 1 + K * (nx + nu)].reshape(K, nu)
         xm, um = self._midpoints(w, np.zeros(self.n_params) if p is None else p)
         return float(w[0]), x, u, np.array(xm), np.array(um)
 
@@ -317,10 +326,17 @@ class HermiteSimpson:
         return Guess(tf=float(tf), x=x, u=np.broadcast_to(np.asarray(u, float), (self.K, self.nu)).copy())
 
     # -- solving ---------------------------------------------------------
-    def solve(self, x0: ArrayLike, xf: ArrayLike, p: ArrayLike = (),
-              guess: Guess | None = None, tf_bounds: tuple[float, float] | None = None,
-              x_bounds: Bounds | None = None, u_bounds: Bounds | None = None,
-              free_final: Sequence[int] = ()) -> HSSolution:
+    def solve(
+        self,
+        x0: ArrayLike,
+        xf: ArrayLike,
+        p: ArrayLike = (),
+        guess: Guess | None = None,
+        tf_bounds: tuple[float, float] | None = None,
+        x_bounds: Bounds | None = None,
+        u_bounds: Bounds | None = None,
+        free_final: Sequence[int] = (),
+    ) -> HSSolution:
         """Solve from ``x0`` to ``xf`` with parameters ``p``; nothing is rebuilt.
 
         ``guess`` defaults to :meth:`linear_guess` with the geometric mean of the
@@ -374,13 +390,23 @@ class HermiteSimpson:
         if status == "Solved_To_Acceptable_Level":
             ok = self.accept_acceptable
         wopt = np.asarray(out["x"]).ravel()
-        g = np.asarray(out["g"]).ravel()[:self._n_defect]
+        g = np.asarray(out["g"]).ravel()[: self._n_defect]
         tf, x, u, xm, um = self.unpack(wopt, p_vec)
         finite = bool(np.all(np.isfinite(wopt)))
         return HSSolution(
-            t=tf * np.linspace(0.0, 1.0, K), x=x, u=u, x_mid=xm, u_mid=um, tf=tf,
-            cost=float(out["f"]), success=ok and finite, status=status,
-            iterations=int(stats.get("iter_count", -1)), solve_time=elapsed,
-            max_defect=float(np.max(np.abs(g))) if g.size else 0.0, control=self.control,
-            lam_g=np.asarray(out["lam_g"]).ravel(), lam_x=np.asarray(out["lam_x"]).ravel(),
+            t=tf * np.linspace(0.0, 1.0, K),
+            x=x,
+            u=u,
+            x_mid=xm,
+            u_mid=um,
+            tf=tf,
+            cost=float(out["f"]),
+            success=ok and finite,
+            status=status,
+            iterations=int(stats.get("iter_count", -1)),
+            solve_time=elapsed,
+            max_defect=float(np.max(np.abs(g))) if g.size else 0.0,
+            control=self.control,
+            lam_g=np.asarray(out["lam_g"]).ravel(),
+            lam_x=np.asarray(out["lam_x"]).ravel(),
         )

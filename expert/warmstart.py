@@ -10,9 +10,9 @@ nearest node state over a set of solved trajectories.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -41,13 +41,13 @@ class Trajectory:
     """Control-bound multipliers ``(K, 2)``."""
 
     @classmethod
-    def from_solution(cls, sol: HSSolution) -> "Trajectory":
+    def from_solution(cls, sol: HSSolution) -> Trajectory:
         K, nx, nu = sol.K, sol.x.shape[1], sol.u.shape[1]
         if sol.lam_g is None or sol.lam_x is None or sol.lam_x.size != 1 + K * (nx + nu):
             lam_g, lam_u = np.zeros((K - 1, nx)), np.zeros((K, nu))
         else:
-            lam_g = sol.lam_g[:(K - 1) * nx].reshape(K - 1, nx)
-            lam_u = sol.lam_x[1 + K * nx:].reshape(K, nu)
+            lam_g = sol.lam_g[: (K - 1) * nx].reshape(K - 1, nx)
+            lam_u = sol.lam_x[1 + K * nx :].reshape(K, nu)
         return cls(tf=float(sol.tf), x=np.array(sol.x), u=np.array(sol.u), lam_g=lam_g, lam_u=lam_u)
 
     @property
@@ -59,8 +59,9 @@ def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_new, t, y[:, c]) for c in range(y.shape[1])], axis=1)
 
 
-def tail_guess(traj: Trajectory, t0: float, x0: ArrayLike, K: int, with_duals: bool = True,
-               xf: ArrayLike | None = None) -> Guess:
+def tail_guess(
+    traj: Trajectory, t0: float, x0: ArrayLike, K: int, with_duals: bool = True, xf: ArrayLike | None = None
+) -> Guess:
     """The remainder of ``traj`` after time ``t0``, on ``K`` nodes, started at ``x0``.
 
     States and controls are resampled linearly in time; the state offset
@@ -151,15 +152,22 @@ class SolutionLibrary:
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The library as plain arrays (what :meth:`save` writes and :meth:`from_arrays` reads)."""
         tr = self.trajectories
-        return {"eps": np.array(self.eps), "min_tail": np.array(self.min_tail),
-                "tf": np.array([t.tf for t in tr]), "x": np.stack([t.x for t in tr]),
-                "u": np.stack([t.u for t in tr]), "lam_g": np.stack([t.lam_g for t in tr]),
-                "lam_u": np.stack([t.lam_u for t in tr])}
+        return {
+            "eps": np.array(self.eps),
+            "min_tail": np.array(self.min_tail),
+            "tf": np.array([t.tf for t in tr]),
+            "x": np.stack([t.x for t in tr]),
+            "u": np.stack([t.u for t in tr]),
+            "lam_g": np.stack([t.lam_g for t in tr]),
+            "lam_u": np.stack([t.lam_u for t in tr]),
+        }
 
     @classmethod
-    def from_arrays(cls, a: dict[str, np.ndarray]) -> "SolutionLibrary":
-        trajs = [Trajectory(float(tf), np.array(x), np.array(u), np.array(lg), np.array(lu))
-                 for tf, x, u, lg, lu in zip(a["tf"], a["x"], a["u"], a["lam_g"], a["lam_u"])]
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> SolutionLibrary:
+        trajs = [
+            Trajectory(float(tf), np.array(x), np.array(u), np.array(lg), np.array(lu))
+            for tf, x, u, lg, lu in zip(a["tf"], a["x"], a["u"], a["lam_g"], a["lam_u"])
+        ]
         return cls(trajs, float(a["eps"]), int(a["min_tail"]))
 
     def save(self, path: str | Path) -> None:
@@ -172,6 +180,6 @@ class SolutionLibrary:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: str | Path) -> "SolutionLibrary":
+    def load(cls, path: str | Path) -> SolutionLibrary:
         with np.load(path) as z:
             return cls.from_arrays({k: z[k] for k in z.files})

@@ -14,7 +14,7 @@ an inf or a wrong shape is a ``ValueError``, never NaN throttles.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -84,9 +84,16 @@ class SB3Policy(Policy):
             ``VecNormalize`` for models trained behind it (None: raw observations).
     """
 
-    def __init__(self, model, name: str, action_range: tuple[float, float] = (0.0, 1.0),
-                 obs_mean: np.ndarray | None = None, obs_var: np.ndarray | None = None,
-                 clip_obs: float = 10.0, epsilon: float = 1e-8) -> None:
+    def __init__(
+        self,
+        model,
+        name: str,
+        action_range: tuple[float, float] = (0.0, 1.0),
+        obs_mean: np.ndarray | None = None,
+        obs_var: np.ndarray | None = None,
+        clip_obs: float = 10.0,
+        epsilon: float = 1e-8,
+    ) -> None:
         self.model = model
         self.name = name
         self.low, self.high = action_range
@@ -111,7 +118,7 @@ class SB3Policy(Policy):
         action, _ = self.model.predict(self._scale_obs(obs).astype(np.float32), deterministic=True)
         return self._throttles(action)
 
-    def float64(self) -> "Policy | None":
+    def float64(self) -> Policy | None:
         """This policy with its network evaluated in float64 (a copy), or None for a model it cannot read.
 
         SB3 computes in float32, whose rounding (about 1e-7 of a throttle) a
@@ -133,13 +140,17 @@ class SB3Policy(Policy):
         space = net.action_space
         low, high = (torch.as_tensor(np.asarray(b, dtype=np.float64)) for b in (space.low, space.high))
         if hasattr(net, "mlp_extractor") and hasattr(net, "action_net"):  # ActorCriticPolicy
+
             def mean(x: torch.Tensor) -> torch.Tensor:
                 return net.action_net(net.mlp_extractor.forward_actor(net.pi_features_extractor(x)))
+
             squash = bool(getattr(net, "squash_output", False))
         elif hasattr(getattr(net, "actor", None), "mu"):  # SAC
+
             def mean(x: torch.Tensor) -> torch.Tensor:
                 actor = net.actor
                 return torch.tanh(actor.mu(actor.latent_pi(actor.features_extractor(x))))
+
             squash = True
         else:
             return None

@@ -39,8 +39,15 @@ class CascadedPD(Policy):
 
     name = "cascaded-pd"
 
-    def __init__(self, params: QuadParams = QuadParams(), kp: float = 1.2, kd: float = 1.8,
-                 k_theta: float = 120.0, k_q: float = 22.0, max_tilt: float = np.pi / 3) -> None:
+    def __init__(
+        self,
+        params: QuadParams = QuadParams(),
+        kp: float = 1.2,
+        kd: float = 1.8,
+        k_theta: float = 120.0,
+        k_q: float = 22.0,
+        max_tilt: float = np.pi / 3,
+    ) -> None:
         self.params, self.kp, self.kd = params, kp, kd
         self.k_theta, self.k_q, self.max_tilt = k_theta, k_q, max_tilt
 

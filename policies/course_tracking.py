@@ -45,8 +45,10 @@ def check_course_observation(obs: np.ndarray) -> tuple[np.ndarray, bool]:
     single = arr.ndim == 1
     batch = arr[None] if single else arr
     if batch.ndim != 2 or batch.shape[1] < 6 or batch.shape[1] % 2:
-        raise ValueError(f"a Quad2DWaypoints-v0 observation must have shape (6 + 2 * lookahead,) or "
-                         f"(n, 6 + 2 * lookahead), got {np.shape(obs)}")
+        raise ValueError(
+            f"a Quad2DWaypoints-v0 observation must have shape (6 + 2 * lookahead,) or "
+            f"(n, 6 + 2 * lookahead), got {np.shape(obs)}"
+        )
     if not np.all(np.isfinite(batch)):
         rows = np.flatnonzero(~np.isfinite(batch).all(axis=1))
         raise ValueError(f"observation must be finite, got NaN or inf in row(s) {rows[:10].tolist()}")
@@ -77,8 +79,10 @@ class CourseRows:
         courses = list(courses)
         bad = [i for i, c in enumerate(courses) if not isinstance(c, Course)]
         if bad or not courses:
-            raise ValueError(f"set_courses needs a non-empty sequence of quad2d_env.courses.Course, "
-                             f"got {'an empty one' if not courses else type(courses[bad[0]]).__name__}")
+            raise ValueError(
+                f"set_courses needs a non-empty sequence of quad2d_env.courses.Course, "
+                f"got {'an empty one' if not courses else type(courses[bad[0]]).__name__}"
+            )
         self._build(courses)
 
     def _build(self, courses: list[Course]) -> None:
@@ -88,7 +92,7 @@ class CourseRows:
         # Rows padded to the longest course; NaN gates are never candidates.
         self._gates = np.full((n, m, 2), np.nan)
         for i, c in enumerate(courses):
-            self._gates[i, :c.num_waypoints] = c.gates
+            self._gates[i, : c.num_waypoints] = c.gates
         self._count = np.array([c.num_waypoints for c in courses])
         self._offsets: dict[int, np.ndarray] = {}
         self.gate = np.zeros(n, dtype=np.int64)
@@ -109,8 +113,8 @@ class CourseRows:
             out = np.zeros((n, m, 2 * lookahead))
             for i, c in enumerate(self.courses):
                 for k in range(c.num_waypoints):
-                    d = np.diff(c.gates[k:k + 1 + lookahead], axis=0).ravel()
-                    out[i, k, :len(d)] = d
+                    d = np.diff(c.gates[k : k + 1 + lookahead], axis=0).ravel()
+                    out[i, k, : len(d)] = d
             self._offsets[lookahead] = out
         return self._offsets[lookahead]
 
@@ -123,8 +127,10 @@ class CourseRows:
         n = len(batch)
         if len(self.courses) != n:
             if self.course is None or (self.courses and not all(c is self.course for c in self.courses)):
-                raise ValueError(f"this policy knows {len(self.courses)} course(s) but got {n} observation rows; "
-                                 "construct it with a Course or call set_courses with one per row")
+                raise ValueError(
+                    f"this policy knows {len(self.courses)} course(s) but got {n} observation rows; "
+                    "construct it with a Course or call set_courses with one per row"
+                )
             self._build([self.course] * n)
         rel = batch[:, :2]
         candidates = self._gates + rel[:, None, :]  # (n, m, 2): where each index would put the drone
@@ -136,13 +142,16 @@ class CourseRows:
         lookahead = (batch.shape[1] - 6) // 2
         if lookahead:
             expected = self._offsets_for(lookahead)[np.arange(n), gate]
-            wrong = np.flatnonzero(np.any(np.abs(batch[:, 6:] - expected) > _OFFSET_TOL * (1 + np.abs(expected)),
-                                          axis=1))
+            wrong = np.flatnonzero(
+                np.any(np.abs(batch[:, 6:] - expected) > _OFFSET_TOL * (1 + np.abs(expected)), axis=1)
+            )
             if len(wrong):
                 i = int(wrong[0])
-                raise ValueError(f"row {i}: the observation's waypoint offsets {batch[i, 6:].round(3).tolist()} "
-                                 f"are not those of course {self.courses[i].name!r} at waypoint {int(gate[i])} "
-                                 f"({expected[i].round(3).tolist()}); is the policy flying the env's course?")
+                raise ValueError(
+                    f"row {i}: the observation's waypoint offsets {batch[i, 6:].round(3).tolist()} "
+                    f"are not those of course {self.courses[i].name!r} at waypoint {int(gate[i])} "
+                    f"({expected[i].round(3).tolist()}); is the policy flying the env's course?"
+                )
         self.gate = gate
         self._fresh[:] = False
         self._pos = candidates[np.arange(n), gate]

@@ -70,7 +70,7 @@ def _min_snap_operator(start_orders: int) -> np.ndarray:
     A = np.vstack([_basis(0.0, d) for d in range(start_orders)] + [_basis(1.0, d) for d in range(4)])
     m = len(A)
     kkt = np.block([[2.0 * _snap_gram(), A.T], [A, np.zeros((m, m))]])
-    return np.linalg.inv(kkt)[: DEGREE + 1, DEGREE + 1:]
+    return np.linalg.inv(kkt)[: DEGREE + 1, DEGREE + 1 :]
 
 
 # start="state": position, velocity, acceleration, jerk fixed at the start; start="free":
@@ -123,8 +123,9 @@ def initial_derivatives(obs: np.ndarray, config: Quad2DConfig) -> np.ndarray:
     return np.array([[ex, ez], [vx, vz], [ax, az], [jx, jz]])
 
 
-def _flatness(d1: np.ndarray, d2: np.ndarray, d3: np.ndarray, d4: np.ndarray,
-              config: Quad2DConfig) -> dict[str, np.ndarray]:
+def _flatness(
+    d1: np.ndarray, d2: np.ndarray, d3: np.ndarray, d4: np.ndarray, config: Quad2DConfig
+) -> dict[str, np.ndarray]:
     """Thrust, pitch, pitch rate and acceleration, throttles from the flat outputs' derivatives (..., 2)."""
     p = config.params
     f = d2 + p.drag * d1 + np.array([0.0, p.gravity])
@@ -163,8 +164,14 @@ def _violation(start: np.ndarray, tf: float, config: Quad2DConfig, samples: int)
     return float(max(0.0, lo - u.min(), u.max() - hi))
 
 
-def plan_min_snap(obs: np.ndarray, config: Quad2DConfig = Quad2DConfig(), samples: int = 400,
-                  tol: float = 1e-3, t_max: float = 120.0, start: str = "auto") -> MinSnapPlan:
+def plan_min_snap(
+    obs: np.ndarray,
+    config: Quad2DConfig = Quad2DConfig(),
+    samples: int = 400,
+    tol: float = 1e-3,
+    t_max: float = 120.0,
+    start: str = "auto",
+) -> MinSnapPlan:
     """The minimum-time minimum-snap plan from relative state ``obs`` to rest at the target.
 
     Bisection on tf between an infeasible and a feasible time until they are
@@ -191,8 +198,9 @@ def plan_min_snap(obs: np.ndarray, config: Quad2DConfig = Quad2DConfig(), sample
     return MinSnapPlan(_coefficients(fixed, tf), tf, feasible, iterations)
 
 
-def fastest_feasible(violation: Callable[[float], float], first: float, last: float,
-                     tol: float) -> tuple[float, bool, int]:
+def fastest_feasible(
+    violation: Callable[[float], float], first: float, last: float, tol: float
+) -> tuple[float, bool, int]:
     """The smallest time (or time scale) ``T`` with ``violation(T) == 0``, by bracket and bisection.
 
     The bracket comes from the geometric grid ``first * 1.25**k`` up to ``last``: the
@@ -206,13 +214,13 @@ def fastest_feasible(violation: Callable[[float], float], first: float, last: fl
     # polynomial at any T; then the least-violating T is flown and the plan marked infeasible.
     grid = [first * 1.25**k for k in range(int(np.log(last / first) / np.log(1.25)) + 1)]
     violations = []
-    for k, hi in enumerate(grid):
-        violations.append(violation(hi))
+    for k in range(len(grid)):  # k is the bracket's index after the loop
+        violations.append(violation(grid[k]))
         if violations[-1] == 0.0:
             break
     else:
         return grid[int(np.argmin(violations))], False, len(grid)
-    lo = grid[k - 1] if k > 0 else 0.0
+    hi, lo = grid[k], grid[k - 1] if k > 0 else 0.0
     iterations = k + 1
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
@@ -236,8 +244,16 @@ class DiffGC(Policy):
 
     name = "DiffG&C"
 
-    def __init__(self, config: Quad2DConfig = Quad2DConfig(), kp: float = 4.0, kd: float = 3.0,
-                 ki: float = 0.5, k_theta: float = 150.0, k_q: float = 25.0, max_tilt: float = 1.2) -> None:
+    def __init__(
+        self,
+        config: Quad2DConfig = Quad2DConfig(),
+        kp: float = 4.0,
+        kd: float = 3.0,
+        ki: float = 0.5,
+        k_theta: float = 150.0,
+        k_q: float = 25.0,
+        max_tilt: float = 1.2,
+    ) -> None:
         self.config = config
         self.kp, self.kd, self.ki = kp, kd, ki
         self.k_theta, self.k_q, self.max_tilt = k_theta, k_q, max_tilt

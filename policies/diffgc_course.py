@@ -119,7 +119,7 @@ def spline_coefficients(start: np.ndarray, waypoints: np.ndarray, durations: np.
     def row(seg_terms: list[tuple[int, np.ndarray]], value) -> None:
         r = np.zeros(n * _ORDERS)
         for seg, b in seg_terms:
-            r[seg * _ORDERS:(seg + 1) * _ORDERS] += b
+            r[seg * _ORDERS : (seg + 1) * _ORDERS] += b
         rows.append(r)
         rhs.append(np.broadcast_to(value, (2,)))
 
@@ -144,8 +144,9 @@ def spline_coefficients(start: np.ndarray, waypoints: np.ndarray, durations: np.
     return sol[: n * _ORDERS].reshape(n, _ORDERS, 2).transpose(0, 2, 1)
 
 
-def _violation(start: np.ndarray, waypoints: np.ndarray, durations: np.ndarray, config: Quad2DConfig,
-               samples: int) -> float:
+def _violation(
+    start: np.ndarray, waypoints: np.ndarray, durations: np.ndarray, config: Quad2DConfig, samples: int
+) -> float:
     """Largest excursion of the flatness throttles outside the limits along the plan, plus its excursion
     (m) outside the flight box around the waypoint in force, less ``_BOX_MARGIN`` (0: feasible)."""
     coef = spline_coefficients(start, waypoints, durations)
@@ -169,9 +170,16 @@ def _leg_times(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig) -
     return np.array(times)
 
 
-def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig = Quad2DConfig(),
-                samples: int = 200, tol: float = 1e-3, start: str = "auto", allocation: str = "per_segment",
-                sweeps: int = 2) -> CoursePlan:
+def plan_course(
+    state: np.ndarray,
+    waypoints: np.ndarray,
+    config: Quad2DConfig = Quad2DConfig(),
+    samples: int = 200,
+    tol: float = 1e-3,
+    start: str = "auto",
+    allocation: str = "per_segment",
+    sweeps: int = 2,
+) -> CoursePlan:
     """The fastest feasible minimum-snap plan from absolute ``state`` through ``waypoints`` to rest at the last.
 
     Args:
@@ -186,8 +194,9 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
     if allocation not in ALLOCATIONS:
         raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
     if start == "auto":
-        plans = [plan_course(state, waypoints, config, samples, tol, mode, allocation, sweeps)
-                 for mode in ("state", "free")]
+        plans = [
+            plan_course(state, waypoints, config, samples, tol, mode, allocation, sweeps) for mode in ("state", "free")
+        ]
         return min(plans, key=lambda p: (not p.feasible, p.tf))
     if start not in ("state", "free"):
         raise ValueError(f"start must be 'auto', 'state' or 'free', got {start!r}")
@@ -208,8 +217,10 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
     # Both ratio sets, each scaled by bisection; the faster feasible wins (see the module docstring).
     candidates, iterations = [], 0
     for ratios in (legs, np.sqrt(legs * legs.mean())):
+
         def scaled(a: float, r: np.ndarray = ratios) -> float:
             return violation(a * r)
+
         alpha, ok, its = fastest_feasible(scaled, 0.05, 20.0, tol)
         iterations += its
         candidates.append((not ok, float(alpha * ratios.sum()), alpha * ratios, ok))
@@ -217,10 +228,12 @@ def plan_course(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig =
     if allocation == "per_segment" and feasible:
         for _ in range(sweeps):
             for i in range(len(wp)):
+
                 def shortened(f: float, i: int = i) -> float:
                     trial = durations.copy()
                     trial[i] *= f
                     return violation(trial)
+
                 # Factors of segment i's time from 0.3 up; 1 is feasible (the plan so far), so
                 # where no factor of the grid below it is, the segment keeps its time.
                 f, ok, its = fastest_feasible(shortened, 0.3, 1.0, tol)
@@ -248,8 +261,14 @@ class DiffGCCourse(DiffGC):
 
     name = "DiffG&C"
 
-    def __init__(self, config: Quad2DConfig = Quad2DConfig(), course: Course | None = None,
-                 allocation: str = "per_segment", samples: int = 200, **gains: float) -> None:
+    def __init__(
+        self,
+        config: Quad2DConfig = Quad2DConfig(),
+        course: Course | None = None,
+        allocation: str = "per_segment",
+        samples: int = 200,
+        **gains: float,
+    ) -> None:
         super().__init__(config, **gains)
         if allocation not in ALLOCATIONS:
             raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
@@ -279,8 +298,9 @@ class DiffGCCourse(DiffGC):
         state = np.concatenate([position, batch[:, 2:6]], axis=1)
         new = [i for i, plan in enumerate(self.plans) if plan is None]
         for i in new:
-            self.plans[i] = plan_course(state[i], self.rows.courses[i].gates, self.config, self.samples,
-                                        allocation=self.allocation)
+            self.plans[i] = plan_course(
+                state[i], self.rows.courses[i].gates, self.config, self.samples, allocation=self.allocation
+            )
         plans = self._planned()
         stack = self._stack
         if new or stack is None or len(stack[0]) != n:

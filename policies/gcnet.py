@@ -28,16 +28,44 @@ import numpy as np
 
 from quad2d_env.dynamics import STATE_NAMES
 
-from .mlp import (ACTIVATION_NAMES, MLPConfig, MLPNetwork, MLPPolicy, expand_inputs, from_state_dict,
-                  parse_header, read_network)
+from .mlp import (
+    ACTIVATION_NAMES,
+    MLPConfig,
+    MLPNetwork,
+    MLPPolicy,
+    expand_inputs,
+    from_state_dict,
+    parse_header,
+    read_network,
+)
 from .model_files import model_files
 
-__all__ = ["GCNetConfig", "GCNet", "GCNetPolicy", "save_gcnet", "load_gcnet", "model_files", "ACTIVATIONS",
-           "ACTIVATION_NAMES", "expand_inputs", "add_asinh_features", "widen_gcnet", "parse_description",
-           "GOAL_NAMES", "input_names"]
+__all__ = [
+    "GCNetConfig",
+    "GCNet",
+    "GCNetPolicy",
+    "save_gcnet",
+    "load_gcnet",
+    "model_files",
+    "ACTIVATIONS",
+    "ACTIVATION_NAMES",
+    "expand_inputs",
+    "add_asinh_features",
+    "widen_gcnet",
+    "parse_description",
+    "GOAL_NAMES",
+    "input_names",
+]
 
-_TORCH_NAMES = ("GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "add_goal_inputs",
-                "widen_gcnet")
+_TORCH_NAMES = (
+    "GCNet",
+    "ACTIVATIONS",
+    "save_gcnet",
+    "load_gcnet",
+    "add_asinh_features",
+    "add_goal_inputs",
+    "widen_gcnet",
+)
 
 GOAL_NAMES = ("vx_f", "vz_f")
 """The goal-conditioned G&CNet's two extra inputs: the velocity to arrive with (the dataset's columns)."""
@@ -87,8 +115,15 @@ class GCNetConfig:
 
     def mlp_config(self) -> MLPConfig:
         """This architecture in the shared network description (:mod:`policies.mlp`): sigmoid output."""
-        return MLPConfig(self.inputs, self.outputs, self.hidden, self.activation, "sigmoid", self.asinh_scales,
-                         metadata=self.metadata)
+        return MLPConfig(
+            self.inputs,
+            self.outputs,
+            self.hidden,
+            self.activation,
+            "sigmoid",
+            self.asinh_scales,
+            metadata=self.metadata,
+        )
 
     @property
     def features(self) -> int:
@@ -117,8 +152,7 @@ class GCNetPolicy(MLPPolicy):
         self._setup(model.config, _state_network(model.config, state), name, model)
 
     @classmethod
-    def from_tensors(cls, config: GCNetConfig, tensors: dict[str, np.ndarray], name: str | None = None
-                     ) -> "GCNetPolicy":
+    def from_tensors(cls, config: GCNetConfig, tensors: dict[str, np.ndarray], name: str | None = None) -> GCNetPolicy:
         """The policy of the network with architecture ``config`` and ``state_dict`` ``tensors`` (NumPy)."""
         policy = cls.__new__(cls)
         policy._setup(config, _state_network(config, tensors), name, None)
@@ -131,8 +165,9 @@ class GCNetPolicy(MLPPolicy):
         self.eps: float | None = eps
         """The cost weight of the expert it imitates (from the model's metadata)."""
         self._model = model
-        super().__init__(network, name or (f"G&CNet(eps={eps:g})" if eps is not None else "G&CNet"),
-                         fold_one_state=True)
+        super().__init__(
+            network, name or (f"G&CNet(eps={eps:g})" if eps is not None else "G&CNet"), fold_one_state=True
+        )
 
     @property
     def model(self) -> Any:
@@ -154,7 +189,7 @@ class GCNetPolicy(MLPPolicy):
         return self._model
 
     @classmethod
-    def load(cls, path: str | Path, name: str | None = None) -> "GCNetPolicy":
+    def load(cls, path: str | Path, name: str | None = None) -> GCNetPolicy:
         """The network saved at ``path`` (with or without suffix), read with NumPy alone.
 
         Raises ``FileNotFoundError`` naming a missing file and ``ValueError`` for a corrupt

@@ -19,8 +19,16 @@ from .gcnet import GCNetConfig, expand_inputs, parse_description
 from .mlp import canonical_tensors, from_state_dict, write_network
 from .model_files import read_model
 
-__all__ = ["GCNet", "ACTIVATIONS", "save_gcnet", "load_gcnet", "add_asinh_features", "add_goal_inputs", "widen_gcnet",
-           "torch_features"]
+__all__ = [
+    "GCNet",
+    "ACTIVATIONS",
+    "save_gcnet",
+    "load_gcnet",
+    "add_asinh_features",
+    "add_goal_inputs",
+    "widen_gcnet",
+    "torch_features",
+]
 
 ACTIVATIONS = {"softplus": nn.Softplus, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 
@@ -84,8 +92,9 @@ def add_asinh_features(model: GCNet, asinh_scales: tuple[float, ...], states: np
         raise ValueError("this G&CNet already has asinh features")
     new = GCNet(dataclasses.replace(model.config, asinh_scales=tuple(asinh_scales)))
     old_state, n = model.state_dict(), model.config.inputs
-    new.load_state_dict({k: v for k, v in old_state.items() if k not in ("input_mean", "input_scale", "mlp.0.weight")},
-                        strict=False)
+    new.load_state_dict(
+        {k: v for k, v in old_state.items() if k not in ("input_mean", "input_scale", "mlp.0.weight")}, strict=False
+    )
     new.set_normalisation(states)
     new.input_mean[:n], new.input_scale[:n] = old_state["input_mean"], old_state["input_scale"]
     new._first_linear().weight.zero_()
@@ -112,8 +121,10 @@ def add_goal_inputs(model: GCNet, goals: np.ndarray, asinh_scale: float = 1000.0
     new = GCNet(dataclasses.replace(cfg, inputs=8, asinh_scales=scales))
     old_state = model.state_dict()
     old_first, new_first = model._first_linear(), new._first_linear()
-    new.load_state_dict({k: v for k, v in old_state.items()
-                         if k not in ("input_mean", "input_scale", "mlp.0.weight", "mlp.0.bias")}, strict=False)
+    new.load_state_dict(
+        {k: v for k, v in old_state.items() if k not in ("input_mean", "input_scale", "mlp.0.weight", "mlp.0.bias")},
+        strict=False,
+    )
     # Feature columns: [state 6, goal 2] then, with asinh features, [asinh state 6, asinh goal 2].
     old_cols = [0, 1, 2, 3, 4, 5] + ([8, 9, 10, 11, 12, 13] if scales else [])
     goal_cols = [6, 7] + ([14, 15] if scales else [])

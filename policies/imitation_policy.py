@@ -17,25 +17,50 @@ holds the provenance (algorithm, command, seeds, samples, expert queries).
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from .mlp import FORMAT, FORMAT_VERSION, MLPConfig, MLPNetwork, MLPPolicy, canonical_tensors, mlp_tensors, \
-    np_activation, parse_header, read_network, write_network
+from .mlp import (
+    FORMAT,
+    FORMAT_VERSION,
+    MLPConfig,
+    MLPNetwork,
+    MLPPolicy,
+    canonical_tensors,
+    mlp_tensors,
+    np_activation,
+    parse_header,
+    read_network,
+    write_network,
+)
 from .model_files import model_files
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ACTIVATIONS", "ImitationPolicy", "save_mlp_policy", "load_mlp_policy",
-           "model_files"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "ACTIVATIONS",
+    "ImitationPolicy",
+    "save_mlp_policy",
+    "load_mlp_policy",
+    "model_files",
+]
 
 ACTIVATIONS = {name: np_activation(name) for name in ("softplus", "relu", "tanh")}
 """The hidden activations an exported SB3 policy may have (those ``train.imitation_il`` can export)."""
 
 
-def save_mlp_policy(path: str | Path, layers: Sequence[tuple[np.ndarray, np.ndarray]], input_mean: np.ndarray,
-                    input_scale: np.ndarray, activation: str = "softplus", metadata: Mapping[str, Any] | None = None,
-                    log_std: np.ndarray | None = None) -> tuple[Path, Path]:
+def save_mlp_policy(
+    path: str | Path,
+    layers: Sequence[tuple[np.ndarray, np.ndarray]],
+    input_mean: np.ndarray,
+    input_scale: np.ndarray,
+    activation: str = "softplus",
+    metadata: Mapping[str, Any] | None = None,
+    log_std: np.ndarray | None = None,
+) -> tuple[Path, Path]:
     """Write ``path.safetensors`` and ``path.json`` (see the module docstring); returns both paths.
 
     ``layers`` are ``(weight (out, in), bias (out,))`` pairs, the last one the action
@@ -51,8 +76,16 @@ def save_mlp_policy(path: str | Path, layers: Sequence[tuple[np.ndarray, np.ndar
     inputs, outputs = f32[0][0].shape[1], f32[-1][0].shape[0]
     if log_std is not None:
         tensors["log_std"] = np.asarray(log_std, dtype=np.float32).reshape(outputs)
-    config = MLPConfig(int(inputs), int(outputs), tuple(int(w.shape[0]) for w, _ in f32[:-1]), activation, "clip",
-                       action_low=(0.0,) * outputs, action_high=(1.0,) * outputs, metadata=dict(metadata or {}))
+    config = MLPConfig(
+        int(inputs),
+        int(outputs),
+        tuple(int(w.shape[0]) for w, _ in f32[:-1]),
+        activation,
+        "clip",
+        action_low=(0.0,) * outputs,
+        action_high=(1.0,) * outputs,
+        metadata=dict(metadata or {}),
+    )
     return write_network(path, config, tensors, default=_json_default)
 
 
@@ -101,7 +134,7 @@ class ImitationPolicy(MLPPolicy):
         super().__init__(network, name or self.metadata.get("name") or "imitation")
 
     @classmethod
-    def load(cls, path: str | Path, name: str | None = None) -> "ImitationPolicy":
+    def load(cls, path: str | Path, name: str | None = None) -> ImitationPolicy:
         """The policy at prefix ``path`` (``.json`` + ``.safetensors``); see :func:`load_mlp_policy`."""
         header, tensors = load_mlp_policy(path)
         return cls(header, tensors, name)

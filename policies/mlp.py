@@ -30,18 +30,35 @@ torch module's ``state_dict``, ``mlp.{2i}.*``; sigmoid output) and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from .base import Policy, check_observation
 from .model_files import read_model, write_model
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "LEGACY_FORMATS", "OUTPUT_MAPS", "ACTIVATION_NAMES", "np_activation",
-           "MLPConfig", "MLPNetwork", "parse_header", "canonical_tensors", "from_state_dict", "expand_inputs", "check_tensors", "mlp_tensors",
-           "read_network", "write_network", "MLPPolicy"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "LEGACY_FORMATS",
+    "OUTPUT_MAPS",
+    "ACTIVATION_NAMES",
+    "np_activation",
+    "MLPConfig",
+    "MLPNetwork",
+    "parse_header",
+    "canonical_tensors",
+    "from_state_dict",
+    "expand_inputs",
+    "check_tensors",
+    "mlp_tensors",
+    "read_network",
+    "write_network",
+    "MLPPolicy",
+]
 
 FORMAT = "quad2d-mlp"
 FORMAT_VERSION = 1
@@ -96,11 +113,16 @@ class MLPConfig:
         if scales and (len(scales) != self.inputs or not all(c > 0 and math.isfinite(c) for c in scales)):
             raise ValueError(f"asinh_scales must be empty or {self.inputs} positive numbers, got {scales!r}")
         low, high = tuple(float(v) for v in self.action_low), tuple(float(v) for v in self.action_high)
-        if self.output == "clip" and (len(low) != self.outputs or len(high) != self.outputs
-                                      or not all(a <= b for a, b in zip(low, high))):
+        if self.output == "clip" and (
+            len(low) != self.outputs or len(high) != self.outputs or not all(a <= b for a, b in zip(low, high))
+        ):
             raise ValueError("action_low/action_high must be `outputs` numbers with low <= high")
-        for name, value in (("hidden", tuple(int(h) for h in self.hidden)), ("asinh_scales", scales),
-                            ("action_low", low), ("action_high", high)):
+        for name, value in (
+            ("hidden", tuple(int(h) for h in self.hidden)),
+            ("asinh_scales", scales),
+            ("action_low", low),
+            ("action_high", high),
+        ):
             object.__setattr__(self, name, value)
 
     @property
@@ -110,9 +132,16 @@ class MLPConfig:
 
     def description(self) -> dict[str, Any]:
         """The JSON description of this config (the weights' sha256 is added on writing)."""
-        config = {"inputs": self.inputs, "outputs": self.outputs, "hidden": list(self.hidden),
-                  "activation": self.activation, "asinh_scales": list(self.asinh_scales), "output": self.output,
-                  "action_low": list(self.action_low), "action_high": list(self.action_high)}
+        config = {
+            "inputs": self.inputs,
+            "outputs": self.outputs,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "asinh_scales": list(self.asinh_scales),
+            "output": self.output,
+            "action_low": list(self.action_low),
+            "action_high": list(self.action_high),
+        }
         return {"format": FORMAT, "version": FORMAT_VERSION, "config": config, "metadata": dict(self.metadata)}
 
 
@@ -171,8 +200,9 @@ def check_tensors(config: MLPConfig, tensors: Mapping[str, Any], source: str) ->
     found = {k: tuple(np.shape(v)) for k, v in tensors.items() if k != "log_std"}
     if found != expected:
         wrong = sorted(set(found) ^ set(expected)) or sorted(k for k in found if found[k] != expected[k])
-        raise ValueError(f"{source}: the weights do not match the architecture in the description: "
-                         f"{', '.join(wrong)} differ")
+        raise ValueError(
+            f"{source}: the weights do not match the architecture in the description: {', '.join(wrong)} differ"
+        )
     bad = sorted(k for k, v in tensors.items() if not np.all(np.isfinite(np.asarray(v))))
     if bad:
         raise ValueError(f"{source}: non-finite weights in {bad}")
@@ -191,14 +221,23 @@ class MLPNetwork:
     """(weight (in, out), bias (out,)) per linear layer, for row-vector products ``x @ W + b``."""
 
     @classmethod
-    def from_tensors(cls, config: MLPConfig, tensors: Mapping[str, Any]) -> "MLPNetwork":
+    def from_tensors(cls, config: MLPConfig, tensors: Mapping[str, Any]) -> MLPNetwork:
         """The network of ``tensors`` (current names, NumPy arrays of any float dtype)."""
         n = len(config.hidden) + 1
         # Transposed once, and copied so that BLAS sees the same contiguous layout on every load.
-        layers = tuple((np.asarray(tensors[f"layers.{i}.weight"], np.float64).T.copy(),
-                        np.asarray(tensors[f"layers.{i}.bias"], np.float64)) for i in range(n))
-        return cls(config, np.asarray(tensors["input_mean"], np.float64),
-                   np.asarray(tensors["input_scale"], np.float64), layers)
+        layers = tuple(
+            (
+                np.asarray(tensors[f"layers.{i}.weight"], np.float64).T.copy(),
+                np.asarray(tensors[f"layers.{i}.bias"], np.float64),
+            )
+            for i in range(n)
+        )
+        return cls(
+            config,
+            np.asarray(tensors["input_mean"], np.float64),
+            np.asarray(tensors["input_scale"], np.float64),
+            layers,
+        )
 
 
 def read_network(path: str | Path, kind: str = "network") -> tuple[MLPNetwork, dict, dict[str, np.ndarray]]:
@@ -216,8 +255,9 @@ def read_network(path: str | Path, kind: str = "network") -> tuple[MLPNetwork, d
     return MLPNetwork.from_tensors(config, tensors), header, tensors
 
 
-def write_network(path: str | Path, config: MLPConfig, tensors: Mapping[str, np.ndarray],
-                  default: Callable[[Any], Any] | None = None) -> tuple[Path, Path]:
+def write_network(
+    path: str | Path, config: MLPConfig, tensors: Mapping[str, np.ndarray], default: Callable[[Any], Any] | None = None
+) -> tuple[Path, Path]:
     """Write ``tensors`` (current names, NumPy, stored in their own dtypes) and ``config``'s description."""
     from safetensors.numpy import save_file
 
@@ -251,8 +291,12 @@ class MLPPolicy(Policy):
         self._inv_asinh = 1.0 / np.asarray(self._asinh) if self._asinh else None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        if (type(obs) is np.ndarray and obs.shape == self._one_shape and obs.dtype == np.float64
-                and math.isfinite(obs @ obs)):  # one finite state, checked in one call (else: the full check)
+        if (
+            type(obs) is np.ndarray
+            and obs.shape == self._one_shape
+            and obs.dtype == np.float64
+            and math.isfinite(obs @ obs)
+        ):  # one finite state, checked in one call (else: the full check)
             return self._act_one(obs) if self._fold else self._forward(obs)
         obs = check_observation(obs, self.network.config.inputs)
         return self._act_one(obs) if self._fold and obs.ndim == 1 else self._forward(obs)
@@ -282,8 +326,9 @@ class MLPPolicy(Policy):
         return np.array([min(max(v, lo), hi) for v, lo, hi in zip(z, self._low.tolist(), self._high.tolist())])
 
 
-def mlp_tensors(layers: Sequence[tuple[np.ndarray, np.ndarray]], mean: np.ndarray,
-                scale: np.ndarray) -> dict[str, np.ndarray]:
+def mlp_tensors(
+    layers: Sequence[tuple[np.ndarray, np.ndarray]], mean: np.ndarray, scale: np.ndarray
+) -> dict[str, np.ndarray]:
     """The current format's tensors of ``layers`` ((weight (out, in), bias) pairs) and the normalisation."""
     tensors = {"input_mean": np.asarray(mean), "input_scale": np.asarray(scale)}
     for i, (w, b) in enumerate(layers):

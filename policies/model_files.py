@@ -12,8 +12,9 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Mapping, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -62,8 +63,9 @@ def _file_mode() -> int:
     return 0o666 & ~umask
 
 
-def write_model(path: str | Path, save: Callable[[str], None], header: dict,
-                default: Callable[[Any], Any] | None = None) -> tuple[Path, Path]:
+def write_model(
+    path: str | Path, save: Callable[[str], None], header: dict, default: Callable[[Any], Any] | None = None
+) -> tuple[Path, Path]:
     """Write the weights (``save(weights_path)``), then the description ``header`` with their sha256.
 
     safetensors writes its file with mode 0600; it gets the usual mode for a new
@@ -73,8 +75,7 @@ def write_model(path: str | Path, save: Callable[[str], None], header: dict,
     weights.parent.mkdir(parents=True, exist_ok=True)
     save(str(weights))
     os.chmod(weights, _file_mode())
-    text = json.dumps(json_safe({**header, HASH_KEY: sha256_file(weights)}), indent=2, allow_nan=False,
-                      default=default)
+    text = json.dumps(json_safe({**header, HASH_KEY: sha256_file(weights)}), indent=2, allow_nan=False, default=default)
     meta.write_text(text)
     return weights, meta
 
@@ -103,8 +104,9 @@ def read_description(path: str | Path, kind: str) -> tuple[Path, Path, dict]:
     return weights, meta, header
 
 
-def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
-               load: Callable[[str], Mapping[str, Any]]) -> tuple[T, dict, Mapping[str, Any], Path, Path]:
+def read_model(
+    path: str | Path, kind: str, parse: Callable[[dict], T], load: Callable[[str], Mapping[str, Any]]
+) -> tuple[T, dict, Mapping[str, Any], Path, Path]:
     """(parsed description, raw description, tensors, weights path, description path) of the model at ``path``.
 
     ``parse`` turns the description's JSON object into the loader's config and
@@ -130,6 +132,8 @@ def read_model(path: str | Path, kind: str, parse: Callable[[dict], T],
         raise ValueError(f"{kind} weights file {weights} holds non-finite weights (NaN or inf) in {bad}")
     recorded = header.get(HASH_KEY)
     if recorded is not None and sha256_file(weights) != recorded:
-        raise ValueError(f"{kind} weights file {weights} does not match the sha256 recorded in {meta} "
-                         "(the file was changed or replaced)")
+        raise ValueError(
+            f"{kind} weights file {weights} does not match the sha256 recorded in {meta} "
+            "(the file was changed or replaced)"
+        )
     return config, header, tensors, weights, meta

@@ -29,8 +29,15 @@ from quad2d_env.courses import Course
 from .base import Policy
 from .course_tracking import CourseRows, check_course_observation
 
-__all__ = ["PassVelocityPlanner", "PlannerSpec", "ClosedFormPassVelocities", "WaypointPolicy",
-           "planned_velocities", "max_acceleration", "check_gate_index"]
+__all__ = [
+    "PassVelocityPlanner",
+    "PlannerSpec",
+    "ClosedFormPassVelocities",
+    "WaypointPolicy",
+    "planned_velocities",
+    "max_acceleration",
+    "check_gate_index",
+]
 
 
 @runtime_checkable
@@ -49,10 +56,15 @@ PlannerSpec = PassVelocityPlanner | Callable[[Course], PassVelocityPlanner]
 
 
 def check_gate_index(course: Course, gate_index: int) -> int:
-    if isinstance(gate_index, bool) or not isinstance(gate_index, (int, np.integer)) \
-            or not 0 <= gate_index < course.num_waypoints:
-        raise ValueError(f"gate_index must be an integer in [0, {course.num_waypoints - 1}] for course "
-                         f"{course.name!r}, got {gate_index!r}")
+    if (
+        isinstance(gate_index, bool)
+        or not isinstance(gate_index, (int, np.integer))
+        or not 0 <= gate_index < course.num_waypoints
+    ):
+        raise ValueError(
+            f"gate_index must be an integer in [0, {course.num_waypoints - 1}] for course "
+            f"{course.name!r}, got {gate_index!r}"
+        )
     return int(gate_index)
 
 
@@ -61,8 +73,10 @@ def planned_velocities(planner: PassVelocityPlanner) -> np.ndarray:
     course = planner.course
     v = np.array([planner.pass_velocity(k) for k in range(course.num_waypoints)], dtype=float).reshape(-1, 2)
     if not np.all(np.isfinite(v)):
-        raise ValueError(f"{type(planner).__name__} gave non-finite pass velocities for course {course.name!r}: "
-                         f"{v.round(3).tolist()}")
+        raise ValueError(
+            f"{type(planner).__name__} gave non-finite pass velocities for course {course.name!r}: "
+            f"{v.round(3).tolist()}"
+        )
     v[-1] = 0.0  # the last waypoint is a stop, whatever the planner says
     return v
 
@@ -147,8 +161,9 @@ class WaypointPolicy(Policy):
         dt: the environment's control period, s (the waypoint tracking predicts a step ahead).
     """
 
-    def __init__(self, network_policy, planner: PlannerSpec, name: str | None = None,
-                 dt: float = Quad2DConfig().dt) -> None:
+    def __init__(
+        self, network_policy, planner: PlannerSpec, name: str | None = None, dt: float = Quad2DConfig().dt
+    ) -> None:
         if not callable(getattr(network_policy, "act", None)):
             raise ValueError(f"network_policy needs an act(obs) method, got {type(network_policy).__name__}")
         self.network = network_policy
@@ -167,8 +182,10 @@ class WaypointPolicy(Policy):
             self.rows = CourseRows(None, dt)
             self._table = {}
         else:
-            raise ValueError(f"planner must be a PassVelocityPlanner (course, pass_velocity) or a factory "
-                             f"course -> planner, got {type(planner).__name__}")
+            raise ValueError(
+                f"planner must be a PassVelocityPlanner (course, pass_velocity) or a factory "
+                f"course -> planner, got {type(planner).__name__}"
+            )
         self._velocities = np.zeros((0, 0, 2))
 
     def set_courses(self, courses: Sequence[Course]) -> None:
@@ -179,8 +196,10 @@ class WaypointPolicy(Policy):
             known = self.rows.course
             assert known is not None  # the planner's course, planned in the constructor
             if any(c != known for c in courses):
-                raise ValueError(f"this policy's planner is for course {known.name!r}; give WaypointPolicy a "
-                                 "planner factory to fly other courses")
+                raise ValueError(
+                    f"this policy's planner is for course {known.name!r}; give WaypointPolicy a "
+                    "planner factory to fly other courses"
+                )
             self.rows.set_courses([known] * len(courses))  # equal courses share the one plan
             self._velocities = np.zeros((0, 0, 2))
             return
@@ -204,7 +223,7 @@ class WaypointPolicy(Policy):
             m = max(c.num_waypoints for c in self.rows.courses)
             self._velocities = np.zeros((n, m, 2))
             for i, c in enumerate(self.rows.courses):
-                self._velocities[i, :c.num_waypoints] = self._table[id(c)][1]
+                self._velocities[i, : c.num_waypoints] = self._table[id(c)][1]
         return np.concatenate([batch[:, :6], self._velocities[np.arange(n), gate]], axis=1)
 
     def act(self, obs: np.ndarray) -> np.ndarray:

@@ -50,9 +50,7 @@ class Kernel:
         """Advance every drone by one control period; drone 0's (reward, flags)."""
     def advance(self, action: object, /) -> int:
         """step() for the batch environments (strict shape (n, 2)); the number of finished drones."""
-    def step_env(
-        self, action: object, /
-    ) -> tuple[float, bool, bool, bool, bool, bool, float, float | None, float]:
+    def step_env(self, action: object, /) -> tuple[float, bool, bool, bool, bool, bool, float, float | None, float]:
         """step() for the single environment (strict shape); drone 0's (reward, terminated, truncated,
         arrived, failed, held, t, arrival_time or None, hold)."""
     def observe(self) -> None:

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ class QuadParams:
         """Throttle on both sides that balances gravity: (m g / 2 - F_min) / Delta F."""
         return (0.5 * self.mass * self.gravity - self.thrust_min) / self.thrust_range
 
-    def scaled(self, **factors: float) -> "QuadParams":
+    def scaled(self, **factors: float) -> QuadParams:
         """A copy with named parameters multiplied by the given factors."""
         unknown = set(factors) - {f.name for f in dataclasses.fields(self)}
         if unknown:
@@ -186,10 +187,27 @@ class Quad2DConfig:
         owner = "Quad2DConfig"
         if not isinstance(self.params, QuadParams):
             raise ValueError(f"{owner}.params must be a QuadParams, got {type(self.params).__name__}")
-        for name in ("dt", "delay", "motor_time_constant", "arrival_radius", "arrival_speed",
-                     "max_pitch", "max_episode_time", "hold_time", "power_weight", "failure_penalty",
-                     "shaping", "shaping_speed", "shaping_near", "shaping_discount", "throttle_limits", "target", "initial_box", "flight_box",
-                     "observation_bias"):
+        for name in (
+            "dt",
+            "delay",
+            "motor_time_constant",
+            "arrival_radius",
+            "arrival_speed",
+            "max_pitch",
+            "max_episode_time",
+            "hold_time",
+            "power_weight",
+            "failure_penalty",
+            "shaping",
+            "shaping_speed",
+            "shaping_near",
+            "shaping_discount",
+            "throttle_limits",
+            "target",
+            "initial_box",
+            "flight_box",
+            "observation_bias",
+        ):
             _check_finite(owner, name, getattr(self, name))
         _check_positive(owner, "dt", self.dt)
         if not isinstance(self.substeps, (int, np.integer)) or isinstance(self.substeps, bool) or self.substeps < 1:
@@ -218,7 +236,9 @@ class Quad2DConfig:
             raise ValueError(f"{owner}.target must be (x_t, z_t), got {self.target!r}")
         box = np.asarray(self.initial_box, dtype=float)
         if box.shape != (6, 2) or np.any(box[:, 0] > box[:, 1]):
-            raise ValueError(f"{owner}.initial_box must be 6 (low, high) pairs with low <= high, got {self.initial_box!r}")
+            raise ValueError(
+                f"{owner}.initial_box must be 6 (low, high) pairs with low <= high, got {self.initial_box!r}"
+            )
         for name in ("arrival_radius", "arrival_speed", "max_pitch", "max_episode_time"):
             _check_positive(owner, name, getattr(self, name))
         if len(self.flight_box) != 2 or min(self.flight_box) <= 0:
@@ -234,8 +254,9 @@ class Quad2DConfig:
         if not 0.0 < self.shaping_discount <= 1.0:
             raise ValueError(f"{owner}.shaping_discount must lie in (0, 1], got {self.shaping_discount!r}")
         if len(self.observation_bias) != 6:
-            raise ValueError(f"{owner}.observation_bias must hold 6 values [x, z, vx, vz, theta, q], "
-                             f"got {self.observation_bias!r}")
+            raise ValueError(
+                f"{owner}.observation_bias must hold 6 values [x, z, vx, vz, theta, q], got {self.observation_bias!r}"
+            )
         names = {f.name for f in dataclasses.fields(QuadParams)}
         for key, width in dict(self.param_noise).items():
             if key not in names:
@@ -301,10 +322,7 @@ def make_config(config: Quad2DConfig | None = None, **overrides: Any) -> Quad2DC
     par_kw = {k: v for k, v in overrides.items() if k in par_names}
     unknown = set(overrides) - cfg_names - par_names
     if unknown:
-        raise ValueError(
-            f"unknown Quad2DTarget-v0 option(s) {sorted(unknown)}; valid: "
-            f"{sorted(cfg_names | par_names)}"
-        )
+        raise ValueError(f"unknown Quad2DTarget-v0 option(s) {sorted(unknown)}; valid: {sorted(cfg_names | par_names)}")
     if par_kw:
         cfg_kw["params"] = dataclasses.replace(cfg_kw.get("params", base.params), **par_kw)
     return dataclasses.replace(base, **cfg_kw) if cfg_kw else base

@@ -51,8 +51,9 @@ def waypoint_observation_space(lookahead: int) -> spaces.Box:
     return spaces.Box(-np.inf, np.inf, shape=(6 + 2 * lookahead,), dtype=np.float32)
 
 
-def segment_passes(p0: np.ndarray, p1: np.ndarray, centre: np.ndarray,
-                   radius: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+def segment_passes(
+    p0: np.ndarray, p1: np.ndarray, centre: np.ndarray, radius: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray]:
     """Whether segments ``p0 -> p1`` (``(k, 2)``) come within ``radius`` of ``centre`` (``(k, 2)``).
 
     Returns ``(hit, s)``: ``hit`` (bool, ``(k,)``) and ``s`` in [0, 1], where along each
@@ -82,11 +83,14 @@ def check_course(course: Course, config: Quad2DConfig) -> Course:
     if len(bad):
         k = int(bad[0])
         what = "the start" if k == 0 else f"waypoint {k - 1}"
-        raise ValueError(f"course {course.name!r}: waypoint {k} is further than flight_box={config.flight_box} "
-                         f"from {what} (|dx|, |dz| = {legs[k].round(3).tolist()}); the drone would fail there")
+        raise ValueError(
+            f"course {course.name!r}: waypoint {k} is further than flight_box={config.flight_box} "
+            f"from {what} (|dx|, |dz| = {legs[k].round(3).tolist()}); the drone would fail there"
+        )
     if abs(course.start[4]) > config.max_pitch:
-        raise ValueError(f"course {course.name!r}: start pitch {course.start[4]:g} rad exceeds "
-                         f"max_pitch={config.max_pitch:g} rad")
+        raise ValueError(
+            f"course {course.name!r}: start pitch {course.start[4]:g} rad exceeds max_pitch={config.max_pitch:g} rad"
+        )
     return course
 
 
@@ -129,10 +133,18 @@ class CourseEpisodes:
         max_steps: the step limit, ``config.max_episode_steps`` by default.
     """
 
-    def __init__(self, config: Quad2DConfig, num_envs: int, course: CourseSpec = RANDOM, lookahead: int = 1,
-                 progress_weight: float = 1.0, gate_bonus: float = 1.0,
-                 random_options: Mapping[str, Any] | None = None, autoreset: bool = False,
-                 max_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        config: Quad2DConfig,
+        num_envs: int,
+        course: CourseSpec = RANDOM,
+        lookahead: int = 1,
+        progress_weight: float = 1.0,
+        gate_bonus: float = 1.0,
+        random_options: Mapping[str, Any] | None = None,
+        autoreset: bool = False,
+        max_steps: int | None = None,
+    ) -> None:
         if isinstance(lookahead, bool) or not isinstance(lookahead, (int, np.integer)) or lookahead < 0:
             raise ValueError(f"lookahead must be an integer >= 0 (waypoint offsets observed), got {lookahead!r}")
         for name, value in (("progress_weight", progress_weight), ("gate_bonus", gate_bonus)):
@@ -183,13 +195,15 @@ class CourseEpisodes:
             spec = options["course"]
             many = isinstance(spec, (list, tuple))
             if many and len(spec) != self.num_envs:
-                raise ValueError(f"reset option 'course' must be one course or {self.num_envs} (one per drone), "
-                                 f"got {len(spec)}")
+                raise ValueError(
+                    f"reset option 'course' must be one course or {self.num_envs} (one per drone), got {len(spec)}"
+                )
             courses = [resolve_course(s, self.config) for s in (spec if many else [spec] * self.num_envs)]
         return courses, options.get("state")
 
-    def reset(self, idx: np.ndarray | None = None, courses: Sequence[CourseSpec] | None = None,
-              states: Any = None) -> None:
+    def reset(
+        self, idx: np.ndarray | None = None, courses: Sequence[CourseSpec] | None = None, states: Any = None
+    ) -> None:
         """Start new course episodes for drones ``idx`` (all by default).
 
         ``courses``: one checked spec per drone of ``idx`` (default: the constructor's);
@@ -201,8 +215,12 @@ class CourseEpisodes:
         if len(idx) == 0:
             return
         specs = [self.course] * len(idx) if courses is None else courses
-        drawn = [random_course(self.episodes.rngs[i], config=self.config, **self.random_options)
-                 if isinstance(spec, str) else spec for i, spec in zip(idx.tolist(), specs)]
+        drawn = [
+            random_course(self.episodes.rngs[i], config=self.config, **self.random_options)
+            if isinstance(spec, str)
+            else spec
+            for i, spec in zip(idx.tolist(), specs)
+        ]
         firsts = np.array([c.gates[0] for c in drawn])
         if states is None:
             starts = np.array([c.start for c in drawn])
@@ -229,9 +247,9 @@ class CourseEpisodes:
             g = self.courses[i].gates
             self._target[i] = g[k]
             self._last[i] = k == len(g) - 1
-            offsets = np.diff(g[k:k + 1 + self.lookahead], axis=0).ravel()
+            offsets = np.diff(g[k : k + 1 + self.lookahead], axis=0).ravel()
             self._ahead[i] = 0.0
-            self._ahead[i, :len(offsets)] = offsets
+            self._ahead[i, : len(offsets)] = offsets
 
     # -- stepping --------------------------------------------------------------
     def observe(self) -> np.ndarray:
@@ -251,8 +269,12 @@ class CourseEpisodes:
         and ``done`` their mask.
         """
         sim = self.sim
-        if not (type(actions) is np.ndarray and actions.shape in self._action_shapes
-                and (actions.dtype == np.float32 or actions.dtype == np.float64) and actions.flags.c_contiguous):
+        if not (
+            type(actions) is np.ndarray
+            and actions.shape in self._action_shapes
+            and (actions.dtype == np.float32 or actions.dtype == np.float64)
+            and actions.flags.c_contiguous
+        ):
             actions = check_actions(actions, self.num_envs)
         p0, target, last = self._pos, self._target.copy(), self._last.copy()
         sim.step(actions)

@@ -52,20 +52,25 @@ class Course:
             raise ValueError(f"Course.name must be a non-empty string, got {self.name!r}")
         gates = np.array(self.gates, dtype=float)
         if gates.ndim != 2 or gates.shape[1] != 2 or len(gates) < 1 or not np.all(np.isfinite(gates)):
-            raise ValueError(f"course {self.name!r}: gates must be a finite (M, 2) array of (x, z) "
-                             f"with M >= 1, got shape {gates.shape}")
+            raise ValueError(
+                f"course {self.name!r}: gates must be a finite (M, 2) array of (x, z) "
+                f"with M >= 1, got shape {gates.shape}"
+            )
         radius = float(self.radius)
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f"course {self.name!r}: radius must be a finite number > 0 m, got {self.radius!r}")
         start = np.array(self.start, dtype=float)
         if start.shape != (6,) or not np.all(np.isfinite(start)):
-            raise ValueError(f"course {self.name!r}: start must be 6 finite numbers [x, z, vx, vz, theta, q], "
-                             f"got {self.start!r}")
+            raise ValueError(
+                f"course {self.name!r}: start must be 6 finite numbers [x, z, vx, vz, theta, q], got {self.start!r}"
+            )
         legs = np.linalg.norm(np.diff(gates, axis=0), axis=1)
         if np.any(legs <= 2 * radius):
             k = int(np.argmax(legs <= 2 * radius))
-            raise ValueError(f"course {self.name!r}: waypoints {k} and {k + 1} are {legs[k]:.3g} m apart, "
-                             f"not more than 2 * radius = {2 * radius:.3g} m (the gates would overlap)")
+            raise ValueError(
+                f"course {self.name!r}: waypoints {k} and {k + 1} are {legs[k]:.3g} m apart, "
+                f"not more than 2 * radius = {2 * radius:.3g} m (the gates would overlap)"
+            )
         gates.flags.writeable = False
         start.flags.writeable = False
         object.__setattr__(self, "gates", gates)
@@ -80,32 +85,41 @@ class Course:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Course):
             return NotImplemented
-        return (self.name == other.name and self.radius == other.radius
-                and np.array_equal(self.gates, other.gates) and np.array_equal(self.start, other.start))
+        return (
+            self.name == other.name
+            and self.radius == other.radius
+            and np.array_equal(self.gates, other.gates)
+            and np.array_equal(self.start, other.start)
+        )
 
     # Mutable-looking arrays inside: compare, do not hash. mypy cannot express an unhashable class
     # (python/mypy#4266); typeshed declares list and dict the same way.
     __hash__ = None  # type: ignore[assignment]
 
 
-def _named(name: str, start_xz: tuple[float, float], gates: list[tuple[float, float]],
-           radius: float = 0.5) -> Course:
+def _named(name: str, start_xz: tuple[float, float], gates: list[tuple[float, float]], radius: float = 0.5) -> Course:
     return Course(name, np.array(gates), radius, hover_state(*start_xz))
 
 
 # Fixed courses, inside +-10 m of the origin (the paper's initial-position box, well inside the
 # default 30 m flight box), each starting at rest: they are the evaluation set, so never change them.
-NAMED_COURSES: Mapping[str, Course] = MappingProxyType({
-    c.name: c for c in (
-        # Weave left to right through gates alternating 2 m above and below the line, stop at the end.
-        _named("slalom", (-10.0, 0.0), [(-6.0, 2.0), (-2.0, -2.0), (2.0, 2.0), (6.0, -2.0), (10.0, 0.0)]),
-        # Climb 13 m over an arc and dive back down to stop at the starting height.
-        _named("climb_dive", (-9.0, -6.0), [(-6.0, -2.0), (-3.0, 4.0), (0.0, 7.0), (3.0, 4.0), (6.0, -2.0),
-                                            (9.0, -6.0)]),
-        # Long horizontal legs with reversals: the drone must turn back at every gate.
-        _named("zigzag", (-6.0, -6.0), [(6.0, -3.0), (-6.0, 0.0), (6.0, 3.0), (-6.0, 6.0)]),
-    )
-})
+NAMED_COURSES: Mapping[str, Course] = MappingProxyType(
+    {
+        c.name: c
+        for c in (
+            # Weave left to right through gates alternating 2 m above and below the line, stop at the end.
+            _named("slalom", (-10.0, 0.0), [(-6.0, 2.0), (-2.0, -2.0), (2.0, 2.0), (6.0, -2.0), (10.0, 0.0)]),
+            # Climb 13 m over an arc and dive back down to stop at the starting height.
+            _named(
+                "climb_dive",
+                (-9.0, -6.0),
+                [(-6.0, -2.0), (-3.0, 4.0), (0.0, 7.0), (3.0, 4.0), (6.0, -2.0), (9.0, -6.0)],
+            ),
+            # Long horizontal legs with reversals: the drone must turn back at every gate.
+            _named("zigzag", (-6.0, -6.0), [(6.0, -3.0), (-6.0, 0.0), (6.0, 3.0), (-6.0, 6.0)]),
+        )
+    }
+)
 """The named courses by name: ``slalom``, ``climb_dive``, ``zigzag`` (read-only)."""
 
 
@@ -132,9 +146,16 @@ def _pair(value: tuple[_Number, _Number], what: str, integer: bool = False) -> t
     return lo, hi
 
 
-def random_course(rng_or_seed: np.random.Generator | int, *, num_waypoints: tuple[int, int] = (3, 6),
-                  spacing: tuple[float, float] = (3.0, 8.0), margin: float = 20.0, radius: float = 0.5,
-                  config: Quad2DConfig | None = None, max_tries: int = 1000) -> Course:
+def random_course(
+    rng_or_seed: np.random.Generator | int,
+    *,
+    num_waypoints: tuple[int, int] = (3, 6),
+    spacing: tuple[float, float] = (3.0, 8.0),
+    margin: float = 20.0,
+    radius: float = 0.5,
+    config: Quad2DConfig | None = None,
+    max_tries: int = 1000,
+) -> Course:
     """A course drawn from this distribution (the same course for the same seed or generator state):
 
     - the area: ``flight_box`` around ``target`` of ``config`` (default :class:`Quad2DConfig`)
@@ -157,21 +178,28 @@ def random_course(rng_or_seed: np.random.Generator | int, *, num_waypoints: tupl
     elif isinstance(rng_or_seed, (int, np.integer)) and not isinstance(rng_or_seed, bool) and rng_or_seed >= 0:
         rng, name = np.random.default_rng(int(rng_or_seed)), f"random-{int(rng_or_seed)}"
     else:
-        raise ValueError(f"random_course: rng_or_seed must be a numpy Generator or a non-negative int, "
-                         f"got {rng_or_seed!r}")
+        raise ValueError(
+            f"random_course: rng_or_seed must be a numpy Generator or a non-negative int, got {rng_or_seed!r}"
+        )
     m_lo, m_hi = _pair(num_waypoints, "num_waypoints", integer=True)
     s_lo, s_hi = _pair(spacing, "spacing")
     config = Quad2DConfig() if config is None else config
     half = np.asarray(config.flight_box) - margin
     if not (math.isfinite(margin) and margin >= 0 and np.all(half > 0)):
-        raise ValueError(f"random_course: margin must be >= 0 m and leave an area inside "
-                         f"flight_box={config.flight_box}, got {margin!r}")
+        raise ValueError(
+            f"random_course: margin must be >= 0 m and leave an area inside "
+            f"flight_box={config.flight_box}, got {margin!r}"
+        )
     if s_hi > 2 * half.min():
-        raise ValueError(f"random_course: spacing up to {s_hi} m does not fit the area of half-widths "
-                         f"{half.tolist()} m (flight_box - margin); lower spacing or margin")
+        raise ValueError(
+            f"random_course: spacing up to {s_hi} m does not fit the area of half-widths "
+            f"{half.tolist()} m (flight_box - margin); lower spacing or margin"
+        )
     if not s_lo > 2 * radius:
-        raise ValueError(f"random_course: spacing must exceed 2 * radius = {2 * radius} m so that gates "
-                         f"do not overlap, got spacing={spacing!r}")
+        raise ValueError(
+            f"random_course: spacing must exceed 2 * radius = {2 * radius} m so that gates "
+            f"do not overlap, got spacing={spacing!r}"
+        )
     centre = np.asarray(config.target)
     start = centre + rng.uniform(-half, half)
     count = int(rng.integers(m_lo, m_hi + 1))

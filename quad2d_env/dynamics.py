@@ -43,8 +43,17 @@ def dynamics(state: np.ndarray, control: np.ndarray, params: QuadParams = QuadPa
     state = np.asarray(state, dtype=float)
     control = np.asarray(control, dtype=float)
     shape = np.broadcast_shapes(state.shape[:-1], control.shape[:-1]) + (6,)
-    terms = _rhs(state[..., 2], state[..., 3], state[..., 4], state[..., 5],
-                 control[..., 0], control[..., 1], params, np.sin, np.cos)
+    terms = _rhs(
+        state[..., 2],
+        state[..., 3],
+        state[..., 4],
+        state[..., 5],
+        control[..., 0],
+        control[..., 1],
+        params,
+        np.sin,
+        np.cos,
+    )
     out = np.empty(shape)
     for k, term in enumerate(terms):
         out[..., k] = term

@@ -17,7 +17,8 @@ environment reset with seed ``s + i``.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -26,8 +27,15 @@ from gymnasium.utils import seeding
 from .config import Quad2DConfig, QuadParams
 from .simulator import Simulator
 
-__all__ = ["Episodes", "DroneView", "observation_space", "action_space", "parse_reset_options", "seed_list",
-           "check_actions"]
+__all__ = [
+    "Episodes",
+    "DroneView",
+    "observation_space",
+    "action_space",
+    "parse_reset_options",
+    "seed_list",
+    "check_actions",
+]
 
 
 def observation_space() -> spaces.Box:
@@ -65,8 +73,9 @@ def _rows(value: Any, name: str, width: int, n: int, what: str) -> np.ndarray:
     return np.broadcast_to(arr, (n, width)).copy()
 
 
-def parse_reset_options(options: Mapping | None, config: Quad2DConfig,
-                        n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def parse_reset_options(
+    options: Mapping | None, config: Quad2DConfig, n: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The one rule for ``reset(options=...)``: ``state`` (absolute) and/or ``target``, per drone or shared.
 
     ``target`` alone draws the relative state from the box around it. A state
@@ -77,17 +86,21 @@ def parse_reset_options(options: Mapping | None, config: Quad2DConfig,
     unknown = set(options) - {"state", "target"}
     if unknown:
         raise ValueError(f"reset options may hold 'state' and 'target', got unknown {sorted(unknown)}")
-    targets = (_rows(options["target"], "target", 2, n, "(x_t, z_t)") if "target" in options else None)
-    states = (_rows(options["state"], "state", 6, n, "[x, z, vx, vz, theta, q]") if "state" in options else None)
+    targets = _rows(options["target"], "target", 2, n, "(x_t, z_t)") if "target" in options else None
+    states = _rows(options["state"], "state", 6, n, "[x, z, vx, vz, theta, q]") if "state" in options else None
     if states is not None:
         tg = targets if targets is not None else np.broadcast_to(np.asarray(config.target), (n, 2))
         rel = np.abs(states[:, :2] - tg)
         if np.any(rel > np.asarray(config.flight_box)):
-            raise ValueError(f"reset option 'state' puts the drone outside flight_box={config.flight_box} around "
-                             f"its target (|x - x_t|, |z - z_t| up to {rel.max(axis=0).round(3).tolist()})")
+            raise ValueError(
+                f"reset option 'state' puts the drone outside flight_box={config.flight_box} around "
+                f"its target (|x - x_t|, |z - z_t| up to {rel.max(axis=0).round(3).tolist()})"
+            )
         if np.any(np.abs(states[:, 4]) > config.max_pitch):
-            raise ValueError(f"reset option 'state' has |theta| > max_pitch={config.max_pitch:g} rad "
-                             f"(got {np.abs(states[:, 4]).max():g}); wrap theta into [-pi, pi]")
+            raise ValueError(
+                f"reset option 'state' has |theta| > max_pitch={config.max_pitch:g} rad "
+                f"(got {np.abs(states[:, 4]).max():g}); wrap theta into [-pi, pi]"
+            )
     return states, targets
 
 
@@ -114,8 +127,9 @@ class Episodes:
         max_steps: the step limit, ``config.max_episode_steps`` by default.
     """
 
-    def __init__(self, config: Quad2DConfig, num_envs: int, autoreset: bool = False,
-                 max_steps: int | None = None) -> None:
+    def __init__(
+        self, config: Quad2DConfig, num_envs: int, autoreset: bool = False, max_steps: int | None = None
+    ) -> None:
         self.config = config
         self.sim = Simulator(config, num_envs, max_steps=max_steps)
         self.num_envs = n = self.sim.num_envs
@@ -136,8 +150,9 @@ class Episodes:
             raise ValueError(f"need {self.num_envs} seeds, got {len(seeds)}")
         self.rngs = [seeding.np_random(s)[0] for s in seeds]
 
-    def reset(self, idx: np.ndarray | None = None, states: np.ndarray | None = None,
-              targets: np.ndarray | None = None) -> None:
+    def reset(
+        self, idx: np.ndarray | None = None, states: np.ndarray | None = None, targets: np.ndarray | None = None
+    ) -> None:
         """Start new episodes for drones ``idx`` (all by default); random states unless given."""
         idx = self._all if idx is None else np.asarray(idx)
         k = len(idx)
@@ -170,7 +185,7 @@ class Episodes:
     def _autoreset(self, idx: np.ndarray) -> None:
         """reset(idx) for the drones a step finished: idx is int64 and every array is already
         what the kernel takes, so without parameter noise it goes to the kernel directly."""
-        targets = self._target_rows[:len(idx)]
+        targets = self._target_rows[: len(idx)]
         states, params = self._draw(idx, targets)
         if params is None:
             self.sim._kernel.place(idx, states, targets, self.sim._reset_throttle)

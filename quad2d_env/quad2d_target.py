@@ -44,10 +44,12 @@ class _Drawing:
         from .rendering import FrameRenderer
 
         if self._renderer is None:
-            self._renderer = FrameRenderer(self.config, human=self.render_mode == "human",
-                                           fps=self.metadata["render_fps"])
-        return self._renderer.draw(self._sim.state0, self._sim.target0, self._sim.motor_throttles[0],
-                                   self._trail, self.t)
+            self._renderer = FrameRenderer(
+                self.config, human=self.render_mode == "human", fps=self.metadata["render_fps"]
+            )
+        return self._renderer.draw(
+            self._sim.state0, self._sim.target0, self._sim.motor_throttles[0], self._trail, self.t
+        )
 
     def close(self):
         if self._renderer is not None:
@@ -154,8 +156,13 @@ class Quad2DTargetEnv(_Drawing, gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
-    def __init__(self, render_mode: str | None = None, config: Quad2DConfig | None = None,
-                 outer_time_limit: bool = False, **overrides: Any) -> None:
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        config: Quad2DConfig | None = None,
+        outer_time_limit: bool = False,
+        **overrides: Any,
+    ) -> None:
         self.config = make_config(config, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
@@ -215,22 +222,44 @@ class Quad2DTargetEnv(_Drawing, gym.Env):
             reward, terminated, truncated, arrived, failed, held, t, arrival_time, hold = self._kernel_step(action)
         except TypeError:
             reward, terminated, truncated, arrived, failed, held, t, arrival_time, hold = self._kernel_step(
-                check_actions(action, 1))
+                check_actions(action, 1)
+            )
         if self.render_mode is not None:
             s = self._sim.state0
             self._trail.append((float(s[0]), float(s[1])))
             if self.render_mode == "human":
                 self.render()
         sim = self._sim
-        return sim.obs0.copy(), reward, terminated, truncated, {
-            "state": sim.state0.copy(), "target": sim.target0.copy(), "t": t, "arrived": arrived, "failed": failed,
-            "held": held, "arrival_time": arrival_time, "hold": hold}
+        return (
+            sim.obs0.copy(),
+            reward,
+            terminated,
+            truncated,
+            {
+                "state": sim.state0.copy(),
+                "target": sim.target0.copy(),
+                "t": t,
+                "arrived": arrived,
+                "failed": failed,
+                "held": held,
+                "arrival_time": arrival_time,
+                "hold": hold,
+            },
+        )
 
     def _info(self) -> dict:
         """The info of a reset: the episode's clocks at zero."""
         sim = self._sim
-        return {"state": sim.state0.copy(), "target": sim.target0.copy(), "t": 0.0, "arrived": False,
-                "failed": False, "held": False, "arrival_time": None, "hold": 0.0}
+        return {
+            "state": sim.state0.copy(),
+            "target": sim.target0.copy(),
+            "t": 0.0,
+            "arrived": False,
+            "failed": False,
+            "held": False,
+            "arrival_time": None,
+            "hold": 0.0,
+        }
 
 
 def make_registered(**kwargs: Any) -> Quad2DTargetEnv:
@@ -238,6 +267,8 @@ def make_registered(**kwargs: Any) -> Quad2DTargetEnv:
     ``max_episode_steps`` (its ``TimeLimit`` wrapper, 2000 steps = 20 s by default), so that
     ``env.spec`` reports the limit in force."""
     if "max_episode_time" in kwargs:
-        raise ValueError("gymnasium.make('Quad2DTarget-v0') takes the episode limit as max_episode_steps "
-                         f"(control periods of dt), not max_episode_time={kwargs['max_episode_time']!r}")
+        raise ValueError(
+            "gymnasium.make('Quad2DTarget-v0') takes the episode limit as max_episode_steps "
+            f"(control periods of dt), not max_episode_time={kwargs['max_episode_time']!r}"
+        )
     return Quad2DTargetEnv(outer_time_limit=True, **kwargs)

@@ -127,17 +127,33 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
-    def __init__(self, course: CourseSpec = RANDOM, lookahead: int = 1, progress_weight: float = 1.0,
-                 gate_bonus: float = 1.0, random_options: Mapping[str, Any] | None = None,
-                 render_mode: str | None = None, config: Quad2DConfig | None = None,
-                 outer_time_limit: bool = False, **overrides: Any) -> None:
+    def __init__(
+        self,
+        course: CourseSpec = RANDOM,
+        lookahead: int = 1,
+        progress_weight: float = 1.0,
+        gate_bonus: float = 1.0,
+        random_options: Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+        config: Quad2DConfig | None = None,
+        outer_time_limit: bool = False,
+        **overrides: Any,
+    ) -> None:
         self.config = make_config(config, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
         # Made by gymnasium.make, the TimeLimit wrapper (max_episode_steps) is the one limit.
-        self._episodes = CourseEpisodes(self.config, 1, course, lookahead, progress_weight, gate_bonus,
-                                        random_options, max_steps=_NO_LIMIT if outer_time_limit else None)
+        self._episodes = CourseEpisodes(
+            self.config,
+            1,
+            course,
+            lookahead,
+            progress_weight,
+            gate_bonus,
+            random_options,
+            max_steps=_NO_LIMIT if outer_time_limit else None,
+        )
         self._sim = self._episodes.sim
         self.action_space = action_space()
         self.observation_space = waypoint_observation_space(self._episodes.lookahead)
@@ -179,8 +195,18 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
         e = self._episodes
         out: dict[str, Any] = {"state": self._sim.state0.copy(), "target": self._sim.target0.copy()}
         if info is None:  # after reset: nothing has happened yet
-            out.update(gate=0, passed=False, gates_passed=0, completed=False, course_time=None, t=0.0,
-                       arrived=False, held=False, hold=0.0, failed=False)
+            out.update(
+                gate=0,
+                passed=False,
+                gates_passed=0,
+                completed=False,
+                course_time=None,
+                t=0.0,
+                arrived=False,
+                held=False,
+                hold=0.0,
+                failed=False,
+            )
             return out
         for key in ("passed", "completed", "arrived", "held", "failed"):
             out[key] = bool(info[key][0])
@@ -200,6 +226,8 @@ def make_registered(**kwargs: Any) -> Quad2DWaypointsEnv:
     """``gymnasium.make("Quad2DWaypoints-v0")``'s entry point: the episode limit is gymnasium's
     ``max_episode_steps`` (its ``TimeLimit`` wrapper), so that ``env.spec`` reports the limit in force."""
     if "max_episode_time" in kwargs:
-        raise ValueError("gymnasium.make('Quad2DWaypoints-v0') takes the episode limit as max_episode_steps "
-                         f"(control periods of dt), not max_episode_time={kwargs['max_episode_time']!r}")
+        raise ValueError(
+            "gymnasium.make('Quad2DWaypoints-v0') takes the episode limit as max_episode_steps "
+            f"(control periods of dt), not max_episode_time={kwargs['max_episode_time']!r}"
+        )
     return Quad2DWaypointsEnv(outer_time_limit=True, **kwargs)

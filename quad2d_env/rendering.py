@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -25,9 +25,12 @@ def _headless_fallback() -> None:
     os.environ["SDL_VIDEODRIVER"] = "dummy"
     if not _WARNED_HEADLESS:
         _WARNED_HEADLESS = True
-        warnings.warn("render_mode='human' but there is no display (DISPLAY is unset): frames go to SDL's dummy "
-                      "driver and nothing is shown; use render_mode='rgb_array' to get the frames",
-                      RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            "render_mode='human' but there is no display (DISPLAY is unset): frames go to SDL's dummy "
+            "driver and nothing is shown; use render_mode='rgb_array' to get the frames",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 class FrameRenderer:
@@ -57,11 +60,19 @@ class FrameRenderer:
 
     def _px(self, x: float, z: float, target: np.ndarray) -> tuple[int, int]:
         scale = self.size / (2 * self.half_width)
-        return (int(round((x - target[0]) * scale + self.size / 2)),
-                int(round(self.size / 2 - (z - target[1]) * scale)))
+        return (
+            int(round((x - target[0]) * scale + self.size / 2)),
+            int(round(self.size / 2 - (z - target[1]) * scale)),
+        )
 
-    def draw(self, state: np.ndarray, target: np.ndarray, throttles: np.ndarray,
-             trail: Sequence[tuple[float, float]], t: float):
+    def draw(
+        self,
+        state: np.ndarray,
+        target: np.ndarray,
+        throttles: np.ndarray,
+        trail: Sequence[tuple[float, float]],
+        t: float,
+    ):
         pg = self._pg
         surf = self.surface
         surf.fill((250, 250, 250))
@@ -107,9 +118,15 @@ class FrameRenderer:
             self._pg.display.quit()
 
 
-def plot_trajectory(t: np.ndarray, states: np.ndarray, controls: np.ndarray | None = None,
-                    target: Sequence[float] = (0.0, 0.0), label: str | None = None, axes=None,
-                    path: str | os.PathLike | None = None):
+def plot_trajectory(
+    t: np.ndarray,
+    states: np.ndarray,
+    controls: np.ndarray | None = None,
+    target: Sequence[float] = (0.0, 0.0),
+    label: str | None = None,
+    axes=None,
+    path: str | os.PathLike | None = None,
+):
     """Plot a flight: position path (x-z), pitch against time, both throttles against time.
 
     Args:
@@ -151,8 +168,7 @@ def plot_trajectory(t: np.ndarray, states: np.ndarray, controls: np.ndarray | No
             raise ValueError(f"controls must have shape ({len(t)} or {len(t) - 1}, 2), got {controls.shape}")
         tc = t[: len(controls)]
         ax_u.step(tc, controls[:, 0], where="post", color=line.get_color(), label=f"u1 {label or ''}".strip())
-        ax_u.step(tc, controls[:, 1], where="post", color=line.get_color(), ls="--",
-                  label=f"u2 {label or ''}".strip())
+        ax_u.step(tc, controls[:, 1], where="post", color=line.get_color(), ls="--", label=f"u2 {label or ''}".strip())
         ax_u.set_ylim(-0.05, 1.05)
         ax_u.legend(loc="best", fontsize=8)
     ax_u.set(xlabel="t [s]", ylabel="throttle")

@@ -26,8 +26,14 @@ class Quad2DTargetSB3VecEnv(VecEnv):
     this object's own attributes.
     """
 
-    def __init__(self, num_envs: int = 1, config: Quad2DConfig | None = None, seed: int | None = None,
-                 symmetric_actions: bool = False, **overrides: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Quad2DConfig | None = None,
+        seed: int | None = None,
+        symmetric_actions: bool = False,
+        **overrides: Any,
+    ) -> None:
         self.config = make_config(config, **overrides)
         self.episodes = Episodes(self.config, num_envs, autoreset=True)
         # symmetric_actions: SB3's preferred Box(-1, 1), mapped to throttles by (a + 1) / 2.
@@ -96,8 +102,10 @@ class Quad2DTargetSB3VecEnv(VecEnv):
         for i in self._indices(indices):
             method = getattr(self._views[i], method_name, None)
             if method is None or not callable(method):
-                raise AttributeError(f"drone {i} of Quad2DTargetSB3VecEnv has no method {method_name!r}; "
-                                     "per-drone methods: pending_commands")
+                raise AttributeError(
+                    f"drone {i} of Quad2DTargetSB3VecEnv has no method {method_name!r}; "
+                    "per-drone methods: pending_commands"
+                )
             out.append(method(*args, **kwargs))
         return out
 

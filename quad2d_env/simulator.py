@@ -142,10 +142,28 @@ class Simulator:
             "hold_steps": config.hold_steps,
             "terminate_on_arrival": float(config.terminate_on_arrival),
         }
-        self._kernel = _sim.Kernel(task, self._state, self._coef, self._ring, self._target,
-                                   self.obs, self.reward, self.flags, self.steps, self.arrival_step, self.inside,
-                                   self.terminated, self.truncated, self.arrived, self.failed, self.held,
-                                   self.t, self.arrival_time, self.hold, self.done)
+        self._kernel = _sim.Kernel(
+            task,
+            self._state,
+            self._coef,
+            self._ring,
+            self._target,
+            self.obs,
+            self.reward,
+            self.flags,
+            self.steps,
+            self.arrival_step,
+            self.inside,
+            self.terminated,
+            self.truncated,
+            self.arrived,
+            self.failed,
+            self.held,
+            self.t,
+            self.arrival_time,
+            self.hold,
+            self.done,
+        )
         self._kernel.max_threads = default_threads()
         self._reset_throttle = float(config.reset_throttle)  # the config is frozen
         # Views the single environment reads every step without indexing cost.
@@ -203,8 +221,7 @@ class Simulator:
         order = (self._kernel.head + np.arange(d)) % d
         return self._ring[order][:, :, idx].transpose(2, 0, 1).copy()
 
-    def reset(self, index, states: np.ndarray, targets: np.ndarray,
-              params: list[QuadParams] | None = None) -> None:
+    def reset(self, index, states: np.ndarray, targets: np.ndarray, params: list[QuadParams] | None = None) -> None:
         """Place drones ``index`` (int, slice, mask or index array) at absolute ``states``.
 
         The delay line and the motors are filled with the config's reset
@@ -241,9 +258,7 @@ class Simulator:
         except TypeError:
             arr = np.ascontiguousarray(action, dtype=np.float64)
             if arr.size != 2 * self.num_envs:
-                raise ValueError(
-                    f"action must have shape ({self.num_envs}, 2), got {np.shape(action)}"
-                ) from None
+                raise ValueError(f"action must have shape ({self.num_envs}, 2), got {np.shape(action)}") from None
             return self._kernel.step(arr)
 
 
@@ -258,15 +273,19 @@ def carry_forward(config: Quad2DConfig, states: np.ndarray, commands: np.ndarray
     states = np.atleast_2d(np.asarray(states, dtype=float))
     commands = np.asarray(commands, dtype=float)
     if commands.ndim != 3 or commands.shape[0] != len(states) or commands.shape[2] != 2:
-        raise ValueError(f"commands must have shape ({len(states)}, m, 2) for {len(states)} states, "
-                         f"got {commands.shape}")
+        raise ValueError(
+            f"commands must have shape ({len(states)}, m, 2) for {len(states)} states, got {commands.shape}"
+        )
     if config.motor_time_constant > 0:
-        raise ValueError("carry_forward models no motor lag: the motor state is not part of the 6 states; "
-                         f"got motor_time_constant={config.motor_time_constant!r}")
+        raise ValueError(
+            "carry_forward models no motor lag: the motor state is not part of the 6 states; "
+            f"got motor_time_constant={config.motor_time_constant!r}"
+        )
     if len(states) == 0 or commands.shape[1] == 0:
         return states.copy()
-    step_config = dataclasses.replace(config, dt=config.physics_dt, substeps=1, delay=0.0, param_noise={},
-                                      observation_bias=(0.0,) * 6)
+    step_config = dataclasses.replace(
+        config, dt=config.physics_dt, substeps=1, delay=0.0, param_noise={}, observation_bias=(0.0,) * 6
+    )
     sim = Simulator(step_config, len(states))
     sim.reset(slice(None), states, np.zeros((len(states), 2)))
     for j in range(commands.shape[1]):

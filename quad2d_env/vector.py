@@ -10,7 +10,8 @@ observation of the finished episode is in the info.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -41,9 +42,11 @@ def config_with_limit(config: Quad2DConfig | None, max_episode_steps: int | None
         raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
     limit = make_config(cfg, max_episode_time=int(max_episode_steps) * cfg.dt)
     if "max_episode_time" in overrides and limit.max_episode_steps != cfg.max_episode_steps:
-        raise ValueError(f"max_episode_time={overrides['max_episode_time']!r} s contradicts "
-                         f"max_episode_steps={max_episode_steps} (gymnasium's limit, registered default 2000); "
-                         "pass max_episode_steps alone")
+        raise ValueError(
+            f"max_episode_time={overrides['max_episode_time']!r} s contradicts "
+            f"max_episode_steps={max_episode_steps} (gymnasium's limit, registered default 2000); "
+            "pass max_episode_steps alone"
+        )
     return limit
 
 
@@ -60,8 +63,14 @@ class Quad2DTargetVectorEnv(_GymVectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": None}
 
-    def __init__(self, num_envs: int = 1, config: Quad2DConfig | None = None,
-                 max_episode_steps: int | None = None, render_mode: str | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Quad2DConfig | None = None,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
         if render_mode is not None:
             raise ValueError("the batched Quad2DTarget-v0 does not render; use the single environment")
         self.config = config_with_limit(config, max_episode_steps, overrides)

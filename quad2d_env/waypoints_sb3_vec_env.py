@@ -31,15 +31,25 @@ class Quad2DWaypointsSB3VecEnv(Quad2DTargetSB3VecEnv):
     # episode calls (reset, seed) are overridden here, its step_wait uses only step().
     episodes: CourseEpisodes  # type: ignore[assignment]
 
-    def __init__(self, num_envs: int = 1, course: CourseSpec = RANDOM, lookahead: int = 1,
-                 progress_weight: float = 1.0, gate_bonus: float = 1.0,
-                 random_options: Mapping[str, Any] | None = None, config: Quad2DConfig | None = None,
-                 seed: int | None = None, symmetric_actions: bool = False, **overrides: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        course: CourseSpec = RANDOM,
+        lookahead: int = 1,
+        progress_weight: float = 1.0,
+        gate_bonus: float = 1.0,
+        random_options: Mapping[str, Any] | None = None,
+        config: Quad2DConfig | None = None,
+        seed: int | None = None,
+        symmetric_actions: bool = False,
+        **overrides: Any,
+    ) -> None:
         # The target VecEnv's constructor sets the config, action space and seeding; its episodes
         # are replaced by course episodes, whose drones the per-drone views then read.
         super().__init__(num_envs, config, seed, symmetric_actions, **overrides)
-        self.episodes = CourseEpisodes(self.config, num_envs, course, lookahead, progress_weight, gate_bonus,
-                                       random_options, autoreset=True)
+        self.episodes = CourseEpisodes(
+            self.config, num_envs, course, lookahead, progress_weight, gate_bonus, random_options, autoreset=True
+        )
         self._views = [self.episodes.episodes.view(i) for i in range(num_envs)]
         self.observation_space = waypoint_observation_space(self.episodes.lookahead)
 

@@ -39,15 +39,25 @@ class Quad2DWaypointsVectorEnv(Quad2DTargetVectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": None}
 
-    def __init__(self, num_envs: int = 1, course: CourseSpec = RANDOM, lookahead: int = 1,
-                 progress_weight: float = 1.0, gate_bonus: float = 1.0,
-                 random_options: Mapping[str, Any] | None = None, config: Quad2DConfig | None = None,
-                 max_episode_steps: int | None = None, render_mode: str | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        course: CourseSpec = RANDOM,
+        lookahead: int = 1,
+        progress_weight: float = 1.0,
+        gate_bonus: float = 1.0,
+        random_options: Mapping[str, Any] | None = None,
+        config: Quad2DConfig | None = None,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
         # The target environment's constructor sets the config (one episode limit), the action
         # spaces and the gymnasium-version conventions; its episodes are replaced by course episodes.
         super().__init__(num_envs, config, max_episode_steps, render_mode, **overrides)
-        self.episodes = CourseEpisodes(self.config, num_envs, course, lookahead, progress_weight, gate_bonus,
-                                       random_options, autoreset=True)
+        self.episodes = CourseEpisodes(
+            self.config, num_envs, course, lookahead, progress_weight, gate_bonus, random_options, autoreset=True
+        )
         self.single_observation_space = waypoint_observation_space(self.episodes.lookahead)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._masks = {"_" + key: self._ones for key in _INFO_KEYS}

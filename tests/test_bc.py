@@ -30,8 +30,9 @@ def splits():
 
 
 def test_training_reduces_the_loss(splits):
-    model, history, report = train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0),
-                                            progress=False)
+    model, history, report = train_gcnet_bc(
+        splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0), progress=False
+    )
     assert history.epoch.iloc[0] == 0  # the untrained network
     assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
     assert history.train_loss.iloc[-1] < 0.2 * history.train_loss.iloc[0]
@@ -42,13 +43,14 @@ def test_training_reduces_the_loss(splits):
 def test_training_is_deterministic_for_a_seed(splits):
     a = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
     b = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), seed=3), progress=False)[0]
-    for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+    for (ka, va), (_, vb) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(va, vb), ka
 
 
 def test_trained_model_reloads_to_identical_outputs(splits, tmp_path):
-    model, _, report = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16, 16)), metadata={"eps": 0.2},
-                                      progress=False)
+    model, _, report = train_gcnet_bc(
+        splits, BCConfig(epochs=1, hidden=(16, 16)), metadata={"eps": 0.2}, progress=False
+    )
     save_gcnet(model, tmp_path / "bc")
     loaded = load_gcnet(tmp_path / "bc")
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
@@ -57,8 +59,9 @@ def test_trained_model_reloads_to_identical_outputs(splits, tmp_path):
 
 
 def test_early_stopping_keeps_the_best_epoch(splits):
-    model, history, report = train_gcnet_bc(splits, BCConfig(epochs=40, patience=1, lr=0.05, hidden=(16,)),
-                                            progress=False)
+    model, history, report = train_gcnet_bc(
+        splits, BCConfig(epochs=40, patience=1, lr=0.05, hidden=(16,)), progress=False
+    )
     assert len(history) < 41
     val_mae = report.set_index("split").loc["val", ["mae_u1", "mae_u2"]].to_numpy()
     best = history.loc[history.val_mse.idxmin(), ["val_mae_u1", "val_mae_u2"]].to_numpy(float)
@@ -66,9 +69,10 @@ def test_early_stopping_keeps_the_best_epoch(splits):
 
 
 def test_bf16_training_learns_as_fp32_does_and_keeps_float32_weights(splits):
-    runs = {p: train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0, precision=p),
-                              progress=False)
-            for p in ("fp32", "bf16")}
+    runs = {
+        p: train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), seed=0, precision=p), progress=False)
+        for p in ("fp32", "bf16")
+    }
     model, history, report = runs["bf16"]
     assert all(p.dtype == torch.float32 for p in model.mlp.parameters())
     assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
@@ -107,8 +111,9 @@ def test_a_checkpoint_from_before_a_new_setting_resumes_with_its_default(splits,
     assert history.epoch.tolist() == [0, 1, 2]
     with pytest.raises(ValueError, match="other settings"):
         torch.save(old, ckpt)
-        train_gcnet_bc(splits, BCConfig(epochs=2, hidden=(16,), seed=1, precision="bf16"),
-                       progress=False, checkpoint=ckpt)
+        train_gcnet_bc(
+            splits, BCConfig(epochs=2, hidden=(16,), seed=1, precision="bf16"), progress=False, checkpoint=ckpt
+        )
 
 
 def test_bad_training_input_is_refused(splits):
@@ -149,8 +154,9 @@ def test_a_checkpoint_of_other_settings_is_refused(splits, tmp_path):
 
 
 def test_l1_training_lowers_the_mean_absolute_error_it_optimises(splits):
-    model, history, report = train_gcnet_bc(splits, BCConfig(epochs=10, lr=3e-3, loss="l1", hidden=(32, 32)),
-                                      progress=False)
+    model, history, report = train_gcnet_bc(
+        splits, BCConfig(epochs=10, lr=3e-3, loss="l1", hidden=(32, 32)), progress=False
+    )
     assert history.val_loss.iloc[-1] < 0.3 * history.val_loss.iloc[0]
     mae = report.set_index("split").loc["val", ["mae_u1", "mae_u2"]].mean()
     assert mae == pytest.approx(history.val_loss.min(), rel=1e-4)  # the best epoch is kept
@@ -159,12 +165,21 @@ def test_l1_training_lowers_the_mean_absolute_error_it_optimises(splits):
 def test_fine_tuning_starts_from_the_given_network_and_keeps_its_normalisation(splits):
     first = train_gcnet_bc(splits, BCConfig(epochs=3, lr=3e-3, hidden=(32,)), progress=False)[0]
     mean = first.input_mean.clone()
-    tuned, history, _ = train_gcnet_bc({"train": splits["val"], "val": splits["test"]},
-                                 BCConfig(epochs=1, lr=1e-4, hidden=(32,)), init=first, progress=False)
+    tuned, history, _ = train_gcnet_bc(
+        {"train": splits["val"], "val": splits["test"]},
+        BCConfig(epochs=1, lr=1e-4, hidden=(32,)),
+        init=first,
+        progress=False,
+    )
     assert torch.equal(tuned.input_mean, mean)
     first_asinh = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(16,), asinh_scales=(1.0,) * 6), progress=False)[0]
-    tuned = train_gcnet_bc(splits, BCConfig(epochs=1), {"bc": {"hidden": [100, 100, 100], "asinh_scales": []}},
-                     init=first_asinh, progress=False)[0]
+    tuned = train_gcnet_bc(
+        splits,
+        BCConfig(epochs=1),
+        {"bc": {"hidden": [100, 100, 100], "asinh_scales": []}},
+        init=first_asinh,
+        progress=False,
+    )[0]
     assert tuned.config.metadata["bc"]["hidden"] == [16]  # the record names what was trained
     assert tuned.config.metadata["bc"]["asinh_scales"] == [1.0] * 6
     fresh = train_gcnet_bc(splits, BCConfig(epochs=1, hidden=(32,)), progress=False)[1]
@@ -179,10 +194,26 @@ def test_training_command_combines_datasets_and_reports_each(tmp_path):
 
     near = ((-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-0.3, 0.3), (-1.0, 1.0))
     for name, box in (("box", PAPER_INITIAL_BOX), ("near", near)):
-        generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=box),
-                 tmp_path / name, workers=1, progress=False, log=lambda m: None)
-    report = main(["--data", str(tmp_path / "box"), str(tmp_path / "near"), "--out", str(tmp_path / "net"),
-                   "--epochs", "1", "--hidden", "8"])
+        generate(
+            DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=box),
+            tmp_path / name,
+            workers=1,
+            progress=False,
+            log=lambda m: None,
+        )
+    report = main(
+        [
+            "--data",
+            str(tmp_path / "box"),
+            str(tmp_path / "near"),
+            "--out",
+            str(tmp_path / "net"),
+            "--epochs",
+            "1",
+            "--hidden",
+            "8",
+        ]
+    )
     assert report.split.tolist() == ["train", "val", "test", "test:near"]
     assert (report.pairs == [8 * 20, 1 * 20, 1 * 20, 1 * 20]).all()  # 20 pairs: 21 nodes less the final one
     meta = _json.loads((tmp_path / "net.json").read_text())["metadata"]
@@ -192,8 +223,9 @@ def test_training_command_combines_datasets_and_reports_each(tmp_path):
 
 def test_training_with_asinh_features_learns_and_saves_them(splits, tmp_path):
     scales = (0.1, 0.1, 0.1, 0.1, 0.05, 0.5)
-    model, history, _ = train_gcnet_bc(splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), asinh_scales=scales),
-                                 progress=False)
+    model, history, _ = train_gcnet_bc(
+        splits, BCConfig(epochs=15, lr=3e-3, hidden=(32, 32), asinh_scales=scales), progress=False
+    )
     assert model.config.asinh_scales == scales and model.mlp[0].in_features == 12
     assert history.val_mse.iloc[-1] < 0.2 * history.val_mse.iloc[0]
     save_gcnet(model, tmp_path / "net")
@@ -209,8 +241,12 @@ def test_fine_tuning_with_new_asinh_features_starts_from_the_same_function(split
     wide = add_asinh_features(first, (0.1, 0.1, 0.1, 0.1, 0.05, 0.5), states)
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
     np.testing.assert_allclose(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs), atol=1e-12)
-    tuned, history, _ = train_gcnet_bc({"train": splits["val"], "val": splits["test"]},
-                                 BCConfig(epochs=2, lr=1e-3, hidden=(32,)), init=wide, progress=False)
+    tuned, history, _ = train_gcnet_bc(
+        {"train": splits["val"], "val": splits["test"]},
+        BCConfig(epochs=2, lr=1e-3, hidden=(32,)),
+        init=wide,
+        progress=False,
+    )
     assert tuned.mlp[0].weight[:, 6:].abs().max() > 0  # the new features are learnt
     assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
     with pytest.raises(ValueError, match="already has asinh"):
@@ -229,8 +265,12 @@ def test_widening_a_network_keeps_its_function_and_fine_tuning_uses_the_new_unit
     assert [m.out_features for m in wide.mlp if isinstance(m, torch.nn.Linear)] == [32, 24, 2]
     obs = splits["test"][list(STATE_NAMES)].to_numpy()
     np.testing.assert_array_equal(GCNetPolicy(wide).act(obs), GCNetPolicy(first).act(obs))
-    tuned, history, _ = train_gcnet_bc({"train": splits["val"], "val": splits["test"]},
-                                 BCConfig(epochs=2, lr=1e-3, hidden=(32, 24)), init=wide, progress=False)
+    tuned, history, _ = train_gcnet_bc(
+        {"train": splits["val"], "val": splits["test"]},
+        BCConfig(epochs=2, lr=1e-3, hidden=(32, 24)),
+        init=wide,
+        progress=False,
+    )
     assert tuned.mlp[-1].weight[:, 16:].abs().max() > 0  # the new units now reach the outputs
     assert history.val_mse.iloc[-1] < history.val_mse.iloc[0]
     for bad in ((8, 16), (32,), (32, 24, 8)):
@@ -242,8 +282,12 @@ def _labels_table(tmp_path):
     """A train.gcnet_dagger labels table: two rounds, one failed solve."""
     states = _pairs(6, 4)
     table = states[list(STATE_NAMES)].assign(
-        round=[1, 1, 1, 2, 2, 2], solved=[True, False, True, True, True, True], cause="",
-        fresh_u1=states["u1"].where([True, False, True, True, True, True]), fresh_u2=states["u2"])
+        round=[1, 1, 1, 2, 2, 2],
+        solved=[True, False, True, True, True, True],
+        cause="",
+        fresh_u1=states["u1"].where([True, False, True, True, True, True]),
+        fresh_u2=states["u2"],
+    )
     path = tmp_path / "run.labels.parquet"
     table.to_parquet(path)
     return table, path
@@ -265,13 +309,35 @@ def test_training_command_widens_its_init_and_adds_dagger_labels(tmp_path):
     from expert.dataset import DatasetSpec, generate
     from train.bc import main
 
-    generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
-             tmp_path / "box", workers=1, progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
+        tmp_path / "box",
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     _, labels = _labels_table(tmp_path)
     main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "small"), "--epochs", "1", "--hidden", "8"])
-    main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "wide"), "--epochs", "1", "--hidden", "12",
-          "--init", str(tmp_path / "small"), "--dagger-labels", str(labels), "--dagger-rounds", "1",
-          "--label-weight", "3"])
+    main(
+        [
+            "--data",
+            str(tmp_path / "box"),
+            "--out",
+            str(tmp_path / "wide"),
+            "--epochs",
+            "1",
+            "--hidden",
+            "12",
+            "--init",
+            str(tmp_path / "small"),
+            "--dagger-labels",
+            str(labels),
+            "--dagger-rounds",
+            "1",
+            "--label-weight",
+            "3",
+        ]
+    )
     meta = _json.loads((tmp_path / "wide.json").read_text())
     assert meta["config"]["hidden"] == [12] and meta["metadata"]["bc"]["hidden"] == [12]
     assert meta["metadata"]["dagger_labels"] == {"path": str(labels), "rounds": 1, "weight": 3, "labels": 2}
@@ -289,19 +355,53 @@ def test_training_command_takes_the_labels_of_several_dagger_runs(tmp_path, caps
     from expert.dataset import DatasetSpec, generate
     from train.bc import main
 
-    generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
-             tmp_path / "box", workers=1, progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
+        tmp_path / "box",
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     _, first = _labels_table(tmp_path)
     second = tmp_path / "other.labels.parquet"
     shutil.copy(first, second)
-    main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "both"), "--epochs", "1", "--hidden", "8",
-          "--dagger-labels", str(first), str(second), "--dagger-rounds", "1"])
+    main(
+        [
+            "--data",
+            str(tmp_path / "box"),
+            "--out",
+            str(tmp_path / "both"),
+            "--epochs",
+            "1",
+            "--hidden",
+            "8",
+            "--dagger-labels",
+            str(first),
+            str(second),
+            "--dagger-rounds",
+            "1",
+        ]
+    )
     meta = _json.loads((tmp_path / "both.json").read_text())["metadata"]
-    assert meta["dagger_labels"] == {"paths": [str(first), str(second)], "labels_per_file": [2, 2],
-                                     "rounds": 1, "weight": 1, "labels": 4}
+    assert meta["dagger_labels"] == {
+        "paths": [str(first), str(second)],
+        "labels_per_file": [2, 2],
+        "rounds": 1,
+        "weight": 1,
+        "labels": 4,
+    }
     with pytest.raises(SystemExit):
-        main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "x"),
-              "--dagger-labels", str(first), str(tmp_path / "missing.parquet")])
+        main(
+            [
+                "--data",
+                str(tmp_path / "box"),
+                "--out",
+                str(tmp_path / "x"),
+                "--dagger-labels",
+                str(first),
+                str(tmp_path / "missing.parquet"),
+            ]
+        )
     assert "no labels file at " + str(tmp_path / "missing.parquet") in capsys.readouterr().err
 
 
@@ -312,8 +412,13 @@ def datasets(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("datasets")
     for name, seed in (("a", 3), ("b", 4)):
-        generate(DatasetSpec(n=10, eps=0.2, seed=seed, K=21, shard_size=5, library_size=0), root / name,
-                 workers=1, progress=False, log=lambda m: None)
+        generate(
+            DatasetSpec(n=10, eps=0.2, seed=seed, K=21, shard_size=5, library_size=0),
+            root / name,
+            workers=1,
+            progress=False,
+            log=lambda m: None,
+        )
     return root
 
 
@@ -348,9 +453,14 @@ def test_resume_on_other_data_is_refused_and_restart_starts_afresh(datasets, tmp
         raise RuntimeError("killed")
 
     with pytest.raises(RuntimeError, match="killed"):
-        train_gcnet_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
-                 checkpoint=tmp_path / "net.checkpoint.pt",
-                 data=data_key([manifest_a], [], {"dagger_rounds": None, "label_weight": 1}))
+        train_gcnet_bc(
+            splits_a,
+            BCConfig(epochs=3, hidden=(8,)),
+            progress=False,
+            on_epoch=killed,
+            checkpoint=tmp_path / "net.checkpoint.pt",
+            data=data_key([manifest_a], [], {"dagger_rounds": None, "label_weight": 1}),
+        )
     err = _refused(capsys, "--data", datasets / "b", "--out", out, "--epochs", 3, "--hidden", 8)
     assert "trained on other data" in err and "--restart" in err and not (tmp_path / "net.json").exists()
     _bc("--data", datasets / "a", "--out", out, "--epochs", 3, "--hidden", 8)  # the same data resumes
@@ -359,15 +469,22 @@ def test_resume_on_other_data_is_refused_and_restart_starts_afresh(datasets, tmp
     assert history.train_loss.iloc[1] == pytest.approx(first_epoch[0]["train_loss"], rel=1e-12)
     assert _meta(out)["dataset"] == str(datasets / "a") and len(_meta(out)["data_sha256"]) == 64
     with pytest.raises(RuntimeError, match="killed"):  # again, then rerun on b with --restart
-        train_gcnet_bc(splits_a, BCConfig(epochs=3, hidden=(8,)), progress=False, on_epoch=killed,
-                 checkpoint=tmp_path / "other.checkpoint.pt", data="a-key")
+        train_gcnet_bc(
+            splits_a,
+            BCConfig(epochs=3, hidden=(8,)),
+            progress=False,
+            on_epoch=killed,
+            checkpoint=tmp_path / "other.checkpoint.pt",
+            data="a-key",
+        )
     _bc("--data", datasets / "b", "--out", tmp_path / "other", "--epochs", 1, "--hidden", 8, "--restart")
     assert pd.read_csv(tmp_path / "other.history.csv").epoch.tolist() == [0, 1]
     assert _meta(tmp_path / "other")["dataset"] == str(datasets / "b")
 
 
 def test_incomplete_dataset_is_refused_unless_allow_incomplete_which_records_the_true_counts(
-        datasets, tmp_path, capsys):
+    datasets, tmp_path, capsys
+):
     import json as _json
     import shutil
 
@@ -388,8 +505,7 @@ def test_incomplete_dataset_is_refused_unless_allow_incomplete_which_records_the
     assert meta["trajectories"]["rows"] == 5 * 21 and "shards are missing" in meta["incomplete_datasets"][str(lost)][0]
 
 
-def test_existing_model_at_out_is_refused_unless_overwrite_and_files_keep_the_usual_mode(
-        datasets, tmp_path, capsys):
+def test_existing_model_at_out_is_refused_unless_overwrite_and_files_keep_the_usual_mode(datasets, tmp_path, capsys):
     import os
     import stat
 
@@ -413,12 +529,22 @@ def test_fine_tuning_a_network_of_another_eps_is_refused_unless_allow_mixed_eps(
 
     other = GCNet(GCNetConfig(hidden=(8,), metadata={"eps": 0.5}))
     save_gcnet(other, tmp_path / "eps0.5")
-    err = _refused(capsys, "--data", datasets / "a", "--init", tmp_path / "eps0.5", "--out", tmp_path / "net",
-                   "--epochs", 1)
+    err = _refused(
+        capsys, "--data", datasets / "a", "--init", tmp_path / "eps0.5", "--out", tmp_path / "net", "--epochs", 1
+    )
     assert "eps = 0.5" in err and "eps = 0.2" in err and "--allow-mixed-eps" in err
     assert not list(tmp_path.glob("net*"))
-    _bc("--data", datasets / "a", "--init", tmp_path / "eps0.5", "--out", tmp_path / "net", "--epochs", 1,
-        "--allow-mixed-eps")
+    _bc(
+        "--data",
+        datasets / "a",
+        "--init",
+        tmp_path / "eps0.5",
+        "--out",
+        tmp_path / "net",
+        "--epochs",
+        1,
+        "--allow-mixed-eps",
+    )
     assert _meta(tmp_path / "net")["mixed_eps"] == {"init": 0.5, "data": 0.2}
 
 
@@ -437,18 +563,21 @@ def test_datasets_of_different_eps_are_refused_even_when_one_manifest_lacks_eps(
     assert not list(tmp_path.glob("net*"))
 
 
-@pytest.mark.parametrize("args, phrase", [
-    (["--epochs", "0"], "--epochs must be >= 1, got 0"),
-    (["--lr", "nan"], "--lr must be a positive number, got nan"),
-    (["--lr=-1e-3"], "--lr must be a positive number"),
-    (["--batch-size", "0"], "--batch-size must be >= 1"),
-    (["--threads", "0"], "--threads must be >= 1"),
-    (["--patience", "-1"], "--patience must be >= 0"),
-    (["--hidden", "0"], "--hidden widths must be >= 1"),
-    (["--init", "{tmp}/nowhere"], "--init: G&CNet file missing"),
-    (["--data", "{tmp}/nowhere"], "--data: no expert dataset at"),
-    (["--out", "{tmp}"], "is a directory"),
-])
+@pytest.mark.parametrize(
+    "args, phrase",
+    [
+        (["--epochs", "0"], "--epochs must be >= 1, got 0"),
+        (["--lr", "nan"], "--lr must be a positive number, got nan"),
+        (["--lr=-1e-3"], "--lr must be a positive number"),
+        (["--batch-size", "0"], "--batch-size must be >= 1"),
+        (["--threads", "0"], "--threads must be >= 1"),
+        (["--patience", "-1"], "--patience must be >= 0"),
+        (["--hidden", "0"], "--hidden widths must be >= 1"),
+        (["--init", "{tmp}/nowhere"], "--init: G&CNet file missing"),
+        (["--data", "{tmp}/nowhere"], "--data: no expert dataset at"),
+        (["--out", "{tmp}"], "is a directory"),
+    ],
+)
 def test_user_errors_are_argparse_errors_naming_the_option(datasets, tmp_path, capsys, args, phrase):
     args = [a.format(tmp=tmp_path) for a in args]
     base = {"--data": str(datasets / "a"), "--out": str(tmp_path / "net")}
@@ -465,8 +594,13 @@ def test_empty_split_of_a_tiny_dataset_writes_its_mae_as_json_null(tmp_path):
 
     from expert.dataset import DatasetSpec, generate
 
-    generate(DatasetSpec(n=2, eps=0.2, seed=3, K=21, shard_size=5, library_size=0), tmp_path / "tiny",
-             workers=1, progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=2, eps=0.2, seed=3, K=21, shard_size=5, library_size=0),
+        tmp_path / "tiny",
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     _bc("--data", tmp_path / "tiny", "--out", tmp_path / "net", "--epochs", 1, "--hidden", 8)
     text = (tmp_path / "net.json").read_text()
     assert "NaN" not in text
@@ -480,8 +614,15 @@ def goal_dataset(tmp_path_factory):
     from expert.dataset import DatasetSpec, generate
 
     out = tmp_path_factory.mktemp("goal") / "fv"
-    generate(DatasetSpec(n=10, eps=0.2, seed=5, K=21, shard_size=5, library_size=0, final_speed=(0.5, 2.0),
-                         free_attitude=True), out, workers=1, progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(
+            n=10, eps=0.2, seed=5, K=21, shard_size=5, library_size=0, final_speed=(0.5, 2.0), free_attitude=True
+        ),
+        out,
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     return out
 
 
@@ -496,11 +637,23 @@ def test_goal_inputs_added_to_a_state_network_leave_its_controls_unchanged():
     assert input_names(goal.config)[-2:] == ("vx_f", "vz_f") and sum(p.numel() for p in goal.parameters()) <= 25_000
 
 
-def test_goal_training_reads_the_final_velocity_and_a_rest_dataset_gives_goal_zero(goal_dataset, datasets,
-                                                                                   tmp_path):
+def test_goal_training_reads_the_final_velocity_and_a_rest_dataset_gives_goal_zero(goal_dataset, datasets, tmp_path):
     out = tmp_path / "goal"
-    _bc("--data", goal_dataset, datasets / "a", "--goal", "--init", shipped_gcnet(0.2), "--out", out,
-        "--epochs", 1, "--hold-labels", "--hold-synthetic", 20)
+    _bc(
+        "--data",
+        goal_dataset,
+        datasets / "a",
+        "--goal",
+        "--init",
+        shipped_gcnet(0.2),
+        "--out",
+        out,
+        "--epochs",
+        1,
+        "--hold-labels",
+        "--hold-synthetic",
+        20,
+    )
     policy = GCNetPolicy.load(out)
     assert policy.config.inputs == 8 and policy.config.metadata["bc"]["goal"] is True
     assert policy.act(np.zeros(8)).shape == (2,)

@@ -35,8 +35,9 @@ def compare_gcnets(request):
 @pytest.mark.slow
 def test_candidate_gap_is_the_leaderboards_gap_on_the_same_starts(compare_gcnets, tmp_path, config):
     path = shipped_gcnet(0.2)
-    table = compare_gcnets.main([f"shipped={path}", "--n", "6", "--seeds", "3", "--robust-n", "0",
-                                 "--out", str(tmp_path / "c.csv")])
+    table = compare_gcnets.main(
+        [f"shipped={path}", "--n", "6", "--seeds", "3", "--robust-n", "0", "--out", str(tmp_path / "c.csv")]
+    )
     make = {"shipped": lambda cfg: GCNetPolicy.load(path, "shipped")}
     box = paper_box(make, config, n=6, seed=3, optimal_tf=optimal_tf_for_box(make, 6, 3, config))
     row = table.iloc[0]
@@ -65,16 +66,28 @@ def test_candidate_robustness_is_its_worst_leaderboard_robustness_case_on_the_ch
 
 def test_the_choice_ships_per_eps_the_candidate_closest_to_every_target_and_names_each_miss(compare_gcnets):
     def candidate(name, eps, held36, margin, p95, worst=99.0):
-        return {"candidate": name, "eps": eps, "held % @0 ms (seed 7)": 100.0, "held % @18 ms (seed 7)": 100.0,
-                "held % @36 ms (seed 7)": held36, "delay margin [ms]": margin, "median gap % (seed 7)": 0.1,
-                "p95 gap % (seed 7)": p95, "robustness worst % (seed 7)": worst}
+        return {
+            "candidate": name,
+            "eps": eps,
+            "held % @0 ms (seed 7)": 100.0,
+            "held % @18 ms (seed 7)": 100.0,
+            "held % @36 ms (seed 7)": held36,
+            "delay margin [ms]": margin,
+            "median gap % (seed 7)": 0.1,
+            "p95 gap % (seed 7)": p95,
+            "robustness worst % (seed 7)": worst,
+        }
 
-    table = pd.DataFrame([candidate("fast but shaky", 0.2, 40.0, 6.3, 0.9),
-                          candidate("holds", 0.2, 99.0, 80.0, 2.5),
-                          candidate("holds, slower", 0.2, 99.0, 90.0, 2.9),
-                          candidate("meets more, misses one by a mile", 0.2, 99.0, 80.0, 2.5, worst=0.0),
-                          candidate("close on three", 0.2, 97.0, 62.0, 3.1),
-                          candidate("eps 0.5, gap not a target", 0.5, 99.0, 70.0, 9.0, worst=90.0)])
+    table = pd.DataFrame(
+        [
+            candidate("fast but shaky", 0.2, 40.0, 6.3, 0.9),
+            candidate("holds", 0.2, 99.0, 80.0, 2.5),
+            candidate("holds, slower", 0.2, 99.0, 90.0, 2.9),
+            candidate("meets more, misses one by a mile", 0.2, 99.0, 80.0, 2.5, worst=0.0),
+            candidate("close on three", 0.2, 97.0, 62.0, 3.1),
+            candidate("eps 0.5, gap not a target", 0.5, 99.0, 70.0, 9.0, worst=90.0),
+        ]
+    )
     out = compare_gcnets.choose(table, seeds=[0, 7])
     assert list(out["targets met"]) == [5, 7, 7, 6, 4, 4]  # eps 0.5: five targets apply, robustness missed
     ship = out.set_index("candidate").ship
@@ -82,14 +95,17 @@ def test_the_choice_ships_per_eps_the_candidate_closest_to_every_target_and_name
     short = out.set_index("candidate").shortfall
     assert short["close on three"] < short["meets more, misses one by a mile"]  # 0.01 + 0.03 + 0.03 < 1
     misses = out.set_index("candidate").misses
-    assert "held % @36 ms 40 (target >= 98)" in misses["fast but shaky"] and "delay margin [ms] 6.3" in misses[
-        "fast but shaky"]
+    assert (
+        "held % @36 ms 40 (target >= 98)" in misses["fast but shaky"]
+        and "delay margin [ms] 6.3" in misses["fast but shaky"]
+    )
     assert misses["holds"] == "none" and misses["eps 0.5, gap not a target"].startswith("robustness worst % 90")
 
 
 def test_negative_robust_n_is_a_usage_error(compare_gcnets, capsys):
-    assert "--robust-n" in _usage_error(compare_gcnets.main, [f"shipped={shipped_gcnet(0.2)}", "--robust-n", "-1"],
-                                        capsys)
+    assert "--robust-n" in _usage_error(
+        compare_gcnets.main, [f"shipped={shipped_gcnet(0.2)}", "--robust-n", "-1"], capsys
+    )
 
 
 def _usage_error(main, argv, capsys) -> str:
@@ -107,9 +123,14 @@ def test_candidate_without_model_files_is_a_usage_error_naming_the_missing_file(
 
 def test_report_of_a_fine_tuned_network_states_where_a_stage_was_copied(request):
     report = _script(request, "report_models")
-    meta = {"command": "python -m train.bc --out data/c --init shipped/net",
-            "init": {"path": "shipped/net", "command": "python -m train.bc --out data/b --init data/a",
-                     "init": {"path": "data/a", "command": "python -m train.bc --out data/a"}}}
+    meta = {
+        "command": "python -m train.bc --out data/c --init shipped/net",
+        "init": {
+            "path": "shipped/net",
+            "command": "python -m train.bc --out data/b --init data/a",
+            "init": {"path": "data/a", "command": "python -m train.bc --out data/a"},
+        },
+    }
     assert report._init_chain(meta) == [
         "`python -m train.bc --out data/a`",
         "`python -m train.bc --out data/b --init data/a`, its output copied to `shipped/net`",
@@ -119,13 +140,19 @@ def test_report_of_a_fine_tuned_network_states_where_a_stage_was_copied(request)
 def test_report_of_a_dagger_network_names_the_round_that_was_shipped(request):
     report = _script(request, "report_models")
     dagger = "python -m train.gcnet_dagger --init a --out data/d --rounds 2"
-    assert report._copied_to({"command": dagger, "dagger": {"round": 1}}, "policies/models/net") == \
-        ", its round 1 (`data/d.round1.*`) copied to `policies/models/net.*`"
-    assert report._copied_to({"command": dagger, "dagger": {"round": 2}}, "policies/models/net") == \
-        ", its output copied to `policies/models/net.*`"  # the last round is OUT itself
+    assert (
+        report._copied_to({"command": dagger, "dagger": {"round": 1}}, "policies/models/net")
+        == ", its round 1 (`data/d.round1.*`) copied to `policies/models/net.*`"
+    )
+    assert (
+        report._copied_to({"command": dagger, "dagger": {"round": 2}}, "policies/models/net")
+        == ", its output copied to `policies/models/net.*`"
+    )  # the last round is OUT itself
     assert report._copied_to({"command": "python -m train.bc --out policies/models/net"}, "policies/models/net") == ""
-    meta = {"command": "python -m train.bc --out data/e --init shipped/net",
-            "init": {"path": "shipped/net", "command": dagger, "dagger": {"round": 1}}}
+    meta = {
+        "command": "python -m train.bc --out data/e --init shipped/net",
+        "init": {"path": "shipped/net", "command": dagger, "dagger": {"round": 1}},
+    }
     assert report._init_chain(meta) == [f"`{dagger}`, its round 1 (`data/d.round1.*`) copied to `shipped/net`"]
     # A stage that starts from a round's own files (--init OUT.roundR) was not copied anywhere.
     assert report._copied_to({"command": dagger, "dagger": {"round": 2}}, "data/d.round2") == ""
@@ -139,8 +166,14 @@ def mae_profile(request):
 def test_switch_nodes_are_both_neighbours_of_a_jump_and_never_span_two_trajectories(mae_profile):
     import pandas as pd
 
-    frame = pd.DataFrame({"traj_id": [0, 0, 0, 0, 1, 1], "node": [0, 1, 2, 3, 0, 1],
-                          "u1": [0.0, 0.1, 0.9, 0.9, 0.0, 0.0], "u2": [1.0, 1.0, 1.0, 0.2, 1.0, 1.0]})
+    frame = pd.DataFrame(
+        {
+            "traj_id": [0, 0, 0, 0, 1, 1],
+            "node": [0, 1, 2, 3, 0, 1],
+            "u1": [0.0, 0.1, 0.9, 0.9, 0.0, 0.0],
+            "u2": [1.0, 1.0, 1.0, 0.2, 1.0, 1.0],
+        }
+    )
     switch = mae_profile.switch_nodes(frame)
     np.testing.assert_array_equal(switch[:, 0], [False, True, True, False, False, False])
     np.testing.assert_array_equal(switch[:, 1], [False, False, True, True, False, False])  # 0.2 -> 1.0 across ids: no
@@ -214,8 +247,13 @@ def test_re_solving_from_a_stored_state_keeps_the_cost_to_go(label_consistency, 
     """Bellman's principle on the real expert: the rest of an optimal trajectory is optimal."""
     from expert.dataset import DatasetSpec, generate
 
-    generate(DatasetSpec(n=20, eps=0.2, K=41, shard_size=10, library_size=0), tmp_path, workers=1,
-             progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=20, eps=0.2, K=41, shard_size=10, library_size=0),
+        tmp_path,
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     table = label_consistency.run(tmp_path, 6, 0, [("shipped", shipped_gcnet(0.2))], workers=1)
     assert table["solved"].all()
     # Equal up to the grid (the fresh solve spreads the same K nodes over less time, which
@@ -252,8 +290,20 @@ def test_candidate_flight_test_gap_is_its_slowest_paper_flight_against_the_exper
 @pytest.mark.slow
 def test_training_speed_compares_each_mode_with_float32_on_the_same_network(request, tmp_path):
     bench = _script(request, "bench_training")
-    table = bench.main(["--rows", "2000", "--rounds", "1", "--batch-sizes", "256", "--threads", "1",
-                        "--out", str(tmp_path / "speed.csv")])
+    table = bench.main(
+        [
+            "--rows",
+            "2000",
+            "--rounds",
+            "1",
+            "--batch-sizes",
+            "256",
+            "--threads",
+            "1",
+            "--out",
+            str(tmp_path / "speed.csv"),
+        ]
+    )
     assert len(table) == 8 and set(table["precision"]) == {"fp32", "bf16"}  # two networks, four modes
     base = (table["precision"] == "fp32") & (table["denormals"] == "kept")
     assert (table.loc[base, "speed-up"] == 1).all() and (table["pairs / s"] > 0).all()
@@ -273,26 +323,53 @@ def test_a_regenerated_dataset_reproduces_the_stored_mae_and_a_changed_one_is_fl
     verify_datasets = _script(request, "verify_datasets")
     near = ((-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-0.3, 0.3), (-1.0, 1.0))
     for name, box in (("box", PAPER_INITIAL_BOX), ("near", near)):
-        generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=box),
-                 tmp_path / name, workers=1, progress=False, log=lambda m: None)
-    train(["--data", str(tmp_path / "box"), str(tmp_path / "near"), "--out", str(tmp_path / "net"),
-           "--epochs", "1", "--hidden", "8"])
+        generate(
+            DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=box),
+            tmp_path / name,
+            workers=1,
+            progress=False,
+            log=lambda m: None,
+        )
+    train(
+        [
+            "--data",
+            str(tmp_path / "box"),
+            str(tmp_path / "near"),
+            "--out",
+            str(tmp_path / "net"),
+            "--epochs",
+            "1",
+            "--hidden",
+            "8",
+        ]
+    )
     table = verify_datasets.verify(tmp_path / "net")
     assert table.split.tolist() == ["train", "val", "test", "test:near"]
     assert (table.status == "same").all() and (table.pairs == table["stored pairs"]).all()
     # The same command again gives the same solves: the check passes on a dataset made anew.
     shutil.rmtree(tmp_path / "near")
-    generate(DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=near),
-             tmp_path / "near", workers=2, progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=10, eps=0.2, seed=3, K=21, shard_size=5, library_size=0, box=near),
+        tmp_path / "near",
+        workers=2,
+        progress=False,
+        log=lambda m: None,
+    )
     assert (verify_datasets.verify(tmp_path / "net").status == "same").all()
     # Another seed is other solves: flagged, and a missing folder is named, not skipped.
     shutil.rmtree(tmp_path / "near")
-    generate(DatasetSpec(n=10, eps=0.2, seed=4, K=21, shard_size=5, library_size=0, box=near),
-             tmp_path / "near", workers=1, progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=10, eps=0.2, seed=4, K=21, shard_size=5, library_size=0, box=near),
+        tmp_path / "near",
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     assert verify_datasets.verify(tmp_path / "net").set_index("split").loc["test:near", "status"] == "differs"
     shutil.rmtree(tmp_path / "near")
     assert verify_datasets.verify(tmp_path / "net").set_index("split").loc["test:near", "status"] == (
-        "dataset not on this machine")
+        "dataset not on this machine"
+    )
 
 
 def test_verifying_a_missing_network_is_a_usage_error_naming_its_file(request, tmp_path, capsys):
@@ -304,13 +381,20 @@ def test_verifying_a_missing_network_is_a_usage_error_naming_its_file(request, t
 def test_test_mae_error_is_the_stored_mae_with_a_standard_error_over_trajectories(request, tmp_path):
     from expert.dataset import DatasetSpec, generate
     from policies.gcnet import load_gcnet
-    from train.bc import action_errors, load_splits, main as train_main
+    from train.bc import action_errors, load_splits
+    from train.bc import main as train_main
 
     error_script = _script(request, "mae_error")
-    generate(DatasetSpec(n=20, eps=0.2, seed=4, K=21, shard_size=10, library_size=0),
-             tmp_path / "box", workers=1, progress=False, log=lambda m: None)
-    report = train_main(["--data", str(tmp_path / "box"), "--out", str(tmp_path / "net"), "--epochs", "1",
-                         "--hidden", "8"])
+    generate(
+        DatasetSpec(n=20, eps=0.2, seed=4, K=21, shard_size=10, library_size=0),
+        tmp_path / "box",
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
+    report = train_main(
+        ["--data", str(tmp_path / "box"), "--out", str(tmp_path / "net"), "--epochs", "1", "--hidden", "8"]
+    )
     table = error_script.main([str(tmp_path / "net"), str(tmp_path / "box")])
     stored = report.set_index("split").loc["test"]
     row = table.iloc[0]
@@ -326,12 +410,18 @@ def test_test_mae_error_is_the_stored_mae_with_a_standard_error_over_trajectorie
 def test_pooled_test_mae_counts_each_datasets_trajectories_apart(request, tmp_path):
     from expert.dataset import DatasetSpec, generate
     from policies.gcnet import load_gcnet
-    from train.bc import action_errors, load_splits, main as train_main
+    from train.bc import action_errors, load_splits
+    from train.bc import main as train_main
 
     error_script = _script(request, "mae_error")
     for name, seed in (("a", 5), ("b", 6)):
-        generate(DatasetSpec(n=20, eps=0.2, seed=seed, K=21, shard_size=10, library_size=0),
-                 tmp_path / name, workers=1, progress=False, log=lambda m: None)
+        generate(
+            DatasetSpec(n=20, eps=0.2, seed=seed, K=21, shard_size=10, library_size=0),
+            tmp_path / name,
+            workers=1,
+            progress=False,
+            log=lambda m: None,
+        )
     train_main(["--data", str(tmp_path / "a"), "--out", str(tmp_path / "net"), "--epochs", "1", "--hidden", "8"])
     table = error_script.main([str(tmp_path / "net"), str(tmp_path / "a"), str(tmp_path / "b")])
     a, b, pooled = (table.iloc[i] for i in range(3))

@@ -1,5 +1,6 @@
 """Bad configuration is refused with a ValueError that names the field."""
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -92,8 +93,8 @@ def test_keyword_overrides_reach_the_physical_parameters():
 
 def test_config_is_frozen():
     cfg = Quad2DConfig()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.dt = 0.5  # type: ignore[misc]
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.params.mass = 1.0  # type: ignore[misc]
     assert np.allclose(cfg.initial_box[4], (-math.pi / 3, math.pi / 3))

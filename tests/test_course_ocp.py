@@ -78,19 +78,22 @@ def test_verification_rejects_a_course_flown_with_the_wrong_controls(course):
     assert not verify_course(bad, WAYPOINTS).ok
 
 
-@pytest.mark.parametrize("start, waypoints, kw, match", [
-    (START, [4.0, 2.0], {}, r"waypoints must be an \(n, 2\) array.*shape \(2,\)"),
-    (START, [[4.0, 2.0, 1.0]], {}, r"waypoints must be an \(n, 2\) array.*shape \(1, 3\)"),
-    (START, np.zeros((0, 2)), {}, r"n >= 1"),
-    (START, [[4.0, 2.0], [math.nan, 0.0]], {}, r"waypoint 1 is not finite"),
-    (START, [[4.0, 2.0], [40.0, 0.0]], {}, r"waypoint 1 .* outside the flight box.*from waypoint 0"),
-    (START, [[-31.0, 0.0]], {}, r"waypoint 0 .* outside the flight box.*from the start"),
-    (START[:5], WAYPOINTS, {}, r"initial state must have 6 entries"),
-    ([0, 0, math.nan, 0, 0, 0], WAYPOINTS, {}, r"initial state must be finite"),
-    (START, WAYPOINTS, {"gate_radius": -1.0}, r"gate_radius must be"),
-    (START, WAYPOINTS, {"eps": 1.5}, r"eps must lie in \[0, 1\]"),
-    (START, WAYPOINTS, {"K": 2}, r"K \(Hermite-Simpson nodes per phase\) must be an integer >= 3"),
-])
+@pytest.mark.parametrize(
+    "start, waypoints, kw, match",
+    [
+        (START, [4.0, 2.0], {}, r"waypoints must be an \(n, 2\) array.*shape \(2,\)"),
+        (START, [[4.0, 2.0, 1.0]], {}, r"waypoints must be an \(n, 2\) array.*shape \(1, 3\)"),
+        (START, np.zeros((0, 2)), {}, r"n >= 1"),
+        (START, [[4.0, 2.0], [math.nan, 0.0]], {}, r"waypoint 1 is not finite"),
+        (START, [[4.0, 2.0], [40.0, 0.0]], {}, r"waypoint 1 .* outside the flight box.*from waypoint 0"),
+        (START, [[-31.0, 0.0]], {}, r"waypoint 0 .* outside the flight box.*from the start"),
+        (START[:5], WAYPOINTS, {}, r"initial state must have 6 entries"),
+        ([0, 0, math.nan, 0, 0, 0], WAYPOINTS, {}, r"initial state must be finite"),
+        (START, WAYPOINTS, {"gate_radius": -1.0}, r"gate_radius must be"),
+        (START, WAYPOINTS, {"eps": 1.5}, r"eps must lie in \[0, 1\]"),
+        (START, WAYPOINTS, {"K": 2}, r"K \(Hermite-Simpson nodes per phase\) must be an integer >= 3"),
+    ],
+)
 def test_bad_course_inputs_are_refused_with_errors_naming_what_is_wrong(start, waypoints, kw, match):
     kw = {"eps": EPS, "K": K, **kw}
     with pytest.raises(ValueError, match=match):

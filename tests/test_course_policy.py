@@ -46,8 +46,9 @@ def test_expert_planner_gives_the_course_solutions_pass_velocities():
         planner.pass_velocity(2)
 
 
-@pytest.mark.parametrize("course", list(NAMED_COURSES.values()) + [random_course(s) for s in range(20)],
-                         ids=lambda c: c.name)
+@pytest.mark.parametrize(
+    "course", list(NAMED_COURSES.values()) + [random_course(s) for s in range(20)], ids=lambda c: c.name
+)
 def test_closed_form_velocities_are_finite_within_the_limits_and_zero_at_the_stop(course):
     planner = ClosedFormPassVelocities(course, CFG.params)
     v = planned_velocities(planner)
@@ -66,8 +67,11 @@ def test_closed_form_follows_the_bisector_and_stops_for_a_reversal():
     assert vx > 0 and vz == 0.0
     back = Course("back", np.array([[4.0, 0.0], [0.0, 0.0]]), 0.5, hover_state(-4.0, 0.0))
     assert ClosedFormPassVelocities(back).pass_velocity(0) == (0.0, 0.0)
-    assert max_acceleration(np.array([0.0, 1.0])) < max_acceleration(np.array([1.0, 0.0])) \
+    assert (
+        max_acceleration(np.array([0.0, 1.0]))
+        < max_acceleration(np.array([1.0, 0.0]))
         < max_acceleration(np.array([0.0, -1.0]))
+    )
 
 
 def test_waypoint_policy_feeds_the_network_the_relative_state_and_the_gates_velocity():

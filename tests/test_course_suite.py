@@ -34,8 +34,12 @@ def test_course_suite_tiny_budget(tmp_path):
     assert not untrained["completed"].any() and untrained["course_time"].isna().all()
     summary = course_summary(results)
     completion = summary.set_index(["policy", "delay"])["completion"]
-    assert completion.to_dict() == {("DiffG&C", 0.0): 100.0, ("untrained", 0.0): 0.0,
-                                    ("DiffG&C", 0.018): 100.0, ("untrained", 0.018): 0.0}
+    assert completion.to_dict() == {
+        ("DiffG&C", 0.0): 100.0,
+        ("untrained", 0.0): 0.0,
+        ("DiffG&C", 0.018): 100.0,
+        ("untrained", 0.018): 0.0,
+    }
     # The expert's times were cached, one file per course, and are read back as they were.
     assert len(list((tmp_path / "course_optimum").glob("*.csv"))) == 2
     again = course_optimum(suite_courses(2, 5, named=False), 0.2, 21, cache=tmp_path)

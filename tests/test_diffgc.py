@@ -1,9 +1,10 @@
 """DiffG&C: minimum-snap polynomials, minimum feasible time, flatness, and tracking."""
 
+from math import factorial
+
 import gymnasium as gym
 import numpy as np
 import pytest
-from math import factorial
 
 from evaluate.rollout import fly
 from policies.diffgc import DiffGC, MinSnapPlan, _coefficients, flat_controls, initial_derivatives, plan_min_snap
@@ -29,9 +30,12 @@ def test_polynomial_meets_its_boundary_conditions(obs, start):
 def test_plan_is_the_minimum_snap_curve_among_higher_degree_polynomials():
     """The degree-7 interpolant minimises snap: a degree-11 QP with the same conditions finds the same curve."""
     deg = 11
+
     def basis(s, order):
-        return np.array([factorial(k) / factorial(k - order) * s ** (k - order) if k >= order else 0.0
-                         for k in range(deg + 1)])
+        return np.array(
+            [factorial(k) / factorial(k - order) * s ** (k - order) if k >= order else 0.0 for k in range(deg + 1)]
+        )
+
     Q = np.zeros((deg + 1, deg + 1))
     for i in range(4, deg + 1):
         for j in range(4, deg + 1):
@@ -58,8 +62,12 @@ def test_thrusts_stay_inside_the_limits_at_the_time_found_and_leave_them_just_be
     assert thrust.min() >= CFG.params.thrust_min - 1e-3 and thrust.max() <= CFG.params.thrust_max + 1e-3
     for mode in ("state", "free"):
         faster = plan_min_snap(obs, CFG, start=mode)
-        shorter = MinSnapPlan(_coefficients(initial_derivatives(obs, CFG)[: 4 if mode == "state" else 2],
-                                            faster.tf * 0.99), faster.tf * 0.99, False, 0)
+        shorter = MinSnapPlan(
+            _coefficients(initial_derivatives(obs, CFG)[: 4 if mode == "state" else 2], faster.tf * 0.99),
+            faster.tf * 0.99,
+            False,
+            0,
+        )
         u = flat_controls(shorter, np.linspace(0.0, shorter.tf, 20_000), CFG)["u"]
         assert u.min() < 0.0 or u.max() > 1.0
 

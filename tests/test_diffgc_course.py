@@ -17,8 +17,7 @@ START = np.array([0.0, 0.0, 0.5, -0.2, 0.1, 0.0])
 def _derivs_at_ends(coef, durations, order):
     """(value at s=0, value at s=1) of each segment's derivative, (n, 2) each."""
     T = durations[:, None] ** order
-    return (np.einsum("k,nak->na", _basis(0.0, order), coef) / T,
-            np.einsum("k,nak->na", _basis(1.0, order), coef) / T)
+    return (np.einsum("k,nak->na", _basis(0.0, order), coef) / T, np.einsum("k,nak->na", _basis(1.0, order), coef) / T)
 
 
 @pytest.mark.parametrize("k", [2, 4])
@@ -57,6 +56,7 @@ def test_allocation_is_the_fastest_common_scale_within_the_throttle_limits():
     t = np.linspace(0.0, plan.tf, 20_000)
     d = [plan.derivatives(t, k) for k in (1, 2, 3, 4)]
     from policies.diffgc import _flatness
+
     u = _flatness(*d, CFG)["u"]
     assert u.min() >= -1e-3 and u.max() <= 1 + 1e-3
     derivs = initial_derivatives(np.r_[0.0, 0.0, START[2:]], CFG)
@@ -102,6 +102,7 @@ def test_batch_with_set_courses_matches_row_by_row_and_follows_the_gate():
     batch.set_courses(courses)
     singles = [DiffGCCourse(CFG, c) for c in courses]
     from quad2d_env.course_episode import CourseEpisodes
+
     episodes = CourseEpisodes(CFG, 2, courses[0])
     episodes.reset(None, courses)
     obs = episodes.observe()

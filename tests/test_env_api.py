@@ -105,10 +105,12 @@ def test_hover_mode_keeps_the_episode_going_after_arrival():
     env = gym.make("Quad2DTarget-v0", terminate_on_arrival=False, max_episode_steps=50)
     env.reset(options={"state": hover_state(), "target": (0.0, 0.0)})
     u = env.unwrapped.config.hover_throttle
-    for k in range(50):
+    flags = []
+    for _ in range(50):
         _, reward, terminated, truncated, info = env.step(np.array([u, u], dtype=np.float32))
         assert not terminated and info["arrived"] and reward == 0.0
-    assert truncated and k == 49
+        flags.append(truncated)
+    assert flags == [False] * 49 + [True]
 
 
 def test_leaving_the_flight_box_fails_with_the_penalty():
@@ -265,8 +267,13 @@ def test_plot_trajectory_draws_path_pitch_and_throttles(tmp_path):
     env = gym.make("Quad2DTarget-v0")
     frame = fly(env, CascadedPD(), options={"state": [0, -1.5, 0, 0, 0, 0], "target": (5.0, 2.5)})
     assert frame.arrived.iloc[-2]
-    fig = quad2d_env.plot_trajectory(frame.t, frame[list(quad2d_env.STATE_NAMES)], frame[["u1", "u2"]][:-1],
-                                     target=(5.0, 2.5), path=tmp_path / "flight.png")
+    fig = quad2d_env.plot_trajectory(
+        frame.t,
+        frame[list(quad2d_env.STATE_NAMES)],
+        frame[["u1", "u2"]][:-1],
+        target=(5.0, 2.5),
+        path=tmp_path / "flight.png",
+    )
     assert len(fig.axes) == 3 and (tmp_path / "flight.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="states"):
         quad2d_env.plot_trajectory(frame.t, frame[["x", "z"]])

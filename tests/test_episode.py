@@ -69,8 +69,12 @@ def test_a_drone_that_arrives_and_drifts_away_is_not_held():
 def _arrive_and_fail_config() -> Quad2DConfig:
     # A flight box narrower than the arrival radius: a drone drifting out of it is inside the region
     # and failing in the same step.
-    return Quad2DConfig(flight_box=(0.05, 30.0), max_episode_time=1.0, hold_time=0.5,
-                        initial_box=((-0.045, 0.045), (-0.02, 0.02), (-0.08, 0.08), (-0.02, 0.02), (0, 0), (0, 0)))
+    return Quad2DConfig(
+        flight_box=(0.05, 30.0),
+        max_episode_time=1.0,
+        hold_time=0.5,
+        initial_box=((-0.045, 0.045), (-0.02, 0.02), (-0.08, 0.08), (-0.02, 0.02), (0, 0), (0, 0)),
+    )
 
 
 def _lean(obs: np.ndarray) -> np.ndarray:
@@ -90,8 +94,16 @@ def _single_runs(cfg: Quad2DConfig, seeds: list[int]) -> list[dict]:
             obs, _, term, trunc, info = env.step(_lean(obs))
             if term or trunc:
                 break
-        runs.append({"start": start, "end": info["state"], "t": info["t"], "failed": info["failed"],
-                     "held": info["held"], "arrival": info["arrival_time"] or np.nan})
+        runs.append(
+            {
+                "start": start,
+                "end": info["state"],
+                "t": info["t"],
+                "failed": info["failed"],
+                "held": info["held"],
+                "arrival": info["arrival_time"] or np.nan,
+            }
+        )
     return runs
 
 
@@ -113,8 +125,13 @@ def test_single_vector_sb3_and_fly_batch_fly_the_same_episodes():
         obs_sb3, _, dones, infos = sb3.step(_lean(obs_sb3))
         for i in np.flatnonzero(term | trunc):
             if ends_v[i] is None:
-                ends_v[i] = (info["final_state"][i], info["t"][i], info["failed"][i], info["held"][i],
-                             info["arrival_time"][i])
+                ends_v[i] = (
+                    info["final_state"][i],
+                    info["t"][i],
+                    info["failed"][i],
+                    info["held"][i],
+                    info["arrival_time"][i],
+                )
         for i in np.flatnonzero(dones):
             if ends_s[i] is None:
                 ends_s[i] = (infos[i]["t"], infos[i]["failed"], infos[i]["held"])
@@ -148,9 +165,11 @@ BAD_OPTIONS = [
 
 @pytest.mark.parametrize("options,phrase", BAD_OPTIONS)
 def test_every_view_refuses_the_same_reset_options(options, phrase):
-    for reset in (lambda: gym.make("Quad2DTarget-v0").reset(options=options),
-                  lambda: Quad2DTargetVectorEnv(2).reset(options=options),
-                  lambda: (lambda e: (e.set_options(options), e.reset()))(Quad2DTargetSB3VecEnv(2))):
+    for reset in (
+        lambda: gym.make("Quad2DTarget-v0").reset(options=options),
+        lambda: Quad2DTargetVectorEnv(2).reset(options=options),
+        lambda: (lambda e: (e.set_options(options), e.reset()))(Quad2DTargetSB3VecEnv(2)),
+    ):
         with pytest.raises(ValueError, match=phrase):
             reset()
 

@@ -16,8 +16,15 @@ import pandas as pd
 import pytest
 
 from expert.dataset import (
-    DatasetSpec, generate, initial_state, load_dataset, load_failures, load_manifest, main,
-    solve_trajectories, split_ids,
+    DatasetSpec,
+    generate,
+    initial_state,
+    load_dataset,
+    load_failures,
+    load_manifest,
+    main,
+    solve_trajectories,
+    split_ids,
 )
 from quad2d_env import PAPER_INITIAL_BOX
 
@@ -30,9 +37,28 @@ def _spec(n=24, **kw):
 
 
 def _cli(out, n):
-    return [sys.executable, "-m", "expert.dataset", "--n", str(n), "--eps", str(SMALL["eps"]),
-            "--seed", str(SMALL["seed"]), "--K", str(SMALL["K"]), "--shard-size", str(SMALL["shard_size"]),
-            "--library-size", str(SMALL["library_size"]), "--out", str(out), "--workers", "1", "--no-progress"]
+    return [
+        sys.executable,
+        "-m",
+        "expert.dataset",
+        "--n",
+        str(n),
+        "--eps",
+        str(SMALL["eps"]),
+        "--seed",
+        str(SMALL["seed"]),
+        "--K",
+        str(SMALL["K"]),
+        "--shard-size",
+        str(SMALL["shard_size"]),
+        "--library-size",
+        str(SMALL["library_size"]),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
 
 
 def _assert_each_id_once(out, n, K):
@@ -56,8 +82,21 @@ def reference(tmp_path_factory):
 @pytest.mark.slow
 def test_every_row_is_a_finite_state_control_pair_with_its_trajectory_metadata(reference):
     rows, _ = _assert_each_id_once(reference, 24, 21)
-    assert list(rows.columns[:13]) == ["traj_id", "node", "t", "x", "z", "vx", "vz", "theta", "q", "u1", "u2",
-                                       "tf", "eps"]
+    assert list(rows.columns[:13]) == [
+        "traj_id",
+        "node",
+        "t",
+        "x",
+        "z",
+        "vx",
+        "vz",
+        "theta",
+        "q",
+        "u1",
+        "u2",
+        "tf",
+        "eps",
+    ]
     assert np.isfinite(rows.select_dtypes("number").to_numpy()).all()
     assert rows[["u1", "u2"]].min().min() >= 0 and rows[["u1", "u2"]].max().max() <= 1
     assert (rows["status"] == "Solve_Succeeded").all() and (rows["eps"] == 0.2).all()
@@ -66,8 +105,10 @@ def test_every_row_is_a_finite_state_control_pair_with_its_trajectory_metadata(r
     np.testing.assert_allclose(last[["x", "z", "vx", "vz", "theta", "q"]], 0.0, atol=1e-9)
     first = rows[rows["node"] == 0].set_index("traj_id")
     for tid in (0, 13, 23):  # each id's initial state comes from (seed, id) alone
-        np.testing.assert_allclose(first.loc[tid, ["x", "z", "vx", "vz", "theta", "q"]].to_numpy(float),
-                                   initial_state(7, tid, PAPER_INITIAL_BOX))
+        np.testing.assert_allclose(
+            first.loc[tid, ["x", "z", "vx", "vz", "theta", "q"]].to_numpy(float),
+            initial_state(7, tid, PAPER_INITIAL_BOX),
+        )
 
 
 def test_manifest_records_config_eps_seed_version_and_counts(reference):
@@ -91,8 +132,7 @@ def test_same_seed_gives_the_same_dataset_with_any_number_of_workers(reference, 
 def test_killed_run_resumes_with_no_trajectory_lost_or_duplicated(tmp_path):
     n = 240
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(_cli(tmp_path, n), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(_cli(tmp_path, n), cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     shards = tmp_path / "shards"
     deadline = time.time() + 120
     while time.time() < deadline and len(list(shards.glob("shard-*.parquet"))) < 3:
@@ -121,8 +161,12 @@ def test_ray_backend_on_a_local_instance_survives_a_killed_worker(reference, tmp
     monkeypatch.setenv(MARKER_ENV, str(marker))  # the first shard task kills its own worker process
     # The workers import the test-only hook from tests/ (inherited through the environment).
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")]))
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"worker_process_setup_hook": f"{crash_once.__module__}.{crash_once.__name__}"})
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"worker_process_setup_hook": f"{crash_once.__module__}.{crash_once.__name__}"},
+    )
     try:
         out = tmp_path / "ray"
         manifest = generate(_spec(), out, workers=2, backend="ray", progress=False, log=lambda m: None)
@@ -173,10 +217,16 @@ def test_impossible_time_bounds_are_recorded_failures_and_the_run_completes(tmp_
     assert sum(m["counts"]["failures_by_cause"].values()) == 6
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(eps=1.5), "eps"), (dict(eps=-0.2), "eps"), (dict(tf_bounds=(3.0, 1.0)), "tf_bounds"),
-    (dict(box=((1.0, 0.0),) * 6), "initial_box"), (dict(K=2), "K"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(eps=1.5), "eps"),
+        (dict(eps=-0.2), "eps"),
+        (dict(tf_bounds=(3.0, 1.0)), "tf_bounds"),
+        (dict(box=((1.0, 0.0),) * 6), "initial_box"),
+        (dict(K=2), "K"),
+    ],
+)
 def test_bad_dataset_arguments_are_clear_errors(kw, match):
     with pytest.raises(ValueError, match=match):
         _spec(**kw)
@@ -202,10 +252,28 @@ INTERRUPT_N, INTERRUPT = 96, dict(eps=0.5, seed=3, K=21, shard_size=6, library_s
 
 def _interrupt_cli(out, workers):
     s = INTERRUPT
-    return [sys.executable, "-m", "expert.dataset", "--n", str(INTERRUPT_N), "--eps", str(s["eps"]),
-            "--seed", str(s["seed"]), "--K", str(s["K"]), "--shard-size", str(s["shard_size"]),
-            "--library-size", str(s["library_size"]), "--out", str(out), "--workers", str(workers),
-            "--no-progress"]
+    return [
+        sys.executable,
+        "-m",
+        "expert.dataset",
+        "--n",
+        str(INTERRUPT_N),
+        "--eps",
+        str(s["eps"]),
+        "--seed",
+        str(s["seed"]),
+        "--K",
+        str(s["K"]),
+        "--shard-size",
+        str(s["shard_size"]),
+        "--library-size",
+        str(s["library_size"]),
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+        "--no-progress",
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -219,10 +287,18 @@ def uninterrupted(tmp_path_factory):
 @pytest.mark.parametrize("workers", [1, 2], ids=["in-process", "workers"])
 @pytest.mark.parametrize("stage", ["library", "shards"])
 def test_sigint_stops_the_run_with_a_message_and_the_rerun_resumes_to_the_uninterrupted_dataset(
-        uninterrupted, tmp_path, workers, stage):
+    uninterrupted, tmp_path, workers, stage
+):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(_interrupt_cli(tmp_path, workers), cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        _interrupt_cli(tmp_path, workers),
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     shards = tmp_path / "shards"
     deadline = time.time() + 60
     if stage == "library":  # the manifest is written just before the library's solves start

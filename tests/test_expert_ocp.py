@@ -51,8 +51,13 @@ def _double_integrator():
 
 def test_generic_transcription_honours_state_bounds():
     """|v| <= 0.5: accelerate 0.5 s, cruise 1.5 s, brake 0.5 s: tf = 2.5 s."""
-    ocp = OCP(dynamics=_double_integrator(), u_bounds=([-1.0], [1.0]), x_bounds=([-5, -0.5], [5, 0.5]),
-              tf_bounds=(0.1, 10.0), mayer=lambda tf, xf, p: tf)
+    ocp = OCP(
+        dynamics=_double_integrator(),
+        u_bounds=([-1.0], [1.0]),
+        x_bounds=([-5, -0.5], [5, 0.5]),
+        tf_bounds=(0.1, 10.0),
+        mayer=lambda tf, xf, p: tf,
+    )
     sol = HermiteSimpson(ocp, K=51).solve([1.0, 0.0], [0.0, 0.0])
     assert sol.success and sol.tf == pytest.approx(2.5, abs=2e-2)
     assert np.all(np.abs(sol.x[:, 1]) <= 0.5 + 1e-6)
@@ -119,8 +124,9 @@ def test_solved_controls_flown_through_the_simulator_land_on_the_target(eps):
 
 def test_verification_rejects_controls_that_do_not_reach_the_target():
     r = solve_one(X0, 0.2, K=41)
-    bad = dataclasses.replace(r.solution, u=np.clip(r.solution.u + 0.05, 0, 1),
-                              u_mid=np.clip(r.solution.u_mid + 0.05, 0, 1))
+    bad = dataclasses.replace(
+        r.solution, u=np.clip(r.solution.u + 0.05, 0, 1), u_mid=np.clip(r.solution.u_mid + 0.05, 0, 1)
+    )
     assert verify(r.solution).ok
     assert not verify(bad).ok
 
@@ -190,8 +196,9 @@ def test_continuation_in_eps_solves_the_time_optimal_problem_from_a_smoother_one
 
 def test_warm_start_from_a_solved_neighbour_is_a_rung_of_the_ladder():
     K = 41
-    lib = SolutionLibrary([Trajectory.from_solution(solve_one(x0, 0.2, K=K).solution)
-                           for x0 in _box_sample(5, seed=21)], eps=0.2)
+    lib = SolutionLibrary(
+        [Trajectory.from_solution(solve_one(x0, 0.2, K=K).solution) for x0 in _box_sample(5, seed=21)], eps=0.2
+    )
     r = solve_one(X0, 0.2, K=K, library=lib, rungs=["neighbour_2"])
     assert r.success and r.rung == "neighbour_2"
     with pytest.raises(ValueError, match="unknown rung"):
@@ -199,11 +206,14 @@ def test_warm_start_from_a_solved_neighbour_is_a_rung_of_the_ladder():
 
 
 # --- bad input ---------------------------------------------------------------------
-@pytest.mark.parametrize("x0, match", [
-    ([np.nan, 0, 0, 0, 0, 0], "finite"),
-    ([0, 0, 0, np.inf, 0, 0], "finite"),
-    ([1, 2, 3], "6 entries"),
-])
+@pytest.mark.parametrize(
+    "x0, match",
+    [
+        ([np.nan, 0, 0, 0, 0, 0], "finite"),
+        ([0, 0, 0, np.inf, 0, 0], "finite"),
+        ([1, 2, 3], "6 entries"),
+    ],
+)
 def test_bad_initial_state_is_a_clear_error(x0, match):
     with pytest.raises(ValueError, match=match):
         solve_one(x0, 0.2, K=21)

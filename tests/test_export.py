@@ -11,15 +11,17 @@ import torch
 
 from evaluate.rollout import fly_batch
 from evaluate.suites import box_starts
-from policies import export
-from policies import mlp
+from policies import export, mlp
 from policies.export import CPolicy, c_name, compile_c, load_network, onnx_model, write_c, write_onnx
 from policies.gcnet import GCNet, GCNetConfig, save_gcnet
 from quad2d_env import Quad2DConfig
 
 MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
-SHIPPED = sorted(p.with_suffix("") for p in MODELS.glob("*.json")
-                 if json.loads(p.read_text()).get("format") in (mlp.FORMAT, *mlp.LEGACY_FORMATS))
+SHIPPED = sorted(
+    p.with_suffix("")
+    for p in MODELS.glob("*.json")
+    if json.loads(p.read_text()).get("format") in (mlp.FORMAT, *mlp.LEGACY_FORMATS)
+)
 
 
 def _states(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
@@ -36,8 +38,7 @@ def _states(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
 def asinh_net(tmp_path_factory) -> Path:
     """A small G&CNet with asinh features, so that path is tested whatever is shipped."""
     torch.manual_seed(0)
-    model = GCNet(GCNetConfig(hidden=(32, 24), asinh_scales=(0.1, 0.1, 0.1, 0.1, 0.05, 0.5),
-                              metadata={"eps": 0.2}))
+    model = GCNet(GCNetConfig(hidden=(32, 24), asinh_scales=(0.1, 0.1, 0.1, 0.1, 0.05, 0.5), metadata={"eps": 0.2}))
     model.set_normalisation(_states(Quad2DConfig(), 2000, 9))
     path = tmp_path_factory.mktemp("asinh") / "gcnet_small"
     save_gcnet(model, path)
@@ -80,8 +81,9 @@ def test_export_compiles_warning_free(asinh_net, tmp_path, flags):
     for path in (SHIPPED[0], asinh_net):
         _, c = write_c(load_network(path), tmp_path)
         for double in (0, 1):
-            compile_c([c], tmp_path / "net.o", [*flags, "-c", f"-D{c_name(path).upper()}_DOUBLE={double}"],
-                      shared=False)
+            compile_c(
+                [c], tmp_path / "net.o", [*flags, "-c", f"-D{c_name(path).upper()}_DOUBLE={double}"], shared=False
+            )
 
 
 @pytest.mark.slow
@@ -120,9 +122,11 @@ def test_closed_loop_c_flies_as_numpy(cache, case, config):
 
 def test_fast_float_softplus_is_within_3_ulp(tmp_path):
     src = tmp_path / "sp.c"
-    src.write_text("#include <math.h>\n#include <string.h>\n"
-                   "void sp(float *h, long n)\n{\n    long i;\n    for (i = 0; i < n; ++i) {"
-                   f"{export.FAST_SOFTPLUS}    }}\n}}\n")
+    src.write_text(
+        "#include <math.h>\n#include <string.h>\n"
+        "void sp(float *h, long n)\n{\n    long i;\n    for (i = 0; i < n; ++i) {"
+        f"{export.FAST_SOFTPLUS}    }}\n}}\n"
+    )
     lib = ctypes.CDLL(str(compile_c([src], tmp_path / "libsp.so", ["-O3", "-march=native"])))
     x = np.concatenate([np.linspace(-200, 200, 400_001), [0.0, 87.0, -87.0, 88.5, -88.5, 1e30, -1e30, 3e38, -3e38]])
     x = x.astype(np.float32)
@@ -187,8 +191,7 @@ def test_corrupt_or_mismatched_model_is_refused(asinh_net, tmp_path, capsys):
 
 
 def test_cli_writes_c_and_onnx_and_names_a_missing_file(asinh_net, tmp_path, capsys):
-    export.main([str(asinh_net), "--c", str(tmp_path / "c"), "--onnx", str(tmp_path / "net.onnx"),
-                 "--name", "ctl"])
+    export.main([str(asinh_net), "--c", str(tmp_path / "c"), "--onnx", str(tmp_path / "net.onnx"), "--name", "ctl"])
     header = (tmp_path / "c" / "ctl.h").read_text()
     assert "void ctl_forward(const float state[6], float u[2]);" in header
     assert (tmp_path / "c" / "ctl.c").is_file() and (tmp_path / "net.onnx").stat().st_size > 0

@@ -68,8 +68,18 @@ def test_zero_final_velocity_reproduces_todays_solution():
     # Recorded at commit 5eafd2c (before this change), same K, x0 and eps.
     assert zero.tf == pytest.approx(2.0135374977033336, rel=1e-6)
     assert zero.cost == pytest.approx(1.9092159368904917, rel=1e-6)
-    np.testing.assert_allclose(zero.x[10], [2.6668815828949444, -1.1758988661677379, -4.364876962558954,
-                                            2.360395587333298, 0.4131725250873782, -0.03538830133402199], atol=1e-5)
+    np.testing.assert_allclose(
+        zero.x[10],
+        [
+            2.6668815828949444,
+            -1.1758988661677379,
+            -4.364876962558954,
+            2.360395587333298,
+            0.4131725250873782,
+            -0.03538830133402199,
+        ],
+        atol=1e-5,
+    )
 
 
 def test_the_nlp_is_not_rebuilt_for_a_final_velocity():
@@ -79,8 +89,10 @@ def test_the_nlp_is_not_rebuilt_for_a_final_velocity():
     assert get_ocp(K=21) is ocp and ocp.cold.solver is solver
 
 
-@pytest.mark.parametrize("vf, match", [((1.0,), "two numbers"), ((math.nan, 0.0), "finite"),
-                                       ("fast", "two numbers"), ((1.0, 2.0, 3.0), "two numbers")])
+@pytest.mark.parametrize(
+    "vf, match",
+    [((1.0,), "two numbers"), ((math.nan, 0.0), "finite"), ("fast", "two numbers"), ((1.0, 2.0, 3.0), "two numbers")],
+)
 def test_bad_final_velocity_is_a_clear_error(vf, match):
     with pytest.raises(ValueError, match=f"final velocity must be .*{match}"):
         solve_one(X0, 0.2, 21, final_velocity=vf)
@@ -142,8 +154,26 @@ def test_cli_rejects_a_bad_final_speed(tmp_path, capsys, speed):
 
 
 def test_cli_records_final_speed_and_free_attitude_in_the_manifest(tmp_path):
-    rc = main(["--n", "2", "--eps", "0.2", "--K", "21", "--library-size", "0", "--workers", "1",
-               "--no-progress", "--out", str(tmp_path), "--final-speed", "2", "--free-attitude"])
+    rc = main(
+        [
+            "--n",
+            "2",
+            "--eps",
+            "0.2",
+            "--K",
+            "21",
+            "--library-size",
+            "0",
+            "--workers",
+            "1",
+            "--no-progress",
+            "--out",
+            str(tmp_path),
+            "--final-speed",
+            "2",
+            "--free-attitude",
+        ]
+    )
     spec = load_manifest(tmp_path)["spec"]
     assert rc == 0 and spec["final_speed"] == [0.0, 2.0] and spec["free_attitude"] is True
     assert json.loads((tmp_path / "manifest.json").read_text())["final_state"]["free_attitude"] is True

@@ -32,7 +32,7 @@ def _model(seed=0, **kw):
 def test_default_architecture_is_the_papers():
     model = GCNet()
     linear = [m for m in model.mlp if isinstance(m, torch.nn.Linear)]
-    assert [(l.in_features, l.out_features) for l in linear] == [(6, 100), (100, 100), (100, 100), (100, 2)]
+    assert [(lin.in_features, lin.out_features) for lin in linear] == [(6, 100), (100, 100), (100, 100), (100, 2)]
     assert all(isinstance(m, torch.nn.Softplus) for m in model.mlp if not isinstance(m, torch.nn.Linear))
     out = model(torch.randn(1000, 6) * 100)
     assert out.min() >= 0 and out.max() <= 1  # sigmoid outputs
@@ -93,22 +93,30 @@ def test_the_numpy_loader_flies_the_same_network_as_the_torch_model(tmp_path):
     np.testing.assert_array_equal(policy.act(obs), GCNetPolicy(model).act(obs))
     assert policy.name == "G&CNet(eps=0.5)" and policy.config == model.config
     with torch.no_grad():  # and the torch model it rebuilds on request is that network
-        np.testing.assert_allclose(policy.model(torch.from_numpy(obs)).numpy(), model(torch.from_numpy(obs)).numpy(),
-                                   rtol=0, atol=1e-15)
+        np.testing.assert_allclose(
+            policy.model(torch.from_numpy(obs)).numpy(), model(torch.from_numpy(obs)).numpy(), rtol=0, atol=1e-15
+        )
 
 
 def test_flying_a_shipped_gcnet_needs_numpy_but_never_imports_torch():
-    code = ("import sys, numpy as np, gymnasium as gym, quad2d_env\n"
-            "from policies.gcnet import GCNetPolicy\n"
-            "from evaluate.registry import shipped_gcnet\n"
-            "policy = GCNetPolicy.load(shipped_gcnet(0.2))\n"
-            "env = gym.make('Quad2DTarget-v0')\n"
-            "obs, _ = env.reset(seed=0)\n"
-            "for _ in range(50):\n"
-            "    obs, *_ = env.step(policy.act(np.asarray(obs, np.float64)))\n"
-            "print('torch' in sys.modules)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=Path(__file__).resolve().parents[1])
+    code = (
+        "import sys, numpy as np, gymnasium as gym, quad2d_env\n"
+        "from policies.gcnet import GCNetPolicy\n"
+        "from evaluate.registry import shipped_gcnet\n"
+        "policy = GCNetPolicy.load(shipped_gcnet(0.2))\n"
+        "env = gym.make('Quad2DTarget-v0')\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "for _ in range(50):\n"
+        "    obs, *_ = env.step(policy.act(np.asarray(obs, np.float64)))\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert out.stdout.strip().splitlines()[-1] == "False", out.stderr
 
 
@@ -134,7 +142,11 @@ def test_model_prefixes_with_dots_keep_their_names(tmp_path):
     save_gcnet(a, tmp_path / "gcnet_eps0.2")
     save_gcnet(b, tmp_path / "gcnet_eps0.5")
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "gcnet_eps0.2.json", "gcnet_eps0.2.safetensors", "gcnet_eps0.5.json", "gcnet_eps0.5.safetensors"]
+        "gcnet_eps0.2.json",
+        "gcnet_eps0.2.safetensors",
+        "gcnet_eps0.5.json",
+        "gcnet_eps0.5.safetensors",
+    ]
     assert load_gcnet(tmp_path / "gcnet_eps0.5").config.metadata["eps"] == 0.5
     assert load_gcnet(tmp_path / "gcnet_eps0.2.safetensors").config.metadata["eps"] == 0.2
 
@@ -229,8 +241,9 @@ def test_saved_files_have_the_usual_mode_not_0600(tmp_path):
 def test_nan_metadata_is_written_as_json_null():
     from policies.model_files import json_safe
 
-    assert json.loads(json.dumps(json_safe({"mae": [{"mae_u1": float("nan"), "pairs": 0}], "x": float("inf")}),
-                                 allow_nan=False)) == {"mae": [{"mae_u1": None, "pairs": 0}], "x": None}
+    assert json.loads(
+        json.dumps(json_safe({"mae": [{"mae_u1": float("nan"), "pairs": 0}], "x": float("inf")}), allow_nan=False)
+    ) == {"mae": [{"mae_u1": None, "pairs": 0}], "x": None}
 
 
 @pytest.mark.parametrize("name", ["gcnet_eps0.2", "gcnet_eps0.5"])
@@ -240,14 +253,17 @@ def test_shipped_gcnets_record_the_hash_of_their_weights_and_load(name):
     GCNetPolicy.load(MODELS / name)
 
 
-@pytest.mark.parametrize("bad, phrase", [
-    (np.array([1.0, np.nan, 0, 0, 0, 0]), "must be finite"),
-    (np.array([[0.0] * 6, [np.inf, 0, 0, 0, 0, 0]]), r"row\(s\) \[1\]"),
-    (np.zeros(5), r"shape \(6,\) or \(n, 6\), got shape \(5,\)"),
-    (None, r"shape \(6,\) or \(n, 6\) of real numbers, got None"),
-    (np.zeros((2, 3, 6)), r"got shape \(2, 3, 6\)"),
-    (np.zeros(6, dtype=complex), "real numbers, got dtype complex128"),
-])
+@pytest.mark.parametrize(
+    "bad, phrase",
+    [
+        (np.array([1.0, np.nan, 0, 0, 0, 0]), "must be finite"),
+        (np.array([[0.0] * 6, [np.inf, 0, 0, 0, 0, 0]]), r"row\(s\) \[1\]"),
+        (np.zeros(5), r"shape \(6,\) or \(n, 6\), got shape \(5,\)"),
+        (None, r"shape \(6,\) or \(n, 6\) of real numbers, got None"),
+        (np.zeros((2, 3, 6)), r"got shape \(2, 3, 6\)"),
+        (np.zeros(6, dtype=complex), "real numbers, got dtype complex128"),
+    ],
+)
 def test_gcnet_policy_refuses_nan_inf_and_wrong_shapes_naming_the_expected_shape(bad, phrase):
     net = GCNetPolicy(_model())
     with pytest.raises(ValueError, match=phrase):

@@ -19,17 +19,29 @@ TINY_BC = BCConfig(epochs=1, batch_size=64, lr=1e-4, loss="l1")
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("dagger_data")
-    generate(DatasetSpec(n=20, eps=0.2, K=21, shard_size=10, library_size=0), out, workers=1, progress=False,
-             log=lambda m: None)
+    generate(
+        DatasetSpec(n=20, eps=0.2, K=21, shard_size=10, library_size=0),
+        out,
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     return out
 
 
 def test_the_labelled_states_are_the_last_seconds_of_each_flight_relative_to_its_target():
     states = np.arange(2 * 11 * 6, dtype=float).reshape(2, 11, 6)
-    flights = Flights(t=np.arange(11) * 0.02, states=states, controls=np.zeros((2, 10, 2)),
-                      targets=np.array([[1.0, 2.0], [0.0, 0.0]]), arrived=np.array([True, True]),
-                      failed=np.array([False, False]), end=np.array([10, 4]), held=np.array([True, True]),
-                      arrival_time=np.array([0.2, 0.08]))
+    flights = Flights(
+        t=np.arange(11) * 0.02,
+        states=states,
+        controls=np.zeros((2, 10, 2)),
+        targets=np.array([[1.0, 2.0], [0.0, 0.0]]),
+        arrived=np.array([True, True]),
+        failed=np.array([False, False]),
+        end=np.array([10, 4]),
+        held=np.array([True, True]),
+        arrival_time=np.array([0.2, 0.08]),
+    )
     asked = visited_states(flights, dt=0.02, last=0.1, every=2)
     assert asked[asked.flight == 0]["step"].tolist() == [5, 7, 9]  # the final sample (10) is not acted on
     assert asked[asked.flight == 1]["step"].tolist() == [1, 3]  # a short flight: all of it
@@ -57,12 +69,20 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
     model = load_gcnet(out)
     assert model.config.metadata["dagger"]["labels"] == len(solved)
     shipped = load_gcnet(shipped_gcnet(0.2))
-    assert any(not np.array_equal(a.detach().numpy(), b.detach().numpy())
-               for a, b in zip(model.parameters(), shipped.parameters()))
+    assert any(
+        not np.array_equal(a.detach().numpy(), b.detach().numpy())
+        for a, b in zip(model.parameters(), shipped.parameters())
+    )
 
     # The same command with more rounds goes on from round 1, asking nothing again about it.
-    longer = run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
-                        GCNetDAggerConfig(**{**dagger.__dict__, "rounds": 2}), progress=False)
+    longer = run_dagger(
+        [tiny_dataset],
+        shipped_gcnet(0.2),
+        out,
+        TINY_BC,
+        GCNetDAggerConfig(**{**dagger.__dict__, "rounds": 2}),
+        progress=False,
+    )
     again = pd.read_parquet(tmp_path / "net.labels.parquet")
     assert longer["round"].tolist() == [1, 2]
     pd.testing.assert_frame_equal(again[again["round"] == 1].reset_index(drop=True), labels)
@@ -75,8 +95,14 @@ def test_dagger_labels_flown_states_with_the_expert_and_fine_tunes_on_them(tiny_
     with pytest.raises(ValueError, match="already has 2 rounds"):
         run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC, dagger, progress=False)
     with pytest.raises(ValueError, match="another run's settings"):
-        run_dagger([tiny_dataset], shipped_gcnet(0.2), out, TINY_BC,
-                   GCNetDAggerConfig(**{**dagger.__dict__, "label_weight": 3}), progress=False)
+        run_dagger(
+            [tiny_dataset],
+            shipped_gcnet(0.2),
+            out,
+            TINY_BC,
+            GCNetDAggerConfig(**{**dagger.__dict__, "label_weight": 3}),
+            progress=False,
+        )
 
 
 def test_a_new_run_reuses_an_earlier_runs_labels_for_the_states_it_asked_too(tiny_dataset, tmp_path, monkeypatch):
@@ -103,8 +129,16 @@ def test_an_earlier_runs_labels_join_every_fine_tune_and_are_part_of_the_setting
     solved = int(first["solved"].sum())
     assert solved > 0
     # The same flights again (answers reused), now with run a's labels kept as well: each label counted twice.
-    rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False,
-                        reuse=first, prior=(first_path, None))
+    rounds = run_dagger(
+        [tiny_dataset],
+        shipped_gcnet(0.2),
+        tmp_path / "b",
+        TINY_BC,
+        dagger,
+        progress=False,
+        reuse=first,
+        prior=(first_path, None),
+    )
     meta = load_gcnet(tmp_path / "b").config.metadata
     assert meta["dagger"]["labels"] == rounds.iloc[0]["labels so far"] == 2 * solved
     assert meta["dagger_labels"] == {"path": str(first_path), "rounds": None, "pairs": solved}
@@ -123,12 +157,24 @@ def test_the_labels_of_several_earlier_runs_all_join_every_fine_tune(tiny_datase
     first = pd.read_parquet(first_path)
     solved = int(first["solved"].sum())
     # Both earlier files and this run's own (reused) answers: each solved label counted three times.
-    rounds = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "b", TINY_BC, dagger, progress=False,
-                        reuse=first, prior=([first_path, second_path], 1))
+    rounds = run_dagger(
+        [tiny_dataset],
+        shipped_gcnet(0.2),
+        tmp_path / "b",
+        TINY_BC,
+        dagger,
+        progress=False,
+        reuse=first,
+        prior=([first_path, second_path], 1),
+    )
     meta = load_gcnet(tmp_path / "b").config.metadata
     assert meta["dagger"]["labels"] == rounds.iloc[0]["labels so far"] == 3 * solved
-    assert meta["dagger_labels"] == {"paths": [str(first_path), str(second_path)], "rounds": 1,
-                                     "pairs_per_file": [solved, solved], "pairs": 2 * solved}
+    assert meta["dagger_labels"] == {
+        "paths": [str(first_path), str(second_path)],
+        "rounds": 1,
+        "pairs_per_file": [solved, solved],
+        "pairs": 2 * solved,
+    }
 
 
 @pytest.mark.slow
@@ -141,8 +187,14 @@ def test_a_run_made_before_a_new_training_setting_can_still_be_extended(tiny_dat
     old = json.loads(settings.read_text())
     del old["bc"]["precision"]  # as written before BCConfig.precision existed
     settings.write_text(json.dumps(old))
-    longer = run_dagger([tiny_dataset], shipped_gcnet(0.2), tmp_path / "a", TINY_BC,
-                        GCNetDAggerConfig(**{**dagger.__dict__, "rounds": 2}), progress=False)
+    longer = run_dagger(
+        [tiny_dataset],
+        shipped_gcnet(0.2),
+        tmp_path / "a",
+        TINY_BC,
+        GCNetDAggerConfig(**{**dagger.__dict__, "rounds": 2}),
+        progress=False,
+    )
     assert longer["round"].tolist() == [1, 2]
 
 
@@ -172,7 +224,8 @@ def test_bad_dagger_settings_are_refused_by_name(tmp_path, tiny_dataset):
 
 
 def test_dagger_refuses_a_network_of_another_eps_unless_allow_mixed_eps_before_writing_anything(
-        tiny_dataset, tmp_path, capsys):
+    tiny_dataset, tmp_path, capsys
+):
     from train.gcnet_dagger import main
 
     base = ["--data", str(tiny_dataset), "--init", str(shipped_gcnet(0.5)), "--out", str(tmp_path / "x")]
@@ -185,13 +238,16 @@ def test_dagger_refuses_a_network_of_another_eps_unless_allow_mixed_eps_before_w
         run_dagger([tiny_dataset], shipped_gcnet(0.5), tmp_path / "x", TINY_BC, GCNetDAggerConfig(), progress=False)
 
 
-@pytest.mark.parametrize("args, phrase", [
-    (["--epochs", "0"], "--epochs must be >= 1"),
-    (["--lr", "nan"], "--lr must be a positive number"),
-    (["--data", "{tmp}/nowhere"], "--data: no expert dataset at"),
-    (["--init", "{tmp}/nowhere"], "--init: G&CNet file missing"),
-    (["--out", "{tmp}"], "is a directory"),
-])
+@pytest.mark.parametrize(
+    "args, phrase",
+    [
+        (["--epochs", "0"], "--epochs must be >= 1"),
+        (["--lr", "nan"], "--lr must be a positive number"),
+        (["--data", "{tmp}/nowhere"], "--data: no expert dataset at"),
+        (["--init", "{tmp}/nowhere"], "--init: G&CNet file missing"),
+        (["--out", "{tmp}"], "is a directory"),
+    ],
+)
 def test_dagger_user_errors_are_argparse_errors_naming_the_option(tiny_dataset, tmp_path, capsys, args, phrase):
     from train.gcnet_dagger import main
 
@@ -206,7 +262,8 @@ def test_dagger_user_errors_are_argparse_errors_naming_the_option(tiny_dataset, 
 
 
 def test_a_start_stopped_before_its_first_labels_leaves_nothing_that_refuses_the_corrected_retry(
-        tiny_dataset, tmp_path, monkeypatch):
+    tiny_dataset, tmp_path, monkeypatch
+):
     import train.gcnet_dagger as gd
 
     def ctrl_c(*args, **kwargs):  # the user's Ctrl-C while the first round's states are being solved

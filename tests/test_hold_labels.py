@@ -23,7 +23,9 @@ def test_labels_are_the_regulators_near_hover_and_the_experts_far_away():
     frame[list(CONTROL_NAMES)] = np.float32(0.9)
     out = relabel(frame, labels, reg)
     np.testing.assert_allclose(out.loc[0, list(CONTROL_NAMES)].to_numpy(float), reg(near)[0], rtol=1e-6)
-    np.testing.assert_array_equal(out.loc[1, list(CONTROL_NAMES)].to_numpy(), frame.loc[1, list(CONTROL_NAMES)].to_numpy())
+    np.testing.assert_array_equal(
+        out.loc[1, list(CONTROL_NAMES)].to_numpy(), frame.loc[1, list(CONTROL_NAMES)].to_numpy()
+    )
     assert hold_weight(near, labels)[0] == 1.0 and hold_weight(far, labels)[0] == 0.0
 
 

@@ -23,8 +23,16 @@ from expert.policy import ExpertPolicy
 from policies.imitation_policy import ImitationPolicy, model_files
 from train.imitation_data import frame_to_trajectories, frame_to_transitions, subset_ids, trajectories_to_frame
 from train.imitation_il import (
-    DAggerConfig, ExpertLabeler, TrainConfig, _train_dagger_args, collect_round, export_policy, main, make_bc,
-    make_policy, train_dagger,
+    DAggerConfig,
+    ExpertLabeler,
+    TrainConfig,
+    _train_dagger_args,
+    collect_round,
+    export_policy,
+    main,
+    make_bc,
+    make_policy,
+    train_dagger,
 )
 from train.imitation_rounds import _fragments
 
@@ -37,8 +45,13 @@ STATES = ["x", "z", "vx", "vz", "theta", "q"]
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("imitation-dataset")
-    generate(DatasetSpec(n=40, eps=0.2, seed=5, K=K, shard_size=20, library_size=16), out, workers=1,
-             progress=False, log=lambda m: None)
+    generate(
+        DatasetSpec(n=40, eps=0.2, seed=5, K=K, shard_size=20, library_size=16),
+        out,
+        workers=1,
+        progress=False,
+        log=lambda m: None,
+    )
     return out
 
 
@@ -97,8 +110,9 @@ def test_frame_round_trips_through_trajectories_at_float32_with_the_last_control
     np.testing.assert_array_equal(back["node"], f["node"])
     np.testing.assert_array_equal(back[STATES].to_numpy(), f[STATES].to_numpy(np.float32).astype(np.float64))
     last = back["node"] == K - 1
-    np.testing.assert_array_equal(back.loc[~last, ["u1", "u2"]].to_numpy(),
-                                  f.loc[~last, ["u1", "u2"]].to_numpy(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(
+        back.loc[~last, ["u1", "u2"]].to_numpy(), f.loc[~last, ["u1", "u2"]].to_numpy(np.float32).astype(np.float64)
+    )
     assert back.loc[last, ["u1", "u2"]].isna().all().all()
 
 
@@ -210,8 +224,23 @@ def test_policy_has_the_gcnet_architecture(frame, spaces):
 # Commands
 # ---------------------------------------------------------------------------
 def _common(dataset, out, seed=2):
-    return ["--data", str(dataset), "--out", str(out), "--trajectories", "16", "--val-trajectories", "4",
-            "--epochs", "3", "--batch-size", "64", "--seed", str(seed), "--no-progress"]
+    return [
+        "--data",
+        str(dataset),
+        "--out",
+        str(out),
+        "--trajectories",
+        "16",
+        "--val-trajectories",
+        "4",
+        "--epochs",
+        "3",
+        "--batch-size",
+        "64",
+        "--seed",
+        str(seed),
+        "--no-progress",
+    ]
 
 
 def test_bc_command_trains_a_tiny_budget_and_saves_a_model_that_reloads(dataset, tmp_path):
@@ -277,8 +306,22 @@ def test_bc_history_records_the_annealing_pass(dataset, tmp_path):
 def two_rounds(dataset, tmp_path_factory):
     """A two-round DAgger run with the real expert: (its metadata, its output prefix)."""
     out = tmp_path_factory.mktemp("dagger-two-rounds") / "dg"
-    meta = main(["dagger", *_common(dataset, out), "--rounds", "2", "--episodes", "2",
-                 "--label-every", "40", "--round-batches", "10", "--max-episode-time", "2"])
+    meta = main(
+        [
+            "dagger",
+            *_common(dataset, out),
+            "--rounds",
+            "2",
+            "--episodes",
+            "2",
+            "--label-every",
+            "40",
+            "--round-batches",
+            "10",
+            "--max-episode-time",
+            "2",
+        ]
+    )
     return meta, out
 
 
@@ -307,8 +350,9 @@ def test_dagger_keeps_every_expert_label_it_paid_for(two_rounds, dataset, tmp_pa
     rounds = pd.read_csv(f"{out}.rounds.csv")
     assert list(labels.columns) == ["round", *STATES, "u1", "u2"]
     assert len(labels) == meta["dagger_samples"] == rounds["new_samples"][1:].sum()
-    np.testing.assert_array_equal(labels.groupby("round").size().reindex([1, 2], fill_value=0),
-                                  rounds["new_samples"][1:])
+    np.testing.assert_array_equal(
+        labels.groupby("round").size().reindex([1, 2], fill_value=0), rounds["new_samples"][1:]
+    )
     assert labels[["u1", "u2"]].apply(np.isfinite).all().all()
     main(["dagger", *_common(dataset, tmp_path / "r0"), "--rounds", "0"])
     assert pd.read_parquet(tmp_path / "r0.labels.parquet").empty  # round 0 is the dataset, already on disk
@@ -318,8 +362,20 @@ def test_killed_dagger_run_resumes_at_its_next_round_and_ends_with_the_uninterru
     from safetensors.numpy import load_file
 
     def argv(out):
-        return ["dagger", *_common(dataset, tmp_path / out), "--rounds", "2", "--episodes", "2",
-                "--label-every", "40", "--round-batches", "10", "--max-episode-time", "2"]
+        return [
+            "dagger",
+            *_common(dataset, tmp_path / out),
+            "--rounds",
+            "2",
+            "--episodes",
+            "2",
+            "--label-every",
+            "40",
+            "--round-batches",
+            "10",
+            "--max-episode-time",
+            "2",
+        ]
 
     main(argv("whole"))
 
@@ -340,13 +396,24 @@ def test_killed_dagger_run_resumes_at_its_next_round_and_ends_with_the_uninterru
     a, b = load_file(str(tmp_path / "whole.safetensors")), load_file(str(tmp_path / "killed.safetensors"))
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     cols = ["round", "env_steps", "expert_queries", "new_samples", "total_samples", "loss", "val_mae_u1"]
-    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "whole.rounds.csv")[cols],
-                                  pd.read_csv(tmp_path / "killed.rounds.csv")[cols])
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "whole.rounds.csv")[cols], pd.read_csv(tmp_path / "killed.rounds.csv")[cols]
+    )
 
 
 def test_dagger_checkpoint_of_other_settings_is_refused(dataset, tmp_path):
-    base = ["dagger", *_common(dataset, tmp_path / "dg"), "--episodes", "2", "--label-every", "40",
-            "--round-batches", "5", "--max-episode-time", "1"]
+    base = [
+        "dagger",
+        *_common(dataset, tmp_path / "dg"),
+        "--episodes",
+        "2",
+        "--label-every",
+        "40",
+        "--round-batches",
+        "5",
+        "--max-episode-time",
+        "1",
+    ]
 
     def stop(row):
         raise KeyboardInterrupt
@@ -359,9 +426,24 @@ def test_dagger_checkpoint_of_other_settings_is_refused(dataset, tmp_path):
 
 
 def test_dagger_rollouts_fly_in_the_perturbed_environment_they_are_given(dataset, tmp_path):
-    argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "1", "--episodes", "2", "--label-every", "40",
-            "--round-batches", "5", "--max-episode-time", "1", "--rollout-env", '{"delay": 0.036}',
-            "--name", "DAgger-delay(eps=0.2)"]
+    argv = [
+        "dagger",
+        *_common(dataset, tmp_path / "dg"),
+        "--rounds",
+        "1",
+        "--episodes",
+        "2",
+        "--label-every",
+        "40",
+        "--round-batches",
+        "5",
+        "--max-episode-time",
+        "1",
+        "--rollout-env",
+        '{"delay": 0.036}',
+        "--name",
+        "DAgger-delay(eps=0.2)",
+    ]
     meta = main(argv)
     assert meta["dagger"]["rollout_env"] == {"delay": 0.036}
     assert meta["name"] == ImitationPolicy.load(tmp_path / "dg").name == "DAgger-delay(eps=0.2)"
@@ -403,28 +485,49 @@ def test_delay_aware_labels_answer_for_the_state_the_delayed_command_lands_on(da
             expected.append(carry_forward(venv.envs[0].unwrapped.config, obs, pending))
         obs, *_ = venv.step(policy.predict(obs, deterministic=True)[0])
     assert len(labeler.asked) == len(expected) == 3
-    for asked, want, in zip(labeler.asked, expected):
+    for (
+        asked,
+        want,
+    ) in zip(labeler.asked, expected):
         np.testing.assert_allclose(asked, want.astype(np.float32), rtol=0, atol=1e-6)
     assert np.abs(labeler.asked[-1] - labeler.asked[0]).max() > 1e-3  # the rollout moved
 
 
 def test_dagger_episodes_cycle_through_a_list_of_rollout_envs_with_delay_aware_labels(dataset, tmp_path):
     envs = '[{"delay": 0.0}, {"delay": 0.036}]'
-    argv = ["dagger", *_common(dataset, tmp_path / "dg"), "--rounds", "1", "--episodes", "2", "--label-every", "40",
-            "--round-batches", "5", "--max-episode-time", "1", "--rollout-env", envs, "--delay-aware"]
+    argv = [
+        "dagger",
+        *_common(dataset, tmp_path / "dg"),
+        "--rounds",
+        "1",
+        "--episodes",
+        "2",
+        "--label-every",
+        "40",
+        "--round-batches",
+        "5",
+        "--max-episode-time",
+        "1",
+        "--rollout-env",
+        envs,
+        "--delay-aware",
+    ]
     meta = main(argv)
     assert meta["dagger"]["rollout_env"] == json.loads(envs) and meta["dagger"]["delay_aware"] is True
     assert DAggerConfig(rollout_env=json.loads(envs)).rollout_envs == json.loads(envs)
     assert DAggerConfig(rollout_env={"delay": 0.018}).rollout_envs == [{"delay": 0.018}]
 
 
-@pytest.mark.parametrize("bad, match", [
-    ({"rollout_env": []}, "non-empty list"),
-    ({"rollout_env": "delay"}, "mapping of gym.make overrides"),
-    ({"rollout_env": [{"delay": 0.018}, 3]}, "non-empty list"),
-    ({"rollout_env": [{}, {"wind": 1.0}]}, "wind"),
-    ({"rollout_env": {"motor_time_constant": 0.05}, "delay_aware": True}, "without motor lag"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"rollout_env": []}, "non-empty list"),
+        ({"rollout_env": "delay"}, "mapping of gym.make overrides"),
+        ({"rollout_env": [{"delay": 0.018}, 3]}, "non-empty list"),
+        ({"rollout_env": [{}, {"wind": 1.0}]}, "wind"),
+        ({"rollout_env": {"motor_time_constant": 0.05}, "delay_aware": True}, "without motor lag"),
+    ],
+)
 def test_dagger_config_names_what_is_wrong_with_the_rollout_envs(bad, match):
     with pytest.raises(ValueError, match=match):
         DAggerConfig(**bad)

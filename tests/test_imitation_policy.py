@@ -27,8 +27,14 @@ def _saved(tmp_path, rng=None, **kw):
     rng = np.random.default_rng(0) if rng is None else rng
     layers = kw.pop("layers", _layers(rng))
     path = tmp_path / "policy"
-    save_mlp_policy(path, layers, kw.pop("mean", rng.normal(size=6)), kw.pop("scale", OBS_SCALE),
-                    metadata={"name": "test", "eps": 0.2}, **kw)
+    save_mlp_policy(
+        path,
+        layers,
+        kw.pop("mean", rng.normal(size=6)),
+        kw.pop("scale", OBS_SCALE),
+        metadata={"name": "test", "eps": 0.2},
+        **kw,
+    )
     return path, layers
 
 
@@ -125,11 +131,15 @@ def _set_one_layer(header):
     header["config"]["hidden"] = [8]
 
 
-@pytest.mark.parametrize("edit, message", [
-    (_set_format, "not an imitation policy, its output map is 'sigmoid'"),  # read as a G&CNet
-    (_set_widths, "layers.1.bias, layers.1.weight, layers.2.weight differ"),  # widths other than the weights'
-    (_set_one_layer, "layers.2.bias, layers.2.weight differ"),  # a layer count other than the weights'
-], ids=["another-format", "other-widths", "other-layer-count"])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (_set_format, "not an imitation policy, its output map is 'sigmoid'"),  # read as a G&CNet
+        (_set_widths, "layers.1.bias, layers.1.weight, layers.2.weight differ"),  # widths other than the weights'
+        (_set_one_layer, "layers.2.bias, layers.2.weight differ"),  # a layer count other than the weights'
+    ],
+    ids=["another-format", "other-widths", "other-layer-count"],
+)
 def test_description_that_does_not_describe_the_weights_raises_value_error(tmp_path, edit, message):
     path, _ = _saved(tmp_path)
     meta = model_files(path)[1]
@@ -174,15 +184,18 @@ def test_shipped_model_loads_and_gives_throttles_in_range_for_box_states(name):
 
 
 def test_loading_a_policy_imports_neither_imitation_nor_stable_baselines3():
-    code = ("import sys; from policies.imitation_policy import ImitationPolicy; "
-            f"p = ImitationPolicy.load({str(ROOT / 'policies' / 'models' / SHIPPED[0])!r}); p.act([0.0] * 6); "
-            "bad = [m for m in ('imitation', 'stable_baselines3') if m in sys.modules]; "
-            "assert not bad, bad")
+    code = (
+        "import sys; from policies.imitation_policy import ImitationPolicy; "
+        f"p = ImitationPolicy.load({str(ROOT / 'policies' / 'models' / SHIPPED[0])!r}); p.act([0.0] * 6); "
+        "bad = [m for m in ('imitation', 'stable_baselines3') if m in sys.modules]; "
+        "assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True)
 
 
-@pytest.mark.parametrize("name", ["bc_imitation_eps0.2", "dagger_eps0.2", "dagger_robust_eps0.2",
-                                  "dagger_delay_eps0.2"])
+@pytest.mark.parametrize(
+    "name", ["bc_imitation_eps0.2", "dagger_eps0.2", "dagger_robust_eps0.2", "dagger_delay_eps0.2"]
+)
 def test_every_shipped_imitation_policy_records_the_hash_of_its_weights(name):
     import hashlib
 

@@ -14,15 +14,43 @@ from quad2d_env import Quad2DConfig
 
 @pytest.mark.slow
 def test_leaderboard_command_runs_on_a_tiny_suite(tmp_path):
-    table = main(["--no-expert", "--box-n", "6", "--delay-n", "3", "--robust-n", "2", "--grid", "2", "2",
-                  "--policies", "DiffG&C", "cascaded-PD", "--out", str(tmp_path)])
+    table = main(
+        [
+            "--no-expert",
+            "--box-n",
+            "6",
+            "--delay-n",
+            "3",
+            "--robust-n",
+            "2",
+            "--grid",
+            "2",
+            "2",
+            "--policies",
+            "DiffG&C",
+            "cascaded-PD",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert list(table["rank"]) == [1, 2]
     assert set(table.policy) == {"DiffG&C", "cascaded-PD"}
     success = table["box success %"].to_numpy()
     assert success[0] >= success[1]
-    for name in ("leaderboard.csv", "leaderboard.md", "box.csv", "sigma-grid.csv", "flight-test.csv",
-                 "delay.csv", "robustness.csv", "sigma_grid.png", "flight_test.png", "box.png", "delay.png",
-                 "robustness.png"):
+    for name in (
+        "leaderboard.csv",
+        "leaderboard.md",
+        "box.csv",
+        "sigma-grid.csv",
+        "flight-test.csv",
+        "delay.csv",
+        "robustness.csv",
+        "sigma_grid.png",
+        "flight_test.png",
+        "box.png",
+        "delay.png",
+        "robustness.png",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     saved = pd.read_csv(tmp_path / "leaderboard.csv")
     assert saved.policy.tolist() == table.policy.tolist()
@@ -49,8 +77,16 @@ def test_sigma_is_zero_for_the_baseline_and_ranks_follow_box_success():
     table = suites.sigma_grid(make_factories(["DiffG&C", "cascaded-PD"]), nx=2, nz=1)
     base = table[table.policy == "DiffG&C"]
     np.testing.assert_allclose(base.sigma, 0.0)
-    fake = {"box": pd.DataFrame({"policy": ["a", "a", "b", "b"], "success": [True, False, True, True],
-                                 "arrival_time": [1.0, np.nan, 3.0, 4.0], "gap": [np.nan] * 4})}
+    fake = {
+        "box": pd.DataFrame(
+            {
+                "policy": ["a", "a", "b", "b"],
+                "success": [True, False, True, True],
+                "arrival_time": [1.0, np.nan, 3.0, 4.0],
+                "gap": [np.nan] * 4,
+            }
+        )
+    }
     assert rank(fake).policy.tolist() == ["b", "a"]
 
 
@@ -114,15 +150,19 @@ def test_sweep_limit_is_the_last_delay_before_held_success_first_drops():
 
     from evaluate.leaderboard import sweep_limit
 
-    frame = pd.DataFrame({"delay_ms": [0, 0, 6, 6, 12, 12, 18, 18],
-                          "success": [True, True, True, True, True, False, True, True]})
+    frame = pd.DataFrame(
+        {"delay_ms": [0, 0, 6, 6, 12, 12, 18, 18], "success": [True, True, True, True, True, False, True, True]}
+    )
     assert sweep_limit(frame) == 6.0  # 12 ms drops to 50 %; 18 ms recovering does not count
     assert np.isnan(sweep_limit(frame.assign(success=False)))
 
 
 def test_write_is_refused_for_anything_but_the_default_full_run(tmp_path, capsys):
-    for argv, option in ((["--box-n", "5"], "--box-n"), (["--policies", "DiffG&C"], "--policies"),
-                         (["--hold", "1"], "--hold")):
+    for argv, option in (
+        (["--box-n", "5"], "--box-n"),
+        (["--policies", "DiffG&C"], "--policies"),
+        (["--hold", "1"], "--hold"),
+    ):
         with pytest.raises(SystemExit):
             main(argv + ["--write", "--out", str(tmp_path)])
         err = capsys.readouterr().err
@@ -142,8 +182,14 @@ def test_a_parallel_run_gives_the_serial_tables():
     from evaluate.leaderboard import run_leaderboard
 
     policies = make_factories(["cascaded-PD", "G&CNet(eps=0.2)"])
-    kwargs = dict(suites=("flight-test", "box", "delay", "robustness"), box_n=4, delay_n=3, robust_n=2,
-                  log=lambda *_: None, flight_paths=True)
+    kwargs = dict(
+        suites=("flight-test", "box", "delay", "robustness"),
+        box_n=4,
+        delay_n=3,
+        robust_n=2,
+        log=lambda *_: None,
+        flight_paths=True,
+    )
     serial, serial_results = run_leaderboard(policies, workers=1, **kwargs)
     parallel, parallel_results = run_leaderboard(policies, workers=2, **kwargs)
     pd.testing.assert_frame_equal(serial, parallel)
@@ -171,8 +217,11 @@ def test_cells_computing_the_same_flights_run_once_and_each_table_gets_its_own_c
 
 def test_the_delay_suites_box_is_the_sweeps_box_at_the_same_delay():
     policies = make_factories(["cascaded-PD"])
-    plans = [suites.delays_plan(policies, n=2), suites.delay_sweep_plan(policies, n=2),
-             suites.robustness_plan(policies, n=2)]
+    plans = [
+        suites.delays_plan(policies, n=2),
+        suites.delay_sweep_plan(policies, n=2),
+        suites.robustness_plan(policies, n=2),
+    ]
     keys = [c.key() for p in plans for c in p.cells]
     # 3 delay boxes + 3 flight tests, 11 sweep delays, 12 robustness cases: the sweep holds the delay suite's
     # boxes (0, 18, 36 ms), and the robustness suite's nominal and 36 ms cases are the sweep's 0 and 36 ms.

@@ -8,9 +8,28 @@ from evaluate.main import main
 
 @pytest.mark.slow
 def test_from_scratch_pipeline_generates_data_trains_and_evaluates(tmp_path):
-    main(["--from-scratch", "--trajectories", "12", "--epochs", "1", "--box-n", "3", "--delay-n", "2",
-          "--grid", "2", "1", "--policies", "G&CNet(eps=0.2)", "G&CNet(eps=0.5)", "DiffG&C",
-          "--out", str(tmp_path)])
+    main(
+        [
+            "--from-scratch",
+            "--trajectories",
+            "12",
+            "--epochs",
+            "1",
+            "--box-n",
+            "3",
+            "--delay-n",
+            "2",
+            "--grid",
+            "2",
+            "1",
+            "--policies",
+            "G&CNet(eps=0.2)",
+            "G&CNet(eps=0.5)",
+            "DiffG&C",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     for eps in ("0.2", "0.5"):
         assert (tmp_path / "data" / f"eps{eps}" / "manifest.json").is_file()
         assert (tmp_path / "models" / f"gcnet_eps{eps}.safetensors").is_file()

@@ -72,8 +72,9 @@ def test_batched_rollout_ends_each_flight_where_the_single_environment_does():
 
 def test_batched_rollout_records_failures():
     cfg = Quad2DConfig(flight_box=(12.0, 12.0))
-    flights = fly_batch(lambda obs: np.zeros((len(obs), 2), np.float32), cfg,
-                        np.array([[0.0, 0.0, 0, 0, 0, 0]]), np.array([[0.0, 5.0]]))
+    flights = fly_batch(
+        lambda obs: np.zeros((len(obs), 2), np.float32), cfg, np.array([[0.0, 0.0, 0, 0, 0, 0]]), np.array([[0.0, 5.0]])
+    )
     assert flights.failed[0] and not flights.arrived[0]  # falls out of the box
     assert flights.end[0] < cfg.max_episode_steps
 

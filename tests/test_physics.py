@@ -48,8 +48,9 @@ def _rk4(x, u, h, params):
 @given(states, controls, quad_params())
 def test_casadi_model_equals_numpy_model(x, u, params):
     f = casadi_dynamics(params)
-    np.testing.assert_allclose(np.asarray(f(x, u)).ravel(), dynamics(np.array(x), np.array(u), params),
-                               rtol=1e-13, atol=1e-11)
+    np.testing.assert_allclose(
+        np.asarray(f(x, u)).ravel(), dynamics(np.array(x), np.array(u), params), rtol=1e-13, atol=1e-11
+    )
 
 
 @settings(max_examples=60, deadline=None)
@@ -70,10 +71,12 @@ def _reference_flight(x0, throttles, dt, params, motor_tau=0.0, u0=None):
         x = np.concatenate([x, u0])
     out = []
     for u in throttles:
+
         def rhs(_t, y, u=u):
             if motor_tau > 0:
                 return np.concatenate([dynamics(y[:6], y[6:], params), (u - y[6:]) / motor_tau])
             return dynamics(y, u, params)
+
         x = solve_ivp(rhs, (0.0, dt), x, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
         out.append(x[:6].copy())
     return np.array(out)
@@ -93,9 +96,14 @@ def test_simulator_matches_high_accuracy_integration_over_random_throttles(seed)
     np.testing.assert_allclose(np.array(sim), ref, rtol=0, atol=1e-7)
 
 
-@pytest.mark.parametrize("params", [QuadParams(), QuadParams(mass=0.45, inertia=0.0014, arm_length=0.08, thrust_min=1.6,
-                                                              thrust_max=2.4, drag=0.3, gravity=9.7)],
-                         ids=["default", "all-fields-changed"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        QuadParams(),
+        QuadParams(mass=0.45, inertia=0.0014, arm_length=0.08, thrust_min=1.6, thrust_max=2.4, drag=0.3, gravity=9.7),
+    ],
+    ids=["default", "all-fields-changed"],
+)
 def test_motor_lag_matches_high_accuracy_integration(params):
     rng = np.random.default_rng(3)
     tau = 0.03

@@ -50,7 +50,6 @@ def test_every_shipped_recipe_parses_and_names_its_stages():
         assert recipe["stage"][-1]["kind"] == "copy" and recipe["stage"][-1]["to"].startswith("policies/models/")
 
 
-
 def test_a_stage_of_unknown_kind_is_refused_naming_it(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\n[[stage]]\nkind = "train"\nargs = []\n')

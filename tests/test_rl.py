@@ -7,9 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from policies.rl_runs import load_rl_policy
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 from quad2d_env.wrappers import SymmetricActions, to_symmetric, to_throttle
-from policies.rl_runs import load_rl_policy
 from train.rl import main
 
 
@@ -45,8 +45,22 @@ def test_sb3_vecenv_symmetric_actions_reach_the_same_throttles():
 @pytest.mark.slow
 @pytest.mark.parametrize("algo, steps", [("ppo", 512), ("sac", 300)])
 def test_training_command_runs_a_tiny_budget_end_to_end(tmp_path, algo, steps):
-    main(["--algo", algo, "--steps", str(steps), "--envs", "4", "--eval-n", "3", "--checkpoint-every", "200",
-          "--out", str(tmp_path)])
+    main(
+        [
+            "--algo",
+            algo,
+            "--steps",
+            str(steps),
+            "--envs",
+            "4",
+            "--eval-n",
+            "3",
+            "--checkpoint-every",
+            "200",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["env_steps"] >= steps and summary["eval_starts"] == 3
     assert 0.0 <= summary["success_rate"] <= 1.0
@@ -86,8 +100,22 @@ def test_loading_a_missing_run_names_the_files_it_needs(tmp_path):
 
 @pytest.mark.slow
 def test_the_shipped_model_is_the_checkpoint_that_flew_best_on_validation_starts(tmp_path):
-    summary = main(["--algo", "ppo", "--steps", "1024", "--envs", "4", "--eval-n", "2", "--checkpoint-every", "512",
-                    "--out", str(tmp_path)])
+    summary = main(
+        [
+            "--algo",
+            "ppo",
+            "--steps",
+            "1024",
+            "--envs",
+            "4",
+            "--eval-n",
+            "2",
+            "--checkpoint-every",
+            "512",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     table = pd.read_csv(tmp_path / "checkpoint_selection.csv")
     assert sorted(table.timesteps) == [512, 1024]
     best = table.sort_values(["success_rate", "median_arrival_time_s"], ascending=[False, True], kind="stable").iloc[0]
@@ -95,15 +123,18 @@ def test_the_shipped_model_is_the_checkpoint_that_flew_best_on_validation_starts
     assert "validation box starts" in summary["selection"]
 
 
-@pytest.mark.parametrize("args, phrase", [
-    (["--steps", "0"], "--steps must be >= 1, got 0"),
-    (["--eval-n", "0"], "--eval-n must be >= 1, got 0"),
-    (["--envs", "0"], "--envs must be >= 1"),
-    (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
-    (["--threads", "0"], "--threads must be >= 1"),
-    (["--shaping", "nan"], "--shaping must be a finite number"),
-    (["--out", "{tmp}/a_file"], "is a file"),
-])
+@pytest.mark.parametrize(
+    "args, phrase",
+    [
+        (["--steps", "0"], "--steps must be >= 1, got 0"),
+        (["--eval-n", "0"], "--eval-n must be >= 1, got 0"),
+        (["--envs", "0"], "--envs must be >= 1"),
+        (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1"),
+        (["--threads", "0"], "--threads must be >= 1"),
+        (["--shaping", "nan"], "--shaping must be a finite number"),
+        (["--out", "{tmp}/a_file"], "is a file"),
+    ],
+)
 def test_rl_user_errors_are_argparse_errors_before_any_training(tmp_path, capsys, args, phrase):
     (tmp_path / "a_file").write_text("x")
     args = [a.format(tmp=tmp_path) for a in args]

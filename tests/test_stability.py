@@ -30,13 +30,20 @@ def test_hover_equilibrium_is_a_rest_point_of_the_closed_loop():
 
 
 def _perturbation_growth(delay):
-    cfg = Quad2DConfig(dt=0.002, substeps=1, delay=delay, max_episode_time=30.0, terminate_on_arrival=False,
-                       flight_box=(1e3, 1e3), max_pitch=10.0)
+    cfg = Quad2DConfig(
+        dt=0.002,
+        substeps=1,
+        delay=delay,
+        max_episode_time=30.0,
+        terminate_on_arrival=False,
+        flight_box=(1e3, 1e3),
+        max_pitch=10.0,
+    )
     env = gym.make("Quad2DTarget-v0", config=cfg)
     policy = CascadedPD()
     obs, _ = env.reset(options={"state": [0.0, 0.0, 0.0, 0.0, 0.02, 0.0], "target": (0.0, 0.0)})
     peaks = []
-    for k in range(3000):  # 6 s
+    for _ in range(3000):  # 6 s
         obs, *_ = env.step(policy(obs))
         peaks.append(abs(obs[4]))
     return max(peaks[-500:]) / 0.02
@@ -52,18 +59,27 @@ def test_margin_separates_decaying_from_growing_oscillations_in_the_simulator():
 
 
 PPO = Path(__file__).resolve().parents[1] / "policies" / "models" / "ppo"
-_PPO_MARGIN = ("import sys, torch; torch.set_num_threads(int(sys.argv[1])); "
-               "from policies.rl_runs import load_rl_policy; from evaluate.stability import policy_delay_margin; "
-               f"print(repr(policy_delay_margin(load_rl_policy({str(PPO)!r}))))")
+_PPO_MARGIN = (
+    "import sys, torch; torch.set_num_threads(int(sys.argv[1])); "
+    "from policies.rl_runs import load_rl_policy; from evaluate.stability import policy_delay_margin; "
+    f"print(repr(policy_delay_margin(load_rl_policy({str(PPO)!r}))))"
+)
 
 
 @pytest.mark.slow
 def test_ppo_delay_margin_is_the_same_in_two_fresh_processes():
     pytest.importorskip("stable_baselines3")
     # Different torch thread counts: float32 kernels may then round differently; the margin must not move.
-    margins = [float(subprocess.run([sys.executable, "-c", _PPO_MARGIN, str(threads)], check=True,
-                                    capture_output=True, text=True).stdout.strip().splitlines()[-1])
-               for threads in (1, 2)]
+    margins = [
+        float(
+            subprocess.run(
+                [sys.executable, "-c", _PPO_MARGIN, str(threads)], check=True, capture_output=True, text=True
+            )
+            .stdout.strip()
+            .splitlines()[-1]
+        )
+        for threads in (1, 2)
+    ]
     assert margins[0] == pytest.approx(margins[1], rel=1e-9)
     assert round(1e3 * margins[0], 1) == round(1e3 * margins[1], 1)
 
@@ -74,9 +90,9 @@ def test_ppo_delay_margin_is_the_float64_networks_and_a_float32_appropriate_step
     import casadi as ca
 
     from evaluate.stability import _jacobian
+    from policies.rl_runs import load_rl_policy
     from quad2d_env.config import QuadParams
     from quad2d_env.dynamics import casadi_dynamics
-    from policies.rl_runs import load_rl_policy
 
     policy = load_rl_policy(PPO)
     exact = policy.float64()
@@ -86,6 +102,8 @@ def test_ppo_delay_margin_is_the_float64_networks_and_a_float32_appropriate_step
     # Independently: the float32 policy itself, differentiated with a step its rounding allows.
     x_eq = hover_equilibrium(exact)
     f, s, u = casadi_dynamics(QuadParams()), ca.SX.sym("x", 6), ca.SX.sym("u", 2)
-    A, B = (np.asarray(M) for M in ca.Function("lin", [s, u], [ca.jacobian(f(s, u), s),
-                                                               ca.jacobian(f(s, u), u)])(x_eq, exact(x_eq)))
+    A, B = (
+        np.asarray(M)
+        for M in ca.Function("lin", [s, u], [ca.jacobian(f(s, u), s), ca.jacobian(f(s, u), u)])(x_eq, exact(x_eq))
+    )
     assert delay_margin_linear(A, B, _jacobian(policy, x_eq, h=1e-3)) == pytest.approx(margin, rel=1e-3)

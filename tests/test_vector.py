@@ -6,8 +6,8 @@ import pytest
 
 import quad2d_env
 from quad2d_env import Quad2DConfig, Simulator, make_config
-from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 from quad2d_env.episode import Episodes
+from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 from quad2d_env.vector import GYMNASIUM_1, Quad2DTargetVectorEnv
 
 
@@ -39,8 +39,7 @@ def test_make_vec_uses_the_native_vector_entry_point():
     if GYMNASIUM_1:
         venv = gym.make_vec("Quad2DTarget-v0", num_envs=16, delay=0.018)
     else:  # gymnasium 0.29: "custom" mode, options through vector_kwargs
-        venv = gym.make_vec("Quad2DTarget-v0", num_envs=16, vectorization_mode="custom",
-                            vector_kwargs={"delay": 0.018})
+        venv = gym.make_vec("Quad2DTarget-v0", num_envs=16, vectorization_mode="custom", vector_kwargs={"delay": 0.018})
     assert isinstance(venv.unwrapped, Quad2DTargetVectorEnv)
     assert venv.unwrapped.config.delay_steps == 9
     obs, info = venv.reset(seed=3)

@@ -224,8 +224,9 @@ def test_return_without_progress_and_bonus_is_minus_the_course_time():
 
 
 def test_gate_bonus_is_paid_for_each_gate_and_for_completion():
-    returns = [sum(r[1] for r in fly(gym.make("Quad2DWaypoints-v0", course=SHORT, gate_bonus=b), 2000))
-               for b in (0.0, 2.0)]
+    returns = [
+        sum(r[1] for r in fly(gym.make("Quad2DWaypoints-v0", course=SHORT, gate_bonus=b), 2000)) for b in (0.0, 2.0)
+    ]
     assert returns[1] - returns[0] == pytest.approx(2.0 * SHORT.num_waypoints)
 
 
@@ -309,8 +310,11 @@ def test_gymnasium_check_env_passes():
         warnings.simplefilter("always")
         gym_check_env(env.unwrapped, skip_render_check=False)
     # Left: the unbounded observation space, as for Quad2DTarget-v0 (see tests/test_env_api.py).
-    unexpected = [str(w.message) for w in caught
-                  if "observation space m" not in str(w.message) or "infinity" not in str(w.message)]
+    unexpected = [
+        str(w.message)
+        for w in caught
+        if "observation space m" not in str(w.message) or "infinity" not in str(w.message)
+    ]
     assert unexpected == []
 
 
@@ -327,15 +331,18 @@ def test_stable_baselines3_check_env_passes():
 
 
 # -- refusals -----------------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs, words", [
-    ({"gates": np.zeros((0, 2))}, "gates"),
-    ({"gates": np.zeros((3, 3))}, "gates"),
-    ({"gates": [(0.0, 0.0), (np.nan, 1.0)]}, "gates"),
-    ({"gates": [(0.0, 0.0), (0.5, 0.0)]}, "waypoints 0 and 1"),
-    ({"radius": -0.1}, "radius"),
-    ({"start": np.zeros(5)}, "start"),
-    ({"name": ""}, "name"),
-])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"gates": np.zeros((0, 2))}, "gates"),
+        ({"gates": np.zeros((3, 3))}, "gates"),
+        ({"gates": [(0.0, 0.0), (np.nan, 1.0)]}, "gates"),
+        ({"gates": [(0.0, 0.0), (0.5, 0.0)]}, "waypoints 0 and 1"),
+        ({"radius": -0.1}, "radius"),
+        ({"start": np.zeros(5)}, "start"),
+        ({"name": ""}, "name"),
+    ],
+)
 def test_bad_course_data_is_refused_naming_what_is_wrong(kwargs, words):
     fields = {"name": "bad", "gates": [(0.0, 0.0), (3.0, 0.0)], "radius": 0.3, "start": hover_state()}
     with pytest.raises(ValueError, match=words):
@@ -351,13 +358,16 @@ def test_unflyable_courses_are_refused_naming_the_waypoint():
         Quad2DWaypointsEnv(course=tilted)
 
 
-@pytest.mark.parametrize("kwargs, words", [
-    ({"num_waypoints": (0, 3)}, "num_waypoints"),
-    ({"num_waypoints": (2.5, 3)}, "num_waypoints"),
-    ({"spacing": (0.5, 2.0)}, "spacing must exceed 2 \\* radius"),
-    ({"spacing": (3.0, 30.0)}, "does not fit"),
-    ({"margin": 40.0}, "margin"),
-])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"num_waypoints": (0, 3)}, "num_waypoints"),
+        ({"num_waypoints": (2.5, 3)}, "num_waypoints"),
+        ({"spacing": (0.5, 2.0)}, "spacing must exceed 2 \\* radius"),
+        ({"spacing": (3.0, 30.0)}, "does not fit"),
+        ({"margin": 40.0}, "margin"),
+    ],
+)
 def test_bad_random_course_options_are_refused_naming_the_option(kwargs, words):
     with pytest.raises(ValueError, match=words):
         random_course(0, **kwargs)
@@ -365,27 +375,33 @@ def test_bad_random_course_options_are_refused_naming_the_option(kwargs, words):
         Quad2DWaypointsEnv(random_options=kwargs)
 
 
-@pytest.mark.parametrize("kwargs, words", [
-    ({"course": "figure8"}, "unknown course 'figure8'"),
-    ({"course": 3}, "course must be"),
-    ({"lookahead": -1}, "lookahead"),
-    ({"progress_weight": -1.0}, "progress_weight"),
-    ({"gate_bonus": np.nan}, "gate_bonus"),
-    ({"random_options": {"config": Quad2DConfig()}}, "random_options"),
-    ({"mass2": 1.0}, "mass2"),
-])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"course": "figure8"}, "unknown course 'figure8'"),
+        ({"course": 3}, "course must be"),
+        ({"lookahead": -1}, "lookahead"),
+        ({"progress_weight": -1.0}, "progress_weight"),
+        ({"gate_bonus": np.nan}, "gate_bonus"),
+        ({"random_options": {"config": Quad2DConfig()}}, "random_options"),
+        ({"mass2": 1.0}, "mass2"),
+    ],
+)
 def test_bad_environment_arguments_are_refused_naming_the_argument(kwargs, words):
     with pytest.raises(ValueError, match=words):
         Quad2DWaypointsEnv(**kwargs)
 
 
-@pytest.mark.parametrize("options, words", [
-    ({"target": (0.0, 0.0)}, "unknown \\['target'\\]"),
-    ({"course": "figure8"}, "unknown course"),
-    ({"course": ["slalom", "zigzag"]}, "one course or 1"),
-    ({"state": np.zeros(4)}, "'state' must be 6"),
-    ({"state": hover_state(40.0, 0.0)}, "outside flight_box"),
-])
+@pytest.mark.parametrize(
+    "options, words",
+    [
+        ({"target": (0.0, 0.0)}, "unknown \\['target'\\]"),
+        ({"course": "figure8"}, "unknown course"),
+        ({"course": ["slalom", "zigzag"]}, "one course or 1"),
+        ({"state": np.zeros(4)}, "'state' must be 6"),
+        ({"state": hover_state(40.0, 0.0)}, "outside flight_box"),
+    ],
+)
 def test_bad_reset_options_are_refused_naming_the_option(options, words):
     env = Quad2DWaypointsEnv(course="slalom")
     with pytest.raises(ValueError, match=words):

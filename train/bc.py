@@ -34,9 +34,10 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -47,8 +48,19 @@ from policies.gcnet import GOAL_NAMES, GCNet, GCNetConfig, input_names, model_fi
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 from train.hold_labels import HoldLabels, HoverRegulator, hold_pairs, relabel
 
-__all__ = ["BCConfig", "train_gcnet_bc", "action_errors", "mae_by_split", "load_splits", "training_metadata",
-           "dagger_pairs", "bc_settings", "data_key", "CheckpointMismatch", "check_eps"]
+__all__ = [
+    "BCConfig",
+    "train_gcnet_bc",
+    "action_errors",
+    "mae_by_split",
+    "load_splits",
+    "training_metadata",
+    "dagger_pairs",
+    "bc_settings",
+    "data_key",
+    "CheckpointMismatch",
+    "check_eps",
+]
 
 
 class CheckpointMismatch(ValueError):
@@ -133,7 +145,7 @@ def _arrays(frame: pd.DataFrame, names: Sequence[str] = STATE_NAMES) -> tuple[np
 
 @torch.no_grad()
 def _predict(model: GCNet, x: np.ndarray, device: torch.device, chunk: int = 65536) -> np.ndarray:
-    out = [model(torch.from_numpy(x[i:i + chunk]).to(device)).cpu().numpy() for i in range(0, len(x), chunk)]
+    out = [model(torch.from_numpy(x[i : i + chunk]).to(device)).cpu().numpy() for i in range(0, len(x), chunk)]
     return np.concatenate(out) if out else np.zeros((0, 2), np.float32)
 
 
@@ -154,11 +166,17 @@ def mae_by_split(model: GCNet, splits: Mapping[str, pd.DataFrame], device: str =
     return pd.DataFrame(rows)
 
 
-def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConfig(),
-             metadata: dict | None = None, progress: bool = True, init: GCNet | None = None,
-             checkpoint: str | Path | None = None, on_epoch: Callable[[dict], None] | None = None,
-             report_splits: Mapping[str, pd.DataFrame] | None = None,
-             data: str | None = None) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
+def train_gcnet_bc(
+    splits: Mapping[str, pd.DataFrame],
+    config: BCConfig = BCConfig(),
+    metadata: dict | None = None,
+    progress: bool = True,
+    init: GCNet | None = None,
+    checkpoint: str | Path | None = None,
+    on_epoch: Callable[[dict], None] | None = None,
+    report_splits: Mapping[str, pd.DataFrame] | None = None,
+    data: str | None = None,
+) -> tuple[GCNet, pd.DataFrame, pd.DataFrame]:
     """Train a G&CNet on ``splits["train"]``, validating on ``splits["val"]``.
 
     ``init``: start from this network (its architecture and input normalisation
@@ -180,8 +198,13 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     device = _device(config.device)
-    names = input_names(init.config) if init is not None else (*STATE_NAMES, *GOAL_NAMES) if config.goal \
+    names = (
+        input_names(init.config)
+        if init is not None
+        else (*STATE_NAMES, *GOAL_NAMES)
+        if config.goal
         else tuple(STATE_NAMES)
+    )
     if init is not None and config.goal != (len(names) > len(STATE_NAMES)):
         raise ValueError(f"BCConfig.goal is {config.goal} but the network to fine-tune reads {list(names)}")
     x_train, u_train = _arrays(splits["train"], names)
@@ -189,15 +212,26 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
     if len(x_train) == 0:
         raise ValueError("the training split is empty")
     if init is None:
-        model = GCNet(GCNetConfig(hidden=config.hidden, activation=config.activation, inputs=len(names),
-                                  asinh_scales=config.asinh_scales, metadata=dict(metadata or {})))
+        model = GCNet(
+            GCNetConfig(
+                hidden=config.hidden,
+                activation=config.activation,
+                inputs=len(names),
+                asinh_scales=config.asinh_scales,
+                metadata=dict(metadata or {}),
+            )
+        )
         model.set_normalisation(x_train)
     else:
         model = init
         metadata = dict(metadata or {})
         if "bc" in metadata:  # a fine-tune trains the given network's architecture, not the config's defaults
-            metadata["bc"] = {**metadata["bc"], "hidden": list(init.config.hidden),
-                              "activation": init.config.activation, "asinh_scales": list(init.config.asinh_scales)}
+            metadata["bc"] = {
+                **metadata["bc"],
+                "hidden": list(init.config.hidden),
+                "activation": init.config.activation,
+                "asinh_scales": list(init.config.asinh_scales),
+            }
         model.config = dataclasses.replace(model.config, metadata=metadata)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -212,6 +246,7 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
     with torch.no_grad():
         zt = model.normalise(torch.from_numpy(x_train).to(device)).float()
     ut = torch.from_numpy(u_train).to(device)
+
     def mse(x: np.ndarray, u: np.ndarray) -> float:
         return float(np.mean((_predict(model, x, device) - u) ** 2)) if len(u) else math.nan
 
@@ -226,11 +261,14 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
     if checkpoint is not None and checkpoint.is_file():
         ck = torch.load(checkpoint, map_location=device, weights_only=False)
         if bc_settings(ck["config"]) != asdict(config):
-            raise CheckpointMismatch(f"{checkpoint} was written by a run with other settings {ck['config']}; "
-                                     "delete it to start afresh")
+            raise CheckpointMismatch(
+                f"{checkpoint} was written by a run with other settings {ck['config']}; delete it to start afresh"
+            )
         if ck.get("data") != data:
-            raise CheckpointMismatch(f"{checkpoint} was trained on other data (data key {ck.get('data')}, this run's"
-                                     f" {data}); rerun with the data it was made with, or delete it to start afresh")
+            raise CheckpointMismatch(
+                f"{checkpoint} was trained on other data (data key {ck.get('data')}, this run's"
+                f" {data}); rerun with the data it was made with, or delete it to start afresh"
+            )
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         if sched is not None:
@@ -240,14 +278,26 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
         history, best, best_state, stale, first = ck["history"], ck["best"], ck["best_state"], ck["stale"], ck["epoch"]
     else:
         # Epoch 0: the starting network, the baseline the loss curve starts from.
-        history = [{"epoch": 0, "train_loss": objective(_predict(model, x_train, device), u_train),
-                    "val_mse": mse(x_val, u_val), "val_loss": objective(_predict(model, x_val, device), u_val),
-                    "lr": config.lr}]
+        history = [
+            {
+                "epoch": 0,
+                "train_loss": objective(_predict(model, x_train, device), u_train),
+                "val_mse": mse(x_val, u_val),
+                "val_loss": objective(_predict(model, x_val, device), u_val),
+                "lr": config.lr,
+            }
+        ]
         best, best_state, stale, first = math.inf, None, 0, 0
     steps_per_epoch = math.ceil(len(zt) / config.batch_size)
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.precision == "bf16")
-    bar = tqdm(range(first, config.epochs), desc="behaviour cloning", unit="epoch", disable=not progress,
-               initial=first, total=config.epochs)
+    bar = tqdm(
+        range(first, config.epochs),
+        desc="behaviour cloning",
+        unit="epoch",
+        disable=not progress,
+        initial=first,
+        total=config.epochs,
+    )
     for epoch in bar:
         if config.patience and stale >= config.patience:
             break
@@ -256,7 +306,7 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
         perm = torch.from_numpy(rng.permutation(len(zt))).to(device)
         total = 0.0
         for k in range(steps_per_epoch):
-            idx = perm[k * config.batch_size:(k + 1) * config.batch_size]
+            idx = perm[k * config.batch_size : (k + 1) * config.batch_size]
             with autocast:
                 logits = model.mlp(zt[idx])
             err = torch.sigmoid(logits.float()) - ut[idx]
@@ -269,10 +319,18 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
         val_pred = _predict(model, x_val, device)
         val_mse = float(np.mean((val_pred - u_val) ** 2)) if len(u_val) else math.nan
         val_mae = np.abs(val_pred - u_val).mean(axis=0) if len(u_val) else np.array([math.nan] * 2)
-        history.append({"epoch": epoch + 1, "train_loss": total / len(zt), "val_mse": val_mse,
-                        "val_loss": objective(val_pred, u_val),
-                        "val_mae_u1": float(val_mae[0]), "val_mae_u2": float(val_mae[1]),
-                        "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start})
+        history.append(
+            {
+                "epoch": epoch + 1,
+                "train_loss": total / len(zt),
+                "val_mse": val_mse,
+                "val_loss": objective(val_pred, u_val),
+                "val_mae_u1": float(val_mae[0]),
+                "val_mae_u2": float(val_mae[1]),
+                "lr": opt.param_groups[0]["lr"],
+                "seconds": time.perf_counter() - start,
+            }
+        )
         bar.set_postfix(train_loss=f"{total / len(zt):.2e}", val_mae=f"{val_mae.mean():.4f}")
         val_loss = history[-1]["val_loss"]
         if val_loss < best:
@@ -286,10 +344,23 @@ def train_gcnet_bc(splits: Mapping[str, pd.DataFrame], config: BCConfig = BCConf
             sched.step()
         if checkpoint is not None:
             tmp = checkpoint.with_name(checkpoint.name + ".tmp")
-            torch.save({"config": asdict(config), "model": model.state_dict(), "opt": opt.state_dict(),
-                        "sched": None if sched is None else sched.state_dict(), "rng": rng.bit_generator.state,
-                        "torch_rng": torch.get_rng_state(), "history": history, "best": best,
-                        "best_state": best_state, "stale": stale, "epoch": epoch + 1, "data": data}, tmp)
+            torch.save(
+                {
+                    "config": asdict(config),
+                    "model": model.state_dict(),
+                    "opt": opt.state_dict(),
+                    "sched": None if sched is None else sched.state_dict(),
+                    "rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state(),
+                    "history": history,
+                    "best": best,
+                    "best_state": best_state,
+                    "stale": stale,
+                    "epoch": epoch + 1,
+                    "data": data,
+                },
+                tmp,
+            )
             tmp.replace(checkpoint)
         if on_epoch is not None:
             on_epoch(history[-1])
@@ -310,8 +381,9 @@ def _relabel_rest(frame: pd.DataFrame, hold: HoldLabels, regulator: HoverRegulat
     return out
 
 
-def load_splits(path: str | Path, seed: int = 0, final_node: bool = False,
-                allow_incomplete: bool = False) -> tuple[dict[str, pd.DataFrame], dict]:
+def load_splits(
+    path: str | Path, seed: int = 0, final_node: bool = False, allow_incomplete: bool = False
+) -> tuple[dict[str, pd.DataFrame], dict]:
     """The expert dataset at ``path`` as the paper's 80/10/10 split by trajectory, and its manifest.
 
     ``final_node=False`` leaves out each trajectory's last node, where the control
@@ -324,8 +396,9 @@ def load_splits(path: str | Path, seed: int = 0, final_node: bool = False,
 
     path = Path(path)
     if not (path / "manifest.json").is_file():
-        raise FileNotFoundError(f"no expert dataset at {path} (expected {path / 'manifest.json'}); "
-                                "make one with python -m expert.dataset")
+        raise FileNotFoundError(
+            f"no expert dataset at {path} (expected {path / 'manifest.json'}); make one with python -m expert.dataset"
+        )
     manifest, counts, problems = dataset_status(path)
     if problems and not allow_incomplete:
         raise ValueError(f"the expert dataset at {path} is incomplete: {'; '.join(problems)}")
@@ -346,8 +419,11 @@ def data_key(manifests: list[dict], files: Sequence[Path] = (), options: Mapping
     dataset still resumes."""
     from policies.model_files import sha256_file
 
-    content = {"datasets": [{"content_key": m.get("content_key"), "counts": m.get("counts")} for m in manifests],
-               "files": [sha256_file(f) for f in files], "options": dict(options or {})}
+    content = {
+        "datasets": [{"content_key": m.get("content_key"), "counts": m.get("counts")} for m in manifests],
+        "files": [sha256_file(f) for f in files],
+        "options": dict(options or {}),
+    }
     return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -357,8 +433,10 @@ def check_eps(init_eps: float | None, data_eps: float | None, allow_mixed: bool,
         return False
     if allow_mixed:
         return True
-    raise ValueError(f"{what} was trained for eps = {init_eps:g} but the data were solved with eps = {data_eps:g}; "
-                     "pass --allow-mixed-eps to fine-tune across eps")
+    raise ValueError(
+        f"{what} was trained for eps = {init_eps:g} but the data were solved with eps = {data_eps:g}; "
+        "pass --allow-mixed-eps to fine-tune across eps"
+    )
 
 
 def dagger_pairs(labels: pd.DataFrame, rounds: int | None = None) -> pd.DataFrame:
@@ -374,26 +452,48 @@ def dagger_pairs(labels: pd.DataFrame, rounds: int | None = None) -> pd.DataFram
     if rounds is not None:
         keep &= labels["round"] <= rounds
     ok = labels[keep]
-    return pd.DataFrame({**{n: ok[n].to_numpy(np.float64) for n in STATE_NAMES},
-                         "u1": ok["fresh_u1"].to_numpy(np.float32), "u2": ok["fresh_u2"].to_numpy(np.float32)})
+    return pd.DataFrame(
+        {
+            **{n: ok[n].to_numpy(np.float64) for n in STATE_NAMES},
+            "u1": ok["fresh_u1"].to_numpy(np.float32),
+            "u2": ok["fresh_u2"].to_numpy(np.float32),
+        }
+    )
 
 
-def training_metadata(data: list[Path], manifests: list[dict], command: str, config: BCConfig,
-                      init: tuple[Path, dict] | None = None) -> dict:
+def training_metadata(
+    data: list[Path], manifests: list[dict], command: str, config: BCConfig, init: tuple[Path, dict] | None = None
+) -> dict:
     """What a trained network records about its making: the datasets, the command, the settings and,
     for a fine-tune, the network it started from (``init``: its path and metadata) with that one's own history.
 
     ``benchmarks/report_models.py`` reads it to trace a shipped network back to its data.
     """
-    meta: dict[str, Any] = {"eps": manifests[0].get("eps"), "dataset": str(data[0]), "trajectories": manifests[0].get("counts"),
-            "dataset_seed": manifests[0].get("seed"),
-            "extra_datasets": [{"dataset": str(d), "trajectories": m.get("counts"), "dataset_seed": m.get("seed"),
-                                "box": m.get("spec", {}).get("box")} for d, m in zip(data[1:], manifests[1:])],
-            "command": command, "bc": {**asdict(config), "hidden": list(config.hidden)}}
+    meta: dict[str, Any] = {
+        "eps": manifests[0].get("eps"),
+        "dataset": str(data[0]),
+        "trajectories": manifests[0].get("counts"),
+        "dataset_seed": manifests[0].get("seed"),
+        "extra_datasets": [
+            {
+                "dataset": str(d),
+                "trajectories": m.get("counts"),
+                "dataset_seed": m.get("seed"),
+                "box": m.get("spec", {}).get("box"),
+            }
+            for d, m in zip(data[1:], manifests[1:])
+        ],
+        "command": command,
+        "bc": {**asdict(config), "hidden": list(config.hidden)},
+    }
     if init is not None:
         path, start = init
-        meta["init"] = {"path": str(path), "command": start.get("command"), "init": start.get("init"),
-                        "extra_datasets": start.get("extra_datasets", [])}
+        meta["init"] = {
+            "path": str(path),
+            "command": start.get("command"),
+            "init": start.get("init"),
+            "extra_datasets": start.get("extra_datasets", []),
+        }
         if start.get("dagger"):  # which round of its DAgger run it was (the run's OUT is its last round)
             meta["init"]["dagger"] = {"round": start["dagger"].get("round")}
     incomplete = {str(d): m["incomplete"] for d, m in zip(data, manifests) if m.get("incomplete")}
@@ -426,17 +526,23 @@ def provenance(manifests: list[dict]) -> dict:
         except md.PackageNotFoundError:
             versions[name] = None
     status = git("status", "--porcelain", "--untracked-files=no")
-    return {"git_commit": git("rev-parse", "HEAD"), "git_dirty": None if status is None else bool(status),
-            "versions": versions, "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "manifest_keys": [m.get("content_key") for m in manifests]}
+    return {
+        "git_commit": git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+        "versions": versions,
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "manifest_keys": [m.get("content_key") for m in manifests],
+    }
 
 
 def check_common_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """The options ``train.bc`` and ``train.gcnet_dagger`` share, checked before any work (``parser.error``)."""
-    checks = [("--epochs", args.epochs, args.epochs >= 1, ">= 1"),
-              ("--batch-size", args.batch_size, args.batch_size >= 1, ">= 1"),
-              ("--lr", args.lr, math.isfinite(args.lr) and args.lr > 0, "a positive number"),
-              ("--threads", args.threads, args.threads >= 1, ">= 1")]
+    checks = [
+        ("--epochs", args.epochs, args.epochs >= 1, ">= 1"),
+        ("--batch-size", args.batch_size, args.batch_size >= 1, ">= 1"),
+        ("--lr", args.lr, math.isfinite(args.lr) and args.lr > 0, "a positive number"),
+        ("--threads", args.threads, args.threads >= 1, ">= 1"),
+    ]
     for name, value, ok, need in checks:
         if not ok:
             parser.error(f"{name} must be {need}, got {value}")
@@ -462,11 +568,18 @@ def load_init(parser: argparse.ArgumentParser, path: Path) -> GCNet:
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", type=Path, nargs="+", required=True,
-                        help="dataset folder(s) written by python -m expert.dataset; with several, training uses"
-                             " them all (each split by trajectory) and the MAE table reports the first one's"
-                             " splits plus each other's test split")
-    parser.add_argument("--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="dataset folder(s) written by python -m expert.dataset; with several, training uses"
+        " them all (each split by trajectory) and the MAE table reports the first one's"
+        " splits plus each other's test split",
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)"
+    )
     parser.add_argument("--epochs", type=int, default=BCConfig.epochs)
     parser.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
     parser.add_argument("--lr", type=float, default=BCConfig.lr)
@@ -476,61 +589,131 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--patience", type=int, default=BCConfig.patience)
     parser.add_argument("--seed", type=int, default=BCConfig.seed)
     parser.add_argument("--device", default=BCConfig.device, choices=["cpu", "cuda", "auto"])
-    parser.add_argument("--hidden", type=int, nargs="+", default=None,
-                        help=f"hidden layer widths (default {' '.join(map(str, BCConfig.hidden))}); with --init,"
-                             " wider layers than the loaded network's widen it, computing the same function")
+    parser.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=None,
+        help=f"hidden layer widths (default {' '.join(map(str, BCConfig.hidden))}); with --init,"
+        " wider layers than the loaded network's widen it, computing the same function",
+    )
     parser.add_argument("--activation", default=BCConfig.activation)
-    parser.add_argument("--asinh-scales", type=float, nargs=len(STATE_NAMES), default=None, metavar="C",
-                        help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each; "
-                             "with --init, the loaded network gets these features with zero weights")
+    parser.add_argument(
+        "--asinh-scales",
+        type=float,
+        nargs=len(STATE_NAMES),
+        default=None,
+        metavar="C",
+        help="also feed asinh(s / C) for each state variable (x z vx vz theta q), a scale each; "
+        "with --init, the loaded network gets these features with zero weights",
+    )
     parser.add_argument("--threads", type=int, default=BCConfig.threads, help="torch CPU threads")
-    parser.add_argument("--precision", default=BCConfig.precision, choices=["fp32", "bf16"],
-                        help="bf16: train under torch.autocast in bfloat16 (weights stay float32)")
-    parser.add_argument("--flush-denormal", action="store_true",
-                        help="treat denormal floats as zero: several times faster fine-tunes of trained networks")
-    parser.add_argument("--dagger-labels", type=Path, nargs="+", default=None, metavar="LABELS",
-                        help="also train on the expert's answers in one or more python -m train.gcnet_dagger"
-                             " runs' OUT.labels.parquet (solved states only)")
-    parser.add_argument("--dagger-rounds", type=int, default=None,
-                        help="with --dagger-labels: only the states asked in rounds 1..N of each file"
-                             " (default: all)")
-    parser.add_argument("--label-weight", type=int, default=1,
-                        help="with --dagger-labels: each label is repeated this many times in the training split")
-    parser.add_argument("--allow-incomplete", action="store_true",
-                        help="train on a dataset whose run was stopped or lost shards (the metadata records the"
-                             " counts on disk)")
+    parser.add_argument(
+        "--precision",
+        default=BCConfig.precision,
+        choices=["fp32", "bf16"],
+        help="bf16: train under torch.autocast in bfloat16 (weights stay float32)",
+    )
+    parser.add_argument(
+        "--flush-denormal",
+        action="store_true",
+        help="treat denormal floats as zero: several times faster fine-tunes of trained networks",
+    )
+    parser.add_argument(
+        "--dagger-labels",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="LABELS",
+        help="also train on the expert's answers in one or more python -m train.gcnet_dagger"
+        " runs' OUT.labels.parquet (solved states only)",
+    )
+    parser.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=None,
+        help="with --dagger-labels: only the states asked in rounds 1..N of each file (default: all)",
+    )
+    parser.add_argument(
+        "--label-weight",
+        type=int,
+        default=1,
+        help="with --dagger-labels: each label is repeated this many times in the training split",
+    )
+    parser.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="train on a dataset whose run was stopped or lost shards (the metadata records the counts on disk)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace a finished model at --out")
-    parser.add_argument("--restart", action="store_true",
-                        help="delete OUT.checkpoint.pt and start afresh (a checkpoint of other settings or data"
-                             " is refused otherwise)")
-    parser.add_argument("--allow-mixed-eps", action="store_true",
-                        help="with --init: fine-tune a network made for another eps than the data's")
-    parser.add_argument("--goal", action="store_true",
-                        help="the goal-conditioned G&CNet: also feed the velocity to arrive with (vx_f, vz_f); a"
-                             " dataset that stops at rest gives goal 0; with --init, a state-only network gets the"
-                             " goal inputs with zero weights")
-    parser.add_argument("--hold-labels", action="store_true",
-                        help="near hover, blend the labels into a delay-robust LQR regulator (train/hold_labels.py)")
-    parser.add_argument("--hold-synthetic", type=int, default=0, metavar="N",
-                        help="with --hold-labels: N regulator-labelled states drawn in the hold region")
-    parser.add_argument("--hold-r", type=float, default=HoldLabels.r,
-                        help="with --hold-labels: the regulator's control weight (default %(default)s)")
-    parser.add_argument("--hold-q", type=float, nargs=6, default=HoldLabels.q, metavar="Q",
-                        help="with --hold-labels: the regulator's LQR state weights, x z vx vz theta q"
-                             " (default %(default)s)")
-    parser.add_argument("--hold-scales", type=float, nargs=6, default=HoldLabels.scales, metavar="S",
-                        help="with --hold-labels: per-state scales of the hold radius, x z vx vz theta q"
-                             " (default %(default)s)")
-    parser.add_argument("--hold-radii", type=float, nargs=2, default=(HoldLabels.inner, HoldLabels.outer),
-                        metavar=("INNER", "OUTER"),
-                        help="with --hold-labels: normalised radii where the regulator alone / the expert alone"
-                             " label (default %(default)s)")
+    parser.add_argument(
+        "--restart",
+        action="store_true",
+        help="delete OUT.checkpoint.pt and start afresh (a checkpoint of other settings or data is refused otherwise)",
+    )
+    parser.add_argument(
+        "--allow-mixed-eps",
+        action="store_true",
+        help="with --init: fine-tune a network made for another eps than the data's",
+    )
+    parser.add_argument(
+        "--goal",
+        action="store_true",
+        help="the goal-conditioned G&CNet: also feed the velocity to arrive with (vx_f, vz_f); a"
+        " dataset that stops at rest gives goal 0; with --init, a state-only network gets the"
+        " goal inputs with zero weights",
+    )
+    parser.add_argument(
+        "--hold-labels",
+        action="store_true",
+        help="near hover, blend the labels into a delay-robust LQR regulator (train/hold_labels.py)",
+    )
+    parser.add_argument(
+        "--hold-synthetic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --hold-labels: N regulator-labelled states drawn in the hold region",
+    )
+    parser.add_argument(
+        "--hold-r",
+        type=float,
+        default=HoldLabels.r,
+        help="with --hold-labels: the regulator's control weight (default %(default)s)",
+    )
+    parser.add_argument(
+        "--hold-q",
+        type=float,
+        nargs=6,
+        default=HoldLabels.q,
+        metavar="Q",
+        help="with --hold-labels: the regulator's LQR state weights, x z vx vz theta q (default %(default)s)",
+    )
+    parser.add_argument(
+        "--hold-scales",
+        type=float,
+        nargs=6,
+        default=HoldLabels.scales,
+        metavar="S",
+        help="with --hold-labels: per-state scales of the hold radius, x z vx vz theta q (default %(default)s)",
+    )
+    parser.add_argument(
+        "--hold-radii",
+        type=float,
+        nargs=2,
+        default=(HoldLabels.inner, HoldLabels.outer),
+        metavar=("INNER", "OUTER"),
+        help="with --hold-labels: normalised radii where the regulator alone / the expert alone"
+        " label (default %(default)s)",
+    )
     args = parser.parse_args(argv)
     check_common_args(parser, args)
     if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
         torch.set_flush_denormal(True)
-    for name, value, ok, need in (("--patience", args.patience, args.patience >= 0, ">= 0"),
-                                  ("--label-weight", args.label_weight, args.label_weight >= 1, ">= 1")):
+    for name, value, ok, need in (
+        ("--patience", args.patience, args.patience >= 0, ">= 0"),
+        ("--label-weight", args.label_weight, args.label_weight >= 1, ">= 1"),
+    ):
         if not ok:
             parser.error(f"{name} must be {need}, got {value}")
     if args.hidden is not None and min(args.hidden) < 1:
@@ -548,11 +731,23 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error(f"--out: a model exists at {weights_out}; pass --overwrite to replace it")
     init = None if args.init is None else load_init(parser, args.init)
     hidden = tuple(args.hidden) if args.hidden else (init.config.hidden if init is not None else BCConfig.hidden)
-    config = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss, schedule=args.schedule,
-                      patience=args.patience, seed=args.seed, device=args.device, hidden=hidden,
-                      activation=args.activation, threads=args.threads, precision=args.precision,
-                      flush_denormal=args.flush_denormal, goal=args.goal,
-                      asinh_scales=tuple(args.asinh_scales or ()))
+    config = BCConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        loss=args.loss,
+        schedule=args.schedule,
+        patience=args.patience,
+        seed=args.seed,
+        device=args.device,
+        hidden=hidden,
+        activation=args.activation,
+        threads=args.threads,
+        precision=args.precision,
+        flush_denormal=args.flush_denormal,
+        goal=args.goal,
+        asinh_scales=tuple(args.asinh_scales or ()),
+    )
     try:
         loaded = [load_splits(path, allow_incomplete=args.allow_incomplete) for path in args.data]
     except ValueError as exc:
@@ -564,7 +759,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     splits = loaded[0][0]
     eps = {m.get("eps") for _, m in loaded}
     if len(eps) > 1:
-        parser.error(f"--data: the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps, key=lambda e: (e is None, e))}")
+        parser.error(
+            f"--data: the datasets {[str(p) for p in args.data]} were solved with different eps {sorted(eps, key=lambda e: (e is None, e))}"
+        )
     init_eps, data_eps = None if init is None else init.config.metadata.get("eps"), loaded[0][1].get("eps")
     try:
         mixed = check_eps(init_eps, data_eps, args.allow_mixed_eps, f"--init {args.init}")
@@ -578,8 +775,14 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     hold = None
     if args.hold_labels:
         try:
-            hold = HoldLabels(r=args.hold_r, synthetic=args.hold_synthetic, inner=args.hold_radii[0],
-                              outer=args.hold_radii[1], scales=tuple(args.hold_scales), q=tuple(args.hold_q))
+            hold = HoldLabels(
+                r=args.hold_r,
+                synthetic=args.hold_synthetic,
+                inner=args.hold_radii[0],
+                outer=args.hold_radii[1],
+                scales=tuple(args.hold_scales),
+                q=tuple(args.hold_q),
+            )
         except ValueError as exc:
             parser.error(f"--hold-q / --hold-r / --hold-scales / --hold-radii / --hold-synthetic: {exc}")
         regulator = HoverRegulator(hold)
@@ -588,9 +791,13 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             extra = [e.assign(**{g: 0.0 for g in GOAL_NAMES}) for e in extra]
         splits["train"] = pd.concat([_relabel_rest(splits["train"], hold, regulator), *extra], ignore_index=True)
         splits["val"] = _relabel_rest(splits["val"], hold, regulator)
-    elif (args.hold_synthetic or args.hold_r != HoldLabels.r or tuple(args.hold_scales) != HoldLabels.scales
-          or tuple(args.hold_q) != HoldLabels.q
-          or tuple(args.hold_radii) != (HoldLabels.inner, HoldLabels.outer)):
+    elif (
+        args.hold_synthetic
+        or args.hold_r != HoldLabels.r
+        or tuple(args.hold_scales) != HoldLabels.scales
+        or tuple(args.hold_q) != HoldLabels.q
+        or tuple(args.hold_radii) != (HoldLabels.inner, HoldLabels.outer)
+    ):
         parser.error("--hold-synthetic, --hold-q, --hold-r, --hold-scales and --hold-radii need --hold-labels")
     if args.dagger_labels is not None:
         per_file = [dagger_pairs(pd.read_parquet(path), args.dagger_rounds) for path in args.dagger_labels]
@@ -604,25 +811,41 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         if config.hidden != init.config.hidden:  # the same function, with room to fit more
             init = widen_gcnet(init, config.hidden, seed=config.seed)
         if args.asinh_scales is not None:  # the same function, with room to use the new features
-            init = add_asinh_features(init, config.asinh_scales, splits["train"][list(STATE_NAMES)].to_numpy(np.float64))
+            init = add_asinh_features(
+                init, config.asinh_scales, splits["train"][list(STATE_NAMES)].to_numpy(np.float64)
+            )
         if args.goal and init.config.inputs == len(STATE_NAMES):  # the same function, with the goal inputs
             from policies.gcnet import add_goal_inputs
 
             init = add_goal_inputs(init, splits["train"][list(GOAL_NAMES)].to_numpy(np.float64))
-    metadata = training_metadata(args.data, [m for _, m in loaded], command, config,
-                                 None if init is None else (args.init, meta0))
+    metadata = training_metadata(
+        args.data, [m for _, m in loaded], command, config, None if init is None else (args.init, meta0)
+    )
     if args.dagger_labels is not None:
         # One file keeps the single "path" that networks trained before several files were allowed record.
-        where = ({"path": str(args.dagger_labels[0])} if len(args.dagger_labels) == 1 else
-                 {"paths": [str(p) for p in args.dagger_labels], "labels_per_file": [len(f) for f in per_file]})
-        metadata["dagger_labels"] = {**where, "rounds": args.dagger_rounds,
-                                     "weight": args.label_weight, "labels": len(labelled)}
+        where = (
+            {"path": str(args.dagger_labels[0])}
+            if len(args.dagger_labels) == 1
+            else {"paths": [str(p) for p in args.dagger_labels], "labels_per_file": [len(f) for f in per_file]}
+        )
+        metadata["dagger_labels"] = {
+            **where,
+            "rounds": args.dagger_rounds,
+            "weight": args.label_weight,
+            "labels": len(labelled),
+        }
     if mixed:  # --allow-mixed-eps
         metadata["mixed_eps"] = {"init": init_eps, "data": data_eps}
-    key = data_key([m for _, m in loaded], [*(args.dagger_labels or ()), *([model_files(args.init)[0]] if init else [])],
-                   {"dagger_rounds": args.dagger_rounds, "label_weight": args.label_weight,
-                    **({"goal": True} if args.goal else {}),
-                    **({"hold_labels": hold.as_dict()} if hold is not None else {})})
+    key = data_key(
+        [m for _, m in loaded],
+        [*(args.dagger_labels or ()), *([model_files(args.init)[0]] if init else [])],
+        {
+            "dagger_rounds": args.dagger_rounds,
+            "label_weight": args.label_weight,
+            **({"goal": True} if args.goal else {}),
+            **({"hold_labels": hold.as_dict()} if hold is not None else {}),
+        },
+    )
     metadata["data_sha256"] = key
     if hold is not None:  # the training and validation labels near hover; the test MAE is against the expert's
         metadata["hold_labels"] = {**hold.as_dict(), "K": regulator.K.tolist()}
@@ -630,8 +853,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if args.restart:
         checkpoint.unlink(missing_ok=True)
     try:
-        model, history, report = train_gcnet_bc(splits, config, metadata, init=init, checkpoint=checkpoint,
-                                          report_splits=report_splits, data=key)
+        model, history, report = train_gcnet_bc(
+            splits, config, metadata, init=init, checkpoint=checkpoint, report_splits=report_splits, data=key
+        )
     except CheckpointMismatch as exc:
         parser.error(f"{exc} (or pass --restart)")
     model.config.metadata["mae"] = report.to_dict(orient="records")

@@ -60,8 +60,17 @@ from policies.gcnet import GCNetPolicy, load_gcnet, model_files, save_gcnet
 from quad2d_env import Quad2DConfig
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .bc import (BCConfig, bc_settings, check_common_args, check_eps, dagger_pairs, load_init, load_splits,
-                 train_gcnet_bc, training_metadata)
+from .bc import (
+    BCConfig,
+    bc_settings,
+    check_common_args,
+    check_eps,
+    dagger_pairs,
+    load_init,
+    load_splits,
+    train_gcnet_bc,
+    training_metadata,
+)
 
 __all__ = ["GCNetDAggerConfig", "visited_states", "round_seed", "run_dagger", "run_provenance", "ROUND_SEED_BASE"]
 
@@ -90,8 +99,9 @@ class GCNetDAggerConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"GCNetDAggerConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         if not self.last >= 0 or self.dataset_rows < 0:
-            raise ValueError(f"GCNetDAggerConfig.last and dataset_rows must be >= 0, got {self.last!r}, "
-                             f"{self.dataset_rows!r}")
+            raise ValueError(
+                f"GCNetDAggerConfig.last and dataset_rows must be >= 0, got {self.last!r}, {self.dataset_rows!r}"
+            )
 
 
 def round_seed(seed: int, round_num: int) -> int:
@@ -137,11 +147,19 @@ def run_provenance(data: list[Path], init: Path, command: str, bc: BCConfig) -> 
     return training_metadata(data, manifests, command, bc, (init, load_gcnet(init).config.metadata))
 
 
-def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GCNetDAggerConfig,
-               command: str = "", config: Quad2DConfig = Quad2DConfig(), progress: bool = True,
-               reuse: pd.DataFrame | None = None,
-               prior: tuple[Path | list[Path], int | None] | None = None,
-               allow_mixed_eps: bool = False) -> pd.DataFrame:
+def run_dagger(
+    data: list[Path],
+    init: Path,
+    out: Path,
+    bc: BCConfig,
+    dagger: GCNetDAggerConfig,
+    command: str = "",
+    config: Quad2DConfig = Quad2DConfig(),
+    progress: bool = True,
+    reuse: pd.DataFrame | None = None,
+    prior: tuple[Path | list[Path], int | None] | None = None,
+    allow_mixed_eps: bool = False,
+) -> pd.DataFrame:
     """The DAgger loop (see the module docstring); returns the rounds table.
 
     ``reuse``: the labels of an earlier run (its ``OUT.labels.parquet``); a round that
@@ -168,8 +186,12 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     rounds_path = out.with_name(out.name + ".rounds.csv")
     settings_path = out.with_name(out.name + ".settings.json")
     # Everything but the number of rounds must match to resume: a finished run can be extended.
-    settings: dict[str, Any] = {"data": [str(d) for d in data], "init": str(init), "bc": asdict(bc),
-                "dagger": {k: v for k, v in asdict(dagger).items() if k != "rounds"}}
+    settings: dict[str, Any] = {
+        "data": [str(d) for d in data],
+        "init": str(init),
+        "bc": asdict(bc),
+        "dagger": {k: v for k, v in asdict(dagger).items() if k != "rounds"},
+    }
     earlier = None
     if prior is not None:  # only then, so that the settings of runs without it still match on resume
         files = [prior[0]] if isinstance(prior[0], (str, Path)) else list(prior[0])
@@ -205,8 +227,12 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
     train = pd.concat([sp["train"] for sp, _ in loaded], ignore_index=True)[[*STATE_NAMES, *CONTROL_NAMES]]
     val = loaded[0][0]["val"][[*STATE_NAMES, *CONTROL_NAMES]]
     # The MAE table of train.bc: the first dataset's three splits, each other one's test split.
-    report_splits = {"train": loaded[0][0]["train"], "val": loaded[0][0]["val"], "test": loaded[0][0]["test"],
-                     **{f"test:{d.name}": sp["test"] for d, (sp, _) in zip(data[1:], loaded[1:])}}
+    report_splits = {
+        "train": loaded[0][0]["train"],
+        "val": loaded[0][0]["val"],
+        "test": loaded[0][0]["test"],
+        **{f"test:{d.name}": sp["test"] for d, (sp, _) in zip(data[1:], loaded[1:])},
+    }
     for r in range(done + 1, dagger.rounds + 1):
         seed = round_seed(dagger.seed, r)
         flights, metrics = _fly_round(model, config, dagger.starts, seed, eps)
@@ -227,26 +253,44 @@ def run_dagger(data: list[Path], init: Path, out: Path, bc: BCConfig, dagger: GC
         if earlier is not None:
             extra = pd.concat([earlier, extra], ignore_index=True)
         rng = np.random.default_rng(np.random.SeedSequence([dagger.seed, r]))
-        base = train if not dagger.dataset_rows or dagger.dataset_rows >= len(train) else \
-            train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
+        base = (
+            train
+            if not dagger.dataset_rows or dagger.dataset_rows >= len(train)
+            else train.iloc[np.sort(rng.choice(len(train), dagger.dataset_rows, replace=False))]
+        )
         splits = {"train": pd.concat([base, *[extra] * dagger.label_weight], ignore_index=True), "val": val}
         metadata = {**provenance, "dagger": {**asdict(dagger), "round": r, "labels": len(extra)}}
         if earlier is not None:  # prior given
             per = {} if len(per_file) == 1 else {"pairs_per_file": [len(f) for f in per_file]}
             metadata["dagger_labels"] = {**settings["dagger_labels"], **per, "pairs": len(earlier)}
         round_bc = dataclasses.replace(bc, seed=bc.seed + r)
-        model, _, report = train_gcnet_bc(splits, round_bc, metadata, progress=progress, init=model,
-                                    checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
-                                    report_splits=report_splits)
+        model, _, report = train_gcnet_bc(
+            splits,
+            round_bc,
+            metadata,
+            progress=progress,
+            init=model,
+            checkpoint=out.with_name(f"{out.name}.round{r}.checkpoint.pt"),
+            report_splits=report_splits,
+        )
         model.config.metadata["mae"] = report.to_dict(orient="records")
         save_gcnet(model, out.with_name(f"{out.name}.round{r}"))
         out.with_name(f"{out.name}.round{r}.checkpoint.pt").unlink(missing_ok=True)
         mine = labels[labels["round"] == r]
         test = report.set_index("split").loc["test"]
-        row = {"round": r, "flight_seed": seed, "flights": len(metrics), "success %": 100 * metrics["success"].mean(),
-               "median gap % (flown)": 100 * np.nanmedian(gap), "p95 gap % (flown)": 100 * np.nanpercentile(gap, 95),
-               "states asked": len(mine), "labels failed": int((~mine["solved"]).sum()),
-               "labels so far": len(extra), "test mae_u1": test["mae_u1"], "test mae_u2": test["mae_u2"]}
+        row = {
+            "round": r,
+            "flight_seed": seed,
+            "flights": len(metrics),
+            "success %": 100 * metrics["success"].mean(),
+            "median gap % (flown)": 100 * np.nanmedian(gap),
+            "p95 gap % (flown)": 100 * np.nanpercentile(gap, 95),
+            "states asked": len(mine),
+            "labels failed": int((~mine["solved"]).sum()),
+            "labels so far": len(extra),
+            "test mae_u1": test["mae_u1"],
+            "test mae_u2": test["mae_u2"],
+        }
         rounds = pd.concat([rounds, pd.DataFrame([row])], ignore_index=True)
         rounds.to_csv(rounds_path, index=False)
         if progress:
@@ -277,29 +321,68 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
-                        help="bf16: fine-tune under torch.autocast in bfloat16 (weights stay float32)")
-    parser.add_argument("--flush-denormal", action="store_true",
-                        help="treat denormal floats as zero: several times faster fine-tunes")
-    parser.add_argument("--reuse-labels", type=Path, default=None, metavar="LABELS",
-                        help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers")
-    parser.add_argument("--dagger-labels", type=Path, nargs="+", default=None, metavar="LABELS",
-                        help="one or more earlier runs' OUT.labels.parquet whose solved labels join every fine-tune")
-    parser.add_argument("--dagger-rounds", type=int, default=None,
-                        help="with --dagger-labels: keep rounds 1..N of each only (default: all)")
-    parser.add_argument("--allow-mixed-eps", action="store_true",
-                        help="fine-tune an --init network made for another eps than the data's")
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        choices=["fp32", "bf16"],
+        help="bf16: fine-tune under torch.autocast in bfloat16 (weights stay float32)",
+    )
+    parser.add_argument(
+        "--flush-denormal", action="store_true", help="treat denormal floats as zero: several times faster fine-tunes"
+    )
+    parser.add_argument(
+        "--reuse-labels",
+        type=Path,
+        default=None,
+        metavar="LABELS",
+        help="an earlier run's OUT.labels.parquet: rounds that ask exactly its states take its answers",
+    )
+    parser.add_argument(
+        "--dagger-labels",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="LABELS",
+        help="one or more earlier runs' OUT.labels.parquet whose solved labels join every fine-tune",
+    )
+    parser.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=None,
+        help="with --dagger-labels: keep rounds 1..N of each only (default: all)",
+    )
+    parser.add_argument(
+        "--allow-mixed-eps",
+        action="store_true",
+        help="fine-tune an --init network made for another eps than the data's",
+    )
     args = parser.parse_args(argv)
     check_common_args(parser, args)
     if args.flush_denormal:  # before any parallel torch work, so that torch's worker threads inherit it
         torch.set_flush_denormal(True)
     try:
-        dagger = GCNetDAggerConfig(rounds=args.rounds, starts=args.starts, last=args.last, label_every=args.label_every,
-                              dataset_rows=args.dataset_rows, label_weight=args.label_weight, workers=args.workers,
-                              seed=args.seed)
-        bc = BCConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, loss=args.loss,
-                      schedule=args.schedule, seed=args.seed, device=args.device, threads=args.threads,
-                      precision=args.precision, flush_denormal=args.flush_denormal)
+        dagger = GCNetDAggerConfig(
+            rounds=args.rounds,
+            starts=args.starts,
+            last=args.last,
+            label_every=args.label_every,
+            dataset_rows=args.dataset_rows,
+            label_weight=args.label_weight,
+            workers=args.workers,
+            seed=args.seed,
+        )
+        bc = BCConfig(
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            loss=args.loss,
+            schedule=args.schedule,
+            seed=args.seed,
+            device=args.device,
+            threads=args.threads,
+            precision=args.precision,
+            flush_denormal=args.flush_denormal,
+        )
     except ValueError as exc:
         parser.error(str(exc))
     if args.reuse_labels is not None and not args.reuse_labels.is_file():
@@ -314,15 +397,28 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         if problems:
             parser.error(f"--data: the expert dataset at {folder} is incomplete: {'; '.join(problems)}")
     try:
-        check_eps(load_init(parser, args.init).config.metadata.get("eps"), load_manifest(args.data[0]).get("eps"),
-                  args.allow_mixed_eps, f"--init {args.init}")
+        check_eps(
+            load_init(parser, args.init).config.metadata.get("eps"),
+            load_manifest(args.data[0]).get("eps"),
+            args.allow_mixed_eps,
+            f"--init {args.init}",
+        )
     except ValueError as exc:
         parser.error(str(exc))
     reuse = None if args.reuse_labels is None else pd.read_parquet(args.reuse_labels)
     prior = None if args.dagger_labels is None else (args.dagger_labels, args.dagger_rounds)
     command = "python -m train.gcnet_dagger " + " ".join(argv if argv is not None else sys.argv[1:])
-    rounds = run_dagger(list(args.data), args.init, args.out, bc, dagger, command, reuse=reuse, prior=prior,
-                        allow_mixed_eps=args.allow_mixed_eps)
+    rounds = run_dagger(
+        list(args.data),
+        args.init,
+        args.out,
+        bc,
+        dagger,
+        command,
+        reuse=reuse,
+        prior=prior,
+        allow_mixed_eps=args.allow_mixed_eps,
+    )
     print(rounds.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return rounds
 

@@ -53,7 +53,7 @@ def load_recipe(path: Path) -> dict:
         raise ValueError(f"recipe {path}: {exc}") from None
     stages = recipe.get("stage")
     if not isinstance(recipe.get("name"), str) or not isinstance(stages, list) or not stages:
-        raise ValueError(f"recipe {path}: needs name = \"...\" and at least one [[stage]]")
+        raise ValueError(f'recipe {path}: needs name = "..." and at least one [[stage]]')
     need = {"git": ("commit", "path", "out"), "dataset": ("args",), "bc": ("args",), "copy": ("from", "to")}
     for i, stage in enumerate(stages, 1):
         kind = stage.get("kind")
@@ -75,7 +75,9 @@ def _out(stage: dict) -> str:
     """The ``--out`` of a dataset or bc stage: where :func:`stage_done` looks for its output."""
     out = _arg(stage["args"], "--out")
     if out is None:
-        raise ValueError(f"a {stage['kind']} stage's args must name --out (where its output goes), got {stage['args']!r}")
+        raise ValueError(
+            f"a {stage['kind']} stage's args must name --out (where its output goes), got {stage['args']!r}"
+        )
     return out
 
 
@@ -89,17 +91,21 @@ def stage_done(stage: dict, root: Path) -> bool:
         return manifest.is_file() and bool(json.loads(manifest.read_text()).get("complete"))
     if kind == "bc":
         return (root / (_out(stage) + ".json")).is_file()
-    return all((root / (stage["to"] + s)).is_file() and filecmp.cmp(root / (stage["from"] + s),
-                                                                     root / (stage["to"] + s), shallow=False)
-               for s in _MODEL_SUFFIXES if (root / (stage["from"] + s)).is_file())
+    return all(
+        (root / (stage["to"] + s)).is_file()
+        and filecmp.cmp(root / (stage["from"] + s), root / (stage["to"] + s), shallow=False)
+        for s in _MODEL_SUFFIXES
+        if (root / (stage["from"] + s)).is_file()
+    )
 
 
 def _run_stage(stage: dict, root: Path) -> None:
     kind = stage["kind"]
     if kind == "git":
         for suffix in _MODEL_SUFFIXES:
-            blob = subprocess.run(["git", "show", f"{stage['commit']}:{stage['path']}{suffix}"], cwd=root,
-                                  capture_output=True, check=True).stdout
+            blob = subprocess.run(
+                ["git", "show", f"{stage['commit']}:{stage['path']}{suffix}"], cwd=root, capture_output=True, check=True
+            ).stdout
             out = root / (stage["out"] + suffix)
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_bytes(blob)
@@ -131,14 +137,18 @@ def run_recipe(path: Path, root: Path = ROOT, log=print) -> list[str]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("recipe", type=Path, help="a recipe file, e.g. recipes/gcnet_eps0.2.toml")
-    parser.add_argument("--root", type=Path, default=ROOT, help="where the recipe's paths start (default: the repository)")
+    parser.add_argument(
+        "--root", type=Path, default=ROOT, help="where the recipe's paths start (default: the repository)"
+    )
     args = parser.parse_args(argv)
     try:
         run_recipe(args.recipe, args.root)
     except ValueError as exc:
         parser.error(str(exc))
     except subprocess.CalledProcessError as exc:
-        parser.exit(1, f"{args.recipe}: a stage failed ({' '.join(map(str, exc.cmd))}); rerun the same command to resume\n")
+        parser.exit(
+            1, f"{args.recipe}: a stage failed ({' '.join(map(str, exc.cmd))}); rerun the same command to resume\n"
+        )
 
 
 if __name__ == "__main__":

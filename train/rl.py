@@ -59,11 +59,29 @@ ALGOS: dict[str, type[PPO] | type[SAC]] = {"ppo": PPO, "sac": SAC}
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     # PPO: 64 drones x 256 steps per rollout, a narrow initial action noise (log std -1:
     # std 0.37 on [-1, 1]) because full-width noise tumbles the drone before it learns to hover.
-    "ppo": {"n_steps": 256, "batch_size": 4096, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.99,
-            "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
-            "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0}},
-    "sac": {"learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "gamma": 0.99, "tau": 0.005,
-            "learning_starts": 5_000, "train_freq": 1, "gradient_steps": 1, "policy_kwargs": {"net_arch": [256, 256]}},
+    "ppo": {
+        "n_steps": 256,
+        "batch_size": 4096,
+        "n_epochs": 10,
+        "learning_rate": 3e-4,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "max_grad_norm": 0.5,
+        "policy_kwargs": {"net_arch": [128, 128], "log_std_init": -1.0},
+    },
+    "sac": {
+        "learning_rate": 3e-4,
+        "buffer_size": 1_000_000,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "tau": 0.005,
+        "learning_starts": 5_000,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    },
 }
 
 
@@ -71,8 +89,9 @@ class _Curve(BaseCallback):
     """Records finished episodes (VecMonitor's ``episode`` info), drives a tqdm bar and
     writes a checkpoint (model, normaliser, curve, wall time) every ``every`` env steps."""
 
-    def __init__(self, total: int, progress: bool, out: Path, algo: str, every: int,
-                 rows: list[dict], wall0: float) -> None:
+    def __init__(
+        self, total: int, progress: bool, out: Path, algo: str, every: int, rows: list[dict], wall0: float
+    ) -> None:
         super().__init__()
         self.rows = rows
         self.total, self.progress, self.out, self.algo, self.every = total, progress, out, algo, every
@@ -82,8 +101,9 @@ class _Curve(BaseCallback):
     def _on_training_start(self) -> None:
         self.start = time.perf_counter()
         self.next_save = (self.num_timesteps // self.every + 1) * self.every
-        self.bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", desc=f"RL {self.algo}",
-                        disable=not self.progress)
+        self.bar = tqdm(
+            total=self.total, initial=self.num_timesteps, unit="step", desc=f"RL {self.algo}", disable=not self.progress
+        )
 
     def wall(self) -> float:
         return self.wall0 + time.perf_counter() - self.start
@@ -93,8 +113,14 @@ class _Curve(BaseCallback):
         for info in self.locals.get("infos", []):
             ep = info.get("episode")
             if ep is not None:
-                self.rows.append({"timesteps": self.num_timesteps, "return": ep["r"], "length": ep["l"],
-                                  "arrived": float(info.get("arrived", False))})
+                self.rows.append(
+                    {
+                        "timesteps": self.num_timesteps,
+                        "return": ep["r"],
+                        "length": ep["l"],
+                        "arrived": float(info.get("arrived", False)),
+                    }
+                )
         self.bar.update(self.training_env.num_envs)
         if self.rows and self.n_calls % 50 == 0:
             recent = pd.DataFrame(self.rows[-500:])
@@ -144,8 +170,12 @@ def _obs_norm(venv) -> dict | None:
         return None
     rms = venv.obs_rms
     assert isinstance(rms, RunningMeanStd)  # a Box observation space: one statistic, not one per key
-    return {"obs_mean": rms.mean.tolist(), "obs_var": rms.var.tolist(),
-            "clip_obs": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
+    return {
+        "obs_mean": rms.mean.tolist(),
+        "obs_var": rms.var.tolist(),
+        "clip_obs": float(venv.clip_obs),
+        "epsilon": float(venv.epsilon),
+    }
 
 
 def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
@@ -156,8 +186,11 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
     flights = fly_batch(policy, config, box_starts(config, n, seed), np.zeros((n, 2)))
     ok = flights.success
     t = np.where(ok, flights.arrival_time, np.nan)
-    return {"eval_starts": n, "success_rate": float(ok.mean()),
-            "median_arrival_time_s": float(np.nanmedian(t)) if ok.any() else None}
+    return {
+        "eval_starts": n,
+        "success_rate": float(ok.mean()),
+        "median_arrival_time_s": float(np.nanmedian(t)) if ok.any() else None,
+    }
 
 
 VALIDATION_SEED = 12345
@@ -166,8 +199,9 @@ VALIDATION_N = 200
 """How many of them."""
 
 
-def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device: str = "cpu",
-                      progress: bool = True) -> tuple[PPO | SAC, dict | None, pd.DataFrame]:
+def select_checkpoint(
+    out: Path, algo: str, venv, n: int = VALIDATION_N, device: str = "cpu", progress: bool = True
+) -> tuple[PPO | SAC, dict | None, pd.DataFrame]:
     """The checkpoint that flies best from ``n`` validation starts of the paper's box.
 
     Best: highest success rate, then lowest median arrival time. The last update is not always the
@@ -182,10 +216,16 @@ def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device:
         norm_file = path.with_name(f"{algo}_vecnormalize_{steps}_steps.pkl")
         model = ALGOS[algo].load(path, device=device)
         norm = _obs_norm(VecNormalize.load(str(norm_file), venv)) if norm_file.is_file() else None
-        result = evaluate_box(SB3Policy(model, algo.upper(), (-1.0, 1.0), **(norm or {})), Quad2DConfig(), n,
-                              VALIDATION_SEED)
-        rows.append({"timesteps": steps, "success_rate": result["success_rate"],
-                     "median_arrival_time_s": result["median_arrival_time_s"]})
+        result = evaluate_box(
+            SB3Policy(model, algo.upper(), (-1.0, 1.0), **(norm or {})), Quad2DConfig(), n, VALIDATION_SEED
+        )
+        rows.append(
+            {
+                "timesteps": steps,
+                "success_rate": result["success_rate"],
+                "median_arrival_time_s": result["median_arrival_time_s"],
+            }
+        )
         key = (result["success_rate"], -(result["median_arrival_time_s"] or np.inf))
         if best is None or key > best[0]:
             best = (key, model, norm)
@@ -194,10 +234,24 @@ def select_checkpoint(out: Path, algo: str, venv, n: int = VALIDATION_N, device:
     return best[1], best[2], pd.DataFrame(rows)
 
 
-def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, shaping: float = 1.0,
-             shaping_speed: float = 0.0, shaping_near: float = 1.0, normalize: bool = True, device: str = "cpu", eval_n: int = 100,
-             progress: bool = True, checkpoint_every: int = 500_000, command: str = "", threads: int = 1,
-             select: bool = True) -> dict:
+def train_rl(
+    algo: str,
+    steps: int,
+    out: Path,
+    envs: int = 64,
+    seed: int = 0,
+    shaping: float = 1.0,
+    shaping_speed: float = 0.0,
+    shaping_near: float = 1.0,
+    normalize: bool = True,
+    device: str = "cpu",
+    eval_n: int = 100,
+    progress: bool = True,
+    checkpoint_every: int = 500_000,
+    command: str = "",
+    threads: int = 1,
+    select: bool = True,
+) -> dict:
     """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
 
     Resumes from the newest complete checkpoint in ``out/checkpoints`` if there is one.
@@ -244,8 +298,9 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
         model = cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **params)
     callback = _Curve(steps, progress, out, algo, checkpoint_every, rows, wall0)
     if model.num_timesteps < steps:
-        model.learn(total_timesteps=steps - model.num_timesteps, callback=callback,
-                    reset_num_timesteps=not state_file.is_file())
+        model.learn(
+            total_timesteps=steps - model.num_timesteps, callback=callback, reset_num_timesteps=not state_file.is_file()
+        )
         wall = callback.wall()
     else:
         wall = wall0
@@ -262,13 +317,26 @@ def train_rl(algo: str, steps: int, out: Path, envs: int = 64, seed: int = 0, sh
     table.to_csv(out / "learning_curve.csv", index=False)
     _plot(table, out / "learning_curve.png", algo)
     policy = SB3Policy(model, algo.upper(), action_range=(-1.0, 1.0), **(norm or {}))
-    summary = {"algo": algo, "env_steps": final_steps, "selected_checkpoint_steps": selected,
-               "selection": f"best of the checkpoints on {VALIDATION_N} validation box starts (seed {VALIDATION_SEED})"
-               if select else "last update", "wall_time_s": wall, "envs": envs,
-               "seed": seed, "threads": threads, "shaping": shaping, "shaping_speed": shaping_speed,
-               "shaping_near": shaping_near, "normalize": normalize,
-               "hyperparameters": HYPERPARAMETERS[algo], "command": command, "obs_norm": norm,
-               **evaluate_box(policy, Quad2DConfig(), eval_n, seed)}
+    summary = {
+        "algo": algo,
+        "env_steps": final_steps,
+        "selected_checkpoint_steps": selected,
+        "selection": f"best of the checkpoints on {VALIDATION_N} validation box starts (seed {VALIDATION_SEED})"
+        if select
+        else "last update",
+        "wall_time_s": wall,
+        "envs": envs,
+        "seed": seed,
+        "threads": threads,
+        "shaping": shaping,
+        "shaping_speed": shaping_speed,
+        "shaping_near": shaping_near,
+        "normalize": normalize,
+        "hyperparameters": HYPERPARAMETERS[algo],
+        "command": command,
+        "obs_norm": norm,
+        **evaluate_box(policy, Quad2DConfig(), eval_n, seed),
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
@@ -324,9 +392,23 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     _check_args(parser, args)
     command = "python -m train.rl " + " ".join(argv if argv is not None else sys.argv[1:])
-    summary = train_rl(args.algo, args.steps, args.out, args.envs, args.seed, args.shaping, args.shaping_speed,
-                       args.shaping_near, not args.no_normalize, args.device, args.eval_n, checkpoint_every=args.checkpoint_every,
-                       command=command, threads=args.threads, select=not args.last)
+    summary = train_rl(
+        args.algo,
+        args.steps,
+        args.out,
+        args.envs,
+        args.seed,
+        args.shaping,
+        args.shaping_speed,
+        args.shaping_near,
+        not args.no_normalize,
+        args.device,
+        args.eval_n,
+        checkpoint_every=args.checkpoint_every,
+        command=command,
+        threads=args.threads,
+        select=not args.last,
+    )
     print(json.dumps({k: v for k, v in summary.items() if k != "obs_norm"}, indent=2, default=str))
     return summary
 
