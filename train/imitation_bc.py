@@ -80,7 +80,9 @@ def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
-def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple:
+def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple[
+        Path, list[types.Trajectory], list[types.Trajectory], dict, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+        np.ndarray]:
     """What both sub-commands start from: torch threads set, the subset drawn and flattened."""
     torch.set_num_threads(config.threads)
     train, val, manifest, train_ids = load_subset(data, config)

@@ -11,13 +11,16 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 from gymnasium import spaces
 
 import quad2d_env  # noqa: F401  (registers Quad2DTarget-v0)
 from quad2d_env.config import Quad2DConfig
+
+if TYPE_CHECKING:
+    from quad2d_env.quad2d_target import Quad2DTargetEnv
 
 __all__ = ["ENV_ID", "TrainConfig", "DAggerConfig"]
 
@@ -108,7 +111,7 @@ class DAggerConfig:
             if "observation_bias" in overrides:
                 raise ValueError("DAggerConfig.rollout_env cannot bias observations: the expert labels the observation")
             env = _make_env(None, overrides)  # refuses unknown or invalid fields now, not after round 0
-            lag = env.unwrapped.config.motor_time_constant
+            lag = cast("Quad2DTargetEnv", env.unwrapped).config.motor_time_constant
             env.close()
             if self.delay_aware and lag > 0:
                 raise ValueError("DAggerConfig.delay_aware carries states forward without motor lag; rollout env "
@@ -130,7 +133,7 @@ def _make_env(max_episode_time: float | None = None, overrides: Mapping[str, Any
     return gym.make(ENV_ID, **kwargs)
 
 
-def _spaces() -> tuple[spaces.Box, spaces.Box]:
+def _spaces() -> tuple[spaces.Space, spaces.Space]:
     env = _make_env()
     try:
         return env.observation_space, env.action_space

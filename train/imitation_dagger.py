@@ -195,7 +195,7 @@ class _DAggerRun:
             round_data = RoundData(samples=n_demo_samples)
             kwargs: dict[str, Any] = {"n_epochs": self.config.epochs}
         else:
-            round_data = collect_round(trainer.policy, self.venv, self.labeler, dagger, beta, self.mix_rng,
+            round_data = collect_round(trainer.bc_trainer.policy, self.venv, self.labeler, dagger, beta, self.mix_rng,
                                        _round_seed(self.config.seed, r), r)
             trainer.add_demonstrations(round_data.trajectories)
             kwargs = {"n_batches": dagger.round_batches}
@@ -204,7 +204,7 @@ class _DAggerRun:
         if r == dagger.rounds:  # the last round: settle the weights on the whole aggregate
             anneal(self.bc_trainer, self.config)
         loss = self.meter.take()
-        mae = action_mae(trainer.policy, val_obs, val_acts)
+        mae = action_mae(trainer.bc_trainer.policy, val_obs, val_acts)
         self.failed.extend(round_data.failed)
         self.rows.append({
             "round": r, "beta": beta, "episodes": round_data.episodes, "arrived": round_data.arrived,
@@ -318,7 +318,7 @@ def train_dagger(data: str | Path, out: str | Path, config: TrainConfig = TrainC
         run.logger.dump()
         metadata = _dagger_metadata(run, data, out, manifest, int(len(train_ids)), int(len(obs)), len(val),
                                     command, name)
-        export_policy(run.trainer.policy, out, metadata)
+        export_policy(run.trainer.bc_trainer.policy, out, metadata)
         run.write_outputs(out)
     run.venv.close()
     run.checkpoint.unlink(missing_ok=True)

@@ -13,12 +13,13 @@ import math
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 from gymnasium import spaces
 from imitation.algorithms import bc
+from imitation.data import types
 from imitation.util import logger as imit_logger
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -49,8 +50,11 @@ class StandardizeExtractor(BaseFeaturesExtractor):
     weights and never trained.
     """
 
-    def __init__(self, observation_space: spaces.Box, mean: Sequence[float] = (0.0,) * 6,
-                 scale: Sequence[float] = (1.0,) * 6) -> None:
+    mean: torch.Tensor  # buffers (register_buffer), typed for nn.Module.__getattr__
+    scale: torch.Tensor
+
+    def __init__(self, observation_space: spaces.Box, mean: Sequence[float] | np.ndarray = (0.0,) * 6,
+                 scale: Sequence[float] | np.ndarray = (1.0,) * 6) -> None:
         super().__init__(observation_space, features_dim=int(np.prod(observation_space.shape)))
         mean, scale = np.asarray(mean, dtype=np.float32), np.asarray(scale, dtype=np.float32)
         if mean.shape != (self.features_dim,) or scale.shape != (self.features_dim,) or not np.all(scale > 0):
@@ -62,7 +66,7 @@ class StandardizeExtractor(BaseFeaturesExtractor):
         return (observations.flatten(1) - self.mean) / self.scale
 
 
-def make_policy(observation_space: spaces.Box, action_space: spaces.Box, states: np.ndarray,
+def make_policy(observation_space: spaces.Space, action_space: spaces.Space, states: np.ndarray,
                 config: TrainConfig = TrainConfig()) -> ActorCriticPolicy:
     """The G&CNet-shaped ``ActorCriticPolicy``, its input normalisation from ``states`` (n, 6)."""
     states = np.asarray(states, dtype=np.float64)
@@ -100,7 +104,7 @@ class ShuffledBatches:
     def __len__(self) -> int:
         return len(self.obs) // self.batch_size
 
-    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
+    def __iter__(self) -> Iterator[types.TransitionMapping]:
         perm = torch.randperm(len(self.obs), generator=self.generator)
         for k in range(len(self)):
             idx = perm[k * self.batch_size:(k + 1) * self.batch_size]
@@ -138,7 +142,8 @@ def make_bc(policy: ActorCriticPolicy, obs: np.ndarray, acts: np.ndarray, config
         ent_weight=config.ent_weight, l2_weight=config.l2_weight, device="cpu", custom_logger=logger,
     )
     meter = LossMeter(trainer.loss_calculator)
-    trainer.loss_calculator = meter
+    # imitation types the attribute as its BehaviorCloningLossCalculator; any such callable works
+    trainer.loss_calculator = meter  # type: ignore[assignment, unused-ignore]
     return trainer, meter
 
 
@@ -172,7 +177,8 @@ def export_policy(policy: ActorCriticPolicy, path: str | Path, metadata: Mapping
     fe = policy.pi_features_extractor
     if not isinstance(fe, StandardizeExtractor):
         raise ValueError(f"export_policy needs the StandardizeExtractor, got {type(fe).__name__}")
-    linears, activations = [], set()
+    linears: list[nn.Linear] = []
+    activations: set[str] = set()
     for module in policy.mlp_extractor.policy_net:
         if isinstance(module, nn.Linear):
             linears.append(module)
@@ -184,7 +190,7 @@ def export_policy(policy: ActorCriticPolicy, path: str | Path, metadata: Mapping
             raise ValueError(f"cannot export a {type(module).__name__} layer")
     if len(activations) > 1:
         raise ValueError(f"mixed activations {sorted(activations)}")
-    linears.append(policy.action_net)
+    linears.append(cast(nn.Linear, policy.action_net))  # SB3 types it nn.Module; a Linear for DiagGaussian
     layers = [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy()) for m in linears]
     activation = activations.pop() if activations else "softplus"
     return save_mlp_policy(path, layers, fe.mean.cpu().numpy(), fe.scale.cpu().numpy(), activation,

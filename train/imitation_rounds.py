@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from imitation.data import types
@@ -74,7 +74,9 @@ def _fragments(records: list[tuple[np.ndarray, np.ndarray | None]], last_obs: np
     with the episode's final state; it is ``terminal`` if the episode ended by
     arrival or failure (not by the time limit).
     """
-    out, obs, acts = [], [], []
+    out: list[types.Trajectory] = []
+    obs: list[np.ndarray] = []
+    acts: list[np.ndarray] = []
     for o, label in records:
         if label is None:
             if acts:
@@ -103,7 +105,7 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
     """
     n = venv.num_envs
     venv.seed(seed)
-    obs = venv.reset()
+    obs = cast(np.ndarray, venv.reset())  # a Box observation space: one array, not a dict or tuple
     envs = [e.unwrapped for e in venv.envs]
     live = np.ones(n, dtype=bool)
     step = np.zeros(n, dtype=np.int64)
@@ -121,7 +123,7 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
                 queried = _landing_states(envs, obs, ask)
             labels[ask] = labeler(queried[ask])
             data.queries += int(ask.sum())
-        ok = np.isfinite(labels).all(axis=1)
+        ok = cast(np.ndarray, np.isfinite(labels).all(axis=1))  # numpy types .all(axis=...) as maybe a scalar
         fly_expert = mix & ok
         action[fly_expert] = labels[fly_expert]
         data.expert_steps += int(fly_expert.sum())
@@ -142,7 +144,7 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
             last = np.asarray(infos[i]["terminal_observation"], dtype=np.float32)
             data.trajectories.extend(_fragments(records[i], last, terminal=not truncated))
         step += 1
-        obs = next_obs
+        obs = cast(np.ndarray, next_obs)
     return data
 
 
@@ -154,7 +156,7 @@ def _landing_states(envs: Sequence[Any], obs: np.ndarray, ask: np.ndarray) -> np
     asked = np.flatnonzero(ask)
     by_config: dict[tuple, list[int]] = {}
     for i in asked:  # envs with the same delay line and physics share one batched prediction
-        c = envs[i].config
+        c = envs[int(i)].config
         by_config.setdefault((c.delay_steps, c.physics_dt, c.throttle_limits, c.params), []).append(int(i))
     for rows in by_config.values():
         pending = np.stack([envs[i].pending_commands() for i in rows])
