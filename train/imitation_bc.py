@@ -33,8 +33,9 @@ from .imitation_network import action_mae, anneal, export_policy, make_bc, make_
 __all__ = ["load_subset", "train_imitation_bc"]
 
 
-def load_subset(data: str | Path, config: TrainConfig) -> tuple[list[types.Trajectory], list[types.Trajectory],
-                                                                  dict, np.ndarray]:
+def load_subset(
+    data: str | Path, config: TrainConfig
+) -> tuple[list[types.Trajectory], list[types.Trajectory], dict, np.ndarray]:
     """(train trajectories, val trajectories, manifest, train ids) from the dataset folder ``data``.
 
     The train ids are ``config.trajectories`` drawn with ``config.seed`` from the
@@ -45,8 +46,9 @@ def load_subset(data: str | Path, config: TrainConfig) -> tuple[list[types.Traje
 
     data = Path(data)
     if not (data / "manifest.json").is_file():
-        raise FileNotFoundError(f"no expert dataset at {data} (expected {data / 'manifest.json'}); "
-                                "make one with python -m expert.dataset")
+        raise FileNotFoundError(
+            f"no expert dataset at {data} (expected {data / 'manifest.json'}); make one with python -m expert.dataset"
+        )
     frame = load_dataset(data, columns=[*STATE_NAMES, *CONTROL_NAMES])
     if frame.empty:
         raise ValueError(f"the expert dataset at {data} holds no solved trajectory")
@@ -54,8 +56,11 @@ def load_subset(data: str | Path, config: TrainConfig) -> tuple[list[types.Traje
     val = []
     if config.val_trajectories:
         val_pool = subset_ids(frame, None, split="val")
-        val_ids = subset_ids(frame, min(config.val_trajectories, len(val_pool)), seed=config.seed, split="val") \
-            if len(val_pool) else val_pool
+        val_ids = (
+            subset_ids(frame, min(config.val_trajectories, len(val_pool)), seed=config.seed, split="val")
+            if len(val_pool)
+            else val_pool
+        )
         val = frame_to_trajectories(frame[frame["traj_id"].isin(val_ids)]) if len(val_ids) else []
     train = frame_to_trajectories(frame[frame["traj_id"].isin(train_ids)])
     return train, val, load_manifest(data), train_ids
@@ -72,17 +77,31 @@ def _versions() -> dict[str, str]:
     import imitation
     import stable_baselines3
 
-    return {"imitation": imitation.__version__, "stable_baselines3": stable_baselines3.__version__,
-            "gymnasium": gym.__version__, "torch": torch.__version__}
+    return {
+        "imitation": imitation.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gym.__version__,
+        "torch": torch.__version__,
+    }
 
 
 def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
-def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple[
-        Path, list[types.Trajectory], list[types.Trajectory], dict, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-        np.ndarray]:
+def _prepare(
+    data: str | Path, out: str | Path, config: TrainConfig
+) -> tuple[
+    Path,
+    list[types.Trajectory],
+    list[types.Trajectory],
+    dict,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+]:
     """What both sub-commands start from: torch threads set, the subset drawn and flattened."""
     torch.set_num_threads(config.threads)
     train, val, manifest, train_ids = load_subset(data, config)
@@ -91,9 +110,14 @@ def _prepare(data: str | Path, out: str | Path, config: TrainConfig) -> tuple[
     return Path(out), train, val, manifest, train_ids, obs, acts, val_obs, val_acts
 
 
-
-def train_imitation_bc(data: str | Path, out: str | Path, config: TrainConfig = TrainConfig(),
-                       command: str | None = None, progress: bool = True, name: str | None = None) -> dict:
+def train_imitation_bc(
+    data: str | Path,
+    out: str | Path,
+    config: TrainConfig = TrainConfig(),
+    command: str | None = None,
+    progress: bool = True,
+    name: str | None = None,
+) -> dict:
     """``bc`` sub-command: train imitation's BC on the dataset subset and export it; returns the metadata."""
     start = time.perf_counter()
     out, train, val, manifest, train_ids, obs, acts, val_obs, val_acts = _prepare(data, out, config)
@@ -102,20 +126,39 @@ def train_imitation_bc(data: str | Path, out: str | Path, config: TrainConfig = 
     with tempfile.TemporaryDirectory(prefix="imitation-bc-") as log_dir:
         logger = imit_logger.configure(log_dir, ["csv"])
         trainer, meter = make_bc(policy, obs, acts, config, logger)
-        history = [{"epoch": 0, "phase": "start", "loss": math.nan,
-                    **dict(zip(("val_mae_u1", "val_mae_u2"), action_mae(policy, val_obs, val_acts))),
-                    "seconds": 0.0}]
+        history = [
+            {
+                "epoch": 0,
+                "phase": "start",
+                "loss": math.nan,
+                **dict(zip(("val_mae_u1", "val_mae_u2"), action_mae(policy, val_obs, val_acts))),
+                "seconds": 0.0,
+            }
+        ]
         epoch_start = [time.perf_counter()]
 
         def on_epoch_end(phase: str = "constant lr") -> None:
             mae = action_mae(trainer.policy, val_obs, val_acts)
             now = time.perf_counter()
-            history.append({"epoch": len(history), "phase": phase, "loss": meter.take(), "val_mae_u1": mae[0],
-                            "val_mae_u2": mae[1], "seconds": now - epoch_start[0]})
+            history.append(
+                {
+                    "epoch": len(history),
+                    "phase": phase,
+                    "loss": meter.take(),
+                    "val_mae_u1": mae[0],
+                    "val_mae_u2": mae[1],
+                    "seconds": now - epoch_start[0],
+                }
+            )
             epoch_start[0] = now
 
-        trainer.train(n_epochs=config.epochs, on_epoch_end=on_epoch_end, log_rollouts_venv=None,
-                      progress_bar=progress, log_interval=500)
+        trainer.train(
+            n_epochs=config.epochs,
+            on_epoch_end=on_epoch_end,
+            log_rollouts_venv=None,
+            progress_bar=progress,
+            log_interval=500,
+        )
         if config.final_batches:
             anneal(trainer, config, progress)
             on_epoch_end(f"anneal ({config.final_batches} batches)")
@@ -124,13 +167,24 @@ def train_imitation_bc(data: str | Path, out: str | Path, config: TrainConfig = 
         wall = time.perf_counter() - start
         final = history[-1]
         metadata = {
-            "name": name or f"BC-imitation(eps={manifest.get('eps'):g})", "algorithm": "imitation.algorithms.bc.BC",
-            "eps": manifest.get("eps"), "dataset": str(data), "dataset_seed": manifest.get("seed"),
-            "trajectories": int(len(train_ids)), "samples": int(len(obs)), "val_trajectories": len(val),
-            "val_mae_u1": final["val_mae_u1"], "val_mae_u2": final["val_mae_u2"], "epochs": config.epochs,
-            "batches": config.epochs * (len(obs) // config.batch_size) + config.final_batches, "seed": config.seed,
-            "train": {**asdict(config), "hidden": list(config.hidden)}, "expert_queries": 0,
-            "wall_s": round(wall, 1), "date": _now(), "versions": _versions(),
+            "name": name or f"BC-imitation(eps={manifest.get('eps'):g})",
+            "algorithm": "imitation.algorithms.bc.BC",
+            "eps": manifest.get("eps"),
+            "dataset": str(data),
+            "dataset_seed": manifest.get("seed"),
+            "trajectories": int(len(train_ids)),
+            "samples": int(len(obs)),
+            "val_trajectories": len(val),
+            "val_mae_u1": final["val_mae_u1"],
+            "val_mae_u2": final["val_mae_u2"],
+            "epochs": config.epochs,
+            "batches": config.epochs * (len(obs) // config.batch_size) + config.final_batches,
+            "seed": config.seed,
+            "train": {**asdict(config), "hidden": list(config.hidden)},
+            "expert_queries": 0,
+            "wall_s": round(wall, 1),
+            "date": _now(),
+            "versions": _versions(),
             "command": command or f"train_imitation_bc({str(data)!r}, {str(out)!r})",
         }
         export_policy(trainer.policy, out, metadata)
@@ -138,4 +192,3 @@ def train_imitation_bc(data: str | Path, out: str | Path, config: TrainConfig = 
         if progress_csv.is_file():
             shutil.copyfile(progress_csv, out.with_name(out.name + ".progress.csv"))
     return metadata
-

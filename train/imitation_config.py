@@ -103,10 +103,16 @@ class DAggerConfig:
 
     def __post_init__(self) -> None:
         envs = self.rollout_env
-        if not isinstance(envs, Mapping) and (isinstance(envs, (str, bytes)) or not isinstance(envs, Sequence)
-                                             or not envs or not all(isinstance(e, Mapping) for e in envs)):
-            raise ValueError("DAggerConfig.rollout_env must be a mapping of gym.make overrides or a non-empty "
-                             f"list of them, got {envs!r}")
+        if not isinstance(envs, Mapping) and (
+            isinstance(envs, (str, bytes))
+            or not isinstance(envs, Sequence)
+            or not envs
+            or not all(isinstance(e, Mapping) for e in envs)
+        ):
+            raise ValueError(
+                "DAggerConfig.rollout_env must be a mapping of gym.make overrides or a non-empty "
+                f"list of them, got {envs!r}"
+            )
         for overrides in self.rollout_envs:
             if "observation_bias" in overrides:
                 raise ValueError("DAggerConfig.rollout_env cannot bias observations: the expert labels the observation")
@@ -114,15 +120,16 @@ class DAggerConfig:
             lag = cast("Quad2DTargetEnv", env.unwrapped).config.motor_time_constant
             env.close()
             if self.delay_aware and lag > 0:
-                raise ValueError("DAggerConfig.delay_aware carries states forward without motor lag; rollout env "
-                                 f"{overrides!r} has motor_time_constant={lag!r}")
+                raise ValueError(
+                    "DAggerConfig.delay_aware carries states forward without motor lag; rollout env "
+                    f"{overrides!r} has motor_time_constant={lag!r}"
+                )
         for name in ("rounds", "episodes", "label_every", "round_batches", "beta_rampdown"):
             v = getattr(self, name)
             if int(v) < (0 if name == "rounds" else 1):
                 raise ValueError(f"DAggerConfig.{name} must be >= {0 if name == 'rounds' else 1}, got {v!r}")
         if self.max_episode_time is not None and not self.max_episode_time > 0:
             raise ValueError(f"DAggerConfig.max_episode_time must be > 0, got {self.max_episode_time!r}")
-
 
 
 def _make_env(max_episode_time: float | None = None, overrides: Mapping[str, Any] | None = None) -> gym.Env:
@@ -139,4 +146,3 @@ def _spaces() -> tuple[spaces.Space, spaces.Space]:
         return env.observation_space, env.action_space
     finally:
         env.close()
-

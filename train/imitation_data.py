@@ -23,7 +23,7 @@ Every conversion validates its input and raises ``ValueError`` with the reason.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -32,8 +32,14 @@ from imitation.data import rollout, types
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 __all__ = [
-    "OBS_DTYPE", "ACT_DTYPE", "REQUIRED_COLUMNS", "TARGET_TOLERANCE", "frame_to_trajectories",
-    "frame_to_transitions", "trajectories_to_frame", "subset_ids",
+    "OBS_DTYPE",
+    "ACT_DTYPE",
+    "REQUIRED_COLUMNS",
+    "TARGET_TOLERANCE",
+    "frame_to_trajectories",
+    "frame_to_transitions",
+    "trajectories_to_frame",
+    "subset_ids",
 ]
 
 # Quad2DTarget-v0: observation_space and action_space are float32 Boxes; SB3/imitation
@@ -59,8 +65,10 @@ def _node_arrays(frame: pd.DataFrame, nodes: int | None) -> tuple[np.ndarray, np
     bad = ~np.isfinite(values).all(axis=1)
     if bad.any():
         ids = frame["traj_id"].to_numpy()[bad]
-        raise ValueError(f"the expert frame holds non-finite states or controls in {bad.sum()} rows "
-                         f"(trajectories {sorted(set(ids.tolist()))[:10]})")
+        raise ValueError(
+            f"the expert frame holds non-finite states or controls in {bad.sum()} rows "
+            f"(trajectories {sorted(set(ids.tolist()))[:10]})"
+        )
     f = frame.sort_values(["traj_id", "node"], kind="stable")
     ids, counts = np.unique(f["traj_id"].to_numpy(), return_counts=True)
     if nodes is None:  # the most common count; the odd trajectories out are then named
@@ -72,8 +80,10 @@ def _node_arrays(frame: pd.DataFrame, nodes: int | None) -> tuple[np.ndarray, np
         raise ValueError(f"a trajectory needs at least 2 nodes, got {K}")
     wrong = ids[counts != K]
     if len(wrong):
-        raise ValueError(f"every trajectory must have {K} nodes; trajectories {wrong[:10].tolist()} have "
-                         f"{counts[counts != K][:10].tolist()}")
+        raise ValueError(
+            f"every trajectory must have {K} nodes; trajectories {wrong[:10].tolist()} have "
+            f"{counts[counts != K][:10].tolist()}"
+        )
     node = f["node"].to_numpy().reshape(len(ids), K)
     if not (node == np.arange(K)).all():
         bad_ids = ids[~(node == np.arange(K)).all(axis=1)]
@@ -84,8 +94,10 @@ def _node_arrays(frame: pd.DataFrame, nodes: int | None) -> tuple[np.ndarray, np
         raise ValueError("controls must lie in the action space [0, 1]")
     off = np.abs(states[:, -1]).max(axis=1) > TARGET_TOLERANCE
     if off.any():
-        raise ValueError(f"trajectories must end at rest at the origin (the target); {ids[off][:10].tolist()} "
-                         f"end up to {np.abs(states[off, -1]).max():.3g} away")
+        raise ValueError(
+            f"trajectories must end at rest at the origin (the target); {ids[off][:10].tolist()} "
+            f"end up to {np.abs(states[off, -1]).max():.3g} away"
+        )
     return ids, states, controls
 
 
@@ -108,8 +120,9 @@ def frame_to_transitions(frame: pd.DataFrame, nodes: int | None = None) -> types
     return rollout.flatten_trajectories(frame_to_trajectories(frame, nodes))
 
 
-def trajectories_to_frame(trajectories: Sequence[types.Trajectory],
-                          traj_ids: Sequence[int] | None = None) -> pd.DataFrame:
+def trajectories_to_frame(
+    trajectories: Sequence[types.Trajectory], traj_ids: Sequence[int] | None = None
+) -> pd.DataFrame:
     """The inverse of :func:`frame_to_trajectories`: columns ``traj_id, node, x..q, u1, u2``.
 
     ``traj_ids`` name the trajectories (default ``0..n-1``). States are float64 copies
@@ -125,8 +138,9 @@ def trajectories_to_frame(trajectories: Sequence[types.Trajectory],
     for tid, traj in zip(traj_ids, trajectories):
         obs, acts = np.asarray(traj.obs, dtype=np.float64), np.asarray(traj.acts, dtype=np.float64)
         if obs.ndim != 2 or obs.shape[1] != len(STATE_NAMES) or acts.shape != (len(obs) - 1, len(CONTROL_NAMES)):
-            raise ValueError(f"trajectory {tid}: expected obs (K, 6) and acts (K - 1, 2), got {obs.shape} "
-                             f"and {acts.shape}")
+            raise ValueError(
+                f"trajectory {tid}: expected obs (K, 6) and acts (K - 1, 2), got {obs.shape} and {acts.shape}"
+            )
         K = len(obs)
         u = np.vstack([acts, np.full((1, len(CONTROL_NAMES)), np.nan)])
         block = {"traj_id": np.full(K, tid, dtype=np.int64), "node": np.arange(K, dtype=np.int32)}
@@ -134,13 +148,18 @@ def trajectories_to_frame(trajectories: Sequence[types.Trajectory],
         block.update({n: u[:, i] for i, n in enumerate(CONTROL_NAMES)})
         blocks.append(pd.DataFrame(block))
     if not blocks:
-        return pd.DataFrame({c: pd.Series(dtype="int64" if c == "traj_id" else "int32" if c == "node" else "float64")
-                             for c in REQUIRED_COLUMNS})
+        return pd.DataFrame(
+            {
+                c: pd.Series(dtype="int64" if c == "traj_id" else "int32" if c == "node" else "float64")
+                for c in REQUIRED_COLUMNS
+            }
+        )
     return pd.concat(blocks, ignore_index=True)
 
 
-def subset_ids(frame: pd.DataFrame, n: int | None, seed: int = 0, split: str = "train",
-               split_seed: int = 0) -> np.ndarray:
+def subset_ids(
+    frame: pd.DataFrame, n: int | None, seed: int = 0, split: str = "train", split_seed: int = 0
+) -> np.ndarray:
     """``n`` trajectory ids drawn with ``seed`` (without replacement) from one split of the frame.
 
     The split is the paper's 80/10/10 split by trajectory (``expert.dataset.split_ids``

@@ -85,9 +85,24 @@ from .imitation_network import (
 from .imitation_rounds import ExpertLabeler, RoundData, collect_round
 
 __all__ = [
-    "TrainConfig", "DAggerConfig", "StandardizeExtractor", "ShuffledBatches", "LossMeter", "ExpertLabeler",
-    "AggregatingDAggerTrainer", "RoundData", "make_policy", "make_bc", "anneal", "export_policy", "action_mae",
-    "load_subset", "collect_round", "train_imitation_bc", "train_dagger", "main",
+    "TrainConfig",
+    "DAggerConfig",
+    "StandardizeExtractor",
+    "ShuffledBatches",
+    "LossMeter",
+    "ExpertLabeler",
+    "AggregatingDAggerTrainer",
+    "RoundData",
+    "make_policy",
+    "make_bc",
+    "anneal",
+    "export_policy",
+    "action_mae",
+    "load_subset",
+    "collect_round",
+    "train_imitation_bc",
+    "train_dagger",
+    "main",
 ]
 
 
@@ -98,15 +113,22 @@ def _command(sub: str, argv: Sequence[str] | None) -> str:
     return "python -m train.imitation_il " + shlex.join(args)
 
 
-
 def _add_common(p: argparse.ArgumentParser) -> None:
     d = TrainConfig()
     p.add_argument("--data", type=Path, required=True, help="dataset folder written by python -m expert.dataset")
     p.add_argument("--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)")
-    p.add_argument("--trajectories", type=int, default=d.trajectories,
-                   help="expert trajectories from the training split (80 pairs each)")
-    p.add_argument("--val-trajectories", type=int, default=d.val_trajectories,
-                   help="validation-split trajectories for the reported action MAE")
+    p.add_argument(
+        "--trajectories",
+        type=int,
+        default=d.trajectories,
+        help="expert trajectories from the training split (80 pairs each)",
+    )
+    p.add_argument(
+        "--val-trajectories",
+        type=int,
+        default=d.val_trajectories,
+        help="validation-split trajectories for the reported action MAE",
+    )
     p.add_argument("--epochs", type=int, default=d.epochs, help="BC passes over the expert pairs")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--lr", type=float, default=d.lr)
@@ -115,22 +137,40 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hidden", type=int, nargs="+", default=list(d.hidden))
     p.add_argument("--seed", type=int, default=d.seed, help="subset, weights, shuffling and rollouts")
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads")
-    p.add_argument("--final-batches", type=int, default=d.final_batches,
-                   help="batches after the last epoch (bc) or round (dagger) with the lr annealed to 0 (cosine)")
+    p.add_argument(
+        "--final-batches",
+        type=int,
+        default=d.final_batches,
+        help="batches after the last epoch (bc) or round (dagger) with the lr annealed to 0 (cosine)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars")
-    p.add_argument("--name", default=None,
-                   help="the model's display name, stored with it (default: BC-imitation(eps=E) / DAgger(eps=E))")
+    p.add_argument(
+        "--name",
+        default=None,
+        help="the model's display name, stored with it (default: BC-imitation(eps=E) / DAgger(eps=E))",
+    )
 
 
 def _train_config(a: argparse.Namespace) -> TrainConfig:
-    return TrainConfig(trajectories=a.trajectories, val_trajectories=a.val_trajectories, epochs=a.epochs,
-                       batch_size=a.batch_size, lr=a.lr, ent_weight=a.ent_weight, l2_weight=a.l2_weight,
-                       hidden=tuple(a.hidden), seed=a.seed, threads=a.threads, final_batches=a.final_batches)
+    return TrainConfig(
+        trajectories=a.trajectories,
+        val_trajectories=a.val_trajectories,
+        epochs=a.epochs,
+        batch_size=a.batch_size,
+        lr=a.lr,
+        ent_weight=a.ent_weight,
+        l2_weight=a.l2_weight,
+        hidden=tuple(a.hidden),
+        seed=a.seed,
+        threads=a.threads,
+        final_batches=a.final_batches,
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m train.imitation_il", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train.imitation_il", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p_bc = sub.add_parser("bc", help="imitation's behaviour cloning on the expert dataset")
     _add_common(p_bc)
@@ -140,28 +180,50 @@ def _parser() -> argparse.ArgumentParser:
     p_dg.add_argument("--rounds", type=int, default=d.rounds, help="rounds after round 0 (the dataset)")
     p_dg.add_argument("--episodes", type=int, default=d.episodes, help="episodes flown per round")
     p_dg.add_argument("--label-every", type=int, default=d.label_every, help="label every k-th visited state")
-    p_dg.add_argument("--round-batches", type=int, default=d.round_batches,
-                      help="BC batches on the aggregate after each round")
-    p_dg.add_argument("--beta-rampdown", type=int, default=d.beta_rampdown,
-                      help="imitation LinearBetaSchedule rounds (1: learner only after round 0)")
-    p_dg.add_argument("--max-episode-time", type=float, default=d.max_episode_time,
-                      help="cap on a DAgger episode, s (default: the environment's)")
-    p_dg.add_argument("--rollout-env", type=json.loads, default={},
-                      help='gym.make overrides for the learner\'s rollouts as JSON, e.g. \'{"delay": 0.036}\', '
-                           'or a JSON list of them (episode i flies in entry i mod length)')
-    p_dg.add_argument("--delay-aware", action="store_true",
-                      help="label the state each command will act on: the visited state carried forward "
-                           "through the rollout env's delay line")
+    p_dg.add_argument(
+        "--round-batches", type=int, default=d.round_batches, help="BC batches on the aggregate after each round"
+    )
+    p_dg.add_argument(
+        "--beta-rampdown",
+        type=int,
+        default=d.beta_rampdown,
+        help="imitation LinearBetaSchedule rounds (1: learner only after round 0)",
+    )
+    p_dg.add_argument(
+        "--max-episode-time",
+        type=float,
+        default=d.max_episode_time,
+        help="cap on a DAgger episode, s (default: the environment's)",
+    )
+    p_dg.add_argument(
+        "--rollout-env",
+        type=json.loads,
+        default={},
+        help="gym.make overrides for the learner's rollouts as JSON, e.g. '{\"delay\": 0.036}', "
+        "or a JSON list of them (episode i flies in entry i mod length)",
+    )
+    p_dg.add_argument(
+        "--delay-aware",
+        action="store_true",
+        help="label the state each command will act on: the visited state carried forward "
+        "through the rollout env's delay line",
+    )
     return parser
 
 
 def _train_dagger_args(argv: Sequence[str]) -> tuple:
     """``train_dagger``'s positional arguments for a ``dagger`` command line (without the program name)."""
     a = _parser().parse_args(argv)
-    dagger = DAggerConfig(rounds=a.rounds, episodes=a.episodes, label_every=a.label_every,
-                          round_batches=a.round_batches, beta_rampdown=a.beta_rampdown,
-                          max_episode_time=a.max_episode_time, rollout_env=a.rollout_env,
-                          delay_aware=a.delay_aware)
+    dagger = DAggerConfig(
+        rounds=a.rounds,
+        episodes=a.episodes,
+        label_every=a.label_every,
+        round_batches=a.round_batches,
+        beta_rampdown=a.beta_rampdown,
+        max_episode_time=a.max_episode_time,
+        rollout_env=a.rollout_env,
+        delay_aware=a.delay_aware,
+    )
     return a.data, a.out, _train_config(a), dagger, _command("dagger", argv), not a.no_progress, a.name
 
 
@@ -171,14 +233,23 @@ def main(argv: Sequence[str] | None = None) -> dict:
     argv = list(argv) if argv is not None else sys.argv[1:]
     try:
         if args.command == "bc":
-            meta = train_imitation_bc(args.data, args.out, _train_config(args), _command("bc", argv),
-                            progress=not args.no_progress, name=args.name)
+            meta = train_imitation_bc(
+                args.data,
+                args.out,
+                _train_config(args),
+                _command("bc", argv),
+                progress=not args.no_progress,
+                name=args.name,
+            )
         else:
             meta = train_dagger(*_train_dagger_args(argv))
     except (FileNotFoundError, ValueError) as exc:
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
-    summary = {k: meta[k] for k in ("name", "trajectories", "samples", "expert_queries", "val_mae_u1", "val_mae_u2",
-                                     "wall_s") if k in meta}
+    summary = {
+        k: meta[k]
+        for k in ("name", "trajectories", "samples", "expert_queries", "val_mae_u1", "val_mae_u2", "wall_s")
+        if k in meta
+    }
     summary.update({k: meta[k] for k in ("failed_labels", "env_steps", "resumes") if k in meta})
     print(json.dumps({"model": str(args.out), **summary}))
     return meta

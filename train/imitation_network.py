@@ -31,15 +31,21 @@ from policies.imitation_policy import save_mlp_policy
 from .imitation_config import TrainConfig
 
 __all__ = [
-    "StandardizeExtractor", "make_policy", "ShuffledBatches", "LossMeter", "make_bc", "anneal", "export_policy",
+    "StandardizeExtractor",
+    "make_policy",
+    "ShuffledBatches",
+    "LossMeter",
+    "make_bc",
+    "anneal",
+    "export_policy",
     "action_mae",
 ]
 
 # imitation 1.0.1 logs float(loss) of a tensor that still requires grad at every logged batch;
 # harmless, and repeated on every log line.
-warnings.filterwarnings("ignore", message="Converting a tensor with requires_grad=True to a scalar",
-                        category=UserWarning)
-
+warnings.filterwarnings(
+    "ignore", message="Converting a tensor with requires_grad=True to a scalar", category=UserWarning
+)
 
 
 class StandardizeExtractor(BaseFeaturesExtractor):
@@ -53,8 +59,12 @@ class StandardizeExtractor(BaseFeaturesExtractor):
     mean: torch.Tensor  # buffers (register_buffer), typed for nn.Module.__getattr__
     scale: torch.Tensor
 
-    def __init__(self, observation_space: spaces.Box, mean: Sequence[float] | np.ndarray = (0.0,) * 6,
-                 scale: Sequence[float] | np.ndarray = (1.0,) * 6) -> None:
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        mean: Sequence[float] | np.ndarray = (0.0,) * 6,
+        scale: Sequence[float] | np.ndarray = (1.0,) * 6,
+    ) -> None:
         super().__init__(observation_space, features_dim=int(np.prod(observation_space.shape)))
         mean, scale = np.asarray(mean, dtype=np.float32), np.asarray(scale, dtype=np.float32)
         if mean.shape != (self.features_dim,) or scale.shape != (self.features_dim,) or not np.all(scale > 0):
@@ -66,14 +76,16 @@ class StandardizeExtractor(BaseFeaturesExtractor):
         return (observations.flatten(1) - self.mean) / self.scale
 
 
-def make_policy(observation_space: spaces.Space, action_space: spaces.Space, states: np.ndarray,
-                config: TrainConfig = TrainConfig()) -> ActorCriticPolicy:
+def make_policy(
+    observation_space: spaces.Space, action_space: spaces.Space, states: np.ndarray, config: TrainConfig = TrainConfig()
+) -> ActorCriticPolicy:
     """The G&CNet-shaped ``ActorCriticPolicy``, its input normalisation from ``states`` (n, 6)."""
     states = np.asarray(states, dtype=np.float64)
     scale = states.std(axis=0)
     torch.manual_seed(config.seed)  # the initial weights
     return ActorCriticPolicy(
-        observation_space, action_space,
+        observation_space,
+        action_space,
         lr_schedule=lambda _: config.lr,  # unused: bc.BC builds its own optimiser
         net_arch=dict(pi=list(config.hidden), vf=[]),
         activation_fn=nn.Softplus,
@@ -107,7 +119,7 @@ class ShuffledBatches:
     def __iter__(self) -> Iterator[types.TransitionMapping]:
         perm = torch.randperm(len(self.obs), generator=self.generator)
         for k in range(len(self)):
-            idx = perm[k * self.batch_size:(k + 1) * self.batch_size]
+            idx = perm[k * self.batch_size : (k + 1) * self.batch_size]
             yield {"obs": self.obs[idx], "acts": self.acts[idx]}
 
 
@@ -131,15 +143,26 @@ class LossMeter:
         return mean
 
 
-def make_bc(policy: ActorCriticPolicy, obs: np.ndarray, acts: np.ndarray, config: TrainConfig,
-            logger: imit_logger.HierarchicalLogger | None = None) -> tuple[bc.BC, LossMeter]:
+def make_bc(
+    policy: ActorCriticPolicy,
+    obs: np.ndarray,
+    acts: np.ndarray,
+    config: TrainConfig,
+    logger: imit_logger.HierarchicalLogger | None = None,
+) -> tuple[bc.BC, LossMeter]:
     """imitation's ``bc.BC`` on (obs, acts) with ``policy``; returns it and its :class:`LossMeter`."""
     trainer = bc.BC(
-        observation_space=policy.observation_space, action_space=policy.action_space,
-        rng=np.random.default_rng(config.seed), policy=policy,
+        observation_space=policy.observation_space,
+        action_space=policy.action_space,
+        rng=np.random.default_rng(config.seed),
+        policy=policy,
         demonstrations=ShuffledBatches(obs, acts, config.batch_size, config.seed),
-        batch_size=config.batch_size, optimizer_kwargs={"lr": config.lr},
-        ent_weight=config.ent_weight, l2_weight=config.l2_weight, device="cpu", custom_logger=logger,
+        batch_size=config.batch_size,
+        optimizer_kwargs={"lr": config.lr},
+        ent_weight=config.ent_weight,
+        l2_weight=config.l2_weight,
+        device="cpu",
+        custom_logger=logger,
     )
     meter = LossMeter(trainer.loss_calculator)
     # imitation types the attribute as its BehaviorCloningLossCalculator; any such callable works
@@ -154,8 +177,9 @@ def anneal(trainer: bc.BC, config: TrainConfig, progress: bool = False) -> None:
     if n == 0:
         return
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(trainer.optimizer, T_max=n)
-    trainer.train(n_batches=n, on_batch_end=schedule.step, log_rollouts_venv=None, progress_bar=progress,
-                  log_interval=500)
+    trainer.train(
+        n_batches=n, on_batch_end=schedule.step, log_rollouts_venv=None, progress_bar=progress, log_interval=500
+    )
     for g in trainer.optimizer.param_groups:
         g["lr"] = config.lr
 
@@ -163,8 +187,9 @@ def anneal(trainer: bc.BC, config: TrainConfig, progress: bool = False) -> None:
 _ACTIVATION_NAMES = {nn.Softplus: "softplus", nn.ReLU: "relu", nn.Tanh: "tanh"}
 
 
-def export_policy(policy: ActorCriticPolicy, path: str | Path, metadata: Mapping[str, Any] | None = None
-                  ) -> tuple[Path, Path]:
+def export_policy(
+    policy: ActorCriticPolicy, path: str | Path, metadata: Mapping[str, Any] | None = None
+) -> tuple[Path, Path]:
     """Write the deterministic mean-action network of ``policy`` as safetensors + JSON (no pickle).
 
     Exports the :class:`StandardizeExtractor` statistics, the linear layers of
@@ -193,8 +218,15 @@ def export_policy(policy: ActorCriticPolicy, path: str | Path, metadata: Mapping
     linears.append(cast(nn.Linear, policy.action_net))  # SB3 types it nn.Module; a Linear for DiagGaussian
     layers = [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy()) for m in linears]
     activation = activations.pop() if activations else "softplus"
-    return save_mlp_policy(path, layers, fe.mean.cpu().numpy(), fe.scale.cpu().numpy(), activation,
-                           metadata, log_std=policy.log_std.detach().cpu().numpy())
+    return save_mlp_policy(
+        path,
+        layers,
+        fe.mean.cpu().numpy(),
+        fe.scale.cpu().numpy(),
+        activation,
+        metadata,
+        log_std=policy.log_std.detach().cpu().numpy(),
+    )
 
 
 @torch.no_grad()
@@ -202,8 +234,8 @@ def action_mae(policy: ActorCriticPolicy, obs: np.ndarray, acts: np.ndarray) -> 
     """Mean absolute error of the deterministic (clipped) action against the expert's, per throttle."""
     if len(obs) == 0:
         return math.nan, math.nan
-    pred = np.concatenate([policy.predict(obs[i:i + 65536], deterministic=True)[0]
-                           for i in range(0, len(obs), 65536)])
+    pred = np.concatenate(
+        [policy.predict(obs[i : i + 65536], deterministic=True)[0] for i in range(0, len(obs), 65536)]
+    )
     err = np.abs(pred - acts).mean(axis=0)
     return float(err[0]), float(err[1])
-

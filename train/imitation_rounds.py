@@ -49,7 +49,6 @@ class ExpertLabeler:
         return labels.astype(np.float32)
 
 
-
 @dataclass
 class RoundData:
     """One round's rollouts: the labelled fragments and what they cost."""
@@ -65,8 +64,9 @@ class RoundData:
     """Steps whose flown action was the expert's (beta mixing)."""
 
 
-def _fragments(records: list[tuple[np.ndarray, np.ndarray | None]], last_obs: np.ndarray,
-               terminal: bool) -> list[types.Trajectory]:
+def _fragments(
+    records: list[tuple[np.ndarray, np.ndarray | None]], last_obs: np.ndarray, terminal: bool
+) -> list[types.Trajectory]:
     """Trajectories from one episode's labelled states ``(obs, label or None)``, in order.
 
     A failed label (None) closes the current fragment: its state becomes the
@@ -80,20 +80,30 @@ def _fragments(records: list[tuple[np.ndarray, np.ndarray | None]], last_obs: np
     for o, label in records:
         if label is None:
             if acts:
-                out.append(types.Trajectory(obs=np.stack([*obs, o]), acts=np.stack(acts), infos=None,
-                                            terminal=False))
+                out.append(types.Trajectory(obs=np.stack([*obs, o]), acts=np.stack(acts), infos=None, terminal=False))
             obs, acts = [], []
         else:
             obs.append(o)
             acts.append(label)
     if acts:
-        out.append(types.Trajectory(obs=np.stack([*obs, last_obs]).astype(np.float32), acts=np.stack(acts),
-                                    infos=None, terminal=terminal))
+        out.append(
+            types.Trajectory(
+                obs=np.stack([*obs, last_obs]).astype(np.float32), acts=np.stack(acts), infos=None, terminal=terminal
+            )
+        )
     return out
 
 
-def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertLabeler, config: DAggerConfig,
-                  beta: float, rng: np.random.Generator, seed: int, round_num: int = 0) -> RoundData:
+def collect_round(
+    policy: ActorCriticPolicy,
+    venv: DummyVecEnv,
+    labeler: ExpertLabeler,
+    config: DAggerConfig,
+    beta: float,
+    rng: np.random.Generator,
+    seed: int,
+    round_num: int = 0,
+) -> RoundData:
     """Fly one episode in each of ``venv``'s environments and label every ``label_every``-th state.
 
     With probability ``beta`` per step (drawn per environment, as imitation's
@@ -133,8 +143,14 @@ def collect_round(policy: ActorCriticPolicy, venv: DummyVecEnv, labeler: ExpertL
                 data.samples += 1
             else:
                 records[i].append((obs[i].copy(), None))
-                data.failed.append({"round": round_num, "episode": int(i), "step": int(step[i]),
-                                    **{f"{name}": float(v) for name, v in zip(STATE_NAMES, queried[i])}})
+                data.failed.append(
+                    {
+                        "round": round_num,
+                        "episode": int(i),
+                        "step": int(step[i]),
+                        **{f"{name}": float(v) for name, v in zip(STATE_NAMES, queried[i])},
+                    }
+                )
         data.env_steps += int(live.sum())
         next_obs, _, dones, infos = venv.step(action)
         for i in np.flatnonzero(live & dones):
@@ -162,4 +178,3 @@ def _landing_states(envs: Sequence[Any], obs: np.ndarray, ask: np.ndarray) -> np
         pending = np.stack([envs[i].pending_commands() for i in rows])
         out[rows] = carry_forward(envs[rows[0]].config, out[rows], pending)
     return out.astype(np.float32)
-
