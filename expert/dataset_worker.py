@@ -84,6 +84,23 @@ def _solution_block(r: Any, tid: int, vf: np.ndarray | None, spec: DatasetSpec) 
     return pd.DataFrame(block)
 
 
+def _solve(
+    x0: np.ndarray, vf: np.ndarray | None, spec: DatasetSpec, config: Quad2DConfig, library: SolutionLibrary | None
+) -> Any:
+    """:func:`solve_one` of ``x0`` with the spec's eps, nodes, time bounds, tolerance and final state."""
+    return solve_one(
+        x0,
+        spec.eps,
+        spec.K,
+        config=config,
+        library=library,
+        tf_bounds=spec.tf_bounds,
+        tolerance=spec.tolerance,
+        final_velocity=vf,
+        free_attitude=spec.free_attitude,
+    )
+
+
 def _solve_one_trajectory(
     tid: int,
     x0: np.ndarray,
@@ -100,17 +117,7 @@ def _solve_one_trajectory(
     except ValueError as exc:
         return None, dict(cause=f"invalid_input: {exc}", status="not_run", attempts=0, rungs="")
     try:
-        r = solve_one(
-            x0,
-            spec.eps,
-            spec.K,
-            config=config,
-            library=library,
-            tf_bounds=spec.tf_bounds,
-            tolerance=spec.tolerance,
-            final_velocity=vf,
-            free_attitude=spec.free_attitude,
-        )
+        r = _solve(x0, vf, spec, config, library)
         rungs = ",".join(a.rung for a in r.attempts)
         if not r.success:
             return None, dict(cause=r.cause, status=r.status, attempts=len(r.attempts), rungs=rungs)
@@ -200,17 +207,7 @@ def _run_library_block(spec_json: dict, ids: list[int], lib_key: str | None, lib
         x0 = initial_state(spec.seed, j, spec.box, stream=_LIBRARY_STREAM)
         vf = None if spec.final_speed is None else final_velocity(spec.seed, j, spec.final_speed, _LIBRARY_STREAM)
         try:
-            r = solve_one(
-                x0,
-                spec.eps,
-                spec.K,
-                config=config,
-                library=library,
-                tf_bounds=spec.tf_bounds,
-                tolerance=spec.tolerance,
-                final_velocity=vf,
-                free_attitude=spec.free_attitude,
-            )
+            r = _solve(x0, vf, spec, config, library)
         except Exception:
             continue
         if r.success and r.solution is not None:
