@@ -18,7 +18,7 @@ from policies.waypoint_policy import ClosedFormPassVelocities, check_gate_index
 from quad2d_env.config import Quad2DConfig
 from quad2d_env.courses import Course
 
-from .course_ocp import CourseSolution, solve_course_of
+from .course_ocp import CourseSolution, solve_course, solve_course_of
 
 __all__ = ["ExpertPassVelocities", "expert_planner", "ClosedFormPassVelocities"]
 
@@ -33,6 +33,10 @@ class ExpertPassVelocities:
         config: physics and flight box (default ``Quad2DConfig()``).
         solution: an already solved :class:`~expert.course_ocp.CourseSolution` of this
             course, used instead of solving again.
+        plan_radius: plan the passes within this distance of each gate's centre, m (at most
+            the course's radius; None: the course's radius). The policy then aims at the
+            planned pass points (:meth:`pass_offset`): a smaller radius keeps them inside
+            the gate by a margin for the network's miss.
         **kwargs: more keywords of :func:`~expert.course_ocp.solve_course`.
 
     Raises:
@@ -47,12 +51,23 @@ class ExpertPassVelocities:
         K: int = 81,
         config: Quad2DConfig | None = None,
         solution: CourseSolution | None = None,
+        plan_radius: float | None = None,
         **kwargs: Any,
     ) -> None:
         if not isinstance(course, Course):
             raise ValueError(f"course must be a quad2d_env.courses.Course, got {type(course).__name__}")
         self.course, self.eps = course, float(eps)
-        self.solution = solution if solution is not None else solve_course_of(course, eps, K, config=config, **kwargs)
+        if solution is not None:
+            self.solution = solution
+        elif plan_radius is None:
+            self.solution = solve_course_of(course, eps, K, config=config, **kwargs)
+        else:
+            if not (isinstance(plan_radius, (int, float)) and 0 < plan_radius):
+                raise ValueError(f"plan_radius must be a number > 0 m, got {plan_radius!r}")
+            radius = min(float(plan_radius), course.radius)
+            self.solution = solve_course(
+                course.start, course.gates, eps, K, gate_radius=radius, config=config, **kwargs
+            )
         if not self.solution.success:
             raise RuntimeError(
                 f"the multi-phase expert did not solve course {course.name!r} (eps={eps:g}): {self.solution.cause}"
@@ -61,6 +76,14 @@ class ExpertPassVelocities:
     def pass_velocity(self, gate_index: int) -> tuple[float, float]:
         vx, vz = self.solution.pass_velocities[check_gate_index(self.course, gate_index)]
         return float(vx), float(vz)
+
+    def pass_offset(self, gate_index: int) -> tuple[float, float]:
+        """Where the optimum passes gate ``gate_index``, relative to its centre, m (the stop: 0)."""
+        k = check_gate_index(self.course, gate_index)
+        if k == self.course.num_waypoints - 1:
+            return 0.0, 0.0
+        dx, dz = self.solution.pass_states[k, :2] - self.course.gates[k]
+        return float(dx), float(dz)
 
 
 def expert_planner(eps: float, **kwargs: Any) -> Callable[[Course], ExpertPassVelocities]:

@@ -35,6 +35,7 @@ __all__ = [
     "ClosedFormPassVelocities",
     "WaypointPolicy",
     "planned_velocities",
+    "planned_offsets",
     "max_acceleration",
     "check_gate_index",
 ]
@@ -79,6 +80,28 @@ def planned_velocities(planner: PassVelocityPlanner) -> np.ndarray:
         )
     v[-1] = 0.0  # the last waypoint is a stop, whatever the planner says
     return v
+
+
+def planned_offsets(planner: PassVelocityPlanner) -> np.ndarray:
+    """``(M, 2)``: the point to aim at for each waypoint, relative to its centre, m.
+
+    A planner may say where it means each gate to be passed (``pass_offset(gate_index)``,
+    for instance the multi-phase expert's pass points inside the gate); otherwise, and
+    always at the final stop, the waypoint's centre (zeros). An offset must lie inside the
+    gate's radius.
+    """
+    course = planner.course
+    offset = getattr(planner, "pass_offset", None)
+    if offset is None:
+        return np.zeros((course.num_waypoints, 2))
+    d = np.array([offset(k) for k in range(course.num_waypoints)], dtype=float).reshape(-1, 2)
+    d[-1] = 0.0
+    if not np.all(np.isfinite(d)) or np.any(np.linalg.norm(d, axis=1) > course.radius + 1e-9):
+        raise ValueError(
+            f"{type(planner).__name__} gave pass offsets outside the gates of course {course.name!r} "
+            f"(radius {course.radius} m): {d.round(3).tolist()}"
+        )
+    return d
 
 
 def max_acceleration(direction: np.ndarray, params: QuadParams = QuadParams()) -> np.ndarray:
@@ -147,8 +170,9 @@ class WaypointPolicy(Policy):
     """A goal-conditioned network flying a course, with the pass velocities of a planner.
 
     Maps a ``Quad2DWaypoints-v0`` observation (any lookahead; one or a batch) to the
-    network's 8 inputs: entries 0-5 (the state relative to the waypoint in force) and
-    the planned velocity at that waypoint (zero at the final stop). The waypoint in
+    network's 8 inputs: entries 0-5 (the state relative to the point aimed at: the
+    waypoint in force, or where the planner means it to be passed, see
+    :func:`planned_offsets`) and the planned velocity there (zero at the final stop). The waypoint in
     force is followed from the observation (:class:`~policies.course_tracking.CourseRows`),
     so reset the policy at every episode start.
 
@@ -170,13 +194,13 @@ class WaypointPolicy(Policy):
         self.eps = getattr(network_policy, "eps", None)
         """The cost weight the network was trained on, if it says (the course suite's reference)."""
         self.name = name if name else getattr(network_policy, "name", "waypoint policy")
-        # id -> (course, velocities); the course is kept so that a reused id is never mistaken for it.
-        self._table: dict[int, tuple[Course, np.ndarray]]
+        # id -> (course, velocities, offsets); the course is kept so that a reused id is never mistaken for it.
+        self._table: dict[int, tuple[Course, np.ndarray, np.ndarray]]
         self._factory: Callable[[Course], PassVelocityPlanner] | None
         if isinstance(planner, PassVelocityPlanner):
             self._factory = None
             self.rows = CourseRows(planner.course, dt)
-            self._table = {id(planner.course): (planner.course, planned_velocities(planner))}
+            self._table = {id(planner.course): (planner.course, *_plan(planner))}
         elif callable(planner):
             self._factory = planner
             self.rows = CourseRows(None, dt)
@@ -186,7 +210,7 @@ class WaypointPolicy(Policy):
                 f"planner must be a PassVelocityPlanner (course, pass_velocity) or a factory "
                 f"course -> planner, got {type(planner).__name__}"
             )
-        self._velocities = np.zeros((0, 0, 2))
+        self._velocities = self._offsets = np.zeros((0, 0, 2))
 
     def set_courses(self, courses: Sequence[Course]) -> None:
         """Fly ``courses[i]`` in row i; with a factory, plans each new course once (all rows start afresh)."""
@@ -201,13 +225,13 @@ class WaypointPolicy(Policy):
                     "planner factory to fly other courses"
                 )
             self.rows.set_courses([known] * len(courses))  # equal courses share the one plan
-            self._velocities = np.zeros((0, 0, 2))
+            self._velocities = self._offsets = np.zeros((0, 0, 2))
             return
         self.rows.set_courses(courses)
         for c in courses:
             if id(c) not in self._table or self._table[id(c)][0] is not c:
-                self._table[id(c)] = (c, planned_velocities(factory(c)))
-        self._velocities = np.zeros((0, 0, 2))
+                self._table[id(c)] = (c, *_plan(factory(c)))
+        self._velocities = self._offsets = np.zeros((0, 0, 2))
 
     def reset(self, index=None) -> None:
         if hasattr(self.network, "reset"):
@@ -221,12 +245,20 @@ class WaypointPolicy(Policy):
         n = len(batch)
         if self._velocities.shape[0] != n:
             m = max(c.num_waypoints for c in self.rows.courses)
-            self._velocities = np.zeros((n, m, 2))
+            self._velocities, self._offsets = np.zeros((n, m, 2)), np.zeros((n, m, 2))
             for i, c in enumerate(self.rows.courses):
                 self._velocities[i, : c.num_waypoints] = self._table[id(c)][1]
-        return np.concatenate([batch[:, :6], self._velocities[np.arange(n), gate]], axis=1)
+                self._offsets[i, : c.num_waypoints] = self._table[id(c)][2]
+        rows = np.arange(n)
+        relative = batch[:, :6].copy()
+        relative[:, :2] -= self._offsets[rows, gate]
+        return np.concatenate([relative, self._velocities[rows, gate]], axis=1)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         single = np.ndim(obs) == 1
         x = self.inputs(obs)
         return np.asarray(self.network.act(x[0] if single else x), dtype=float)
+
+
+def _plan(planner: PassVelocityPlanner) -> tuple[np.ndarray, np.ndarray]:
+    return planned_velocities(planner), planned_offsets(planner)

@@ -666,3 +666,42 @@ def test_goal_training_refuses_dagger_labels(datasets, tmp_path, capsys):
     pd.DataFrame({"x": [0.0]}).to_parquet(labels)
     err = _refused(capsys, "--data", datasets / "a", "--goal", "--out", tmp_path / "x", "--dagger-labels", labels)
     assert "--goal with --dagger-labels" in err and list(tmp_path.iterdir()) == [labels]
+
+
+def test_data_weight_repeats_each_datasets_training_split(goal_dataset, datasets, tmp_path, monkeypatch):
+    import train.bc as bc
+
+    seen = {}
+    real = bc.train_gcnet_bc
+
+    def spy(splits, *a, **k):
+        seen["train"] = len(splits["train"])
+        return real(splits, *a, **k)
+
+    monkeypatch.setattr(bc, "train_gcnet_bc", spy)
+    sizes = {}
+    for weight in ([1, 1], [3, 1]):
+        out = tmp_path / f"w{weight[0]}"
+        _bc(
+            "--data",
+            goal_dataset,
+            datasets / "a",
+            "--goal",
+            "--out",
+            out,
+            "--epochs",
+            1,
+            "--hidden",
+            8,
+            "--data-weight",
+            *weight,
+        )
+        sizes[weight[0]] = seen["train"]
+    goal_train = len(bc.load_splits(goal_dataset)[0]["train"])
+    assert sizes[3] - sizes[1] == 2 * goal_train
+    assert GCNetPolicy.load(tmp_path / "w3").config.metadata["data_weight"] == [3, 1]
+
+
+def test_data_weight_needs_one_weight_per_dataset(datasets, tmp_path, capsys):
+    err = _refused(capsys, "--data", datasets / "a", "--out", tmp_path / "x", "--data-weight", 2, 2)
+    assert "one integer >= 1 per --data folder" in err

@@ -12,6 +12,7 @@ from policies.waypoint_policy import (
     PassVelocityPlanner,
     WaypointPolicy,
     max_acceleration,
+    planned_offsets,
     planned_velocities,
 )
 from quad2d_env import Quad2DConfig
@@ -129,3 +130,33 @@ def test_expert_planner_factory_and_bad_input():
         ClosedFormPassVelocities(SMALL, fraction=0.0)
     with pytest.raises(ValueError, match="finite"):
         fixed.act(np.full(8, np.nan))
+
+
+def test_expert_planner_with_a_plan_radius_aims_at_its_pass_points_inside_the_gate():
+    planner = ExpertPassVelocities(SMALL, 0.2, K=21, plan_radius=0.3)
+    offsets = planned_offsets(planner)
+    assert np.all(np.linalg.norm(offsets[:-1], axis=1) <= 0.3 + 1e-3)
+    np.testing.assert_array_equal(offsets[-1], 0.0)
+    np.testing.assert_allclose(SMALL.gates[0] + offsets[0], planner.solution.pass_states[0, :2])
+    policy = WaypointPolicy(_network(), planner)
+    episodes = CourseEpisodes(CFG, 1, SMALL)
+    episodes.reset()
+    obs = episodes.observe()[0]
+    x = policy.inputs(obs)[0]
+    np.testing.assert_allclose(x[:2], obs[:2] - offsets[0], rtol=1e-6)  # relative to the pass point
+    np.testing.assert_array_equal(x[6:], planned_velocities(planner)[0])
+    assert np.array_equal(planned_offsets(ClosedFormPassVelocities(SMALL)), np.zeros((2, 2)))  # centres
+
+
+def test_a_planner_offset_outside_its_gate_is_refused():
+    class Outside:
+        course = SMALL
+
+        def pass_velocity(self, k):
+            return (1.0, 0.0)
+
+        def pass_offset(self, k):
+            return (0.6, 0.0)
+
+    with pytest.raises(ValueError, match="outside the gates"):
+        WaypointPolicy(_network(), Outside())

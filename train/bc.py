@@ -392,9 +392,12 @@ def load_splits(
     ``ValueError`` unless ``allow_incomplete``; the manifest returned then holds the
     counts of what is on disk, and its problems under ``"incomplete"``.
     """
+    from expert.course_data import is_course_data, load_course_splits
     from expert.dataset import dataset_status, load_dataset, split_ids
 
     path = Path(path)
+    if is_course_data(path):  # phases of multi-phase optima, split by course
+        return load_course_splits(path, seed=seed)
     if not (path / "manifest.json").is_file():
         raise FileNotFoundError(
             f"no expert dataset at {path} (expected {path / 'manifest.json'}); make one with python -m expert.dataset"
@@ -580,6 +583,15 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     parser.add_argument(
         "--out", type=Path, required=True, help="model path prefix (.safetensors and .json are written)"
     )
+    parser.add_argument(
+        "--data-weight",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="W",
+        help="one integer >= 1 per --data folder: its training split is repeated W times (default 1 each);"
+        " a small dataset of a harder task otherwise drowns in a large one",
+    )
     parser.add_argument("--epochs", type=int, default=BCConfig.epochs)
     parser.add_argument("--batch-size", type=int, default=BCConfig.batch_size)
     parser.add_argument("--lr", type=float, default=BCConfig.lr)
@@ -716,6 +728,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     ):
         if not ok:
             parser.error(f"{name} must be {need}, got {value}")
+    if args.data_weight is not None and (len(args.data_weight) != len(args.data) or min(args.data_weight) < 1):
+        parser.error(
+            f"--data-weight needs one integer >= 1 per --data folder ({len(args.data)}), got {args.data_weight}"
+        )
     if args.hidden is not None and min(args.hidden) < 1:
         parser.error(f"--hidden widths must be >= 1, got {args.hidden}")
     if args.asinh_scales is not None and not all(math.isfinite(c) and c > 0 for c in args.asinh_scales):
@@ -771,7 +787,16 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     if len(loaded) > 1:
         for path, (extra_splits, _) in zip(args.data[1:], loaded[1:]):
             report_splits[f"test:{path.name}"] = extra_splits["test"]
-        splits = {name: pd.concat([sp[name] for sp, _ in loaded], ignore_index=True) for name in splits}
+        weight = args.data_weight or [1] * len(loaded)
+        splits = {
+            name: pd.concat(
+                [f for (sp, _), w in zip(loaded, weight) for f in [sp[name]] * (w if name == "train" else 1)],
+                ignore_index=True,
+            )
+            for name in splits
+        }
+    elif args.data_weight and args.data_weight[0] > 1:
+        splits["train"] = pd.concat([splits["train"]] * args.data_weight[0], ignore_index=True)
     hold = None
     if args.hold_labels:
         try:
@@ -834,6 +859,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             "weight": args.label_weight,
             "labels": len(labelled),
         }
+    if args.data_weight:
+        metadata["data_weight"] = list(args.data_weight)
     if mixed:  # --allow-mixed-eps
         metadata["mixed_eps"] = {"init": init_eps, "data": data_eps}
     key = data_key(
@@ -843,6 +870,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             "dagger_rounds": args.dagger_rounds,
             "label_weight": args.label_weight,
             **({"goal": True} if args.goal else {}),
+            **({"data_weight": list(args.data_weight)} if args.data_weight else {}),
             **({"hold_labels": hold.as_dict()} if hold is not None else {}),
         },
     )

@@ -1,0 +1,166 @@
+"""DAgger on courses for the goal-conditioned G&CNet: label the states it flies through (issue 24).
+
+    python -m train.course_dagger --model data/models/goal_c --courses 100 --seed 30000 \\
+        --states 600 --eps 0.2 --plan-radius 0.3 --out data/course_dagger_r1
+    python -m train.bc --data data/course_eps0.2 data/course_dagger_r1 ... --goal --init data/models/goal_c ...
+
+Behaviour cloning on optimal courses (:mod:`expert.course_data`) sees only states on
+them; flown, the network drifts off and is asked about states it never saw. One round
+here:
+
+1. flies the network as :class:`~policies.waypoint_policy.WaypointPolicy` with the
+   multi-phase expert's pass velocities and points (planned within ``--plan-radius``)
+   over ``random_course(seed + i)``, ``i < --courses``, half the courses at each of
+   ``--delays`` (seeds apart from every evaluation seed: the suite's 0-199, the
+   validation 1000-1019), and writes each flight's outcome to ``OUT/flights.csv``;
+2. draws ``--states`` of the visited states (every ``--every``-th control step of the
+   live flights, uniformly, seeded) to ``OUT/starts.parquet``: the course, the waypoint
+   in force and the absolute state;
+3. solves the rest of each course from each drawn state with the multi-phase expert
+   (:func:`expert.course_data.make_course_data` with those starts): ``OUT`` is then a
+   course dataset whose rows are the optimal way on from where the network went, for
+   ``train.bc --data``.
+
+A killed run, started again with the same command, keeps the flights and starts
+already written and solves only the chunks not yet written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from expert.course_data import CourseDataSpec, make_course_data
+from expert.course_policy import expert_planner
+from expert.dataset_files import _write_parquet
+from policies.gcnet import GCNetPolicy
+from policies.waypoint_policy import WaypointPolicy
+from quad2d_env.config import Quad2DConfig
+from quad2d_env.course_episode import CourseEpisodes
+from quad2d_env.courses import Course, random_course
+from quad2d_env.dynamics import STATE_NAMES
+
+__all__ = ["visit_courses", "draw_starts", "main"]
+
+
+def visit_courses(
+    policy: WaypointPolicy, config: Quad2DConfig, courses: Sequence[Course], seeds: Sequence[int], every: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Fly ``policy`` over ``courses`` in one batch: the visited states (every ``every``-th step) and the outcomes."""
+    n = len(courses)
+    episodes = CourseEpisodes(config, n, courses[0])
+    episodes.reset(None, list(courses))
+    policy.reset()
+    policy.set_courses(list(courses))
+    obs = episodes.observe()
+    live = np.ones(n, dtype=bool)
+    completed, failed = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    arrival = np.full(n, np.nan)
+    visits = []
+    for step in range(episodes.max_steps):
+        if step % every == 0:
+            idx = np.flatnonzero(live)
+            states = episodes.sim.states[idx]
+            visits.append(
+                pd.DataFrame(
+                    {
+                        "seed": np.asarray(seeds)[idx],
+                        "gate": episodes.gate[idx],
+                        "t": episodes.sim.t[idx],
+                        **{name: states[:, j] for j, name in enumerate(STATE_NAMES)},
+                    }
+                )
+            )
+        action = np.asarray(policy.act(obs), dtype=np.float64).reshape(n, 2)
+        new_obs, _, terminated, truncated, info = episodes.step(action)
+        first = live & info["arrived"] & np.isnan(arrival)
+        arrival[first] = info["t"][first]
+        finished = live & (terminated | truncated)
+        completed[finished] = info["completed"][finished] & ~info["failed"][finished]
+        failed[finished] = info["failed"][finished]
+        live &= ~finished
+        obs = np.where(live[:, None], new_obs, obs)
+        if not live.any():
+            break
+    outcomes = pd.DataFrame(
+        {
+            "seed": list(seeds),
+            "delay": config.delay,
+            "completed": completed,
+            "failed": failed,
+            "course_time": np.where(completed, arrival, np.nan),
+        }
+    )
+    return pd.concat(visits, ignore_index=True), outcomes
+
+
+def draw_starts(visits: pd.DataFrame, n: int, seed: int) -> pd.DataFrame:
+    """``n`` visited states drawn uniformly without replacement (all if fewer), in a seeded order."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
+    take = rng.permutation(len(visits))[: min(n, len(visits))]
+    return visits.iloc[np.sort(take)].reset_index(drop=True)
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m train.course_dagger")
+    parser.add_argument("--model", type=Path, required=True, help="the goal-conditioned G&CNet to fly")
+    parser.add_argument("--courses", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=30_000, help="course i is random_course(seed + i)")
+    parser.add_argument("--states", type=int, default=600, help="visited states to label")
+    parser.add_argument("--every", type=int, default=5, help="record every k-th control step")
+    parser.add_argument("--eps", type=float, default=0.2)
+    parser.add_argument("--plan-radius", type=float, default=0.3)
+    parser.add_argument("--delays", type=float, nargs="+", default=[0.0, 0.018], help="s; the courses split evenly")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    for name, value in (("--courses", args.courses), ("--states", args.states), ("--every", args.every)):
+        if value < 1:
+            parser.error(f"{name} must be >= 1, got {value}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    starts_path, flights_path = args.out / "starts.parquet", args.out / "flights.csv"
+    if not starts_path.exists():
+        network = GCNetPolicy.load(args.model, "goal")
+        planner = expert_planner(args.eps, plan_radius=args.plan_radius)
+        seeds = np.arange(args.seed, args.seed + args.courses)
+        visits, outcomes = [], []
+        for k, delay in enumerate(tqdm(args.delays, desc="flying")):
+            part = seeds[k :: len(args.delays)]
+            courses = [random_course(int(s)) for s in part]
+            config = dataclasses.replace(Quad2DConfig(), delay=delay, max_episode_time=90.0)
+            policy = WaypointPolicy(network, planner, dt=config.dt)
+            v, o = visit_courses(policy, config, courses, part.tolist(), args.every)
+            visits.append(v)
+            outcomes.append(o)
+        flights = pd.concat(outcomes, ignore_index=True)
+        flights.to_csv(flights_path, index=False)
+        _write_parquet(starts_path, draw_starts(pd.concat(visits, ignore_index=True), args.states, args.seed))
+    flights = pd.read_csv(flights_path)
+    print(
+        f"flown: {len(flights)} courses, completed {100 * flights['completed'].mean():.1f} %, "
+        f"mean course time {flights['course_time'].mean():.2f} s"
+    )
+    starts = pd.read_parquet(starts_path)
+    spec = CourseDataSpec(
+        courses=len(starts),
+        eps=args.eps,
+        seed=args.seed,
+        plan_radius=args.plan_radius,
+        chunk=25,
+        starts=str(starts_path),
+    )
+    manifest = make_course_data(spec, args.out, workers=args.workers)
+    print(json.dumps(manifest["counts"]))
+    return manifest
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
