@@ -2,7 +2,10 @@
 
 A run folder holds ``model.zip`` (the chosen checkpoint) and ``summary.json``, whose
 ``algo`` names the algorithm and whose ``obs_norm`` holds the observation scaling the
-policy was trained with.
+policy was trained with. A run trained on the course environment (``python -m train.rl
+--env waypoints``) says so in its summary (``env`` ``Quad2DWaypoints-v0``, ``lookahead``)
+and loads as an :class:`SB3CoursePolicy`, which acts on ``Quad2DWaypoints-v0``
+observations (``(6 + 2 * lookahead,)`` or ``(n, 6 + 2 * lookahead)``).
 """
 
 from __future__ import annotations
@@ -11,9 +14,52 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .base import SB3Policy
+import numpy as np
 
-__all__ = ["ALGOS", "load_rl_policy"]
+from .base import SB3Policy, check_observation
+
+__all__ = ["ALGOS", "COURSE_ENV", "SB3CoursePolicy", "load_rl_policy"]
+
+COURSE_ENV = "Quad2DWaypoints-v0"
+"""The ``env`` a course run's summary names (a run without ``env`` is a ``Quad2DTarget-v0`` run)."""
+
+
+class SB3CoursePolicy(SB3Policy):
+    """An SB3 model trained on ``Quad2DWaypoints-v0``: acts on its observations, the state relative
+    to the waypoint in force and ``lookahead`` waypoint offsets (``6 + 2 * lookahead`` numbers per row).
+
+    Stateless (the observation holds the course); it needs no ``set_courses``. The other
+    arguments are :class:`~policies.base.SB3Policy`'s, the statistics of length ``6 + 2 * lookahead``.
+    """
+
+    def __init__(
+        self,
+        model,
+        name: str,
+        action_range: tuple[float, float] = (-1.0, 1.0),
+        obs_mean: np.ndarray | None = None,
+        obs_var: np.ndarray | None = None,
+        clip_obs: float = 10.0,
+        epsilon: float = 1e-8,
+        lookahead: int = 1,
+    ) -> None:
+        super().__init__(model, name, action_range, clip_obs=clip_obs, epsilon=epsilon)
+        if isinstance(lookahead, bool) or not isinstance(lookahead, int) or lookahead < 0:
+            raise ValueError(f"lookahead must be an integer >= 0, got {lookahead!r}")
+        if (obs_mean is None) != (obs_var is None):
+            raise ValueError("SB3CoursePolicy needs both obs_mean and obs_var, or neither")
+        self.lookahead = lookahead
+        self.obs_dim = dim = 6 + 2 * lookahead
+        self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=np.float64).reshape(dim)
+        self.obs_std = (
+            None if obs_var is None else np.sqrt(np.asarray(obs_var, dtype=np.float64).reshape(dim) + epsilon)
+        )
+
+    def _scale_obs(self, obs: np.ndarray) -> np.ndarray:
+        obs = check_observation(obs, self.obs_dim)
+        if self.obs_mean is not None and self.obs_std is not None:  # both or neither (__init__)
+            obs = np.clip((obs - self.obs_mean) / self.obs_std, -self.clip_obs, self.clip_obs)
+        return obs
 
 
 def _algos() -> dict[str, Any]:
@@ -34,7 +80,8 @@ def algo_class(algo: str) -> Any:
 
 
 def load_rl_policy(out: str | Path, name: str | None = None) -> SB3Policy:
-    """The deterministic policy saved by ``python -m train.rl --out out``.
+    """The deterministic policy saved by ``python -m train.rl --out out``: an :class:`SB3CoursePolicy`
+    for a run on the course environment (``--env waypoints``), else an :class:`~policies.base.SB3Policy`.
 
     Raises ``FileNotFoundError`` for a folder without a finished run and ``ValueError``
     for a summary that names an unknown algorithm.
@@ -49,4 +96,12 @@ def load_rl_policy(out: str | Path, name: str | None = None) -> SB3Policy:
         raise ValueError(f"{summary_file} names algo {algo!r}; expected one of {sorted(ALGOS)}")
     model = algo_class(algo).load(out / "model.zip", device="cpu")
     norm = summary.get("obs_norm") or {}
+    env = summary.get("env")
+    if env == COURSE_ENV:
+        lookahead = summary.get("lookahead")
+        if isinstance(lookahead, bool) or not isinstance(lookahead, int) or lookahead < 0:
+            raise ValueError(f"{summary_file} names env {env!r} without a lookahead (an integer >= 0)")
+        return SB3CoursePolicy(model, name or f"{algo.upper()}", (-1.0, 1.0), lookahead=lookahead, **norm)
+    if env is not None:
+        raise ValueError(f"{summary_file} names env {env!r}; expected {COURSE_ENV!r} or none (Quad2DTarget-v0)")
     return SB3Policy(model, name or f"{algo.upper()}", action_range=(-1.0, 1.0), **norm)

@@ -57,7 +57,7 @@ def test_a_stage_of_unknown_kind_is_refused_naming_it(tmp_path):
         load_recipe(bad)
 
 
-@pytest.mark.parametrize("kind", ["dataset", "bc"])
+@pytest.mark.parametrize("kind", ["dataset", "bc", "rl"])
 def test_a_stage_without_out_is_refused_naming_it(tmp_path, kind):
     # stage_done looks for the output at --out: without it the replay crashed with a TypeError (root / None)
     bad = tmp_path / "bad.toml"
@@ -66,3 +66,30 @@ def test_a_stage_without_out_is_refused_naming_it(tmp_path, kind):
         load_recipe(bad)
     with pytest.raises(ValueError, match="must name --out"):
         stage_done({"kind": kind, "args": ["--n", "12"]}, tmp_path)
+
+
+def test_an_rl_stage_is_done_once_its_run_has_a_summary(tmp_path):
+    stage = {"kind": "rl", "args": ["--algo", "ppo", "--steps", "512", "--out", "runs/x"]}
+    (tmp_path / "runs/x/checkpoints").mkdir(parents=True)
+    assert not stage_done(stage, tmp_path)  # checkpoints only: a stopped run, to resume
+    (tmp_path / "runs/x/summary.json").write_text("{}")
+    assert stage_done(stage, tmp_path)
+
+
+def test_copying_an_rl_run_folder_ships_its_files_but_not_its_checkpoints(tmp_path):
+    run = tmp_path / "runs/x"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints/ppo_512_steps.zip").write_bytes(b"ckpt")
+    for name in ("model.zip", "summary.json", "learning_curve.csv"):
+        (run / name).write_text(name)
+    recipe = tmp_path / "ship.toml"
+    recipe.write_text('name = "x"\n[[stage]]\nkind = "copy"\nfrom = "runs/x"\nto = "shipped/x"\n')
+    assert run_recipe(recipe, tmp_path, log=lambda *_: None) == ["stage 1 (copy): ran"]
+    assert sorted(p.name for p in (tmp_path / "shipped/x").iterdir()) == [
+        "learning_curve.csv",
+        "model.zip",
+        "summary.json",
+    ]
+    assert run_recipe(recipe, tmp_path, log=lambda *_: None) == ["stage 1 (copy): done already, skipped"]
+    (run / "model.zip").write_text("retrained")
+    assert not stage_done(load_recipe(recipe)["stage"][0], tmp_path)

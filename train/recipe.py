@@ -21,9 +21,21 @@ from = "data/models/x"
 to = "policies/models/gcnet_eps0.5"
 ```
 
+An RL baseline is a run folder rather than a model prefix:
+
+```toml
+[[stage]]
+kind = "rl"                # python -m train.rl ARGS
+args = ["--algo", "ppo", "--env", "waypoints", "--steps", "16000000", "--out", "runs/ppo_course"]
+[[stage]]
+kind = "copy"              # from a run folder: its shipped files (RL_RUN_FILES), not its checkpoints
+from = "runs/ppo_course"
+to = "policies/models/ppo_course"
+```
+
 Resuming: each stage is skipped when its output is already there and complete
-(a dataset's manifest says ``complete``, a model's JSON exists, a copied model's
-weights hash matches). A stage that was stopped midway resumes, since every command
+(a dataset's manifest says ``complete``, a model's JSON exists, an RL run's
+``summary.json`` exists, a copied model's files match). A stage that was stopped midway resumes, since every command
 it runs resumes. Paths are relative to ``--root`` (the repository by default).
 """
 
@@ -41,8 +53,11 @@ from pathlib import Path
 __all__ = ["load_recipe", "run_recipe", "stage_done"]
 
 ROOT = Path(__file__).resolve().parents[1]
-KINDS = {"git", "dataset", "bc", "copy"}
+KINDS = {"git", "dataset", "bc", "rl", "copy"}
 _MODEL_SUFFIXES = (".json", ".safetensors")
+RL_RUN_FILES = ("model.zip", "summary.json", "learning_curve.csv", "learning_curve.png", "checkpoint_selection.csv")
+"""What a copy stage ships from an RL run folder (``python -m train.rl --out``): the checkpoints stay behind."""
+_MODULES = {"dataset": "expert.dataset", "bc": "train.bc", "rl": "train.rl"}
 
 
 def load_recipe(path: Path) -> dict:
@@ -54,7 +69,13 @@ def load_recipe(path: Path) -> dict:
     stages = recipe.get("stage")
     if not isinstance(recipe.get("name"), str) or not isinstance(stages, list) or not stages:
         raise ValueError(f'recipe {path}: needs name = "..." and at least one [[stage]]')
-    need = {"git": ("commit", "path", "out"), "dataset": ("args",), "bc": ("args",), "copy": ("from", "to")}
+    need = {
+        "git": ("commit", "path", "out"),
+        "dataset": ("args",),
+        "bc": ("args",),
+        "rl": ("args",),
+        "copy": ("from", "to"),
+    }
     for i, stage in enumerate(stages, 1):
         kind = stage.get("kind")
         if kind not in KINDS:
@@ -62,7 +83,7 @@ def load_recipe(path: Path) -> dict:
         missing = [k for k in need[kind] if k not in stage]
         if missing:
             raise ValueError(f"recipe {path}: stage {i} ({kind}) is missing {missing}")
-        if kind in ("dataset", "bc") and _arg(stage["args"], "--out") is None:
+        if kind in _MODULES and _arg(stage["args"], "--out") is None:
             raise ValueError(f"recipe {path}: stage {i} ({kind}) args must name --out (where its output goes)")
     return recipe
 
@@ -72,7 +93,7 @@ def _arg(args: list[str], flag: str) -> str | None:
 
 
 def _out(stage: dict) -> str:
-    """The ``--out`` of a dataset or bc stage: where :func:`stage_done` looks for its output."""
+    """The ``--out`` of a dataset, bc or rl stage: where :func:`stage_done` looks for its output."""
     out = _arg(stage["args"], "--out")
     if out is None:
         raise ValueError(
@@ -91,6 +112,15 @@ def stage_done(stage: dict, root: Path) -> bool:
         return manifest.is_file() and bool(json.loads(manifest.read_text()).get("complete"))
     if kind == "bc":
         return (root / (_out(stage) + ".json")).is_file()
+    if kind == "rl":  # train.rl writes summary.json last, after the model
+        return (root / _out(stage) / "summary.json").is_file()
+    if (root / stage["from"]).is_dir():
+        return all(
+            (root / stage["to"] / f).is_file()
+            and filecmp.cmp(root / stage["from"] / f, root / stage["to"] / f, shallow=False)
+            for f in RL_RUN_FILES
+            if (root / stage["from"] / f).is_file()
+        )
     return all(
         (root / (stage["to"] + s)).is_file()
         and filecmp.cmp(root / (stage["from"] + s), root / (stage["to"] + s), shallow=False)
@@ -109,10 +139,15 @@ def _run_stage(stage: dict, root: Path) -> None:
             out = root / (stage["out"] + suffix)
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_bytes(blob)
-    elif kind in ("dataset", "bc"):
-        module = "expert.dataset" if kind == "dataset" else "train.bc"
+    elif kind in _MODULES:
+        module = _MODULES[kind]
         print("$ python -m " + module + " " + " ".join(stage["args"]), flush=True)
         subprocess.run([sys.executable, "-m", module, *stage["args"]], cwd=root, check=True)
+    elif (root / stage["from"]).is_dir():
+        (root / stage["to"]).mkdir(parents=True, exist_ok=True)
+        for name in RL_RUN_FILES:
+            if (root / stage["from"] / name).is_file():
+                shutil.copyfile(root / stage["from"] / name, root / stage["to"] / name)
     else:
         for suffix in (*_MODEL_SUFFIXES, ".mae.csv", ".history.csv"):
             src = root / (stage["from"] + suffix)

@@ -2,8 +2,11 @@
 
     python -m train.rl --algo ppo --steps 20000000 --envs 64 --seed 0 --out runs/ppo_seed0
     python -m train.rl --algo sac --steps 300000 --envs 8 --seed 0 --out runs/sac_seed0
+    python -m train.rl --algo ppo --env waypoints --steps 8000000 --envs 64 --out runs/ppo_course
 
 A killed run resumes from its last checkpoint when the same command is run again.
+Rerun with a smaller ``--steps`` than the checkpoints reached to stop there: no more
+training, the checkpoints are compared and the best is shipped.
 
 Environment: ``Quad2DTargetSB3VecEnv`` (all drones in one native batch) with
 actions in [-1, 1] (mapped to throttles by (a + 1) / 2). Reward: the
@@ -17,6 +20,20 @@ discounting, it taxes accelerating now and refunds braking later. The shaping is
 not discounted with gamma: the per-step bonus ``(1 - gamma) phi`` for staying away
 would outweigh the time cost. docs/history.md records the runs behind these defaults.
 
+``--env waypoints``: the course environment ``Quad2DWaypoints-v0`` instead
+(``Quad2DWaypointsSB3VecEnv``, ``course="random"``, ``lookahead=1``: observations of 8),
+with its own rewards (time, power, failure, progress 1 per m toward the waypoint in
+force, 1 per gate passed and for completion) and no potential shaping unless
+``--shaping`` asks for it (toward the waypoint in force). Episodes: the suite's hold at
+the final stop (``hold_time`` 2 s) within :data:`COURSE_EPISODE_TIME` s. Each drone
+draws its courses from its own seeded stream, seeds ``COURSE_STREAM_SEED + seed + i``
+(a stream's first course is ``random_course`` of its seed, so the offset keeps the
+course suite's seeds 0..199 out of training). Checkpoints are compared on
+:data:`COURSE_VALIDATION_N` validation courses ``random_course(COURSE_VALIDATION_SEED + i)``
+flown as the course suite flies them (delay 0, 2 s hold, 90 s limit): most completed,
+then lowest mean course time; the summary reports the same on the named courses and
+the suite's first ``--eval-n`` random courses.
+
 Observations and rewards are normalised by SB3's ``VecNormalize``
 (``--no-normalize`` turns it off); its observation statistics are saved in
 ``summary.json`` (key ``obs_norm``) and used by :func:`policies.rl_runs.load_rl_policy`.
@@ -26,7 +43,8 @@ Written to ``--out``: ``model.zip`` (SB3's format), ``checkpoints/``,
 length and arrival rate against env steps), ``summary.json`` (env steps, wall time,
 the selected checkpoint, the command, the settings, the observation statistics, and
 the deterministic policy's success rate and median arrival time on ``--eval-n``
-starts from the paper's box).
+starts from the paper's box; with ``--env waypoints``: its completion rate and mean
+course time on courses).
 """
 
 from __future__ import annotations
@@ -51,10 +69,25 @@ from tqdm.auto import tqdm
 from policies.rl_runs import load_rl_policy
 from quad2d_env.config import Quad2DConfig, make_config
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
+from quad2d_env.waypoints_sb3_vec_env import Quad2DWaypointsSB3VecEnv
 
-__all__ = ["train_rl", "load_rl_policy", "HYPERPARAMETERS"]
+__all__ = ["train_rl", "load_rl_policy", "HYPERPARAMETERS", "ENVS", "select_checkpoint", "evaluate_courses"]
 
 ALGOS: dict[str, type[PPO] | type[SAC]] = {"ppo": PPO, "sac": SAC}
+ENVS = ("target", "waypoints")
+"""``--env``: ``Quad2DTarget-v0`` (the default) or the course environment ``Quad2DWaypoints-v0``."""
+SHAPING_DEFAULTS = {"target": (1.0, 0.0, 1.0), "waypoints": (0.0, 0.0, 0.0)}
+"""(shaping, shaping_speed, shaping_near) per env when not given: the course env has its own progress reward."""
+COURSE_LOOKAHEAD = 1
+"""Waypoint offsets the course policy observes."""
+COURSE_EPISODE_TIME = 30.0
+"""Training episodes on courses: simulated seconds before truncation (the hold included)."""
+COURSE_STREAM_SEED = 100_000
+"""Training courses: drone i draws from the stream of seed ``COURSE_STREAM_SEED + seed + i``."""
+COURSE_VALIDATION_SEED = 5000
+"""Checkpoint selection on courses: ``random_course(COURSE_VALIDATION_SEED + i)``, seeds no suite flies."""
+COURSE_VALIDATION_N = 50
+"""How many of them."""
 
 HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     # PPO: 64 drones x 256 steps per rollout, a narrow initial action noise (log std -1:
@@ -193,6 +226,47 @@ def evaluate_box(policy, config: Quad2DConfig, n: int, seed: int) -> dict:
     }
 
 
+def course_flight_config() -> Quad2DConfig:
+    """How the course suite flies a course at delay 0: the 2 s hold at the final stop, the suite's time limit."""
+    import dataclasses
+
+    from evaluate.course_suite import COURSE_TIME_LIMIT
+    from evaluate.suites import HOLD, with_hold
+
+    base = Quad2DConfig()
+    return with_hold(dataclasses.replace(base, max_episode_time=max(base.max_episode_time, COURSE_TIME_LIMIT)), HOLD)
+
+
+def evaluate_courses(policy, courses: list) -> dict:
+    """Deterministic flights over ``courses`` as the course suite flies them (delay 0)."""
+    from evaluate.course_suite import fly_courses
+
+    flown = fly_courses(policy, course_flight_config(), courses)
+    done = flown["completed"].to_numpy(dtype=bool)
+    return {
+        "eval_courses": len(courses),
+        "completion_rate": float(done.mean()),
+        "mean_course_time_s": float(flown["course_time"][done].mean()) if done.any() else None,
+    }
+
+
+def validation_courses(n: int = COURSE_VALIDATION_N) -> list:
+    """The courses checkpoints are compared on: ``random_course(COURSE_VALIDATION_SEED + i)``, ``i < n``."""
+    from quad2d_env.courses import random_course
+
+    return [random_course(COURSE_VALIDATION_SEED + i) for i in range(n)]
+
+
+def make_policy(model, algo: str, norm: dict | None, env: str = "target"):
+    """The deterministic policy of ``model`` for ``env``'s observations (``norm``: VecNormalize statistics)."""
+    from policies.base import SB3Policy
+    from policies.rl_runs import SB3CoursePolicy
+
+    if env == "waypoints":
+        return SB3CoursePolicy(model, algo.upper(), (-1.0, 1.0), lookahead=COURSE_LOOKAHEAD, **(norm or {}))
+    return SB3Policy(model, algo.upper(), (-1.0, 1.0), **(norm or {}))
+
+
 VALIDATION_SEED = 12345
 """Box starts for choosing among checkpoints: not the starts the summary and the leaderboard use."""
 VALIDATION_N = 200
@@ -200,38 +274,87 @@ VALIDATION_N = 200
 
 
 def select_checkpoint(
-    out: Path, algo: str, venv, n: int = VALIDATION_N, device: str = "cpu", progress: bool = True
+    out: Path,
+    algo: str,
+    venv,
+    n: int | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+    env: str = "target",
 ) -> tuple[PPO | SAC, dict | None, pd.DataFrame]:
-    """The checkpoint that flies best from ``n`` validation starts of the paper's box.
+    """The checkpoint that flies best from ``n`` validation starts of the paper's box
+    (:data:`VALIDATION_N` by default), or, for ``env="waypoints"``, over ``n`` validation
+    courses (:func:`validation_courses`, :data:`COURSE_VALIDATION_N` by default).
 
-    Best: highest success rate, then lowest median arrival time. The last update is not always the
+    Best: highest success rate, then lowest median arrival time; on courses, highest
+    completion rate, then lowest mean course time. The last update is not always the
     best, so the run keeps all checkpoints and picks on starts that no reported number uses.
     Returns (model, observation statistics, one row per checkpoint).
     """
-    from policies.base import SB3Policy
-
+    courses = validation_courses(COURSE_VALIDATION_N if n is None else n) if env == "waypoints" else None
     rows: list[dict[str, Any]] = []
     best: tuple[tuple[float, float], PPO | SAC, dict | None] | None = None
     for steps, path in tqdm(_checkpoints(out, algo), desc="checkpoint selection", disable=not progress):
         norm_file = path.with_name(f"{algo}_vecnormalize_{steps}_steps.pkl")
         model = ALGOS[algo].load(path, device=device)
         norm = _obs_norm(VecNormalize.load(str(norm_file), venv)) if norm_file.is_file() else None
-        result = evaluate_box(
-            SB3Policy(model, algo.upper(), (-1.0, 1.0), **(norm or {})), Quad2DConfig(), n, VALIDATION_SEED
-        )
-        rows.append(
-            {
-                "timesteps": steps,
-                "success_rate": result["success_rate"],
-                "median_arrival_time_s": result["median_arrival_time_s"],
-            }
-        )
-        key = (result["success_rate"], -(result["median_arrival_time_s"] or np.inf))
+        policy = make_policy(model, algo, norm, env)
+        if courses is not None:
+            result = evaluate_courses(policy, courses)
+            rows.append(
+                {
+                    "timesteps": steps,
+                    "completion_rate": result["completion_rate"],
+                    "mean_course_time_s": result["mean_course_time_s"],
+                }
+            )
+            key = (result["completion_rate"], -(result["mean_course_time_s"] or np.inf))
+        else:
+            result = evaluate_box(policy, Quad2DConfig(), VALIDATION_N if n is None else n, VALIDATION_SEED)
+            rows.append(
+                {
+                    "timesteps": steps,
+                    "success_rate": result["success_rate"],
+                    "median_arrival_time_s": result["median_arrival_time_s"],
+                }
+            )
+            key = (result["success_rate"], -(result["median_arrival_time_s"] or np.inf))
         if best is None or key > best[0]:
             best = (key, model, norm)
     if best is None:
         raise ValueError(f"no {algo} checkpoints in {out / 'checkpoints'}")
     return best[1], best[2], pd.DataFrame(rows)
+
+
+def training_config(env: str, shaping: float, shaping_speed: float, shaping_near: float) -> Quad2DConfig:
+    """The config training flies: the default one with the shaping; on courses also the suite's hold and
+    :data:`COURSE_EPISODE_TIME`."""
+    if env == "waypoints":
+        from evaluate.suites import HOLD
+
+        return make_config(
+            shaping=shaping,
+            shaping_speed=shaping_speed,
+            shaping_near=shaping_near,
+            hold_time=HOLD,
+            max_episode_time=COURSE_EPISODE_TIME,
+        )
+    return make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near)
+
+
+def training_vec_env(env: str, envs: int, seed: int, config: Quad2DConfig) -> Quad2DTargetSB3VecEnv:
+    """The batch training steps (actions in [-1, 1]): on courses, random courses from the streams of
+    seeds ``COURSE_STREAM_SEED + seed + i``."""
+    if env == "waypoints":
+        return Quad2DWaypointsSB3VecEnv(
+            envs,
+            course="random",
+            lookahead=COURSE_LOOKAHEAD,
+            config=config,
+            seed=COURSE_STREAM_SEED + seed,
+            symmetric_actions=True,
+        )
+    return Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True)
 
 
 def train_rl(
@@ -240,9 +363,9 @@ def train_rl(
     out: Path,
     envs: int = 64,
     seed: int = 0,
-    shaping: float = 1.0,
-    shaping_speed: float = 0.0,
-    shaping_near: float = 1.0,
+    shaping: float | None = None,
+    shaping_speed: float | None = None,
+    shaping_near: float | None = None,
     normalize: bool = True,
     device: str = "cpu",
     eval_n: int = 100,
@@ -251,28 +374,34 @@ def train_rl(
     command: str = "",
     threads: int = 1,
     select: bool = True,
+    env: str = "target",
 ) -> dict:
     """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
 
     Resumes from the newest complete checkpoint in ``out/checkpoints`` if there is one.
     ``threads``: torch CPU threads (the small MLPs gain nothing from more; the simulator
     has its own OpenMP threads). ``select``: ship the checkpoint that flies best from
-    validation starts (:func:`select_checkpoint`) rather than the last one.
+    validation starts (:func:`select_checkpoint`) rather than the last one. ``env``: one of
+    :data:`ENVS`; the shaping arguments default to :data:`SHAPING_DEFAULTS` of it.
     """
     import torch
-
-    from policies.base import SB3Policy
 
     torch.set_num_threads(threads)
     if algo not in HYPERPARAMETERS:
         raise ValueError(f"algo must be one of {sorted(HYPERPARAMETERS)}, got {algo!r}")
+    if env not in ENVS:
+        raise ValueError(f"env must be one of {list(ENVS)}, got {env!r}")
+    defaults = SHAPING_DEFAULTS[env]
+    shaping = defaults[0] if shaping is None else shaping
+    shaping_speed = defaults[1] if shaping_speed is None else shaping_speed
+    shaping_near = defaults[2] if shaping_near is None else shaping_near
     if steps < 1 or envs < 1 or checkpoint_every < 1:
         raise ValueError("steps, envs and checkpoint_every must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     params = dict(HYPERPARAMETERS[algo])
-    config = make_config(shaping=shaping, shaping_speed=shaping_speed, shaping_near=shaping_near)
-    venv: VecEnv = VecMonitor(Quad2DTargetSB3VecEnv(envs, config=config, seed=seed, symmetric_actions=True))
+    config = training_config(env, shaping, shaping_speed, shaping_near)
+    venv: VecEnv = VecMonitor(training_vec_env(env, envs, seed, config))
     if algo == "ppo":
         params["batch_size"] = min(params["batch_size"], params["n_steps"] * envs)
     cls = ALGOS[algo]
@@ -309,21 +438,48 @@ def train_rl(
     selected = final_steps
     if select and _checkpoints(out, algo):
         save_checkpoint(model, out, algo, rows, wall)  # the last update is a candidate too
-        model, norm, table = select_checkpoint(out, algo, model.get_env(), device=device, progress=progress)
+        model, norm, table = select_checkpoint(out, algo, model.get_env(), device=device, progress=progress, env=env)
         table.to_csv(out / "checkpoint_selection.csv", index=False)
         selected = int(model.num_timesteps)
     model.save(out / "model.zip")
     table = pd.DataFrame(rows, columns=["timesteps", "return", "length", "arrived"])
     table.to_csv(out / "learning_curve.csv", index=False)
     _plot(table, out / "learning_curve.png", algo)
-    policy = SB3Policy(model, algo.upper(), action_range=(-1.0, 1.0), **(norm or {}))
+    policy = make_policy(model, algo, norm, env)
+    if env == "waypoints":
+        from evaluate.course_suite import suite_courses
+
+        courses = suite_courses(eval_n, 0)
+        selection = (
+            f"best of the checkpoints on {COURSE_VALIDATION_N} validation courses "
+            f"(random_course seeds {COURSE_VALIDATION_SEED}..{COURSE_VALIDATION_SEED + COURSE_VALIDATION_N - 1}): "
+            "completion rate, then mean course time"
+        )
+        scores = {
+            "eval": f"the named courses and random_course seeds 0..{eval_n - 1}, delay 0, 2 s hold",
+            **evaluate_courses(policy, courses),
+        }
+    else:
+        selection = f"best of the checkpoints on {VALIDATION_N} validation box starts (seed {VALIDATION_SEED})"
+        scores = evaluate_box(policy, Quad2DConfig(), eval_n, seed)
+    course_keys = (
+        {
+            "env": "Quad2DWaypoints-v0",
+            "course": "random",
+            "lookahead": COURSE_LOOKAHEAD,
+            "course_stream_seed": COURSE_STREAM_SEED + seed,
+            "hold_time_s": config.hold_time,
+            "max_episode_time_s": config.max_episode_time,
+        }
+        if env == "waypoints"
+        else {}
+    )
     summary = {
         "algo": algo,
+        **course_keys,
         "env_steps": final_steps,
         "selected_checkpoint_steps": selected,
-        "selection": f"best of the checkpoints on {VALIDATION_N} validation box starts (seed {VALIDATION_SEED})"
-        if select
-        else "last update",
+        "selection": selection if select else "last update",
         "wall_time_s": wall,
         "envs": envs,
         "seed": seed,
@@ -335,7 +491,7 @@ def train_rl(
         "hyperparameters": HYPERPARAMETERS[algo],
         "command": command,
         "obs_norm": norm,
-        **evaluate_box(policy, Quad2DConfig(), eval_n, seed),
+        **scores,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
@@ -367,7 +523,7 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         if value < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     for name in ("shaping", "shaping_speed", "shaping_near"):
-        if not math.isfinite(getattr(args, name)):
+        if getattr(args, name) is not None and not math.isfinite(getattr(args, name)):
             parser.error(f"--{name.replace('_', '-')} must be a finite number, got {getattr(args, name)}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} is a file; give a run directory")
@@ -378,10 +534,16 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--algo", choices=sorted(HYPERPARAMETERS), required=True)
     parser.add_argument("--steps", type=int, required=True, help="environment steps (all drones together)")
     parser.add_argument("--envs", type=int, default=64)
+    parser.add_argument(
+        "--env",
+        choices=ENVS,
+        default="target",
+        help="target: Quad2DTarget-v0 (default); waypoints: Quad2DWaypoints-v0 on random courses",
+    )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--shaping", type=float, default=1.0)
-    parser.add_argument("--shaping-speed", type=float, default=0.0)
-    parser.add_argument("--shaping-near", type=float, default=1.0)
+    parser.add_argument("--shaping", type=float, default=None, help="default: 1.0 (target), 0 (waypoints)")
+    parser.add_argument("--shaping-speed", type=float, default=None, help="default: 0")
+    parser.add_argument("--shaping-near", type=float, default=None, help="default: 1.0 (target), 0 (waypoints)")
     parser.add_argument("--no-normalize", action="store_true", help="train on raw observations and rewards")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--eval-n", type=int, default=100)
@@ -408,6 +570,7 @@ def main(argv: list[str] | None = None) -> dict:
         command=command,
         threads=args.threads,
         select=not args.last,
+        env=args.env,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "obs_norm"}, indent=2, default=str))
     return summary
