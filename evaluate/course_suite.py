@@ -29,7 +29,17 @@ Per row (policy, delay, course):
 The expert's times are cached as one CSV per course in
 :func:`evaluate.workspace.cache_dir` (``course_optimum/``), keyed by the course, eps,
 K and the arrival criterion, as :mod:`evaluate.references` caches the single-target
-times: a new random course costs one solve (seconds), a rerun none.
+times: a new random course costs one solve (seconds), a rerun none. On a cache miss the
+shipped optimum is read where it has the same key (``evaluate/reference_times/course_optimum_*.csv``:
+eps 0.2, K 81, gates within their radius, the named courses and random seeds 0-199,
+written by ``python -m evaluate.course_suite --write-optimum``); the first use of a shipped
+file in a process solves :data:`SPOT_CHECKS` of its courses again and, if any differs, warns
+and solves every course instead. A course it does not hold is solved and cached.
+
+The flights are cells of (policy, delay, :data:`CHUNK` courses) run in ``workers`` processes
+(:func:`evaluate.suites.run_cells`, BLAS on one thread: a batch of 200 drones on a
+multi-threaded BLAS ran the G&CNet's forward 15 times slower on 2 busy cores); the
+courses are split the same way whatever ``workers`` is, so the tables do not depend on it.
 """
 
 from __future__ import annotations
@@ -38,6 +48,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -47,8 +58,9 @@ from quad2d_env.config import Quad2DConfig
 from quad2d_env.course_episode import CourseEpisodes
 from quad2d_env.courses import NAMED_COURSES, Course, random_course
 
+from . import suites as S
 from .suites import HOLD, with_hold
-from .workspace import cache_dir
+from .workspace import cache_dir, require_repository
 
 __all__ = [
     "COURSE_DELAYS",
@@ -59,6 +71,8 @@ __all__ = [
     "suite_courses",
     "fly_courses",
     "course_optimum",
+    "write_optimum",
+    "SHIPPED_OPTIMUM",
 ]
 
 COURSE_DELAYS = (0.0, 0.018)
@@ -68,6 +82,17 @@ COURSE_EPS = 0.2
 COURSE_TIME_LIMIT = 90.0
 """Simulated seconds per course before the hold (the default 20 s is short for DiffG&C on long courses)."""
 DIFFGC = "DiffG&C"
+CHUNK = 25
+"""Courses per flight cell (the batch one process flies)."""
+SHIPPED_OPTIMUM = "course_optimum_eps0.2_K81.csv"
+"""The shipped optimum in ``evaluate/reference_times`` (see the module docstring)."""
+SHIPPED_N = 200
+"""Random courses (seeds 0 ..) in the shipped optimum, after the named ones."""
+SPOT_CHECKS = 3
+"""Courses of a shipped optimum solved again on its first use in a process."""
+_OPTIMUM_COLUMNS = ["course", "solved", "optimal_time", "optimal_total", "stop_to_stop_time"]
+_checked: dict[str, bool] = {}
+"""Shipped files spot-checked in this process: True where they matched the expert."""
 
 
 CoursePolicyFactory = Callable[[Quad2DConfig], object]
@@ -160,6 +185,99 @@ def _optimal_arrival(solution, config: Quad2DConfig) -> float:
     return offset + arrival_time(t, x, solution.waypoints[-1], config.arrival_radius, config.arrival_speed)
 
 
+def _solve_row(course: Course, eps: float, K: int, config: Quad2DConfig) -> dict:
+    """The expert's row for one course (see :func:`course_optimum`)."""
+    from expert.course_ocp import solve_course_of
+
+    s = solve_course_of(course, eps, K, config=config)
+    return {
+        "course": course.name,
+        "solved": bool(s.success),
+        "optimal_time": _optimal_arrival(s, config) if s.success else math.nan,
+        "optimal_total": s.total_time,
+        "stop_to_stop_time": s.stop_to_stop_time,
+    }
+
+
+def _solve_rows(courses: Sequence[Course], eps: float, K: int, config: Quad2DConfig) -> list[dict]:
+    return [_solve_row(c, eps, K, config) for c in courses]
+
+
+def _solve_all(
+    courses: Sequence[Course], eps: float, K: int, config: Quad2DConfig, workers: int, progress: bool
+) -> list[dict]:
+    """Solve every course, in ``workers`` forked processes (chunks of courses; each solve is independent)."""
+    from tqdm.auto import tqdm
+
+    courses = list(courses)
+    bar = tqdm(total=len(courses), desc=f"course optimum (eps={eps:g})", disable=not progress, unit="course")
+    size = max(1, min(5, -(-len(courses) // (4 * max(workers, 1)))))
+    chunks = [courses[i : i + size] for i in range(0, len(courses), size)]
+    rows: list[dict] = []
+    if workers <= 1 or len(chunks) <= 1:
+        for chunk in chunks:
+            rows += _solve_rows(chunk, eps, K, config)
+            bar.update(len(chunk))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        n = len(chunks)
+        with ProcessPoolExecutor(min(workers, n), mp_context=mp.get_context("fork")) as pool:
+            for part in pool.map(_solve_rows, chunks, [eps] * n, [K] * n, [config] * n):
+                rows += part
+                bar.update(len(part))
+    bar.close()
+    return rows
+
+
+def _shipped_tables() -> dict[str, pd.DataFrame]:
+    """The shipped optimum files (``evaluate/reference_times/course_optimum*.csv``), by file name, indexed by key."""
+    from importlib import resources
+
+    folder = resources.files("evaluate").joinpath("reference_times")
+    tables = {}
+    for entry in sorted(folder.iterdir(), key=lambda e: e.name):
+        if entry.name.startswith("course_optimum") and entry.name.endswith(".csv") and entry.is_file():
+            with entry.open("r") as fh:
+                tables[entry.name] = pd.read_csv(fh, dtype={"key": str}).set_index("key")
+    return tables
+
+
+def _rows_match(a: Mapping, b: Mapping) -> bool:
+    numbers = ["optimal_time", "optimal_total", "stop_to_stop_time"]
+    x, y = np.array([a[c] for c in numbers], float), np.array([b[c] for c in numbers], float)
+    return bool(a["solved"]) == bool(b["solved"]) and np.allclose(x, y, rtol=1e-6, atol=1e-6, equal_nan=True)
+
+
+def _from_shipped(
+    courses: Sequence[Course], keys: Sequence[str], eps: float, K: int, config: Quad2DConfig
+) -> dict[int, dict]:
+    """Rows of the shipped optimum for the courses it holds, by index into ``courses``; a file whose
+    spot checks (its first use in this process) differ from the expert gives none, with a warning."""
+    import warnings
+
+    found: dict[int, dict] = {}
+    for name, table in _shipped_tables().items():
+        hits = [i for i, k in enumerate(keys) if k in table.index and i not in found]
+        if not hits:
+            continue
+        rows = {i: {**table.loc[keys[i]].to_dict(), "course": courses[i].name} for i in hits}
+        if name not in _checked:
+            picks = [hits[j] for j in np.unique(np.linspace(0, len(hits) - 1, SPOT_CHECKS).round().astype(int))]
+            fresh = {i: _solve_row(courses[i], eps, K, config) for i in picks}
+            _checked[name] = all(_rows_match(fresh[i], rows[i]) for i in picks)
+            if not _checked[name]:
+                warnings.warn(
+                    f"the shipped course optimum {name} does not match the expert on "
+                    f"{[courses[i].name for i in picks]}: solving every course",
+                    stacklevel=3,
+                )
+        if _checked[name]:
+            found.update(rows)
+    return found
+
+
 def course_optimum(
     courses: Sequence[Course],
     eps: float,
@@ -167,40 +285,67 @@ def course_optimum(
     config: Quad2DConfig = Quad2DConfig(),
     cache: Path | str | None = "default",
     progress: bool = False,
+    *,
+    shipped: bool = True,
+    workers: int = 1,
 ) -> pd.DataFrame:
     """The multi-phase expert per course: ``course``, ``optimal_time`` (first arrival), ``optimal_total`` (at rest),
-    ``stop_to_stop_time`` (nan where it failed) and ``solved``. Cached per course (see the module docstring)."""
-    from tqdm.auto import tqdm
+    ``stop_to_stop_time`` (nan where it failed) and ``solved``.
 
-    from expert.course_ocp import solve_course_of
-
+    Read from the cache (one file per course), else from the shipped optimum (``shipped=False``:
+    never), else solved (in ``workers`` processes) and cached; see the module docstring.
+    """
+    courses = list(courses)
     folder = None if cache is None else (cache_dir() if cache == "default" else Path(cache)) / "course_optimum"
-    rows = []
-    for course in tqdm(courses, desc=f"course optimum (eps={eps:g})", disable=not progress, unit="course"):
-        path = (
-            None
-            if folder is None
-            else folder / f"{course.name}_eps{eps:g}_K{K}_{_course_key(course, eps, K, config):x}.csv"
-        )
+    keys = [f"{_course_key(c, eps, K, config):x}" for c in courses]
+    paths = [None if folder is None else folder / f"{c.name}_eps{eps:g}_K{K}_{k}.csv" for c, k in zip(courses, keys)]
+    rows: dict[int, dict] = {}
+    for i, path in enumerate(paths):
         if path is not None and path.is_file():
-            rows.append(pd.read_csv(path).iloc[0].to_dict())
-            continue
-        s = solve_course_of(course, eps, K, config=config)
-        row = {
-            "course": course.name,
-            "solved": bool(s.success),
-            "optimal_time": _optimal_arrival(s, config) if s.success else math.nan,
-            "optimal_total": s.total_time,
-            "stop_to_stop_time": s.stop_to_stop_time,
-        }
+            rows[i] = pd.read_csv(path).iloc[0].to_dict()
+    missing = [i for i in range(len(courses)) if i not in rows]
+    new: dict[int, dict] = {}
+    if shipped and missing:
+        new.update(_from_shipped([courses[i] for i in missing], [keys[i] for i in missing], eps, K, config))
+        new = {missing[j]: row for j, row in new.items()}
+    unsolved = [i for i in missing if i not in new]
+    if unsolved:
+        solved = _solve_all([courses[i] for i in unsolved], eps, K, config, workers, progress)
+        new.update(zip(unsolved, solved))
+    for i, row in new.items():
+        path = paths[i]
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            pd.DataFrame([row]).to_csv(path, index=False)
-        rows.append(row)
-    table = pd.DataFrame(rows, columns=["course", "solved", "optimal_time", "optimal_total", "stop_to_stop_time"])
+            pd.DataFrame([{c: row[c] for c in _OPTIMUM_COLUMNS}]).to_csv(path, index=False)
+    rows.update(new)
+    table = pd.DataFrame([rows[i] for i in range(len(courses))], columns=_OPTIMUM_COLUMNS)
     table["solved"] = table["solved"].astype(bool)
     table["course"] = [c.name for c in courses]  # a cached file keeps the name it was written with
     return table
+
+
+def write_optimum(
+    n_random: int = SHIPPED_N, seed: int = 0, eps: float = COURSE_EPS, K: int = 81, workers: int = 1
+) -> Path:
+    """Solve the named courses and ``random_course(seed + i)``, ``i < n_random``, afresh (no cache, no shipped
+    file) and write them as the shipped optimum (:data:`SHIPPED_OPTIMUM` for the defaults); returns its path."""
+    config = Quad2DConfig()
+    courses = suite_courses(n_random, seed, config)
+    table = course_optimum(courses, eps, K, config, cache=None, progress=True, shipped=False, workers=workers)
+    table.insert(1, "key", [f"{_course_key(c, eps, K, config):x}" for c in courses])
+    table.insert(2, "eps", eps)
+    table.insert(3, "K", K)
+    folder = require_repository("python -m evaluate.course_suite --write-optimum") / "evaluate" / "reference_times"
+    name = SHIPPED_OPTIMUM if (eps, K) == (COURSE_EPS, 81) else f"course_optimum_eps{eps:g}_K{K}.csv"
+    path = folder / name
+    table.to_csv(path, index=False)
+    return path
+
+
+def _fly_cell(make: CoursePolicyFactory, config: Quad2DConfig, courses: list[Course]) -> tuple[pd.DataFrame, object]:
+    """One flight cell: the policy ``make(config)`` over ``courses``, and its ``eps`` (None if it has none)."""
+    policy = make(config)
+    return fly_courses(policy, config, courses), getattr(policy, "eps", None)
 
 
 def course_suite(
@@ -217,38 +362,58 @@ def course_suite(
     cache: Path | str | None = "default",
     progress: bool = False,
     named: bool = True,
+    workers: int = 1,
 ) -> pd.DataFrame:
     """One row per (policy, delay, course); columns in the module docstring, plus ``policy``, ``delay``,
     ``kind`` (``named`` or ``random``) and ``eps`` (the expert's weight used for the gap).
 
     ``K``: the expert's nodes per phase; ``cache``: the expert cache folder ("default":
     :func:`~evaluate.workspace.cache_dir`, None: no cache); ``named=False`` flies the random
-    courses only. A policy named ``"DiffG&C"`` in ``policies`` is the comparison (give it a
-    course-flying factory such as ``DiffGCCourse``); otherwise :class:`DiffGCCourse` is.
+    courses only; ``workers``: processes flying the cells and solving the expert's misses (the
+    tables do not depend on it). A policy named ``"DiffG&C"`` in ``policies`` is the comparison
+    (give it a course-flying factory such as ``DiffGCCourse``); otherwise :class:`DiffGCCourse` is.
     """
+    from threadpoolctl import threadpool_limits
+
     if not policies:
         raise ValueError("course_suite needs at least one policy factory")
     delays = tuple(float(d) for d in delays)
     if not delays or not all(math.isfinite(d) and d >= 0 for d in delays):
         raise ValueError(f"delays must be a non-empty sequence of finite numbers >= 0 s, got {delays!r}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     courses = suite_courses(n_random, seed, config, named)
+    if not courses:
+        raise ValueError("course_suite needs at least one course (named=False and n_random=0 give none)")
+    chunks = [courses[i : i + CHUNK] for i in range(0, len(courses), CHUNK)]
+    flown_by: dict[str, Callable[[Quad2DConfig], Any]] = {**policies}  # run_cells types a factory loosely
+    flown_by.setdefault(DIFFGC, lambda cfg: DiffGCCourse(cfg))  # the comparison, flown whether or not asked for
+    cells = [
+        S.Cell(name, _fly_cell, (_flight_config(config, delay, hold, time_limit), chunk), len(chunk) * cost)
+        for delay in delays
+        for name, cost in ((name, 20 if name == DIFFGC else 1) for name in flown_by)  # DiffG&C plans for long
+        for chunk in chunks
+    ]
+    with threadpool_limits(1):  # small matrices, one batch per process: one BLAS thread (see the module docstring)
+        out = S.run_cells(cells, flown_by, workers, progress=progress)
     named_names = set(NAMED_COURSES)
     optimum: dict[float, pd.DataFrame] = {}
     tables = []
+    parts = iter(out)
     for delay in delays:
-        cfg = _flight_config(config, delay, hold, time_limit)
-        diffgc: pd.DataFrame | None = None
-        for name, make in {**policies, **({} if DIFFGC in policies else {DIFFGC: None})}.items():
-            policy = DiffGCCourse(cfg) if make is None else make(cfg)
-            flown = fly_courses(policy, cfg, courses)
-            if name == DIFFGC:
-                diffgc = flown
-            if make is None:
-                continue  # DiffG&C flown only as the comparison
-            own = getattr(policy, "eps", None)
-            weight = float(eps if own is None else own)
+        flights: dict[str, pd.DataFrame] = {}
+        weights: dict[str, float] = {}
+        for name in flown_by:
+            cell = [next(parts) for _ in chunks]  # the cells' order: delay, policy, chunk
+            flights[name] = pd.concat([flown for flown, _ in cell], ignore_index=True)
+            own = cell[0][1]
+            weights[name] = float(eps if own is None else own)
+        diffgc = flights[DIFFGC]
+        for name in policies:
+            flown = flights[name]
+            weight = weights[name]
             if weight not in optimum:
-                optimum[weight] = course_optimum(courses, weight, K, config, cache, progress)
+                optimum[weight] = course_optimum(courses, weight, K, config, cache, progress, workers=workers)
             opt = optimum[weight]
             flown.insert(0, "policy", name)
             flown.insert(1, "delay", delay)
@@ -257,19 +422,16 @@ def course_suite(
             for col in ("optimal_time", "optimal_total", "stop_to_stop_time"):
                 flown[col] = opt[col].to_numpy()
             flown["gap"] = flown["course_time"] / flown["optimal_time"] - 1.0
+            mine, theirs = flown["course_time"].to_numpy(), diffgc["course_time"].to_numpy()
+            flown["diffgc_time"] = theirs
+            flown["faster_than_diffgc"] = (~np.isnan(mine)) & (np.isnan(theirs) | (mine < theirs))
             tables.append(flown)
-        assert diffgc is not None  # DiffG&C is always flown, as a policy or as the comparison
-        for table in tables:
-            if table["delay"].iloc[0] == delay:
-                mine, theirs = table["course_time"].to_numpy(), diffgc["course_time"].to_numpy()
-                table["diffgc_time"] = theirs
-                table["faster_than_diffgc"] = (~np.isnan(mine)) & (np.isnan(theirs) | (mine < theirs))
     return pd.concat(tables, ignore_index=True)
 
 
 def course_summary(results: pd.DataFrame) -> pd.DataFrame:
-    """Per (policy, delay, kind): ``courses``, ``completion`` (%), mean ``course_time``, mean and max ``gap`` (%,
-    completed courses), and ``faster_than_diffgc`` (% of courses)."""
+    """Per (policy, delay, kind): ``courses``, ``completion`` (%), mean ``course_time``, mean, median and max ``gap``
+    (%, completed courses), and ``faster_than_diffgc`` (% of courses)."""
     grouped = results.groupby(["policy", "delay", "kind"], sort=False)
     return pd.DataFrame(
         {
@@ -277,7 +439,35 @@ def course_summary(results: pd.DataFrame) -> pd.DataFrame:
             "completion": 100.0 * grouped["completed"].mean(),
             "course_time": grouped["course_time"].mean(),
             "gap_mean": 100.0 * grouped["gap"].mean(),
+            "gap_median": 100.0 * grouped["gap"].median(),
             "gap_max": 100.0 * grouped["gap"].max(),
             "faster_than_diffgc": 100.0 * grouped["faster_than_diffgc"].mean(),
         }
     ).reset_index()
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """``python -m evaluate.course_suite --write-optimum [--n-random 200] [--workers N]``: the shipped optimum."""
+    import argparse
+    import time
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument(
+        "--write-optimum",
+        action="store_true",
+        required=True,
+        help=f"solve the named and random courses afresh and write evaluate/reference_times/{SHIPPED_OPTIMUM}",
+    )
+    parser.add_argument("--n-random", type=int, default=SHIPPED_N, help="random courses, seeds 0 .. (%(default)s)")
+    parser.add_argument("--workers", type=int, default=S.default_workers(), help="solving processes (%(default)s)")
+    args = parser.parse_args(argv)
+    if args.n_random < 0 or args.workers < 1:
+        parser.error("--n-random must be >= 0 and --workers >= 1")
+    start = time.perf_counter()
+    path = write_optimum(args.n_random, workers=args.workers)
+    print(f"wrote {path} ({len(NAMED_COURSES) + args.n_random} courses) in {time.perf_counter() - start:.0f} s")
+    return path
+
+
+if __name__ == "__main__":
+    main()
