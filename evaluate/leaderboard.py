@@ -1,8 +1,9 @@
 """Leaderboard: chosen policies over chosen suites, with fixed seeds, ranked.
 
-    python -m evaluate.leaderboard [--policies NAME ...] [--suites flight-test sigma-grid box delay delay-sweep robustness]
+    python -m evaluate.leaderboard [--policies NAME ...]
+                                   [--suites flight-test sigma-grid box delay delay-sweep robustness course]
                                    [--box-n 1000] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
-                                   [--hold 2.0] [--out outputs/leaderboard] [--workers N] [--write]
+                                   [--course-n 200] [--hold 2.0] [--out outputs/leaderboard] [--workers N] [--write]
 
 Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
 suite, and plots into ``--out``; ``--write`` also replaces LEADERBOARD.md at the
@@ -10,6 +11,12 @@ top of the repository with the table, the command, the date and the machine
 (only the default full run may: every policy, every suite, the default sizes).
 The flights run in ``--workers`` processes (default: every core); the tables are the
 same for any number.
+
+The course suite (:mod:`evaluate.course_suite`) runs on request only, ``--suites course``
+(``--course-n`` random courses). ``python -m evaluate.leaderboard --suites course --write``
+replaces LEADERBOARD.md's Courses section, between :data:`COURSE_BEGIN` and
+:data:`COURSE_END`, and nothing else in the file; the default full ``--write`` keeps that
+section as it is.
 
 Success is arrive and hold: the drone reaches the arrival region and stays in
 it for ``--hold`` seconds (``evaluate.suites.HOLD``); "reached once" is the
@@ -366,14 +373,126 @@ def flight_test_tables(flight: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame
     )
 
 
-def run_course_suite(out: Path, n_random: int, seed: int, models: Path) -> pd.DataFrame:
+COURSE_BEGIN = "<!-- course_suite:begin -->"
+COURSE_END = "<!-- course_suite:end -->"
+"""The markers of LEADERBOARD.md's generated Courses section (``--suites course --write``)."""
+
+
+def replace_section(text: str, begin: str, end: str, body: str) -> str:
+    """``text`` with ``begin + body + end`` in place of its old section; appended after a blank line if it has none.
+
+    Everything outside the markers is kept byte for byte."""
+    block = f"{begin}\n{body.strip()}\n{end}"
+    at, stop = text.find(begin), text.find(end)
+    if at >= 0 and stop > at:
+        return text[:at] + block + text[stop + len(end) :]
+    sep = "" if not text else "\n" if text.endswith("\n\n") else "\n\n" if not text.endswith("\n") else "\n"
+    return text + sep + block + "\n"
+
+
+def _section_of(text: str, begin: str, end: str) -> str | None:
+    """The ``begin`` .. ``end`` block of ``text`` (markers included), or None."""
+    at, stop = text.find(begin), text.find(end)
+    return text[at : stop + len(end)] if at >= 0 and stop > at else None
+
+
+def _cell(value: float, digits: int = 2) -> str:
+    return "" if not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def course_section(results: pd.DataFrame, command: str, seed: int, out: Path, seconds: float, workers: int) -> str:
+    """LEADERBOARD.md's Courses section from :func:`evaluate.course_suite.course_suite`'s table."""
+    from .course_suite import COURSE_EPS, COURSE_TIME_LIMIT, SHIPPED_OPTIMUM
+
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    policies = list(dict.fromkeys(results.policy))
+    random = results[results.kind == "random"]
+    n_random = random.course.nunique()
+    seeds = f"seeds {seed}-{seed + n_random - 1}" if n_random else "none"
+    named_rows = []
+    named = results[results.kind == "named"].set_index(["course", "delay", "policy"])
+    for course in dict.fromkeys(named.index.get_level_values("course")):
+        for delay in sorted(set(results.delay)):
+            for policy in policies:
+                if (course, delay, policy) not in named.index:
+                    continue
+                r = named.loc[(course, delay, policy)]
+                named_rows.append(
+                    {
+                        "course": course,
+                        "delay [ms]": f"{1000 * delay:g}",
+                        "controller": policy,
+                        "completed": "yes" if r.completed else "no",
+                        "course time [s]": _cell(r.course_time),
+                        "optimum [s]": _cell(r.optimal_time),
+                        "gap %": _cell(100 * r.gap, 1),
+                        "DiffG&C [s]": _cell(r.diffgc_time),
+                    }
+                )
+    random_rows = []
+    for (policy, delay), g in random.groupby(["policy", "delay"], sort=False):
+        gaps = 100.0 * g.gap.dropna()
+        random_rows.append(
+            {
+                "controller": policy,
+                "delay [ms]": f"{1000 * delay:g}",
+                "courses": len(g),
+                "completed %": _cell(100.0 * g.completed.mean(), 1),
+                "mean course time [s]": _cell(g.course_time.mean()),
+                "mean gap %": _cell(gaps.mean() if len(gaps) else np.nan, 1),
+                "median gap %": _cell(gaps.median() if len(gaps) else np.nan, 1),
+                "max gap %": _cell(gaps.max() if len(gaps) else np.nan, 1),
+                "faster than DiffG&C %": _cell(100.0 * g.faster_than_diffgc.mean(), 1),
+            }
+        )
+    lines = [
+        "## Courses (consecutive manoeuvres)",
+        "",
+        f"Produced {stamp} on {machine_line()} by `{command}` (seed {seed}; per-course tables in"
+        f" `{out}/course.csv` and `course_summary.csv`; the suite took {seconds:.0f} s with {workers} worker"
+        f"{'s' if workers != 1 else ''}). Do not edit by hand: the rest of this file is the default run's.",
+        "",
+        f"Controllers: `evaluate.registry.course_factories` ({', '.join(policies)}). Courses: the named ones"
+        f" (`quad2d_env.courses.NAMED_COURSES`) and {n_random} random ones (`random_course`, {seeds}) on"
+        " `Quad2DWaypoints-v0`, at 0 and 18 ms actuation delay. Completed: every gate passed in order, then"
+        f" held at the final stop for 2 s without failing, within {COURSE_TIME_LIMIT:g} s + 2 s. Course time:"
+        " the first arrival at the final stop (0.1 m, 0.1 m/s). Optimum: the multi-phase expert's first arrival"
+        f" (`expert.course_ocp.solve_course_of`, eps {COURSE_EPS:g} or the controller's own, K 81, gates"
+        f" within their radius; shipped as `evaluate/reference_times/{SHIPPED_OPTIMUM}`). Gap: course time"
+        " over the optimum minus one (completed courses). Faster than DiffG&C: completed where DiffG&C did"
+        " not, or both did and it arrived first.",
+        "",
+        "Named courses:",
+        "",
+        pd.DataFrame(named_rows).to_markdown(
+            index=False, disable_numparse=True, colalign=["left", "right", "left"] + ["right"] * 5
+        )
+        if named_rows
+        else "(none flown)",
+        "",
+        f"{n_random} random courses:",
+        "",
+        pd.DataFrame(random_rows).to_markdown(index=False, disable_numparse=True, colalign=["left"] + ["right"] * 8)
+        if random_rows
+        else "(none flown)",
+    ]
+    return "\n".join(lines)
+
+
+def run_course_suite(
+    out: Path, n_random: int, seed: int, models: Path, workers: int = 1
+) -> tuple[pd.DataFrame, pd.DataFrame, float]:
     """The course suite (:mod:`evaluate.course_suite`) for every course-flying controller; prints and
-    writes ``course.csv`` (one row per policy, delay and course) and ``course_summary.csv``."""
+    writes ``course.csv`` (one row per policy, delay and course) and ``course_summary.csv``.
+    Returns the per-course table, the summary and the seconds it took."""
     from .course_suite import course_suite, course_summary
 
     factories = course_factories(models)
     print(f"course suite: {list(factories)} on the named courses and {n_random} random ones")
-    results = course_suite(factories, Quad2DConfig(), n_random=n_random, seed=seed, progress=True)
+    start = time.perf_counter()
+    results = course_suite(factories, Quad2DConfig(), n_random=n_random, seed=seed, progress=True, workers=workers)
+    seconds = time.perf_counter() - start
+    print(f"  course suite in {seconds:.1f} s with {workers} worker{'s' if workers != 1 else ''}")
     summary = course_summary(results)
     results.to_csv(out / "course.csv", index=False)
     summary.to_csv(out / "course_summary.csv", index=False)
@@ -383,7 +502,7 @@ def run_course_suite(out: Path, n_random: int, seed: int, models: Path) -> pd.Da
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(summary.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
         print("\nCourse time [s] on the named courses:\n" + named.to_string(float_format=lambda v: f"{v:.2f}"))
-    return summary
+    return results, summary, seconds
 
 
 def main(argv: list[str] | None = None) -> pd.DataFrame:
@@ -412,7 +531,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         help="hold window [s]: success is arriving and staying this long (default %(default)s)",
     )
     parser.add_argument(
-        "--write", action="store_true", help="replace LEADERBOARD.md with this run (only the default full run may)"
+        "--write",
+        action="store_true",
+        help="replace LEADERBOARD.md with this run (only the default full run may; with --suites course alone:"
+        " its Courses section only)",
     )
     parser.add_argument(
         "--workers",
@@ -429,27 +551,20 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error(f"--hold must be a finite number of seconds >= 0, got {args.hold}")
     if args.models is not None and not args.models.is_dir():
         parser.error(f"--models {args.models}: no such folder")
+    board = [s for s in args.suites if s != COURSE]
     if args.write:
         defaults = parser.parse_args([])
-        changed = [
+        options = ("policies", "box_n", "delay_n", "robust_n", "grid", "seed", "models", "no_expert", "hold")
+        changed = [] if not board or sorted(board) == sorted(SUITES) else ["--suites"]
+        changed += [
             f"--{k.replace('_', '-')}"
-            for k in (
-                "policies",
-                "suites",
-                "box_n",
-                "delay_n",
-                "robust_n",
-                "grid",
-                "seed",
-                "models",
-                "no_expert",
-                "hold",
-            )
+            for k in (options if board else ()) + (("course_n", "seed", "models") if COURSE in args.suites else ())
             if getattr(args, k) != getattr(defaults, k) and not (k == "grid" and list(args.grid) == list(defaults.grid))
         ]
         if changed:
             parser.error(
-                f"--write replaces LEADERBOARD.md, which holds the default full run only; drop {changed} "
+                f"--write replaces LEADERBOARD.md, which holds the default full run only (and --suites {COURSE}"
+                f" its Courses section, with the default courses); drop {sorted(set(changed))} "
                 "(or leave out --write and read the tables in --out)"
             )
         try:
@@ -472,11 +587,23 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             return optimal_tf_for_box(policies, n, seed, workers=args.workers)
 
     args.out.mkdir(parents=True, exist_ok=True)
+    command = ("python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    course_block = None
     if COURSE in args.suites:
-        courses = run_course_suite(args.out, args.course_n, args.seed, args.models or MODELS)
-        if args.suites == [COURSE]:
-            return courses
-    args.suites = [s for s in args.suites if s != COURSE]
+        course_results, summary, seconds = run_course_suite(
+            args.out, args.course_n, args.seed, args.models or MODELS, args.workers
+        )
+        if args.write:
+            body = course_section(course_results, command, args.seed, args.out, seconds, args.workers)
+            course_block = f"{COURSE_BEGIN}\n{body}\n{COURSE_END}"
+        if not board:
+            if course_block is not None:
+                path = require_repository("evaluate.leaderboard --write") / "LEADERBOARD.md"
+                old = path.read_text() if path.is_file() else "# Leaderboard\n"
+                path.write_text(replace_section(old, COURSE_BEGIN, COURSE_END, body))
+                print(f"wrote the Courses section of {path}")
+            return summary
+    args.suites = board
     print(f"leaderboard: {list(policies)} on {args.suites}")
     table, results = run_leaderboard(
         policies,
@@ -546,7 +673,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             shutil.copy(plot, docs / plot.name)
         extra += ["## Plots", "", *[f"![{p.stem}](docs/leaderboard/{p.name})" for p in plots], ""]
         stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-        command = "python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
+        path = root / "LEADERBOARD.md"
+        if course_block is None and path.is_file():  # the Courses section is kept (it has its own command)
+            course_block = _section_of(path.read_text(), COURSE_BEGIN, COURSE_END)
         text = "\n".join(
             [
                 "# Leaderboard",
@@ -572,7 +701,9 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
                 *extra,
             ]
         )
-        (root / "LEADERBOARD.md").write_text(text)
+        if course_block is not None:
+            text = replace_section(text, COURSE_BEGIN, COURSE_END, course_block[len(COURSE_BEGIN) : -len(COURSE_END)])
+        path.write_text(text)
     return table
 
 
