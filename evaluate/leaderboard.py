@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -405,6 +406,7 @@ def course_section(results: pd.DataFrame, command: str, seed: int, out: Path, se
     from .course_suite import COURSE_EPS, COURSE_TIME_LIMIT, SHIPPED_OPTIMUM
 
     stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
     policies = list(dict.fromkeys(results.policy))
     random = results[results.kind == "random"]
     n_random = random.course.nunique()
@@ -450,7 +452,8 @@ def course_section(results: pd.DataFrame, command: str, seed: int, out: Path, se
         "",
         f"Produced {stamp} on {machine_line()} by `{command}` (seed {seed}; per-course tables in"
         f" `{out}/course.csv` and `course_summary.csv`; the suite took {seconds:.0f} s with {workers} worker"
-        f"{'s' if workers != 1 else ''}). Do not edit by hand: the rest of this file is the default run's.",
+        f"{'s' if workers != 1 else ''}, load average {load} at its end). Do not edit by hand: the rest of this"
+        " file is the default run's.",
         "",
         f"Controllers: `evaluate.registry.course_factories` ({', '.join(policies)}). Courses: the named ones"
         f" (`quad2d_env.courses.NAMED_COURSES`) and {n_random} random ones (`random_course`, {seeds}) on"
