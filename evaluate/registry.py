@@ -15,6 +15,7 @@ __all__ = [
     "MODELS",
     "IMITATION_MODELS",
     "GOAL_GCNET",
+    "PLAN_RADIUS",
     "shipped_gcnet",
     "available_policies",
     "make_factories",
@@ -37,6 +38,8 @@ IMITATION_MODELS = (
 
 GOAL_GCNET = "gcnet_goal_eps0.2"
 """File prefix in :data:`MODELS` of the goal-conditioned G&CNet (the state and the velocity to arrive with)."""
+PLAN_RADIUS = 0.3
+"""m: the goal-conditioned G&CNet's expert pass points lie this far from the gates' centres, at most."""
 
 
 def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
@@ -143,7 +146,9 @@ def course_factories(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig]
         from expert.course_policy import expert_planner
 
         network = GCNetPolicy.load(path, "G&CNet-goal(eps=0.2)")
-        planner = expert_planner(0.2)  # one factory for every delay flown: each course is solved once
+        # One factory for every delay flown: each course is solved once. The passes are planned 0.2 m
+        # inside the gates' 0.5 m, the network's margin, as the training data was (expert.course_data).
+        planner = expert_planner(0.2, plan_radius=PLAN_RADIUS)
         out["G&CNet-goal(eps=0.2) + expert pass velocities"] = lambda cfg: WaypointPolicy(network, planner, dt=cfg.dt)
         out["G&CNet-goal(eps=0.2) + closed-form pass velocities"] = lambda cfg: WaypointPolicy(
             network, closed_form(cfg), dt=cfg.dt

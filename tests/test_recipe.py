@@ -57,7 +57,7 @@ def test_a_stage_of_unknown_kind_is_refused_naming_it(tmp_path):
         load_recipe(bad)
 
 
-@pytest.mark.parametrize("kind", ["dataset", "bc", "rl"])
+@pytest.mark.parametrize("kind", ["dataset", "course_data", "bc", "course_dagger", "rl"])
 def test_a_stage_without_out_is_refused_naming_it(tmp_path, kind):
     # stage_done looks for the output at --out: without it the replay crashed with a TypeError (root / None)
     bad = tmp_path / "bad.toml"
@@ -93,3 +93,13 @@ def test_copying_an_rl_run_folder_ships_its_files_but_not_its_checkpoints(tmp_pa
     assert run_recipe(recipe, tmp_path, log=lambda *_: None) == ["stage 1 (copy): done already, skipped"]
     (run / "model.zip").write_text("retrained")
     assert not stage_done(load_recipe(recipe)["stage"][0], tmp_path)
+
+
+@pytest.mark.parametrize("kind", ["course_data", "course_dagger"])
+def test_a_course_data_stage_is_done_once_its_manifest_says_complete(tmp_path, kind):
+    stage = {"kind": kind, "args": ["--courses", "3", "--eps", "0.2", "--out", "data/c"]}
+    (tmp_path / "data/c").mkdir(parents=True)
+    (tmp_path / "data/c/manifest.json").write_text(json.dumps({"complete": False}))
+    assert not stage_done(stage, tmp_path)  # a stopped run, to resume
+    (tmp_path / "data/c/manifest.json").write_text(json.dumps({"complete": True}))
+    assert stage_done(stage, tmp_path)

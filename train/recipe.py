@@ -21,6 +21,10 @@ from = "data/models/x"
 to = "policies/models/gcnet_eps0.5"
 ```
 
+The goal-conditioned G&CNet's data and DAgger rounds are stages too: ``kind = "course_data"``
+(``python -m expert.course_data ARGS``) and ``kind = "course_dagger"`` (``python -m
+train.course_dagger ARGS``), each done when its ``--out`` manifest says ``complete``.
+
 An RL baseline is a run folder rather than a model prefix:
 
 ```toml
@@ -53,11 +57,17 @@ from pathlib import Path
 __all__ = ["load_recipe", "run_recipe", "stage_done"]
 
 ROOT = Path(__file__).resolve().parents[1]
-KINDS = {"git", "dataset", "bc", "rl", "copy"}
+KINDS = {"git", "dataset", "course_data", "bc", "course_dagger", "rl", "copy"}
 _MODEL_SUFFIXES = (".json", ".safetensors")
 RL_RUN_FILES = ("model.zip", "summary.json", "learning_curve.csv", "learning_curve.png", "checkpoint_selection.csv")
 """What a copy stage ships from an RL run folder (``python -m train.rl --out``): the checkpoints stay behind."""
-_MODULES = {"dataset": "expert.dataset", "bc": "train.bc", "rl": "train.rl"}
+_MODULES = {
+    "dataset": "expert.dataset",
+    "course_data": "expert.course_data",
+    "bc": "train.bc",
+    "course_dagger": "train.course_dagger",
+    "rl": "train.rl",
+}
 
 
 def load_recipe(path: Path) -> dict:
@@ -71,9 +81,7 @@ def load_recipe(path: Path) -> dict:
         raise ValueError(f'recipe {path}: needs name = "..." and at least one [[stage]]')
     need = {
         "git": ("commit", "path", "out"),
-        "dataset": ("args",),
-        "bc": ("args",),
-        "rl": ("args",),
+        **{module_kind: ("args",) for module_kind in _MODULES},
         "copy": ("from", "to"),
     }
     for i, stage in enumerate(stages, 1):
@@ -107,7 +115,7 @@ def stage_done(stage: dict, root: Path) -> bool:
     kind = stage["kind"]
     if kind == "git":
         return all((root / (stage["out"] + s)).is_file() for s in _MODEL_SUFFIXES)
-    if kind == "dataset":
+    if kind in ("dataset", "course_data", "course_dagger"):  # each writes complete into its manifest last
         manifest = root / _out(stage) / "manifest.json"
         return manifest.is_file() and bool(json.loads(manifest.read_text()).get("complete"))
     if kind == "bc":
