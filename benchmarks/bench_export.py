@@ -2,13 +2,15 @@
 
     python benchmarks/bench_export.py [MODEL] [--calls 100000] [--write]
 
-MODEL (default ``policies/models/gcnet_eps0.2``) is exported with
-``policies.export`` and one state at a time is run through: the C (float, as on
+MODEL (default ``policies/models/gcnet_eps0.2``; any network the export takes,
+6 state inputs or 8 with a goal velocity) is exported with
+``policies.export`` and one input at a time is run through: the C (float, as on
 board) at -O2 and at -O3 -march=native, timed inside a small C harness compiled
 here (so that no Python call is in the figure; the harness's two
 ``clock_gettime`` calls are, about 20-40 ns); onnxruntime (one thread); the
 NumPy path (``policy.act`` of one float64 state); torch (one thread, no grad).
-Each row is the median and p99 over ``--calls`` calls after a warm-up. The
+The inputs are drawn (fixed seed) from :data:`INPUT_RANGES` for the network's
+input names. Each row is the median and p99 over ``--calls`` calls after a warm-up. The
 footprint is counted from the exported network; whether it fits a Crazyflie-class
 microcontroller is arithmetic from it with the stated cycle costs.
 ``--write`` replaces the export section of BENCHMARKS.md.
@@ -25,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -39,7 +42,7 @@ from policies.export import C_FLAGS, Network, c_name, compile_c, load_network, o
 BEGIN, END = "<!-- bench_export:begin -->", "<!-- bench_export:end -->"
 
 # STM32F405 (Crazyflie 2.x): Cortex-M4F at 168 MHz, single-precision FPU, 1 MB flash, 192 KB RAM.
-MCU = {
+MCU: dict[str, Any] = {
     "name": "STM32F405 (Cortex-M4F, 168 MHz)",
     "hz": 168e6,
     "flash": 1024 * 1024,
@@ -51,6 +54,8 @@ MCU = {
 # (about 25 flops and a 14-cycle VDIV); asinhf and tanhf are newlib's.
 CYCLES = {"mac": 5, "softplus": 45, "other activation": 120, "asinhf": 200, "tanhf": 120}
 CODE_BYTES = 4096  # a generous bound on the forward's code in Thumb-2 (the host object's is below it)
+INPUT_RANGES = {"x": 10.0, "z": 10.0, "vx": 5.0, "vz": 5.0, "theta": np.pi / 3, "q": 0.01, "vx_f": 3.0, "vz_f": 3.0}
+"""Half-width of the uniform range each input is drawn from, by the network's input names (SI units)."""
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -65,12 +70,12 @@ static int cmp(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
-/* Times NAME_forward one state at a time over states drawn (fixed seed) from the start box. */
+/* Times NAME_forward one input at a time over inputs drawn (fixed seed) from +-half. */
 int main(int argc, char **argv)
 {
     const long n = argc > 1 ? atol(argv[1]) : 100000, warm = 10000;
-    static const float half[6] = {10.0f, 10.0f, 5.0f, 5.0f, 1.0471976f, 0.01f};
-    static float s[4096][6];
+    static const float half[N_INPUTS] = {HALF_RANGES};
+    static float s[4096][N_INPUTS];
     long *t = malloc(sizeof(long) * (size_t)n), k;
     unsigned long lcg = 12345u;
     float u[2], sum = 0.0f;
@@ -79,7 +84,7 @@ int main(int argc, char **argv)
     if (!t)
         return 1;
     for (k = 0; k < 4096; ++k)
-        for (i = 0; i < 6; ++i) {
+        for (i = 0; i < N_INPUTS; ++i) {
             lcg = lcg * 6364136223846793005ul + 1442695040888963407ul;
             s[k][i] = half[i] * (2.0f * (float)((lcg >> 40) & 0xFFFFFF) / 16777216.0f - 1.0f);
         }
@@ -102,12 +107,21 @@ int main(int argc, char **argv)
 """
 
 
+def input_ranges(net: Network) -> np.ndarray:
+    """The half-widths of :data:`INPUT_RANGES` for ``net``'s inputs, in order."""
+    missing = [v for v in net.input_names if v not in INPUT_RANGES]
+    if missing:
+        raise ValueError(f"{net.source}: no benchmark range for the inputs {missing}; add them to INPUT_RANGES")
+    return np.array([INPUT_RANGES[v] for v in net.input_names])
+
+
 def c_latency(net: Network, flags: list[str], calls: int, build: Path, real: str = "float") -> dict:
     """Median and p99 (us) of the exported forward, compiled with ``flags``, timed by the C harness."""
     name = c_name(net.source)
     _, c = write_c(net, build, name, real)
     harness = build / "harness.c"
-    harness.write_text(HARNESS.replace("NAME", name))
+    half = ", ".join(str(np.float32(v)) + "f" for v in input_ranges(net))  # shortest float digits
+    harness.write_text(HARNESS.replace("NAME", name).replace("N_INPUTS", str(net.inputs)).replace("HALF_RANGES", half))
     exe = build / f"harness_{'_'.join(f.strip('-').replace('=', '') for f in flags)}_{real}"
     compile_c([c, harness], exe, [*flags, f"-I{build}"], shared=False)
     out = json.loads(subprocess.run([str(exe), str(calls)], capture_output=True, text=True, check=True).stdout)
@@ -220,8 +234,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
 
     net = load_network(args.model)
     rng = np.random.default_rng(0)
-    box = np.array([10.0, 10.0, 5.0, 5.0, np.pi / 3, 0.01])
-    states64 = [s for s in rng.uniform(-box, box, (4096, 6))]
+    box = input_ranges(net)
+    states64 = [s for s in rng.uniform(-box, box, (4096, net.inputs))]
     states32 = [s.astype(np.float32)[None] for s in states64]
     rows = []
     with tempfile.TemporaryDirectory(prefix="quad2d-bench-export-") as tmp:
@@ -240,10 +254,11 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         options = ort.SessionOptions()
         options.intra_op_num_threads = options.inter_op_num_threads = 1
         session = ort.InferenceSession(onnx_model(net).SerializeToString(), options, providers=["CPUExecutionProvider"])
+        onnx_input = session.get_inputs()[0].name
         rows.append(
             {
                 "what": f"onnxruntime {ort.__version__} (float, 1 thread)",
-                **python_latency(lambda s: session.run(["u"], {"state": s}), states32, args.calls),
+                **python_latency(lambda s: session.run(["u"], {onnx_input: s}), states32, args.calls),
             }
         )
         rows.append(
@@ -281,7 +296,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
             f"Python {platform.python_version()}, gcc flags `{' '.join(C_FLAGS)}` plus those named, with "
             f"`python benchmarks/bench_export.py {model_label} --calls {args.calls}` (results also in "
             "`benchmarks/results/export_latency.csv`). Network: "
-            f"`{model_label}` ({net.kind}, layers {widths}, {net.activation}, "
+            f"`{model_label}` ({net.kind}, {net.inputs} inputs {', '.join(net.input_names)}, layers {widths}, "
+            f"{net.activation}, "
             f"{'asinh input features, ' if net.asinh_scales else ''}{fp['parameters']:,} parameters). "
             "One single-state forward per call, median and p99 over the calls; the C is timed in a C harness "
             "(its clock reads included, about 20-40 ns), the others from Python.",

@@ -5,19 +5,27 @@
 
 ``MODEL`` is a model prefix (``policies/models/gcnet_eps0.2``, with or without
 ``.json``/``.safetensors``) in the network format of :mod:`policies.mlp`: a G&CNet
-or an imitation policy. Both are an MLP from the relative state
-``(x - x_t, z - z_t, v_x, v_z, theta, q)`` (SI units) to the two throttles; the
-G&CNet may see asinh features of the state too, and ends in a sigmoid, the
+or an imitation policy. Both are an MLP from their inputs to the two throttles:
+the relative state ``(x - x_t, z - z_t, v_x, v_z, theta, q)`` (SI units), and for
+a goal-conditioned G&CNet then the velocity to arrive with, ``(vx_f, vz_f)``
+(:func:`policies.gcnet.input_names`: 6 or 8 inputs, as its description says).
+The G&CNet may see asinh features of its inputs too, and ends in a sigmoid, the
 imitation policy in a clip to the action space. The export reproduces all of it.
 
 * ``--c`` writes ``NAME.h`` and ``NAME.c`` (NAME defaults to the model's file
-  name made an identifier): ``void NAME_forward(const float state[6], float u[2])``,
+  name made an identifier): ``void NAME_forward(const float input[N], float u[2])``
+  with ``#define NAME_INPUTS N`` and the inputs named in order in a comment,
   weights as ``static const float`` arrays, the input features and normalisation
-  included. It allocates nothing (two stack buffers of the widest layer), has no
-  global state and needs only ``<math.h>`` and ``<string.h>``.
-* ``--onnx`` writes one ONNX graph (opset :data:`ONNX_OPSET`): input ``state``
-  float ``(batch, 6)``, output ``u`` float ``(batch, 2)``. Needs the ``export``
-  extra (``onnx``).
+  included. A network of the 6 state inputs keeps the interface it always had,
+  ``void NAME_forward(const float state[6], float u[2])`` and ``NAME_STATE_DIM``,
+  so its files are byte for byte what they were. It allocates nothing (two stack
+  buffers of the widest layer), has no global state and needs only ``<math.h>``
+  and ``<string.h>``.
+* ``--onnx`` writes one ONNX graph (opset :data:`ONNX_OPSET`): input ``input``
+  float ``(batch, N)`` (``state`` for the 6 state inputs), output ``u`` float
+  ``(batch, 2)``; the doc string names the inputs in order, and so does the
+  metadata property ``inputs`` (comma-separated) but for the 6 state inputs,
+  whose file is unchanged. Needs the ``export`` extra (``onnx``).
 
 The arithmetic (``--real``) is float by default, what a single-precision FPU
 (the Crazyflie's Cortex-M4F) runs; it rounds the network's sums as its float32
@@ -48,6 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
+from quad2d_env.dynamics import STATE_NAMES
+
 from .base import Policy, check_observation
 from .mlp import parse_header
 from .model_files import HASH_KEY, model_files, read_description
@@ -72,7 +82,19 @@ ONNX_OPSET = 17
 ONNX_IR_VERSION = 8  # the IR of opset 17, so that older runtimes load the file too
 C_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 """The flags the generated C is checked with (tests): plain C99, no warning."""
-STATE_DIM, OUTPUT_DIM = 6, 2
+STATE_DIM, OUTPUT_DIM = len(STATE_NAMES), 2
+# What each input the network format names is, for the generated comments (SI units; t: the target, or the
+# waypoint of a goal-conditioned network). A name missing here is written as it is.
+INPUT_MEANINGS = {
+    "x": "x - x_t, m",
+    "z": "z - z_t, m",
+    "vx": "v_x, m/s",
+    "vz": "v_z, m/s",
+    "theta": "pitch theta, rad",
+    "q": "pitch rate q, rad/s",
+    "vx_f": "v_x to arrive with at the target, m/s",
+    "vz_f": "v_z to arrive with at the target, m/s",
+}
 
 # C expressions of the hidden activations in `real` (float or double), through MATH(f): f or ff; softplus written overflow-free
 # (log1pf(expf(x)) would be inf above x = 88), as torch and the NumPy path compute it.
@@ -125,10 +147,12 @@ class Network:
     """The model's description (``.json``); errors and generated comments name it."""
     kind: str
     """"G&CNet" or "imitation policy"."""
+    input_names: tuple[str, ...]
+    """The network's inputs in order, as its description names them (:func:`policies.gcnet.input_names`)."""
     weights_sha256: str
     activation: str
     asinh_scales: tuple[float, ...]
-    """Empty, or one scale per state variable: the features are then the state and asinh(state / scale)."""
+    """Empty, or one scale per input: the features are then the inputs and asinh(input / scale)."""
     mean: np.ndarray
     scale: np.ndarray
     layers: tuple[tuple[np.ndarray, np.ndarray], ...]
@@ -139,6 +163,16 @@ class Network:
     high: tuple[float, ...]
     policy: Policy
     """The model's NumPy (float64) path, the reference every export is checked against."""
+
+    @property
+    def inputs(self) -> int:
+        """How many numbers one forward reads."""
+        return len(self.input_names)
+
+    @property
+    def reads_state(self) -> bool:
+        """Whether the inputs are the relative state alone (the interface of every network before goal inputs)."""
+        return self.input_names == STATE_NAMES
 
     @property
     def features(self) -> int:
@@ -183,10 +217,10 @@ def load_network(path: str | Path) -> Network:
 
     Raises ``FileNotFoundError`` naming a missing file, ``ValueError`` naming the
     file for a corrupt or mismatched one (through the loaders: sha256, shapes,
-    finiteness) and for a model the export cannot express (not 6 inputs and 2
-    outputs, an unknown format or activation).
+    finiteness) and for a model the export cannot express (inputs its kind does
+    not name, not 2 outputs, an unknown format or activation).
     """
-    from .gcnet import GCNetPolicy
+    from .gcnet import GCNetPolicy, input_names
     from .imitation_policy import ImitationPolicy
 
     _, meta, header = read_description(path, "model")
@@ -196,27 +230,32 @@ def load_network(path: str | Path) -> Network:
         raise _refuse(meta, str(exc)) from exc
     policy: GCNetPolicy | ImitationPolicy = (GCNetPolicy if output == "sigmoid" else ImitationPolicy).load(path)
     net, cfg = policy.network, policy.network.config
+    try:  # what the inputs are, as the network's kind names them
+        if isinstance(policy, GCNetPolicy):
+            names = input_names(policy.config)
+        elif cfg.inputs == STATE_DIM:
+            names = STATE_NAMES
+        else:
+            raise ValueError(f"an imitation policy reads the {STATE_DIM} state inputs; this one has {cfg.inputs}")
+    except ValueError as exc:
+        raise _refuse(meta, f"its inputs are not ones the export can name: {exc}") from exc
+    if cfg.outputs != OUTPUT_DIM:
+        raise _refuse(meta, f"{cfg.outputs} outputs, the export writes the {OUTPUT_DIM} throttles (u1, u2)")
     network = Network(
-        meta,
-        "G&CNet" if output == "sigmoid" else "imitation policy",
-        header.get(HASH_KEY, ""),
-        cfg.activation,
-        cfg.asinh_scales,
-        net.mean,
-        net.scale,
-        tuple((np.ascontiguousarray(W.T), b) for W, b in net.layers),
-        output,
-        cfg.action_low or (0.0,) * OUTPUT_DIM,
-        cfg.action_high or (1.0,) * OUTPUT_DIM,
-        policy,
+        source=meta,
+        kind="G&CNet" if output == "sigmoid" else "imitation policy",
+        input_names=tuple(names),
+        weights_sha256=header.get(HASH_KEY, ""),
+        activation=cfg.activation,
+        asinh_scales=cfg.asinh_scales,
+        mean=net.mean,
+        scale=net.scale,
+        layers=tuple((np.ascontiguousarray(W.T), b) for W, b in net.layers),
+        output=output,
+        low=cfg.action_low or (0.0,) * OUTPUT_DIM,
+        high=cfg.action_high or (1.0,) * OUTPUT_DIM,
+        policy=policy,
     )
-    n_state = network.features // (2 if network.asinh_scales else 1)
-    if n_state != STATE_DIM or network.layers[-1][0].shape[0] != OUTPUT_DIM:
-        raise _refuse(
-            meta,
-            f"{n_state} inputs and {network.layers[-1][0].shape[0]} outputs, the export's "
-            f"contract is {STATE_DIM} -> {OUTPUT_DIM}",
-        )
     if network.activation not in C_ACTIVATIONS:
         raise _refuse(meta, f"activation {network.activation!r} is none of {sorted(C_ACTIVATIONS)}")
     return network
@@ -244,6 +283,31 @@ def _double(value: float) -> str:
     return text if ("." in text or "e" in text) else text + ".0"
 
 
+def _c_interface(network: Network, name: str) -> tuple[str, str]:
+    """(the forward's input parameter, the header's text above the prototype) of ``network``'s inputs.
+
+    A network of the 6 state inputs keeps the text it always had (``state``, ``NAME_STATE_DIM``), so
+    its export is unchanged; any other input list is ``input``, ``NAME_INPUTS`` and one line per input.
+    """
+    macro, n = name.upper(), network.inputs
+    if network.reads_state:
+        return "state", (
+            f"#define {macro}_STATE_DIM {n}\n#define {macro}_OUTPUT_DIM {OUTPUT_DIM}\n\n"
+            "/* state: the state relative to the target, (x - x_t, z - z_t, v_x, v_z, theta, q) in m, m/s, rad,\n"
+            " * rad/s; u: the throttles (u1, u2), in [0, 1]. Allocates nothing, keeps no state, reentrant. */\n"
+        )
+    width = max(len(f"input[{i}] {v}") for i, v in enumerate(network.input_names))
+    rows = "".join(
+        f" *   {f'input[{i}] {v}':<{width}}  {INPUT_MEANINGS.get(v, v)}\n" for i, v in enumerate(network.input_names)
+    )
+    return "input", (
+        f"#define {macro}_INPUTS {n}\n#define {macro}_OUTPUT_DIM {OUTPUT_DIM}\n\n"
+        f"/* input: the network's {n} inputs ({macro}_INPUTS), in this order; t is the target (of a goal-conditioned\n"
+        f" * network: the waypoint), the state is relative to it:\n{rows}"
+        " * u: the throttles (u1, u2), in [0, 1]. Allocates nothing, keeps no state, reentrant. */\n"
+    )
+
+
 def _array(name: str, values: np.ndarray, ctype: str = "float", per_line: int = 8) -> str:
     flat = np.asarray(values, dtype=np.float64).ravel()
     literal = _float if ctype == "float" else _double
@@ -265,6 +329,7 @@ def c_sources(network: Network, name: str, real: str = "float") -> tuple[str, st
     if real not in REALS:
         raise ValueError(f"real must be one of {REALS}, got {real!r}")
     widths, guard, macro = network.widths, name.upper() + "_H", name.upper() + "_DOUBLE"
+    n_in, (arg, interface) = network.inputs, _c_interface(network, name)
     arch = " -> ".join(str(w) for w in widths)
     about = (
         f" * From {network.source.name} ({network.kind}, weights sha256 {network.weights_sha256 or 'none'}).\n"
@@ -277,10 +342,8 @@ def c_sources(network: Network, name: str, real: str = "float") -> tuple[str, st
     header = (
         f"/* {name}.h: generated by `python -m policies.export`; do not edit.\n{about} */\n"
         f'#ifndef {guard}\n#define {guard}\n\n#ifdef __cplusplus\nextern "C" {{\n#endif\n\n'
-        f"#define {name.upper()}_STATE_DIM {STATE_DIM}\n#define {name.upper()}_OUTPUT_DIM {OUTPUT_DIM}\n\n"
-        "/* state: the state relative to the target, (x - x_t, z - z_t, v_x, v_z, theta, q) in m, m/s, rad,\n"
-        " * rad/s; u: the throttles (u1, u2), in [0, 1]. Allocates nothing, keeps no state, reentrant. */\n"
-        f"void {name}_forward(const float state[{STATE_DIM}], float u[{OUTPUT_DIM}]);\n\n"
+        f"{interface}"
+        f"void {name}_forward(const float {arg}[{n_in}], float u[{OUTPUT_DIM}]);\n\n"
         "#ifdef __cplusplus\n}\n#endif\n\n"
         f"#endif /* {guard} */\n"
     )
@@ -331,17 +394,16 @@ static inline void dense(const float *restrict w, const float *restrict b, const
     }}
 }}
 
-void {name}_forward(const float state[{STATE_DIM}], float u[{OUTPUT_DIM}])
+void {name}_forward(const float {arg}[{n_in}], float u[{OUTPUT_DIM}])
 {{
     real a[MAX_WIDTH], b[MAX_WIDTH];
     int i;
-    for (i = 0; i < {STATE_DIM}; ++i)
-        a[i] = state[i];
+    for (i = 0; i < {n_in}; ++i)
+        a[i] = {arg}[i];
 """)
     if network.asinh_scales:
         parts.append(
-            f"    for (i = 0; i < {STATE_DIM}; ++i)\n"
-            f"        a[{STATE_DIM} + i] = MATH(asinh)(a[i] / {name}_asinh_scale[i]);\n"
+            f"    for (i = 0; i < {n_in}; ++i)\n        a[{n_in} + i] = MATH(asinh)(a[i] / {name}_asinh_scale[i]);\n"
         )
     parts.append(
         f"    for (i = 0; i < {network.features}; ++i)\n"
@@ -392,7 +454,11 @@ def _onnx():
 
 
 def onnx_model(network: Network, real: str = "float"):
-    """The network as an ``onnx.ModelProto``: ``state`` float (batch, 6) -> ``u`` float (batch, 2).
+    """The network as an ``onnx.ModelProto``: ``input`` float (batch, N) -> ``u`` float (batch, 2).
+
+    N is the network's input count; the input is named ``state`` for the 6 state inputs (the
+    graph of every network before goal inputs, unchanged), ``input`` otherwise, and the doc
+    string and the metadata property ``inputs`` name its columns in order.
 
     ``real`` is the arithmetic inside, as for the C (:func:`c_sources`): "double"
     casts the state in and the throttles out, and writes softplus, asinh and elu
@@ -465,7 +531,8 @@ def onnx_model(network: Network, real: str = "float"):
         )
         return node("Where", [node("Greater", [x, f"{out}_zero"], f"{out}_pos"), x, neg], out)
 
-    x = node("Cast", ["state"], "state_double", to=TensorProto.DOUBLE) if double else "state"
+    arg = "state" if network.reads_state else "input"
+    x = node("Cast", [arg], f"{arg}_double", to=TensorProto.DOUBLE) if double else arg
     if network.asinh_scales:
         scaled = node("Div", [x, const("asinh_scale", network.asinh_scales)], "asinh_arg")
         x = node("Concat", [x, asinh(scaled, "asinh_features")], "features", axis=1)
@@ -490,11 +557,17 @@ def onnx_model(network: Network, real: str = "float"):
     graph = helper.make_graph(
         nodes,
         c_name(network.source),
-        [helper.make_tensor_value_info("state", TensorProto.FLOAT, ["batch", STATE_DIM])],
+        [helper.make_tensor_value_info(arg, TensorProto.FLOAT, ["batch", network.inputs])],
         [helper.make_tensor_value_info("u", TensorProto.FLOAT, ["batch", OUTPUT_DIM])],
         inits,
-        doc_string="state: the state relative to the target (x - x_t, z - z_t, v_x, v_z, theta, q); "
-        f"u: the throttles (u1, u2) in [0, 1]; computed in {real}",
+        doc_string=(
+            "state: the state relative to the target (x - x_t, z - z_t, v_x, v_z, theta, q)"
+            if network.reads_state
+            else f"input: the network's {network.inputs} inputs in order, "
+            + ", ".join(f"{v} ({INPUT_MEANINGS.get(v, v)})" for v in network.input_names)
+            + " (t: the target, of a goal-conditioned network the waypoint)"
+        )
+        + f"; u: the throttles (u1, u2) in [0, 1]; computed in {real}",
     )
     model = helper.make_model(
         graph,
@@ -511,6 +584,7 @@ def onnx_model(network: Network, real: str = "float"):
             "weights_sha256": network.weights_sha256,
             "kind": network.kind,
             "arithmetic": real,
+            **({} if network.reads_state else {"inputs": ",".join(network.input_names)}),
         },
     )
     onnx.checker.check_model(model)
@@ -556,9 +630,9 @@ def compile_c(
 class CPolicy(Policy):
     """An exported C forward, compiled here and called through ctypes, as a policy (``act`` as the others).
 
-    A batch runs in one call, through a loop over ``NAME_forward`` compiled beside it;
-    the states go in as float32, as the on-board code gets them. ``real`` is the
-    arithmetic it is compiled for (``-DNAME_DOUBLE``).
+    A batch runs in one call, through a loop over ``NAME_forward`` compiled beside it; the
+    inputs (``(inputs,)`` or ``(n, inputs)``) go in as float32, as the on-board code gets
+    them. ``real`` is the arithmetic it is compiled for (``-DNAME_DOUBLE``).
     """
 
     def __init__(
@@ -581,11 +655,12 @@ class CPolicy(Policy):
             build = Path(self._tmp.name)
         _, c = write_c(network, build, self.c_name)
         loop = build / f"{self.c_name}_batch.c"
+        self.inputs = network.inputs
         loop.write_text(
             f'#include "{self.c_name}.h"\n\n'
-            f"void {self.c_name}_forward_batch(const float *state, float *u, long n)\n{{\n"
+            f"void {self.c_name}_forward_batch(const float *input, float *u, long n)\n{{\n"
             f"    long k;\n    for (k = 0; k < n; ++k)\n"
-            f"        {self.c_name}_forward(state + {STATE_DIM} * k, u + {OUTPUT_DIM} * k);\n}}\n"
+            f"        {self.c_name}_forward(input + {self.inputs} * k, u + {OUTPUT_DIM} * k);\n}}\n"
         )
         define = f"-D{self.c_name.upper()}_DOUBLE={int(real == 'double')}"
         self.library = compile_c([c, loop], build / f"lib{self.c_name}_{real}.so", [*flags, define])
@@ -596,7 +671,7 @@ class CPolicy(Policy):
         self._lib = lib  # keeps the library loaded as long as the policy lives
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = check_observation(obs, STATE_DIM)
+        obs = check_observation(obs, self.inputs)
         states = np.ascontiguousarray(np.atleast_2d(obs), dtype=np.float32)
         u = np.empty((len(states), OUTPUT_DIM), dtype=np.float32)
         self._batch(states.ctypes.data, u.ctypes.data, len(states))

@@ -1,6 +1,12 @@
-"""On-board export (policies.export): C99 and ONNX equal the NumPy path, fly the same, export the same bytes."""
+"""On-board export (policies.export): C99 and ONNX equal the NumPy path, fly the same, export the same bytes.
+
+The networks: every shipped one (6 state inputs), a small asinh G&CNet, and a goal-conditioned one
+(8 inputs: ``add_goal_inputs`` of the shipped ``gcnet_eps0.2``, its goal weights then perturbed so that
+the goal changes the throttles).
+"""
 
 import ctypes
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -13,8 +19,9 @@ from evaluate.rollout import fly_batch
 from evaluate.suites import box_starts
 from policies import export, mlp
 from policies.export import CPolicy, c_name, compile_c, load_network, onnx_model, write_c, write_onnx
-from policies.gcnet import GCNet, GCNetConfig, save_gcnet
+from policies.gcnet import GOAL_NAMES, GCNet, GCNetConfig, GCNetPolicy, add_goal_inputs, load_gcnet, save_gcnet
 from quad2d_env import Quad2DConfig
+from quad2d_env.dynamics import STATE_NAMES
 
 MODELS = Path(__file__).resolve().parents[1] / "policies" / "models"
 SHIPPED = sorted(
@@ -34,6 +41,20 @@ def _states(config: Quad2DConfig, n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(low, high, (n, 6)).astype(np.float32).astype(np.float64)
 
 
+GOAL_SPEED = 3.0
+"""Goal velocities (vx_f, vz_f) of the 8-input parity tests: uniform in +-3 m/s, past the courses' pass speeds."""
+
+
+def _inputs(names: tuple[str, ...], n: int, seed: int) -> np.ndarray:
+    """Random inputs of a network reading ``names``: the states of :func:`_states`, then goal velocities if any."""
+    states = _states(Quad2DConfig(), n, seed)
+    assert names[:6] == STATE_NAMES and names[6:] in ((), GOAL_NAMES), names
+    if not names[6:]:
+        return states
+    goals = np.random.default_rng(seed + 1).uniform(-GOAL_SPEED, GOAL_SPEED, (n, len(GOAL_NAMES)))
+    return np.hstack([states, goals.astype(np.float32).astype(np.float64)])
+
+
 @pytest.fixture(scope="module")
 def asinh_net(tmp_path_factory) -> Path:
     """A small G&CNet with asinh features, so that path is tested whatever is shipped."""
@@ -45,16 +66,54 @@ def asinh_net(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="module")
+def goal_net(tmp_path_factory) -> Path:
+    """The shipped gcnet_eps0.2 with the goal velocity as inputs 7 and 8 (``add_goal_inputs``), then the first
+    layer's goal columns (the goal and its asinh features) perturbed, so that the goal matters."""
+    goals = np.random.default_rng(3).uniform(-GOAL_SPEED, GOAL_SPEED, (5000, 2))
+    model = add_goal_inputs(load_gcnet(MODELS / "gcnet_eps0.2"), goals)
+    cols = [i for i in range(model.config.features) if i % model.config.inputs >= 6]  # [6, 7, 14, 15]
+    weight = model.mlp[0].weight
+    with torch.no_grad():
+        noise = torch.randn(weight.shape[0], len(cols), generator=torch.Generator().manual_seed(4))
+        weight[:, cols] += 0.3 * noise.to(weight.dtype)
+    path = tmp_path_factory.mktemp("goal") / "gcnet_goal"
+    save_gcnet(model, path)
+    return path
+
+
+def _tiny_tensors(inputs: int, outputs: int, hidden: tuple[int, ...], asinh: bool) -> dict[str, np.ndarray]:
+    """Weights of a small network from exact rationals (no RNG, no libm), the same numbers on every machine."""
+
+    def values(n: int, k: int) -> np.ndarray:
+        return (((np.arange(n) * k) % 101 - 50) / 64.0).astype(np.float32)
+
+    features = inputs * (2 if asinh else 1)
+    widths = (features, *hidden, outputs)
+    tensors = {
+        "input_mean": values(features, 7).astype(np.float64),
+        "input_scale": 1.0 + np.abs(values(features, 11)).astype(np.float64),
+    }
+    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
+        tensors[f"layers.{i}.weight"] = values(a * b, 13 + i).reshape(b, a)
+        tensors[f"layers.{i}.bias"] = values(b, 17 + i)
+    return tensors
+
+
 FLOAT_TOL = 3e-4
 """Float exports against the float64 NumPy path: float32 sums, as the networks' own float32 (torch) gives;
 the widest shipped network so far (3 x 512) is at 5e-5 in C and 1.1e-4 in onnxruntime, in 0..1 throttles."""
-CASES = [p.name for p in SHIPPED] + ["asinh-small"]
+CASES = [p.name for p in SHIPPED] + ["asinh-small", "goal-8-inputs"]
 
 
 @pytest.fixture(scope="module")
-def cache(asinh_net, tmp_path_factory):
-    """Per model, built once for the module: (network, {real: CPolicy}, 100,000 states, their NumPy throttles)."""
-    paths = {**{p.name: p for p in SHIPPED}, "asinh-small": asinh_net}
+def paths(asinh_net, goal_net) -> dict[str, Path]:
+    return {**{p.name: p for p in SHIPPED}, "asinh-small": asinh_net, "goal-8-inputs": goal_net}
+
+
+@pytest.fixture(scope="module")
+def cache(paths, tmp_path_factory):
+    """Per model, built once for the module: (network, {real: CPolicy}, 100,000 inputs, their NumPy throttles)."""
     done = {}
 
     def get(case: str):
@@ -63,8 +122,8 @@ def cache(asinh_net, tmp_path_factory):
             net = load_network(path)
             build = tmp_path_factory.mktemp(c_name(path))
             c = {real: CPolicy(net, real=real, build_dir=build) for real in export.REALS}
-            states = _states(Quad2DConfig(), 100_000, 0)
-            done[case] = (net, c, states, net.policy.act(states))
+            inputs = _inputs(net.input_names, 100_000, 0)
+            done[case] = (net, c, inputs, net.policy.act(inputs))
         return done[case]
 
     return get
@@ -75,15 +134,26 @@ def test_every_shipped_network_is_found():
     assert {"gcnet_eps0.2", "gcnet_eps0.5"} <= names and any(n.startswith("dagger") for n in names), names
 
 
+@pytest.mark.parametrize("case", [SHIPPED[0].name, "asinh-small", "goal-8-inputs"])
 @pytest.mark.parametrize("flags", [("-O2",), ("-O3", "-march=native")])
-def test_export_compiles_warning_free(asinh_net, tmp_path, flags):
+def test_export_compiles_warning_free(paths, tmp_path, flags, case):
     """-Wall -Wextra -Werror -pedantic -std=c99, in float and in double, as an object file."""
-    for path in (SHIPPED[0], asinh_net):
-        _, c = write_c(load_network(path), tmp_path)
-        for double in (0, 1):
-            compile_c(
-                [c], tmp_path / "net.o", [*flags, "-c", f"-D{c_name(path).upper()}_DOUBLE={double}"], shared=False
-            )
+    path = paths[case]
+    _, c = write_c(load_network(path), tmp_path)
+    for double in (0, 1):
+        compile_c([c], tmp_path / "net.o", [*flags, "-c", f"-D{c_name(path).upper()}_DOUBLE={double}"], shared=False)
+
+
+def test_goal_inputs_change_the_8_input_test_networks_throttles(goal_net):
+    """The 8-input parity cases are not the 6-input function: on the same states, the goal moves the throttles
+    away from the shipped network's by far more than the tolerances on more than a tenth of the inputs (its goal
+    weights are perturbed; most of the others are saturated bang-bang throttles, 0 or 1 either way)."""
+    goal = GCNetPolicy.load(goal_net)
+    assert goal.config.inputs == 8
+    inputs = _inputs((*STATE_NAMES, *GOAL_NAMES), 2000, 5)
+    shipped = GCNetPolicy.load(MODELS / "gcnet_eps0.2").act(inputs[:, :6])
+    moved = np.abs(goal.act(inputs) - shipped).max(axis=1)
+    assert np.mean(moved > 100 * FLOAT_TOL) > 0.1
 
 
 @pytest.mark.slow
@@ -91,6 +161,7 @@ def test_export_compiles_warning_free(asinh_net, tmp_path, flags):
 def test_c_equals_numpy_on_100k_states(cache, case):
     """double: within 1e-5 (it is the output's float rounding, about 3e-8); float: see FLOAT_TOL."""
     net, c, states, ref = cache(case)
+    assert states.shape == (100_000, net.inputs)
     assert np.abs(c["double"].act(states) - ref).max() <= 1e-5
     assert np.abs(c["float"].act(states) - ref).max() <= FLOAT_TOL
     np.testing.assert_allclose(c["double"].act(states[7]), ref[7], atol=1e-5)  # the single-state call
@@ -104,7 +175,7 @@ def test_onnxruntime_equals_numpy_on_100k_states(cache, case):
     net, _, states, ref = cache(case)
     for real, tol in (("double", 1e-5), ("float", FLOAT_TOL)):
         session = ort.InferenceSession(onnx_model(net, real).SerializeToString(), providers=["CPUExecutionProvider"])
-        (u,) = session.run(["u"], {"state": states.astype(np.float32)})
+        (u,) = session.run(["u"], {session.get_inputs()[0].name: states.astype(np.float32)})
         assert u.shape == (len(states), 2) and u.dtype == np.float32
         assert np.abs(u - ref).max() <= tol, real
 
@@ -113,6 +184,8 @@ def test_onnxruntime_equals_numpy_on_100k_states(cache, case):
 def test_closed_loop_c_flies_as_numpy(cache, case, config):
     """The float C (what flies on board) and the NumPy path from the same starts: the same arrival times."""
     net, c, _, _ = cache(case)
+    if not net.reads_state:
+        pytest.skip(f"{case} reads a goal too; flying it to one is the course suite's business")
     starts = box_starts(config, 20, 5)
     ref = fly_batch(net.policy, config, starts, np.zeros(2))
     got = fly_batch(c["float"], config, starts, np.zeros(2))
@@ -200,3 +273,66 @@ def test_cli_writes_c_and_onnx_and_names_a_missing_file(asinh_net, tmp_path, cap
     assert exc.value.code == 2 and "nothing.json" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         export.main([str(asinh_net)])  # neither --c nor --onnx
+
+
+# sha256 of the export of _tiny_tensors(6, 2, (16, 8), asinh=True), written before goal inputs existed (commit b4d2070).
+SIX_INPUT_SHA256 = {
+    "tiny.h": "dc1ec8caa6c085138ddf0dbb2ae4a05dc2e18db3273fd7d93d217b1867459fdb",
+    "float/tiny.c": "0812b2d14e8c19edab10e58e3ae963e1aafa69fea56f9e45fe51c378a1767b25",
+    "double/tiny.c": "accba14b1a34e8c4d8b959c4ba08c23354b3a1dc89fb9c61d6074279aaf8b475",
+}
+
+
+def _write_tiny(path: Path, inputs: int, outputs: int = 2, output: str = "sigmoid", asinh: bool = False) -> Path:
+    scales = (0.1,) * inputs if asinh else ()
+    bounds = ((0.0,) * outputs, (1.0,) * outputs) if output == "clip" else ((), ())
+    config = mlp.MLPConfig(inputs, outputs, (16, 8), "softplus", output, scales, *bounds)
+    mlp.write_network(path, config, _tiny_tensors(inputs, outputs, (16, 8), asinh))
+    return path
+
+
+def test_6_input_c_export_is_byte_identical_to_before_goal_inputs(tmp_path):
+    """A fixed 6-input network (asinh features) exports to the very bytes it did before N inputs."""
+    net = load_network(_write_tiny(tmp_path / "tiny", 6, asinh=True))
+    got = {}
+    for real in export.REALS:
+        h, c = write_c(net, tmp_path / real, real=real)
+        got["tiny.h"] = hashlib.sha256(h.read_bytes()).hexdigest()
+        got[f"{real}/tiny.c"] = hashlib.sha256(c.read_bytes()).hexdigest()
+    assert got == SIX_INPUT_SHA256
+
+
+def test_8_input_header_declares_input_count_and_names_in_order(goal_net, tmp_path):
+    export.main([str(goal_net), "--c", str(tmp_path), "--name", "ctl"])
+    header = (tmp_path / "ctl.h").read_text()
+    assert "#define CTL_INPUTS 8\n" in header
+    assert "void ctl_forward(const float input[8], float u[2]);" in header
+    rows = [line.split()[1:3] for line in header.splitlines() if line.startswith(" *   input[")]
+    assert rows == [[f"input[{i}]", v] for i, v in enumerate((*STATE_NAMES, *GOAL_NAMES))]
+    assert "void ctl_forward(const float input[8], float u[2])\n" in (tmp_path / "ctl.c").read_text()
+
+
+def test_8_input_onnx_declares_batch_by_8_input_and_its_names(goal_net):
+    model = onnx_model(load_network(goal_net))
+    (inp,) = model.graph.input
+    dims = [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim]
+    assert inp.name == "input" and dims == ["batch", 8]
+    names = (*STATE_NAMES, *GOAL_NAMES)
+    assert {p.key: p.value for p in model.metadata_props}["inputs"] == ",".join(names)
+    listed = ", ".join(f"{v} ({export.INPUT_MEANINGS[v]})" for v in names)
+    assert f"input: the network's 8 inputs in order, {listed} " in model.graph.doc_string
+
+
+@pytest.mark.parametrize(
+    "kind, inputs, outputs, message",
+    [
+        ("sigmoid", 7, 2, r"tiny\.json: its inputs are not ones the export can name: .*8 with the goal.*has 7"),
+        ("clip", 8, 2, r"tiny\.json: its inputs .*imitation policy reads the 6 state inputs; this one has 8"),
+        ("sigmoid", 6, 3, r"tiny\.json: 3 outputs, the export writes the 2 throttles"),
+    ],
+    ids=["gcnet-7-inputs", "imitation-8-inputs", "3-outputs"],
+)
+def test_network_the_export_cannot_express_is_refused_naming_what_is_wrong(tmp_path, kind, inputs, outputs, message):
+    path = _write_tiny(tmp_path / "tiny", inputs, outputs, kind)
+    with pytest.raises(ValueError, match=message):
+        load_network(path)
