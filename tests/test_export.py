@@ -180,12 +180,25 @@ def test_onnxruntime_equals_numpy_on_100k_states(cache, case):
         assert np.abs(u - ref).max() <= tol, real
 
 
-@pytest.mark.parametrize("case", [p.name for p in SHIPPED])
+@pytest.mark.parametrize("case", [p.name for p in SHIPPED] + ["goal-8-inputs"])
 def test_closed_loop_c_flies_as_numpy(cache, case, config):
-    """The float C (what flies on board) and the NumPy path from the same starts: the same arrival times."""
+    """The float C (what flies on board) and the NumPy path from the same starts: the same arrival times
+    (a network that reads a goal flies courses, with the closed-form pass velocities: the same course times)."""
     net, c, _, _ = cache(case)
     if not net.reads_state:
-        pytest.skip(f"{case} reads a goal too; flying it to one is the course suite's business")
+        from evaluate.course_suite import fly_courses
+        from policies.waypoint_policy import ClosedFormPassVelocities, WaypointPolicy
+        from quad2d_env.courses import named_course, random_course
+
+        courses = [named_course("zigzag"), random_course(3)]
+        flown = [
+            fly_courses(WaypointPolicy(p, lambda course: ClosedFormPassVelocities(course)), config, courses)
+            for p in (net.policy, c["float"])
+        ]
+        np.testing.assert_array_equal(flown[1]["course_time"], flown[0]["course_time"])
+        np.testing.assert_array_equal(flown[1]["gates_passed"], flown[0]["gates_passed"])
+        assert flown[0]["gates_passed"].min() >= 1  # real flights through gates, not two drones failing at once
+        return
     starts = box_starts(config, 20, 5)
     ref = fly_batch(net.policy, config, starts, np.zeros(2))
     got = fly_batch(c["float"], config, starts, np.zeros(2))
