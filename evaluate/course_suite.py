@@ -116,13 +116,20 @@ def _flight_config(config: Quad2DConfig, delay: float, hold: float, time_limit: 
     return with_hold(base, hold)
 
 
-def fly_courses(policy, config: Quad2DConfig, courses: Sequence[Course]) -> pd.DataFrame:
+def fly_courses(
+    policy,
+    config: Quad2DConfig,
+    courses: Sequence[Course],
+    on_step: Callable[[int, CourseEpisodes, np.ndarray], None] | None = None,
+) -> pd.DataFrame:
     """Fly ``policy`` once over every course in one batch; one row per course.
 
     Columns: ``course``, ``completed``, ``gates_passed``, ``failed``, ``course_time``
     (first arrival at the final stop, nan unless completed) and ``end_time``.
     A finished drone's later observations are its last one, frozen (the policy's rows
-    stay finite; their actions are not used).
+    stay finite; their actions are not used). ``on_step(step, episodes, live)``, if given,
+    is called before each control step with the batch and the mask of drones still flying
+    (DAgger reads the visited states there: ``train.course_dagger``).
     """
     courses = list(courses)
     n = len(courses)
@@ -139,7 +146,9 @@ def fly_courses(policy, config: Quad2DConfig, courses: Sequence[Course]) -> pd.D
     failed = np.zeros(n, dtype=bool)
     gates = np.zeros(n, dtype=np.int64)
     end = np.full(n, np.nan)
-    for _ in range(episodes.max_steps):
+    for step in range(episodes.max_steps):
+        if on_step is not None:
+            on_step(step, episodes, live.copy())
         action = np.asarray(policy.act(obs), dtype=np.float64).reshape(n, 2)
         new_obs, _, terminated, truncated, info = episodes.step(action)
         first = live & info["arrived"] & np.isnan(arrival)

@@ -38,6 +38,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
+from evaluate.course_suite import fly_courses
 from expert.course_data import CourseDataSpec, make_course_data
 from expert.course_policy import expert_planner
 from expert.dataset_files import _write_parquet
@@ -55,51 +56,27 @@ def visit_courses(
     policy: WaypointPolicy, config: Quad2DConfig, courses: Sequence[Course], seeds: Sequence[int], every: int
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Fly ``policy`` over ``courses`` in one batch: the visited states (every ``every``-th step) and the outcomes."""
-    n = len(courses)
-    episodes = CourseEpisodes(config, n, courses[0])
-    episodes.reset(None, list(courses))
-    policy.reset()
-    policy.set_courses(list(courses))
-    obs = episodes.observe()
-    live = np.ones(n, dtype=bool)
-    completed, failed = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    arrival = np.full(n, np.nan)
     visits = []
-    for step in range(episodes.max_steps):
-        if step % every == 0:
-            idx = np.flatnonzero(live)
-            states = episodes.sim.states[idx]
-            visits.append(
-                pd.DataFrame(
-                    {
-                        "seed": np.asarray(seeds)[idx],
-                        "gate": episodes.gate[idx],
-                        "t": episodes.sim.t[idx],
-                        **{name: states[:, j] for j, name in enumerate(STATE_NAMES)},
-                    }
-                )
+
+    def record(step: int, episodes: CourseEpisodes, live: np.ndarray) -> None:
+        if step % every:
+            return
+        idx = np.flatnonzero(live)
+        states = episodes.sim.states[idx]
+        visits.append(
+            pd.DataFrame(
+                {
+                    "seed": np.asarray(seeds)[idx],
+                    "gate": episodes.gate[idx],
+                    "t": episodes.sim.t[idx],
+                    **{name: states[:, j] for j, name in enumerate(STATE_NAMES)},
+                }
             )
-        action = np.asarray(policy.act(obs), dtype=np.float64).reshape(n, 2)
-        new_obs, _, terminated, truncated, info = episodes.step(action)
-        first = live & info["arrived"] & np.isnan(arrival)
-        arrival[first] = info["t"][first]
-        finished = live & (terminated | truncated)
-        completed[finished] = info["completed"][finished] & ~info["failed"][finished]
-        failed[finished] = info["failed"][finished]
-        live &= ~finished
-        obs = np.where(live[:, None], new_obs, obs)
-        if not live.any():
-            break
-    outcomes = pd.DataFrame(
-        {
-            "seed": list(seeds),
-            "delay": config.delay,
-            "completed": completed,
-            "failed": failed,
-            "course_time": np.where(completed, arrival, np.nan),
-        }
-    )
-    return pd.concat(visits, ignore_index=True), outcomes
+        )
+
+    flown = fly_courses(policy, config, courses, on_step=record)
+    outcomes = flown[["completed", "failed", "course_time"]].assign(seed=list(seeds), delay=config.delay)
+    return pd.concat(visits, ignore_index=True), outcomes[["seed", "delay", "completed", "failed", "course_time"]]
 
 
 def draw_starts(visits: pd.DataFrame, n: int, seed: int) -> pd.DataFrame:
