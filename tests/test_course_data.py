@@ -104,3 +104,13 @@ def test_course_dagger_labels_states_the_network_visited_and_resumes(tmp_path):
     splits, _ = load_splits(tmp_path / "r1")
     assert sum(len(s) for s in splits.values()) > 0
     assert main(args)["counts"] == manifest["counts"]  # a rerun flies and solves nothing new
+
+
+def test_per_course_draws_take_as_many_states_from_a_long_flight_as_from_a_short_one():
+    from train.course_dagger import draw_starts
+
+    visits = pd.DataFrame({"seed": [1] * 100 + [2] * 10, "gate": 0, "t": np.arange(110.0)})
+    drawn = draw_starts(visits, 10, seed=0, per_course=True)
+    assert drawn["seed"].value_counts().to_dict() == {1: 5, 2: 5}
+    assert draw_starts(visits, 10, seed=0, per_course=True).equals(drawn)  # same seed, same draw
+    assert len(draw_starts(visits, 500, seed=0)) == 110  # never more than were visited

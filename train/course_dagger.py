@@ -79,10 +79,19 @@ def visit_courses(
     return pd.concat(visits, ignore_index=True), outcomes[["seed", "delay", "completed", "failed", "course_time"]]
 
 
-def draw_starts(visits: pd.DataFrame, n: int, seed: int) -> pd.DataFrame:
-    """``n`` visited states drawn uniformly without replacement (all if fewer), in a seeded order."""
+def draw_starts(visits: pd.DataFrame, n: int, seed: int, per_course: bool = False) -> pd.DataFrame:
+    """``n`` visited states drawn without replacement (all if fewer), seeded, in visit order.
+
+    Uniformly over all visits, or (``per_course``) the same number from each course's flight,
+    so that a long flight that circles a missed gate does not outweigh the courses flown well.
+    """
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
-    take = rng.permutation(len(visits))[: min(n, len(visits))]
+    if not per_course:
+        take = rng.permutation(len(visits))[: min(n, len(visits))]
+        return visits.iloc[np.sort(take)].reset_index(drop=True)
+    groups = [np.flatnonzero(visits["seed"].to_numpy() == s) for s in np.unique(visits["seed"])]
+    each = max(1, n // len(groups))
+    take = np.concatenate([rng.permutation(g)[:each] for g in groups])
     return visits.iloc[np.sort(take)].reset_index(drop=True)
 
 
@@ -93,6 +102,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=30_000, help="course i is random_course(seed + i)")
     parser.add_argument("--states", type=int, default=600, help="visited states to label")
     parser.add_argument("--every", type=int, default=5, help="record every k-th control step")
+    parser.add_argument(
+        "--per-course", action="store_true", help="draw the same number of states from each course's flight"
+    )
     parser.add_argument("--eps", type=float, default=0.2)
     parser.add_argument("--plan-radius", type=float, default=0.3)
     parser.add_argument("--delays", type=float, nargs="+", default=[0.0, 0.018], help="s; the courses split evenly")
@@ -119,7 +131,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
             outcomes.append(o)
         flights = pd.concat(outcomes, ignore_index=True)
         flights.to_csv(flights_path, index=False)
-        _write_parquet(starts_path, draw_starts(pd.concat(visits, ignore_index=True), args.states, args.seed))
+        _write_parquet(
+            starts_path, draw_starts(pd.concat(visits, ignore_index=True), args.states, args.seed, args.per_course)
+        )
     flights = pd.read_csv(flights_path)
     print(
         f"flown: {len(flights)} courses, completed {100 * flights['completed'].mean():.1f} %, "
