@@ -44,10 +44,23 @@ after the common scale.
 
 Measured (named courses, 0 and 18 ms alike): see the report of issue 24; on 30 random
 courses the per-segment sweeps were never slower than the common scale.
+
+Cost: a plan checks a few hundred allocations. What does not change between them is made
+once, the same bits as before: the polynomial basis at the fixed sample points
+(``_sample_basis``, per sample count) and the constraint rows of the spline
+(``_constraint_rows``, per segment count and start orders), and the stop-to-stop leg
+times serve both start modes. Median 0.39 s a course, from 0.89 s (3 named and 200
+random courses, one BLAS thread, load 4 on 2 shared cores), plans unchanged bit for bit.
+The plan reads neither the delay nor the motor lag, so :class:`DiffGCCourse` plans
+through :func:`course_plan`, which remembers plans per process: a planner for another
+delay reuses them.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -59,7 +72,7 @@ from quad2d_env.courses import Course
 from .course_tracking import CourseRows, check_course_observation
 from .diffgc import DEGREE, DiffGC, _basis, _flatness, _snap_gram, fastest_feasible, initial_derivatives, plan_min_snap
 
-__all__ = ["CoursePlan", "plan_course", "DiffGCCourse", "ALLOCATIONS"]
+__all__ = ["CoursePlan", "plan_course", "course_plan", "DiffGCCourse", "ALLOCATIONS", "PLAN_MEMO_SIZE"]
 
 ALLOCATIONS = ("common", "per_segment")
 _ORDERS = DEGREE + 1  # coefficients per segment and axis
@@ -111,37 +124,93 @@ def spline_coefficients(start: np.ndarray, waypoints: np.ndarray, durations: np.
     ``start``: ``(k, 2)`` derivatives 0..k-1 at t = 0 (k = 2 or 4); ``waypoints``: ``(n, 2)``;
     ``durations``: ``(n,)`` s. Through every waypoint, derivatives 1..6 continuous at the
     gates, at rest at the last; the KKT system of the equality-constrained QP.
+
+    The constraint rows (``_constraint_rows``: the order of the rows and every entry that does
+    not depend on the durations) are built once per ``(n, k)``; a call fills in the duration
+    ratios of the continuity rows and the cost blocks, with the same arithmetic as a
+    row-by-row build, so the system, hence the solution, is the same bit for bit.
     """
     n, k = len(waypoints), len(start)
     T = np.asarray(durations, dtype=float)
-    rows, rhs = [], []
-
-    def row(seg_terms: list[tuple[int, np.ndarray]], value) -> None:
-        r = np.zeros(n * _ORDERS)
-        for seg, b in seg_terms:
-            r[seg * _ORDERS : (seg + 1) * _ORDERS] += b
-        rows.append(r)
-        rhs.append(np.broadcast_to(value, (2,)))
-
+    template, continuity = _constraint_rows(n, k)
+    A = template.copy()
+    for i, rows in enumerate(continuity):
+        # Scaled by T_i^d: the rows stay of order one whatever the durations.
+        ratio = T[i] / T[i + 1]
+        scale = np.array([ratio**d for d in range(1, _CONTINUOUS + 1)])
+        A[rows, (i + 1) * _ORDERS : (i + 2) * _ORDERS] += -_AT_0[1:] * scale[:, None]
+    m = len(A)
+    b = np.zeros((m, 2))
     for d in range(k):
-        row([(0, _basis(0.0, d))], start[d] * T[0] ** d)
+        b[d] = start[d] * T[0] ** d
     for i in range(n - 1):
-        row([(i, _basis(1.0, 0))], waypoints[i])
-        row([(i + 1, _basis(0.0, 0))], waypoints[i])
-        for d in range(1, _CONTINUOUS + 1):
-            # Scaled by T_i^d: the rows stay of order one whatever the durations.
-            row([(i, _basis(1.0, d)), (i + 1, -_basis(0.0, d) * (T[i] / T[i + 1]) ** d)], 0.0)
-    row([(n - 1, _basis(1.0, 0))], waypoints[-1])
-    for d in range(1, 4):
-        row([(n - 1, _basis(1.0, d))], 0.0)
-    A, b = np.array(rows), np.array(rhs)
+        b[k + i * _ROWS_PER_GATE : k + i * _ROWS_PER_GATE + 2] = waypoints[i]
+    b[m - 4] = waypoints[-1]
     # Cost sum_i T_i^-7 c_i^T Q c_i (snap is d^4p/ds^4 / T^4, dt = T ds), scaled by the mean T^7.
     weights = (T.mean() / T) ** 7
-    H = np.kron(np.diag(weights), _Q)
-    m = len(A)
-    kkt = np.block([[2.0 * H, A.T], [A, np.zeros((m, m))]])
-    sol = np.linalg.solve(kkt, np.vstack([np.zeros((n * _ORDERS, 2)), b]))
-    return sol[: n * _ORDERS].reshape(n, _ORDERS, 2).transpose(0, 2, 1)
+    N = n * _ORDERS
+    kkt = np.zeros((N + m, N + m))
+    for i in range(n):  # 2 * kron(diag(weights), Q): its diagonal blocks (the others are zero)
+        kkt[i * _ORDERS : (i + 1) * _ORDERS, i * _ORDERS : (i + 1) * _ORDERS] = 2.0 * (weights[i] * _Q)
+    kkt[:N, N:] = A.T
+    kkt[N:, :N] = A
+    rhs = np.zeros((N + m, 2))
+    rhs[N:] = b
+    sol = np.linalg.solve(kkt, rhs)
+    return sol[:N].reshape(n, _ORDERS, 2).transpose(0, 2, 1)
+
+
+_AT_0 = np.array([_basis(0.0, d) for d in range(_CONTINUOUS + 1)])
+"""Row d: d^d/ds^d of [1, s, ..., s^7] at s = 0 (:func:`~policies.diffgc._basis`, computed once)."""
+_AT_1 = np.array([_basis(1.0, d) for d in range(_CONTINUOUS + 1)])
+"""Row d: the same at s = 1."""
+_AT_0.flags.writeable = _AT_1.flags.writeable = False
+_ROWS_PER_GATE = 2 + _CONTINUOUS  # position at both neighbouring segments, then derivatives 1 .. 6
+
+
+@functools.lru_cache(maxsize=256)
+def _constraint_rows(n: int, k: int) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """The constraint matrix of :func:`spline_coefficients` for ``n`` segments and ``k`` start orders,
+    less the duration ratios (zero there), and per gate i the indices of its continuity rows (the ratio
+    of orders 1 .. 6 goes into segment i + 1's block of these rows). Read-only: callers copy it."""
+    A = np.zeros((k + (n - 1) * _ROWS_PER_GATE + 4, n * _ORDERS))
+    row = 0
+
+    def put(seg: int, b: np.ndarray) -> None:
+        A[row, seg * _ORDERS : (seg + 1) * _ORDERS] += b
+
+    for d in range(k):
+        put(0, _AT_0[d])
+        row += 1
+    continuity = []
+    for i in range(n - 1):
+        put(i, _AT_1[0])
+        row += 1
+        put(i + 1, _AT_0[0])
+        row += 1
+        continuity.append(np.arange(row, row + _CONTINUOUS))
+        for d in range(1, _CONTINUOUS + 1):
+            put(i, _AT_1[d])
+            row += 1
+    put(n - 1, _AT_1[0])
+    row += 1
+    for d in range(1, 4):
+        put(n - 1, _AT_1[d])
+        row += 1
+    assert row == len(A)
+    A.flags.writeable = False
+    return A, tuple(continuity)
+
+
+@functools.lru_cache(maxsize=64)
+def _sample_basis(samples: int) -> tuple[np.ndarray, ...]:
+    """``_basis(linspace(0, 1, samples), k)`` for k = 0 .. 4: the fixed sample points of every segment
+    in :func:`_violation`, computed once per sample count (read-only)."""
+    s = np.linspace(0.0, 1.0, samples)
+    basis = tuple(_basis(s, k) for k in range(5))
+    for b in basis:
+        b.flags.writeable = False
+    return basis
 
 
 def _violation(
@@ -150,8 +219,8 @@ def _violation(
     """Largest excursion of the flatness throttles outside the limits along the plan, plus its excursion
     (m) outside the flight box around the waypoint in force, less ``_BOX_MARGIN`` (0: feasible)."""
     coef = spline_coefficients(start, waypoints, durations)
-    s = np.linspace(0.0, 1.0, samples)
-    d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in range(5)]
+    basis = _sample_basis(samples)
+    d = [np.einsum("sk,nak->nsa", basis[k], coef) / durations[:, None, None] ** k for k in range(5)]
     u = _flatness(d[1], d[2], d[3], d[4], config)["u"]
     lo, hi = config.throttle_limits
     box = np.asarray(config.flight_box) - _BOX_MARGIN
@@ -193,12 +262,7 @@ def plan_course(
     """
     if allocation not in ALLOCATIONS:
         raise ValueError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
-    if start == "auto":
-        plans = [
-            plan_course(state, waypoints, config, samples, tol, mode, allocation, sweeps) for mode in ("state", "free")
-        ]
-        return min(plans, key=lambda p: (not p.feasible, p.tf))
-    if start not in ("state", "free"):
+    if start not in ("auto", "state", "free"):
         raise ValueError(f"start must be 'auto', 'state' or 'free', got {start!r}")
     state = np.asarray(state, dtype=float)
     wp = np.asarray(waypoints, dtype=float)
@@ -208,8 +272,27 @@ def plan_course(
         raise ValueError(f"waypoints must be a finite (n, 2) array with n >= 1, got shape {wp.shape}")
     derivs = initial_derivatives(np.r_[0.0, 0.0, state[2:]], config)
     derivs[0] = state[:2]
-    derivs = derivs if start == "state" else derivs[:2]
-    legs = _leg_times(state, wp, config)
+    legs = _leg_times(state, wp, config)  # the same for both start modes: computed once
+    modes = ("state", "free") if start == "auto" else (start,)
+    plans = [
+        _allocate(derivs if mode == "state" else derivs[:2], wp, legs, config, samples, tol, allocation, sweeps)
+        for mode in modes
+    ]
+    return min(plans, key=lambda p: (not p.feasible, p.tf))
+
+
+def _allocate(
+    derivs: np.ndarray,
+    wp: np.ndarray,
+    legs: np.ndarray,
+    config: Quad2DConfig,
+    samples: int,
+    tol: float,
+    allocation: str,
+    sweeps: int,
+) -> CoursePlan:
+    """:func:`plan_course` for one start mode (``derivs``: the fixed start derivatives, ``legs``: the
+    stop-to-stop leg times): the time allocation, then the plan."""
 
     def violation(durations: np.ndarray) -> float:
         return _violation(derivs, wp, durations, config, samples)
@@ -242,6 +325,42 @@ def plan_course(
                 iterations += its
     coef = spline_coefficients(derivs, wp, durations)
     return CoursePlan(coef, durations, feasible, iterations, legs)
+
+
+PLAN_MEMO_SIZE = 4096
+"""Plans :func:`course_plan` keeps (least recently used dropped first)."""
+_plan_memo: OrderedDict[tuple, CoursePlan] = OrderedDict()
+
+
+def _plan_key(state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig, samples: int, allocation: str) -> tuple:
+    """Everything :func:`plan_course` reads, as bytes: the state, the waypoints, the physics
+    (:class:`~quad2d_env.config.QuadParams`), the throttle limits and the flight box, and the
+    options. Not the delay, the motor lag or ``dt``: the plan does not read them."""
+    state = np.asarray(state, dtype=float)
+    wp = np.asarray(waypoints, dtype=float)
+    physics = np.array([*dataclasses.astuple(config.params), *config.throttle_limits, *config.flight_box], dtype=float)
+    return state.tobytes(), wp.shape, wp.tobytes(), physics.tobytes(), samples, allocation
+
+
+def course_plan(
+    state: np.ndarray, waypoints: np.ndarray, config: Quad2DConfig, samples: int = 200, allocation: str = "per_segment"
+) -> CoursePlan:
+    """:func:`plan_course` (the other options at their defaults), remembered: a plan asked for again in
+    this process, with the same state, waypoints, physics, limits and options, is the one made before
+    (its arrays are read-only). :class:`DiffGCCourse` plans through it, so the course suite's planners
+    for the other delays reuse the plans of the first (within a process; its workers are forked)."""
+    key = _plan_key(state, waypoints, config, samples, allocation)
+    plan = _plan_memo.get(key)
+    if plan is not None:
+        _plan_memo.move_to_end(key)
+        return plan
+    plan = plan_course(state, waypoints, config, samples, allocation=allocation)
+    for array in (plan.coef, plan.durations, plan.stop_to_stop):
+        array.flags.writeable = False
+    _plan_memo[key] = plan
+    while len(_plan_memo) > PLAN_MEMO_SIZE:
+        _plan_memo.popitem(last=False)
+    return plan
 
 
 class DiffGCCourse(DiffGC):
@@ -298,8 +417,8 @@ class DiffGCCourse(DiffGC):
         state = np.concatenate([position, batch[:, 2:6]], axis=1)
         new = [i for i, plan in enumerate(self.plans) if plan is None]
         for i in new:
-            self.plans[i] = plan_course(
-                state[i], self.rows.courses[i].gates, self.config, self.samples, allocation=self.allocation
+            self.plans[i] = course_plan(
+                state[i], self.rows.courses[i].gates, self.config, self.samples, self.allocation
             )
         plans = self._planned()
         stack = self._stack

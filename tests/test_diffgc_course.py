@@ -1,11 +1,16 @@
 """DiffG&C through waypoints: the multi-segment minimum-snap spline, its time allocation, and the tracking."""
 
+import dataclasses
+from collections import OrderedDict
+from typing import cast
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from policies.diffgc import _basis, _coefficients, initial_derivatives
-from policies.diffgc_course import DiffGCCourse, _violation, plan_course, spline_coefficients
+from policies import diffgc_course
+from policies.diffgc import _basis, _coefficients, _flatness, _snap_gram, initial_derivatives
+from policies.diffgc_course import CoursePlan, DiffGCCourse, _violation, course_plan, plan_course, spline_coefficients
 from quad2d_env import Quad2DConfig
 from quad2d_env.courses import Course, named_course, random_course
 
@@ -145,3 +150,144 @@ def test_bad_input_is_refused():
     obs, _ = env.reset()
     with pytest.raises(ValueError, match="offsets"):
         other.act(obs)
+
+
+# --- caches: the fixed sample-point basis, the constraint rows, the plan memo -----------------------
+
+
+def _spline_row_by_row(start, waypoints, durations):
+    """spline_coefficients as first written: every row built from _basis, no cache."""
+    n, k = len(waypoints), len(start)
+    T = np.asarray(durations, dtype=float)
+    rows, rhs = [], []
+
+    def row(seg_terms, value):
+        r = np.zeros(n * 8)
+        for seg, b in seg_terms:
+            r[seg * 8 : (seg + 1) * 8] += b
+        rows.append(r)
+        rhs.append(np.broadcast_to(value, (2,)))
+
+    for d in range(k):
+        row([(0, _basis(0.0, d))], start[d] * T[0] ** d)
+    for i in range(n - 1):
+        row([(i, _basis(1.0, 0))], waypoints[i])
+        row([(i + 1, _basis(0.0, 0))], waypoints[i])
+        for d in range(1, 7):
+            row([(i, _basis(1.0, d)), (i + 1, -_basis(0.0, d) * (T[i] / T[i + 1]) ** d)], 0.0)
+    row([(n - 1, _basis(1.0, 0))], waypoints[-1])
+    for d in range(1, 4):
+        row([(n - 1, _basis(1.0, d))], 0.0)
+    A, b = np.array(rows), np.array(rhs)
+    H = np.kron(np.diag((T.mean() / T) ** 7), _snap_gram())
+    m = len(A)
+    kkt = np.block([[2.0 * H, A.T], [A, np.zeros((m, m))]])
+    sol = np.linalg.solve(kkt, np.vstack([np.zeros((n * 8, 2)), b]))
+    return sol[: n * 8].reshape(n, 8, 2).transpose(0, 2, 1)
+
+
+def _violation_uncached(start, waypoints, durations, config, samples):
+    """_violation as first written: the sample basis computed at every call."""
+    coef = _spline_row_by_row(start, waypoints, durations)
+    s = np.linspace(0.0, 1.0, samples)
+    d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in range(5)]
+    u = _flatness(d[1], d[2], d[3], d[4], config)["u"]
+    lo, hi = config.throttle_limits
+    outside = np.abs(d[0] - waypoints[:, None, :]) - (np.asarray(config.flight_box) - 2.0)
+    return float(max(0.0, lo - u.min(), u.max() - hi) + max(0.0, outside.max()))
+
+
+def test_cached_spline_and_violation_equal_the_uncached_ones_bit_for_bit():
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        n, k = int(rng.integers(1, 8)), int(rng.choice([2, 4]))
+        start, wp = rng.normal(size=(k, 2)) * 5, rng.normal(size=(n, 2)) * 10
+        T = np.exp(rng.normal(size=n)) * 3
+        assert np.array_equal(spline_coefficients(start, wp, T), _spline_row_by_row(start, wp, T))
+        assert _violation(start, wp, T, CFG, 200) == _violation_uncached(start, wp, T, CFG, 200)
+
+
+def test_cached_plan_equals_the_uncached_plan_bit_for_bit(monkeypatch):
+    cached = plan_course(START, WAYPOINTS, CFG)
+    monkeypatch.setattr(diffgc_course, "_violation", _violation_uncached)
+    monkeypatch.setattr(diffgc_course, "spline_coefficients", _spline_row_by_row)
+    uncached = plan_course(START, WAYPOINTS, CFG)
+    for name in ("coef", "durations", "stop_to_stop"):
+        assert np.array_equal(getattr(cached, name), getattr(uncached, name))
+    assert (cached.feasible, cached.iterations) == (uncached.feasible, uncached.iterations)
+
+
+def test_auto_start_is_the_faster_of_the_state_and_free_plans():
+    auto = plan_course(START, WAYPOINTS, CFG)
+    best = min((plan_course(START, WAYPOINTS, CFG, start=m) for m in ("state", "free")), key=lambda p: p.tf)
+    assert np.array_equal(auto.coef, best.coef) and np.array_equal(auto.durations, best.durations)
+
+
+class _ReadRecorder:
+    """A config that records which of its fields are read."""
+
+    def __init__(self, config):
+        self._config, self.read = config, set()
+
+    def __getattr__(self, name):
+        self.read.add(name)
+        return getattr(self._config, name)
+
+
+def test_plan_reads_only_the_config_fields_the_memo_keys_on():
+    config = _ReadRecorder(CFG)
+    plan_course(START, WAYPOINTS[:2], cast(Quad2DConfig, config), allocation="common")
+    assert config.read and config.read <= {"params", "throttle_limits", "flight_box"}
+
+
+def test_memo_key_ignores_the_delay_and_motor_lag_but_not_the_physics_limits_box_or_state():
+    def key(config, state=START):
+        return diffgc_course._plan_key(state, WAYPOINTS, config, 200, "per_segment")
+
+    assert key(dataclasses.replace(CFG, delay=0.018, motor_time_constant=0.02)) == key(CFG)
+    others = [
+        key(dataclasses.replace(CFG, params=CFG.params.scaled(mass=1.01))),
+        key(dataclasses.replace(CFG, throttle_limits=(0.05, 0.95))),
+        key(dataclasses.replace(CFG, flight_box=(20.0, 20.0))),
+        key(CFG, START + 1e-12),
+    ]
+    assert all(k != key(CFG) for k in others) and len(set(others)) == len(others)
+
+
+def test_plan_memo_keeps_at_most_its_size_dropping_the_least_recently_used(monkeypatch):
+    monkeypatch.setattr(diffgc_course, "_plan_memo", OrderedDict())
+    monkeypatch.setattr(diffgc_course, "PLAN_MEMO_SIZE", 2)
+    made = []
+
+    def fake_plan(state, waypoints, config, samples, allocation):
+        made.append(float(state[0]))
+        return CoursePlan(np.zeros((1, 2, 8)), np.ones(1), True, 0, np.ones(1))
+
+    monkeypatch.setattr(diffgc_course, "plan_course", fake_plan)
+    states = [np.r_[x, START[1:]] for x in (0.0, 1.0, 2.0)]
+    first = course_plan(states[0], WAYPOINTS, CFG)
+    course_plan(states[1], WAYPOINTS, CFG)
+    assert course_plan(states[0], WAYPOINTS, CFG) is first  # used again: now the most recent
+    course_plan(states[2], WAYPOINTS, CFG)  # drops states[1], the least recently used
+    assert len(diffgc_course._plan_memo) == 2 and made == [0.0, 1.0, 2.0]
+    assert course_plan(states[0], WAYPOINTS, CFG) is first
+    course_plan(states[1], WAYPOINTS, CFG)
+    assert made == [0.0, 1.0, 2.0, 1.0]
+    assert not first.durations.flags.writeable  # a remembered plan cannot be changed under its users
+
+
+def test_planner_for_another_delay_reuses_the_plan_and_flies_the_course_time_of_a_fresh_one(monkeypatch):
+    monkeypatch.setattr(diffgc_course, "_plan_memo", OrderedDict())
+    course = Course("short", WAYPOINTS, 0.4, START)
+    delayed = dataclasses.replace(CFG, delay=0.018)
+    first = DiffGCCourse(CFG, course)
+    _fly(course, first)
+    reusing = DiffGCCourse(delayed, course)
+    info, _ = _fly(course, reusing, delay=0.018)
+    assert reusing.plans[0] is first.plans[0]
+    monkeypatch.setattr(diffgc_course, "_plan_memo", OrderedDict())
+    fresh = DiffGCCourse(delayed, course)
+    fresh_info, _ = _fly(course, fresh, delay=0.018)
+    assert fresh.plans[0] is not first.plans[0]
+    assert np.array_equal(fresh.plans[0].coef, reusing.plans[0].coef)
+    assert info["completed"] and info["course_time"] == fresh_info["course_time"]
