@@ -58,9 +58,10 @@ def test_the_course_policy_flies_the_course_suites_batch(tiny_run):
 def test_course_checkpoints_are_chosen_on_validation_courses_by_completion_then_course_time(tiny_run):
     out, summary = tiny_run
     table = pd.read_csv(out / "checkpoint_selection.csv")
-    assert list(table.columns) == ["timesteps", "completion_rate", "mean_course_time_s"]
+    assert list(table.columns) == ["timesteps", "completion_rate", "mean_course_time_s", "waypoint_rate"]
     assert sorted(table.timesteps) == [512, 1024]
-    best = table.sort_values(["completion_rate", "mean_course_time_s"], ascending=[False, True], kind="stable").iloc[0]
+    order = ["completion_rate", "mean_course_time_s", "waypoint_rate"]
+    best = table.sort_values(order, ascending=[False, True, False], kind="stable").iloc[0]
     assert summary["selected_checkpoint_steps"] == best.timesteps
     assert "validation courses (random_course seeds 5000..5049)" in summary["selection"]
 

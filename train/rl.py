@@ -23,15 +23,19 @@ would outweigh the time cost. docs/history.md records the runs behind these defa
 ``--env waypoints``: the course environment ``Quad2DWaypoints-v0`` instead
 (``Quad2DWaypointsSB3VecEnv``, ``course="random"``, ``lookahead=1``: observations of 8),
 with its own rewards (time, power, failure, progress 1 per m toward the waypoint in
-force, 1 per gate passed and for completion) and no potential shaping unless
-``--shaping`` asks for it (toward the waypoint in force). Episodes: the suite's hold at
+force, 1 per gate passed and for completion) plus the same potential shaping as on the
+target, toward the waypoint in force (``--shaping`` 1.0, ``--shaping-near`` 1.0 by
+default; its potential is recomputed for the new waypoint after a gate, so a gate
+costs nothing). Without the shaping (``--shaping 0``) a 9M-step run passed every gate of
+the validation courses but circled the final stop at 1-2 m/s within 0.5 m and never
+arrived (the stop needs 0.1 m and 0.1 m/s, and only the time cost rewards it). Episodes: the suite's hold at
 the final stop (``hold_time`` 2 s) within :data:`COURSE_EPISODE_TIME` s. Each drone
 draws its courses from its own seeded stream, seeds ``COURSE_STREAM_SEED + seed + i``
 (a stream's first course is ``random_course`` of its seed, so the offset keeps the
 course suite's seeds 0..199 out of training). Checkpoints are compared on
 :data:`COURSE_VALIDATION_N` validation courses ``random_course(COURSE_VALIDATION_SEED + i)``
 flown as the course suite flies them (delay 0, 2 s hold, 90 s limit): most completed,
-then lowest mean course time; the summary reports the same on the named courses and
+then lowest mean course time, then most waypoints reached; the summary reports the same on the named courses and
 the suite's first ``--eval-n`` random courses.
 
 Observations and rewards are normalised by SB3's ``VecNormalize``
@@ -76,8 +80,8 @@ __all__ = ["train_rl", "load_rl_policy", "HYPERPARAMETERS", "ENVS", "select_chec
 ALGOS: dict[str, type[PPO] | type[SAC]] = {"ppo": PPO, "sac": SAC}
 ENVS = ("target", "waypoints")
 """``--env``: ``Quad2DTarget-v0`` (the default) or the course environment ``Quad2DWaypoints-v0``."""
-SHAPING_DEFAULTS = {"target": (1.0, 0.0, 1.0), "waypoints": (0.0, 0.0, 0.0)}
-"""(shaping, shaping_speed, shaping_near) per env when not given: the course env has its own progress reward."""
+SHAPING_DEFAULTS = {"target": (1.0, 0.0, 1.0), "waypoints": (1.0, 0.0, 1.0)}
+"""(shaping, shaping_speed, shaping_near) per env when not given (see the module docstring)."""
 COURSE_LOOKAHEAD = 1
 """Waypoint offsets the course policy observes."""
 COURSE_EPISODE_TIME = 30.0
@@ -243,10 +247,13 @@ def evaluate_courses(policy, courses: list) -> dict:
 
     flown = fly_courses(policy, course_flight_config(), courses)
     done = flown["completed"].to_numpy(dtype=bool)
+    waypoints = np.array([c.num_waypoints for c in courses])
     return {
         "eval_courses": len(courses),
         "completion_rate": float(done.mean()),
         "mean_course_time_s": float(flown["course_time"][done].mean()) if done.any() else None,
+        # gates passed and the stop held, as a share of the waypoints: what tells apart runs that complete nothing
+        "waypoint_rate": float(((flown["gates_passed"].to_numpy() + done) / waypoints).mean()),
     }
 
 
@@ -287,18 +294,20 @@ def select_checkpoint(
     courses (:func:`validation_courses`, :data:`COURSE_VALIDATION_N` by default).
 
     Best: highest success rate, then lowest median arrival time; on courses, highest
-    completion rate, then lowest mean course time. The last update is not always the
+    completion rate, then lowest mean course time, then (among checkpoints that complete
+    none) the highest share of waypoints reached. The last update is not always the
     best, so the run keeps all checkpoints and picks on starts that no reported number uses.
     Returns (model, observation statistics, one row per checkpoint).
     """
     courses = validation_courses(COURSE_VALIDATION_N if n is None else n) if env == "waypoints" else None
     rows: list[dict[str, Any]] = []
-    best: tuple[tuple[float, float], PPO | SAC, dict | None] | None = None
+    best: tuple[tuple[float, ...], PPO | SAC, dict | None] | None = None
     for steps, path in tqdm(_checkpoints(out, algo), desc="checkpoint selection", disable=not progress):
         norm_file = path.with_name(f"{algo}_vecnormalize_{steps}_steps.pkl")
         model = ALGOS[algo].load(path, device=device)
         norm = _obs_norm(VecNormalize.load(str(norm_file), venv)) if norm_file.is_file() else None
         policy = make_policy(model, algo, norm, env)
+        key: tuple[float, ...]
         if courses is not None:
             result = evaluate_courses(policy, courses)
             rows.append(
@@ -306,9 +315,10 @@ def select_checkpoint(
                     "timesteps": steps,
                     "completion_rate": result["completion_rate"],
                     "mean_course_time_s": result["mean_course_time_s"],
+                    "waypoint_rate": result["waypoint_rate"],
                 }
             )
-            key = (result["completion_rate"], -(result["mean_course_time_s"] or np.inf))
+            key = (result["completion_rate"], -(result["mean_course_time_s"] or np.inf), result["waypoint_rate"])
         else:
             result = evaluate_box(policy, Quad2DConfig(), VALIDATION_N if n is None else n, VALIDATION_SEED)
             rows.append(
@@ -453,7 +463,7 @@ def train_rl(
         selection = (
             f"best of the checkpoints on {COURSE_VALIDATION_N} validation courses "
             f"(random_course seeds {COURSE_VALIDATION_SEED}..{COURSE_VALIDATION_SEED + COURSE_VALIDATION_N - 1}): "
-            "completion rate, then mean course time"
+            "completion rate, then mean course time, then share of waypoints reached"
         )
         scores = {
             "eval": f"the named courses and random_course seeds 0..{eval_n - 1}, delay 0, 2 s hold",
@@ -541,9 +551,9 @@ def main(argv: list[str] | None = None) -> dict:
         help="target: Quad2DTarget-v0 (default); waypoints: Quad2DWaypoints-v0 on random courses",
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--shaping", type=float, default=None, help="default: 1.0 (target), 0 (waypoints)")
+    parser.add_argument("--shaping", type=float, default=None, help="default: 1.0")
     parser.add_argument("--shaping-speed", type=float, default=None, help="default: 0")
-    parser.add_argument("--shaping-near", type=float, default=None, help="default: 1.0 (target), 0 (waypoints)")
+    parser.add_argument("--shaping-near", type=float, default=None, help="default: 1.0")
     parser.add_argument("--no-normalize", action="store_true", help="train on raw observations and rewards")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--eval-n", type=int, default=100)
