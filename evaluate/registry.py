@@ -123,7 +123,8 @@ def course_factories(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig]
     * ``G&CNet(eps=0.2), gate to gate``: the shipped network flown to each waypoint in turn,
       stopping at each (its goal inputs, added with zero weights, ignore the pass velocity);
     * the goal-conditioned G&CNet (:data:`GOAL_GCNET`, when shipped) with the multi-phase
-      expert's pass velocities (planned once per course) and with the closed form (no solver);
+      expert's pass points and velocities (planned once per course) and with the closed form (no solver);
+    * ``PPO (course)``: SB3 PPO trained on the course environment (``policies/models/ppo_course``), when shipped;
     * ``DiffG&C``: multi-segment minimum snap through the waypoints.
     """
     import numpy as np
@@ -153,5 +154,8 @@ def course_factories(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig]
         out["G&CNet-goal(eps=0.2) + closed-form pass velocities"] = lambda cfg: WaypointPolicy(
             network, closed_form(cfg), dt=cfg.dt
         )
+    ppo_course = models / "ppo_course"
+    if (ppo_course / "model.zip").is_file():
+        out["PPO (course)"] = _ignoring_config(_rl, ppo_course, "PPO (course)")
     out["DiffG&C"] = lambda cfg: DiffGCCourse(cfg)
     return out

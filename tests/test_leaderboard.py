@@ -231,11 +231,15 @@ def test_the_delay_suites_box_is_the_sweeps_box_at_the_same_delay():
 @pytest.mark.slow
 def test_the_course_suite_flies_every_course_controller_and_writes_its_tables(tmp_path, capsys):
     from evaluate.leaderboard import main
+    from evaluate.registry import course_factories
 
     summary = main(["--suites", "course", "--course-n", "1", "--out", str(tmp_path)])
-    assert set(summary.policy) == {"G&CNet(eps=0.2), gate to gate", "DiffG&C"}
+    flown = set(course_factories())
+    assert set(summary.policy) == flown and {"G&CNet(eps=0.2), gate to gate", "DiffG&C"} <= flown
     assert set(summary.kind) == {"named", "random"} and set(summary.delay) == {0.0, 0.018}
-    assert (summary.completion == 100).all()
-    results = pd.read_csv(tmp_path / "course.csv")  # 2 policies x 2 delays x (3 named + 1 random) courses
-    assert len(results) == 16 and results.diffgc_time.notna().all() and results.gap.notna().all()
+    sure = summary[summary.policy.isin(["G&CNet(eps=0.2), gate to gate", "DiffG&C"])]
+    assert (sure.completion == 100).all()  # the two that complete every course of the board
+    results = pd.read_csv(tmp_path / "course.csv")  # policies x 2 delays x (3 named + 1 random) courses
+    assert len(results) == len(flown) * 2 * 4 and results.diffgc_time.notna().all()
+    assert results[results.completed].gap.notna().all()
     assert "Course time [s] on the named courses" in capsys.readouterr().out

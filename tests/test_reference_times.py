@@ -28,7 +28,7 @@ def test_the_shipped_times_are_package_data_named_as_the_cache():
     from importlib import resources
 
     folder = resources.files("evaluate").joinpath(references.SHIPPED)
-    names = sorted(p.name for p in folder.iterdir() if p.name.endswith(".csv"))
+    names = sorted(p.name for p in folder.iterdir() if p.name.startswith("expert_tf") and p.name.endswith(".csv"))
     starts = box_starts(Quad2DConfig(), BOX_N, 0)
     key = references._key(starts, Quad2DConfig())
     assert names == [f"expert_tf_eps{eps:g}_n{BOX_N}_{key:x}.csv" for eps in (0.2, 0.5)]
