@@ -105,13 +105,16 @@ class CourseDataSpec:
                 raise ValueError(f"starts file {self.starts} changed since this dataset was begun (sha256 {sha})")
             object.__setattr__(self, "starts_sha256", sha)
 
+    def course_seed(self, index: int) -> int:
+        """The ``random_course`` seed of problem ``index``."""
+        return self.seed + index if self.starts is None else int(_read_starts(self.starts)["seed"].iloc[index])
+
     def problem(self, index: int, config: Quad2DConfig) -> tuple[np.ndarray, np.ndarray, float]:
         """Problem ``index``: its absolute start state, the waypoints to fly through, and the course's radius."""
+        course = random_course(self.course_seed(index), config=config)
         if self.starts is None:
-            course = random_course(self.seed + index, config=config)
             return np.asarray(course.start), np.asarray(course.gates), course.radius
         row = _read_starts(self.starts).iloc[index]
-        course = random_course(int(row["seed"]), config=config)
         state = row[list(STATE_NAMES)].to_numpy(np.float64)
         return state, np.asarray(course.gates[int(row["gate"]) :]), course.radius
 
@@ -140,10 +143,7 @@ def course_rows(index: int, spec: CourseDataSpec, config: Quad2DConfig) -> tuple
     """Problem ``index``'s phases as dataset rows, or an empty frame and the cause of its failure."""
     start, gates, course_radius = spec.problem(index, config)
     radius = min(spec.plan_radius, course_radius)
-    if len(gates) == 1:  # only the stop is left: solve_course passes no gate, a radius does not apply
-        sol = solve_course(start, gates, spec.eps, spec.K, config=config)
-    else:
-        sol = solve_course(start, gates, spec.eps, spec.K, gate_radius=radius, config=config)
+    sol = solve_course(start, gates, spec.eps, spec.K, gate_radius=radius, config=config)
     if not sol.success or sol.trajectory is None:
         return pd.DataFrame(columns=_COLUMNS), f"{sol.status}: {sol.cause}"
     frames = []
@@ -190,8 +190,7 @@ def _solve_chunk(spec: CourseDataSpec, chunk: int, out: Path) -> int:
         if cause is None:
             frames.append(rows)
         else:
-            seed = spec.seed + i if spec.starts is None else int(_read_starts(spec.starts)["seed"].iloc[i])
-            failures.append({"course": i, "seed": seed, "cause": cause})
+            failures.append({"course": i, "seed": spec.course_seed(i), "cause": cause})
     data_path, fail_path = _paths(out, chunk)
     _write_parquet(fail_path, pd.DataFrame(failures, columns=["course", "seed", "cause"]))
     _write_parquet(data_path, pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=_COLUMNS))
