@@ -56,7 +56,14 @@ __all__ = [
     "DEFAULT_TF_BOUNDS",
     "FinalCondition",
     "REST",
+    "OCP_VERSION",
+    "solver_inputs",
 ]
+
+OCP_VERSION = 1
+"""The version of the expert's problem and solve: bump it whenever a change can move an answer
+(the problem, the transcription, the starts tried, the verification), so that every cache and
+shipped table keyed on it (:mod:`evaluate.expert_cache`) is solved again instead of read."""
 
 DEFAULT_TF_BOUNDS = (0.01, 30.0)
 """Final-time bounds, s: the paper's box needs ~1.4 to ~12 s."""
@@ -183,6 +190,20 @@ def _final(final: FinalCondition | None) -> FinalCondition | None:
 
 _DEFAULT_CONFIG = Quad2DConfig()
 _IDEAL: list = [None, None]  # (config, its ideal version): verify() is called with the same config
+
+
+def solver_inputs(config: Quad2DConfig) -> dict[str, Any]:
+    """What the expert reads of ``config``: the physics, the verification's control period and
+    substeps, the arrival criterion and the flight box (the course OCP's bounds). A cache of
+    expert answers keys on these; the other fields (delay, lag, rewards, hold, ...) reach no solve."""
+    return {
+        "params": dataclasses.asdict(config.params),
+        "dt": config.dt,
+        "substeps": config.substeps,
+        "arrival_radius": config.arrival_radius,
+        "arrival_speed": config.arrival_speed,
+        "flight_box": config.flight_box,
+    }
 
 
 def _check_config(config: Quad2DConfig) -> Quad2DConfig:
