@@ -65,6 +65,8 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
 
 from quad2d_env.config import PAPER_INITIAL_BOX
 
@@ -89,10 +91,21 @@ __all__ = [
     "FORMAT",
     "Interrupted",
     "check_out",
+    "check_not_shipped",
     "dataset_status",
     "final_velocity",
     "data_columns",
 ]
+
+
+def check_not_shipped(out: str | Path) -> None:
+    """``ValueError`` if ``out`` lies in the package's shipped models folder (``policies/models``):
+    a dataset (hundreds of megabytes) there lands among the networks the package ships and git tracks,
+    and its manifest.json in the folder itself would ship as package data."""
+    models = Path(str(resources.files("policies").joinpath("models"))).resolve()
+    where = Path(out).resolve()
+    if where == models or models in where.parents:
+        raise ValueError(f"{out} lies in the shipped models folder {models}; write datasets elsewhere, e.g. data/")
 
 
 def _parse_box(text: str | None) -> tuple:
@@ -152,6 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.workers is not None and a.workers < 1:
         p.error(f"--workers must be >= 1, got {a.workers}")
     try:  # before any work: the command's own errors name the option
+        check_not_shipped(a.out)
         check_out(a.out, spec)
     except (ValueError, json.JSONDecodeError) as exc:
         p.error(f"--out: {exc}")
