@@ -28,7 +28,8 @@ Row ``traj_id`` is ``16 * i + phase`` (courses have at most 16 waypoints); ``cou
 and ``phase`` are columns too. :func:`load_course_splits` splits 80/10/10 by course, so
 no course has phases in two splits. Courses are solved in chunks of ``chunk`` (one
 Parquet file each, written whole or not at all): a killed run, started again with the
-same command, solves only the chunks not yet written. A course that does not solve is
+same command, solves only the chunks not yet written; a folder holding a dataset of other
+settings is refused, naming the options that differ. A course that does not solve is
 recorded in the chunk's failures file with its cause, and never written as data.
 """
 
@@ -57,7 +58,15 @@ from .dataset_files import _write_parquet
 from .dataset_read import split_ids
 from .dataset_spec import DATA_COLUMNS, FINAL_VELOCITY_COLUMNS
 
-__all__ = ["FORMAT", "CourseDataSpec", "course_rows", "make_course_data", "load_course_splits", "is_course_data"]
+__all__ = [
+    "FORMAT",
+    "CourseDataSpec",
+    "course_rows",
+    "make_course_data",
+    "load_course_splits",
+    "is_course_data",
+    "check_out",
+]
 
 FORMAT = "quad2d-course-dataset/1"
 PHASES_PER_COURSE = 16
@@ -131,7 +140,12 @@ _STARTS_CACHE: dict[str, pd.DataFrame] = {}
 
 def _read_starts(path: str) -> pd.DataFrame:
     if path not in _STARTS_CACHE:
-        table = pd.read_parquet(path)
+        if not Path(path).is_file():
+            raise ValueError(f"no starts file at {path} (a Parquet table of seed, gate and the state)")
+        try:
+            table = pd.read_parquet(path)
+        except (OSError, ValueError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+            raise ValueError(f"starts file {path} is not a readable Parquet table: {exc}") from None
         missing = {"seed", "gate", *STATE_NAMES} - set(table.columns)
         if missing:
             raise ValueError(f"starts file {path} lacks the columns {sorted(missing)}")
@@ -203,20 +217,63 @@ def _manifest(spec: CourseDataSpec, params: QuadParams) -> dict:
     return {**body, "eps": spec.eps, "seed": spec.seed, "content_key": key}
 
 
+_OPTIONS = {
+    "courses": "--courses",
+    "eps": "--eps",
+    "seed": "--seed",
+    "plan_radius": "--plan-radius",
+    "K": "--K",
+    "chunk": "--chunk",
+    "starts": "--starts",
+    "starts_sha256": "the --starts file's sha256",
+}
+"""The command's option of each :class:`CourseDataSpec` field, to name what differs from a dataset on disk."""
+
+
+def _differences(old: dict, new: dict) -> list[str]:
+    """What differs between the manifest ``old`` on disk and ``new`` asked for, as the options that set it."""
+    there, here = old.get("spec") or {}, new["spec"]
+    named = [f"{_OPTIONS.get(k, k)} {there.get(k)} there, {here.get(k)} here" for k in here if there.get(k) != here[k]]
+    p_there, p_here = old.get("params") or {}, new["params"]
+    return named + [
+        f"the drone's {k} {p_there.get(k)} there, {p_here[k]} here (quad2d_env.config.QuadParams)"
+        for k in p_here
+        if p_there.get(k) != p_here[k]
+    ]
+
+
+def check_out(out: str | Path, spec: CourseDataSpec) -> None:
+    """``ValueError`` unless ``out`` can become a folder or holds (part of) the course dataset ``spec``:
+    checked before any work, so that a refused run writes nothing."""
+    out = Path(out)
+    on_disk = next(p for p in (out, *out.parents) if p.exists())
+    if not on_disk.is_dir():
+        raise ValueError(f"{on_disk} is a file, not a dataset folder")
+    path = out / "manifest.json"
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"{path} is unreadable ({exc}); choose another --out or remove it") from None
+    if old.get("format") != FORMAT:
+        raise ValueError(
+            f"{out} holds a dataset of format {old.get('format')!r}, not a course dataset; choose another --out"
+        )
+    differ = _differences(old, _manifest(spec, Quad2DConfig().params))
+    if differ:
+        raise ValueError(
+            f"{out} holds a course dataset of another spec: {'; '.join(differ)}. Rerun with its settings"
+            " to resume it, or choose another --out"
+        )
+
+
 def make_course_data(spec: CourseDataSpec, out: str | Path, workers: int = 1, progress: bool = True) -> dict:
     """Solve every chunk of ``spec`` not yet in ``out`` (resumable); returns the manifest with its counts."""
     out = Path(out)
+    check_out(out, spec)
     manifest = _manifest(spec, Quad2DConfig().params)
     path = out / "manifest.json"
-    if path.exists():
-        old = json.loads(path.read_text())
-        if {k: old.get(k) for k in ("format", "spec", "params")} != {
-            k: manifest[k] for k in ("format", "spec", "params")
-        }:
-            raise ValueError(
-                f"{out} holds a course dataset of another spec ({old.get('spec')}); "
-                f"choose another --out or remove it (asked for {manifest['spec']})"
-            )
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({**manifest, "complete": False}, indent=2))
     todo = [c for c in range(spec.n_chunks) if not _paths(out, c)[0].exists()]
@@ -275,6 +332,26 @@ def load_course_splits(path: str | Path, seed: int = 0) -> tuple[dict[str, pd.Da
     return splits, manifest
 
 
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The options that name files and counts, checked before the spec reads the starts (``parser.error``)."""
+    from .dataset import check_not_shipped
+
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    try:
+        check_not_shipped(args.out)
+    except ValueError as exc:
+        parser.error(f"--out: {exc}")
+    if args.starts is None:
+        return
+    try:
+        rows = len(_read_starts(str(args.starts)))
+    except ValueError as exc:
+        parser.error(f"--starts: {exc}")
+    if rows != args.courses:
+        parser.error(f"--starts {args.starts} has {rows} rows but --courses is {args.courses}: one problem per row")
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m expert.course_data")
     parser.add_argument("--courses", type=int, required=True, help="random courses to solve")
@@ -291,6 +368,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    _check_args(parser, args)
     try:
         spec = CourseDataSpec(
             args.courses,
@@ -303,8 +381,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
         )
     except ValueError as exc:
         parser.error(str(exc))
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1, got {args.workers}")
+    try:
+        check_out(args.out, spec)
+    except ValueError as exc:
+        parser.error(f"--out: {exc}")
     manifest = make_course_data(spec, args.out, args.workers)
     print(json.dumps(manifest["counts"]))
     return manifest
