@@ -21,7 +21,9 @@ a hash of the data (the datasets' manifests, the DAgger labels files, the
 afresh instead). Refused unless a flag says otherwise: an incomplete dataset
 (``--allow-incomplete``, which records the true counts), an existing model at
 ``--out`` (``--overwrite``), and an ``--init`` network made for another eps
-than the data's (``--allow-mixed-eps``).
+than the data's (``--allow-mixed-eps``). Refused outright: data that end at a velocity (a
+final-velocity or course dataset, as its manifest says) without ``--goal``, since a network
+that cannot see the goal would learn to stop where those trajectories fly through.
 
     python -m train.bc --data data/eps0.2 --out policies/models/gcnet_eps0.2 --epochs 30 --seed 0
 """
@@ -44,7 +46,7 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from policies.gcnet import GOAL_NAMES, GCNet, GCNetConfig, input_names, model_files, save_gcnet
+from policies.gcnet import ACTIVATION_NAMES, GOAL_NAMES, GCNet, GCNetConfig, input_names, model_files, save_gcnet
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 from train.hold_labels import HoldLabels, HoverRegulator, hold_pairs, relabel
 
@@ -552,11 +554,70 @@ def check_common_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
     for folder in args.data:
         if not (folder / "manifest.json").is_file():
             parser.error(f"--data: no expert dataset at {folder} (expected {folder / 'manifest.json'})")
+    _check_data_kind(parser, args)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        parser.error(
+            "--device cuda: torch sees no CUDA device here; pass --device cpu (or auto: CUDA where there is one)"
+        )
     for labels_path in args.dagger_labels or ():
         if not labels_path.is_file():
             parser.error(f"--dagger-labels: no labels file at {labels_path}")
     if args.dagger_rounds is not None and args.dagger_rounds < 1:
         parser.error(f"--dagger-rounds must be >= 1, got {args.dagger_rounds}")
+
+
+def _goal_data(folder: Path) -> str | None:
+    """What makes the dataset at ``folder`` end at a velocity other than rest (its manifest says), or None."""
+    from expert.course_data import FORMAT as COURSE_FORMAT
+
+    manifest = json.loads((folder / "manifest.json").read_text())
+    if manifest.get("format") == COURSE_FORMAT:
+        return "a course dataset (python -m expert.course_data): its phases end at the gates' pass velocities"
+    final_speed = (manifest.get("spec") or {}).get("final_speed")
+    if final_speed is not None:
+        return f"a final-velocity dataset (python -m expert.dataset --final-speed {' '.join(map(str, final_speed))})"
+    return None
+
+
+def _check_data_kind(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse data that end at a velocity for a network without the goal inputs: a 6-input network
+    cannot see the velocity to arrive with, so it would learn an average of flying through and stopping."""
+    if getattr(args, "goal", False):
+        return
+    fix = "pass --goal" if hasattr(args, "goal") else "this command trains stop networks only"
+    for folder in args.data:
+        try:
+            kind = _goal_data(folder)
+        except (ValueError, OSError) as exc:  # json.JSONDecodeError is a ValueError
+            parser.error(f"--data: the manifest of {folder} is unreadable: {exc}")
+        if kind is not None:
+            parser.error(
+                f"--data {folder} is {kind}; a network without the goal inputs cannot see the velocity to arrive with: {fix}"
+            )
+
+
+def _check_out(parser: argparse.ArgumentParser, out: Path, overwrite: bool) -> None:
+    """``--out`` is a model path prefix whose folder can exist and that holds no model (unless ``overwrite``)."""
+    if out.is_dir():
+        parser.error(f"--out {out} is a directory; give a model path prefix such as {out / 'gcnet'}")
+    # The first ancestor on disk must be a folder, else the checkpoint's mkdir fails after the data are loaded.
+    on_disk = next(p for p in out.parents if p.exists())
+    if not on_disk.is_dir():
+        parser.error(f"--out {out}: {on_disk} is a file, not a folder the model can be written in")
+    weights_out, meta_out = model_files(out)
+    if (weights_out.exists() or meta_out.exists()) and not overwrite:
+        parser.error(f"--out: a model exists at {weights_out}; pass --overwrite to replace it")
+
+
+def _check_init(parser: argparse.ArgumentParser, args: argparse.Namespace, init: GCNet) -> None:
+    """The ``--init`` network fits ``--goal`` and ``--hidden`` (checked before the data are loaded)."""
+    if len(input_names(init.config)) > len(STATE_NAMES) and not args.goal:
+        parser.error(f"--init {args.init} reads the goal inputs {list(GOAL_NAMES)}; pass --goal to fine-tune it")
+    old = init.config.hidden
+    if args.hidden and (len(args.hidden) != len(old) or any(h < o for h, o in zip(args.hidden, old))):
+        parser.error(
+            f"--hidden {args.hidden}: with --init, the widths must keep the depth of {list(old)} and be no narrower"
+        )
 
 
 def load_init(parser: argparse.ArgumentParser, path: Path) -> GCNet:
@@ -609,7 +670,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         help=f"hidden layer widths (default {' '.join(map(str, BCConfig.hidden))}); with --init,"
         " wider layers than the loaded network's widen it, computing the same function",
     )
-    parser.add_argument("--activation", default=BCConfig.activation)
+    parser.add_argument("--activation", default=BCConfig.activation, choices=ACTIVATION_NAMES)
     parser.add_argument(
         "--asinh-scales",
         type=float,
@@ -740,12 +801,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         parser.error("--goal with --dagger-labels: the labels of train.gcnet_dagger have no goal velocity")
     if args.dagger_labels is None and (args.dagger_rounds is not None or args.label_weight != 1):
         parser.error("--dagger-rounds and --label-weight need --dagger-labels")
-    weights_out, meta_out = model_files(args.out)
-    if args.out.is_dir():
-        parser.error(f"--out {args.out} is a directory; give a model path prefix such as {args.out / 'gcnet'}")
-    if (weights_out.exists() or meta_out.exists()) and not args.overwrite:
-        parser.error(f"--out: a model exists at {weights_out}; pass --overwrite to replace it")
+    _check_out(parser, args.out, args.overwrite)
     init = None if args.init is None else load_init(parser, args.init)
+    if init is not None:
+        _check_init(parser, args, init)
     hidden = tuple(args.hidden) if args.hidden else (init.config.hidden if init is not None else BCConfig.hidden)
     config = BCConfig(
         epochs=args.epochs,
