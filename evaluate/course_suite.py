@@ -26,15 +26,13 @@ Per row (policy, delay, course):
   policy is faster where it completed and DiffG&C did not, or both did and it
   arrived first. DiffG&C is flown once per delay whether or not it is in ``policies``.
 
-The expert's times are cached as one CSV per course in
-:func:`evaluate.workspace.cache_dir` (``course_optimum/``), keyed by the course, eps,
-K and the arrival criterion, as :mod:`evaluate.references` caches the single-target
-times: a new random course costs one solve (seconds), a rerun none. On a cache miss the
-shipped optimum is read where it has the same key (``evaluate/reference_times/course_optimum_*.csv``:
-eps 0.2, K 81, gates within their radius, the named courses and random seeds 0-199,
-written by ``python -m evaluate.course_suite --write-optimum``); the first use of a shipped
-file in a process solves :data:`SPOT_CHECKS` of its courses again and, if any differs, warns
-and solves every course instead. A course it does not hold is solved and cached.
+The expert's times go through :mod:`evaluate.expert_cache`, as the box suite's do: one cache
+file per course, keyed on its start, waypoints in order and radius, eps, K and everything the
+expert reads, so a new random course costs one solve (seconds), a rerun none. On a cache miss
+the shipped optimum is read where it holds the key (``evaluate/reference_times/``
+:data:`SHIPPED_OPTIMUM`: eps 0.2, K 81, gates within their radius, the named courses and random
+seeds 0-199, written by ``python -m evaluate.course_suite --write-optimum``), content-hashed
+and spot-checked against the expert on first use; a course it does not hold is solved and cached.
 
 The flights are cells of (policy, delay, :data:`CHUNK` courses) run in ``workers`` processes
 (:func:`evaluate.suites.run_cells`, BLAS on one thread: a batch of 200 drones on a
@@ -45,6 +43,7 @@ courses are split the same way whatever ``workers`` is, so the tables do not dep
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -59,6 +58,7 @@ from quad2d_env.course_episode import CourseEpisodes
 from quad2d_env.courses import NAMED_COURSES, Course, random_course
 
 from . import suites as S
+from .expert_cache import SHIPPED_FOLDER, ExpertTable, item_key, lookup, write_shipped
 from .suites import HOLD, with_hold
 from .workspace import cache_dir, require_repository
 
@@ -72,6 +72,7 @@ __all__ = [
     "fly_courses",
     "course_optimum",
     "write_optimum",
+    "course_keys",
     "SHIPPED_OPTIMUM",
 ]
 
@@ -88,11 +89,7 @@ SHIPPED_OPTIMUM = "course_optimum_eps0.2_K81.csv"
 """The shipped optimum in ``evaluate/reference_times`` (see the module docstring)."""
 SHIPPED_N = 200
 """Random courses (seeds 0 ..) in the shipped optimum, after the named ones."""
-SPOT_CHECKS = 3
-"""Courses of a shipped optimum solved again on its first use in a process."""
 _OPTIMUM_COLUMNS = ["course", "solved", "optimal_time", "optimal_total", "stop_to_stop_time"]
-_checked: dict[str, bool] = {}
-"""Shipped files spot-checked in this process: True where they matched the expert."""
 
 
 CoursePolicyFactory = Callable[[Quad2DConfig], object]
@@ -174,11 +171,14 @@ def fly_courses(
     )
 
 
-def _course_key(course: Course, eps: float, K: int, config: Quad2DConfig) -> int:
-    values = np.concatenate(
-        [course.start, course.gates.ravel(), [course.radius, eps, K, config.arrival_radius, config.arrival_speed]]
-    )
-    return int(pd.util.hash_array(np.round(values, 12)).sum() % (2**61))
+def course_keys(courses: Sequence[Course], eps: float, K: int, config: Quad2DConfig) -> list[str]:
+    """The cache key of each course's optimum (:func:`evaluate.expert_cache.item_key`): its start, waypoints
+    in order and radius, eps, K, and everything the expert reads (not its name)."""
+    settings = {"eps": float(eps), "K": int(K), "gates": True}
+    return [
+        item_key("course_optimum", config, settings, {"start": c.start, "waypoints": c.gates, "radius": c.radius})
+        for c in courses
+    ]
 
 
 def _optimal_arrival(solution, config: Quad2DConfig) -> float:
@@ -212,79 +212,14 @@ def _solve_rows(courses: Sequence[Course], eps: float, K: int, config: Quad2DCon
     return [_solve_row(c, eps, K, config) for c in courses]
 
 
-def _solve_all(
-    courses: Sequence[Course], eps: float, K: int, config: Quad2DConfig, workers: int, progress: bool
-) -> list[dict]:
-    """Solve every course, in ``workers`` forked processes (chunks of courses; each solve is independent)."""
-    from tqdm.auto import tqdm
-
-    courses = list(courses)
-    bar = tqdm(total=len(courses), desc=f"course optimum (eps={eps:g})", disable=not progress, unit="course")
-    size = max(1, min(5, -(-len(courses) // (4 * max(workers, 1)))))
-    chunks = [courses[i : i + size] for i in range(0, len(courses), size)]
-    rows: list[dict] = []
-    if workers <= 1 or len(chunks) <= 1:
-        for chunk in chunks:
-            rows += _solve_rows(chunk, eps, K, config)
-            bar.update(len(chunk))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        n = len(chunks)
-        with ProcessPoolExecutor(min(workers, n), mp_context=mp.get_context("fork")) as pool:
-            for part in pool.map(_solve_rows, chunks, [eps] * n, [K] * n, [config] * n):
-                rows += part
-                bar.update(len(part))
-    bar.close()
-    return rows
-
-
-def _shipped_tables() -> dict[str, pd.DataFrame]:
-    """The shipped optimum files (``evaluate/reference_times/course_optimum*.csv``), by file name, indexed by key."""
-    from importlib import resources
-
-    folder = resources.files("evaluate").joinpath("reference_times")
-    tables = {}
-    for entry in sorted(folder.iterdir(), key=lambda e: e.name):
-        if entry.name.startswith("course_optimum") and entry.name.endswith(".csv") and entry.is_file():
-            with entry.open("r") as fh:
-                tables[entry.name] = pd.read_csv(fh, dtype={"key": str}).set_index("key")
-    return tables
-
-
-def _rows_match(a: Mapping, b: Mapping) -> bool:
-    numbers = ["optimal_time", "optimal_total", "stop_to_stop_time"]
-    x, y = np.array([a[c] for c in numbers], float), np.array([b[c] for c in numbers], float)
-    return bool(a["solved"]) == bool(b["solved"]) and np.allclose(x, y, rtol=1e-6, atol=1e-6, equal_nan=True)
-
-
-def _from_shipped(
-    courses: Sequence[Course], keys: Sequence[str], eps: float, K: int, config: Quad2DConfig
-) -> dict[int, dict]:
-    """Rows of the shipped optimum for the courses it holds, by index into ``courses``; a file whose
-    spot checks (its first use in this process) differ from the expert gives none, with a warning."""
-    import warnings
-
-    found: dict[int, dict] = {}
-    for name, table in _shipped_tables().items():
-        hits = [i for i, k in enumerate(keys) if k in table.index and i not in found]
-        if not hits:
-            continue
-        rows = {i: {**table.loc[keys[i]].to_dict(), "course": courses[i].name} for i in hits}
-        if name not in _checked:
-            picks = [hits[j] for j in np.unique(np.linspace(0, len(hits) - 1, SPOT_CHECKS).round().astype(int))]
-            fresh = {i: _solve_row(courses[i], eps, K, config) for i in picks}
-            _checked[name] = all(_rows_match(fresh[i], rows[i]) for i in picks)
-            if not _checked[name]:
-                warnings.warn(
-                    f"the shipped course optimum {name} does not match the expert on "
-                    f"{[courses[i].name for i in picks]}: solving every course",
-                    stacklevel=3,
-                )
-        if _checked[name]:
-            found.update(rows)
-    return found
+def _optimum_table(eps: float, K: int, config: Quad2DConfig) -> ExpertTable:
+    return ExpertTable(
+        kind="course_optimum",
+        columns=tuple(_OPTIMUM_COLUMNS),
+        solve=functools.partial(_solve_rows, eps=eps, K=K, config=config),
+        numbers=("solved", "optimal_time", "optimal_total", "stop_to_stop_time"),
+        desc=f"course optimum (eps={eps:g})",
+    )
 
 
 def course_optimum(
@@ -299,37 +234,18 @@ def course_optimum(
     workers: int = 1,
 ) -> pd.DataFrame:
     """The multi-phase expert per course: ``course``, ``optimal_time`` (first arrival), ``optimal_total`` (at rest),
-    ``stop_to_stop_time`` (nan where it failed) and ``solved``.
+    ``stop_to_stop_time`` (nan where it failed), ``solved`` and the row's ``source``.
 
     Read from the cache (one file per course), else from the shipped optimum (``shipped=False``:
     never), else solved (in ``workers`` processes) and cached; see the module docstring.
     """
     courses = list(courses)
-    folder = None if cache is None else (cache_dir() if cache == "default" else Path(cache)) / "course_optimum"
-    keys = [f"{_course_key(c, eps, K, config):x}" for c in courses]
-    paths = [None if folder is None else folder / f"{c.name}_eps{eps:g}_K{K}_{k}.csv" for c, k in zip(courses, keys)]
-    rows: dict[int, dict] = {}
-    for i, path in enumerate(paths):
-        if path is not None and path.is_file():
-            rows[i] = pd.read_csv(path).iloc[0].to_dict()
-    missing = [i for i in range(len(courses)) if i not in rows]
-    new: dict[int, dict] = {}
-    if shipped and missing:
-        new.update(_from_shipped([courses[i] for i in missing], [keys[i] for i in missing], eps, K, config))
-        new = {missing[j]: row for j, row in new.items()}
-    unsolved = [i for i in missing if i not in new]
-    if unsolved:
-        solved = _solve_all([courses[i] for i in unsolved], eps, K, config, workers, progress)
-        new.update(zip(unsolved, solved))
-    for i, row in new.items():
-        path = paths[i]
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            pd.DataFrame([{c: row[c] for c in _OPTIMUM_COLUMNS}]).to_csv(path, index=False)
-    rows.update(new)
-    table = pd.DataFrame([rows[i] for i in range(len(courses))], columns=_OPTIMUM_COLUMNS)
+    folder = None if cache is None else (cache_dir() if cache == "default" else Path(cache))
+    names = [SHIPPED_OPTIMUM] if shipped else []
+    keys = course_keys(courses, eps, K, config)
+    table = lookup(_optimum_table(float(eps), int(K), config), courses, keys, folder, names, workers, progress)
     table["solved"] = table["solved"].astype(bool)
-    table["course"] = [c.name for c in courses]  # a cached file keeps the name it was written with
+    table["course"] = [c.name for c in courses]  # the key ignores the name: a stored row keeps the one it was made with
     return table
 
 
@@ -341,14 +257,13 @@ def write_optimum(
     config = Quad2DConfig()
     courses = suite_courses(n_random, seed, config)
     table = course_optimum(courses, eps, K, config, cache=None, progress=True, shipped=False, workers=workers)
-    table.insert(1, "key", [f"{_course_key(c, eps, K, config):x}" for c in courses])
+    table = table.drop(columns="source")
+    table.insert(1, "key", course_keys(courses, eps, K, config))
     table.insert(2, "eps", eps)
     table.insert(3, "K", K)
-    folder = require_repository("python -m evaluate.course_suite --write-optimum") / "evaluate" / "reference_times"
+    folder = require_repository("python -m evaluate.course_suite --write-optimum") / "evaluate" / SHIPPED_FOLDER
     name = SHIPPED_OPTIMUM if (eps, K) == (COURSE_EPS, 81) else f"course_optimum_eps{eps:g}_K{K}.csv"
-    path = folder / name
-    table.to_csv(path, index=False)
-    return path
+    return write_shipped(folder / name, table)
 
 
 def _fly_cell(make: CoursePolicyFactory, config: Quad2DConfig, courses: list[Course]) -> tuple[pd.DataFrame, object]:

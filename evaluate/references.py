@@ -5,14 +5,18 @@
   under the cost it was trained on (its eps), as in the paper's tracking error.
 * The optimality gap of a policy with an eps compares against the expert's t_f.
 
-Expert solves are cached as CSV in :func:`evaluate.workspace.cache_dir` (``$QUAD2D_CACHE``,
-else ``outputs/cache`` in the checkout), keyed by the starts and eps, so reruns of the
-leaderboard do not solve again.
+Expert solves go through :mod:`evaluate.expert_cache` (in :func:`evaluate.workspace.cache_dir`:
+``$QUAD2D_CACHE``, else ``outputs/cache`` in the checkout), one file per start keyed on the start,
+eps and everything the expert reads, so reruns of the leaderboard do not solve again; the
+leaderboard's box starts are shipped solved (``evaluate/reference_times/expert_tf_*.csv``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import argparse
+import functools
+import os
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +25,18 @@ import pandas as pd
 from policies.diffgc import DiffGC, plan_min_snap
 from quad2d_env.config import Quad2DConfig
 
+from .expert_cache import SHIPPED_FOLDER, ExpertTable, item_key, lookup, shipped_names, write_shipped
 from .suites import box_starts
-from .workspace import cache_dir
+from .workspace import cache_dir, require_repository
 
-__all__ = ["reference_trajectory", "optimal_tf_for_box", "expert_tf", "relative_start"]
+__all__ = [
+    "reference_trajectory",
+    "optimal_tf_for_box",
+    "expert_tf",
+    "relative_start",
+    "start_keys",
+    "write_shipped_box_times",
+]
 
 
 def relative_start(start: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -63,19 +75,12 @@ def _optimal_arrival(result, config: Quad2DConfig) -> float:
     return arrival_time(t, x, (0.0, 0.0), config.arrival_radius, config.arrival_speed)
 
 
-SHIPPED = "reference_times"
-"""The package folder of shipped :func:`expert_tf` tables (the leaderboard's box starts, seed 0, both eps),
-named as in the cache; each is spot-checked against the expert before use (:data:`SPOT_CHECKS`)."""
-SPOT_CHECKS = 3
-"""Starts of a shipped table solved again on first use; a mismatch means the expert changed: all are solved."""
+BOX_TABLE_PREFIX = "expert_tf_"
+"""Shipped :func:`expert_tf` tables in ``evaluate/reference_times`` (:mod:`evaluate.expert_cache`): the
+leaderboard's box starts (seed 0), both eps, written by ``python -m evaluate.references --write-shipped``."""
 
 
-def _key(starts: np.ndarray, config: Quad2DConfig) -> int:
-    values = np.append(starts.ravel(), [config.arrival_radius, config.arrival_speed])
-    return int(pd.util.hash_array(np.round(values, 12)).sum() % (2**61))
-
-
-def _solve_rows(starts: np.ndarray, eps: float, config: Quad2DConfig) -> list[dict]:
+def _solve_rows(starts: Sequence[np.ndarray], eps: float, config: Quad2DConfig) -> list[dict]:
     from expert.quadrotor_ocp import solve_one
 
     rows = []
@@ -87,51 +92,22 @@ def _solve_rows(starts: np.ndarray, eps: float, config: Quad2DConfig) -> list[di
     return rows
 
 
-def _solve(starts: np.ndarray, eps: float, config: Quad2DConfig, progress: bool, workers: int) -> pd.DataFrame:
-    """Solve every start, in ``workers`` processes (chunks of starts; each solve is independent)."""
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=len(starts), desc=f"expert t_f (eps={eps:g})", disable=not progress, unit="solve")
-    size = max(1, min(10, -(-len(starts) // (4 * max(workers, 1)))))  # several chunks per worker, at most 10 starts
-    chunks = [starts[i : i + size] for i in range(0, len(starts), size)]
-    rows: list[dict] = []
-    if workers <= 1 or len(chunks) <= 1:
-        for chunk in chunks:
-            rows += _solve_rows(chunk, eps, config)
-            bar.update(len(chunk))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
-            for chunk_rows in pool.map(_solve_rows, chunks, [eps] * len(chunks), [config] * len(chunks)):
-                rows += chunk_rows
-                bar.update(len(chunk_rows))
-    bar.close()
-    return pd.DataFrame(rows, columns=["tf", "arrival"])
+def _box_table(eps: float, config: Quad2DConfig) -> ExpertTable:
+    return ExpertTable(
+        kind="expert_tf",
+        columns=("tf", "arrival"),
+        solve=functools.partial(_solve_rows, eps=eps, config=config),
+        numbers=("tf", "arrival"),
+        desc=f"expert t_f (eps={eps:g})",
+    )
 
 
-def _shipped(name: str, starts: np.ndarray, eps: float, config: Quad2DConfig) -> pd.DataFrame | None:
-    """The shipped table ``name`` if there is one and its spot checks match the expert, else None."""
-    import warnings
-    from importlib import resources
+def start_keys(starts: np.ndarray, eps: float, config: Quad2DConfig) -> list[str]:
+    """The cache key of each relative start's expert solve (:func:`evaluate.expert_cache.item_key`)."""
+    from expert.quadrotor_ocp import DEFAULT_TF_BOUNDS
 
-    entry = resources.files("evaluate").joinpath(SHIPPED, name)
-    if not entry.is_file():
-        return None
-    with entry.open("r") as fh:
-        table = pd.read_csv(fh)
-    picks = np.unique(np.linspace(0, len(starts) - 1, SPOT_CHECKS).round().astype(int))
-    fresh = pd.DataFrame(_solve_rows(starts[picks], eps, config))
-    if len(table) != len(starts) or not np.allclose(
-        fresh.to_numpy(float), table.iloc[picks].to_numpy(float), rtol=1e-6, atol=1e-6, equal_nan=True
-    ):
-        warnings.warn(
-            f"the shipped expert times {name} do not match the expert at starts {picks.tolist()}: solving them all",
-            stacklevel=3,
-        )
-        return None
-    return table
+    settings = {"eps": float(eps), "K": 81, "tf_bounds": DEFAULT_TF_BOUNDS}
+    return [item_key("expert_tf", config, settings, {"start": np.asarray(x0, float)}) for x0 in starts]
 
 
 def expert_tf(
@@ -141,26 +117,43 @@ def expert_tf(
     progress: bool = True,
     config: Quad2DConfig = Quad2DConfig(),
     workers: int = 1,
+    shipped: bool = True,
 ) -> pd.DataFrame:
-    """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed).
+    """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed),
+    and each row's ``source`` (the cache file's, a shipped table, or ``solved``).
 
-    Cached on disk, keyed by the starts, eps and the arrival criterion. On a cache miss the
-    shipped table of the same key (``evaluate/reference_times``, spot-checked against the
-    expert) is used if there is one; else every start is solved, in ``workers`` processes.
+    Each start is keyed on itself, eps and everything the expert reads (:mod:`evaluate.expert_cache`):
+    read from the cache, else from a shipped table holding its key (spot-checked; ``shipped=False``:
+    never), else solved in ``workers`` processes; all but cache hits are then cached.
     """
     starts = np.asarray(starts, dtype=float)
-    cache = cache_dir() if cache == "default" else cache
-    name = f"expert_tf_eps{eps:g}_n{len(starts)}_{_key(starts, config):x}.csv"
-    path = None if cache is None else Path(cache) / name
-    if path is not None and path.is_file():
-        return pd.read_csv(path)
-    table = _shipped(name, starts, eps, config)
-    if table is None:
-        table = _solve(starts, eps, config, progress, workers)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        table.to_csv(path, index=False)
-    return table
+    if starts.ndim != 2 or starts.shape[1] != 6:
+        raise ValueError(f"expert_tf: starts must be an (n, 6) array of relative states, got shape {starts.shape}")
+    folder = cache_dir() if cache == "default" else (None if cache is None else Path(cache))
+    names = shipped_names(BOX_TABLE_PREFIX) if shipped else []
+    keys = start_keys(starts, eps, config)
+    return lookup(_box_table(float(eps), config), list(starts), keys, folder, names, workers, progress)
+
+
+def write_shipped_box_times(
+    n: int = 1000, seed: int = 0, eps_values: Sequence[float] = (0.2, 0.5), workers: int = 1
+) -> list[Path]:
+    """Solve the box suite's ``n`` starts of ``seed`` afresh (no cache, no shipped table) for each eps and write
+    them as the shipped tables; returns their paths."""
+    config = Quad2DConfig()
+    starts = box_starts(config, n, seed)
+    folder = require_repository("python -m evaluate.references --write-shipped") / "evaluate" / SHIPPED_FOLDER
+    paths = []
+    for eps in eps_values:
+        table = expert_tf(starts, eps, cache=None, config=config, workers=workers, shipped=False)
+        if not table["tf"].notna().all():
+            failed = np.flatnonzero(table["tf"].isna().to_numpy()).tolist()
+            raise RuntimeError(f"the expert failed at box starts {failed} (eps {eps:g}): nothing written")
+        frame = table.drop(columns="source")
+        frame.insert(0, "key", start_keys(starts, eps, config))
+        path = folder / f"{BOX_TABLE_PREFIX}eps{eps:g}_box{n}_seed{seed}.csv"
+        paths.append(write_shipped(path, frame))
+    return paths
 
 
 def optimal_tf_for_box(
@@ -174,3 +167,26 @@ def optimal_tf_for_box(
         if eps is not None:
             out[name] = expert_tf(starts, float(eps), config=config, workers=workers)
     return out
+
+
+def main(argv: list[str] | None = None) -> list[Path]:
+    """``python -m evaluate.references --write-shipped [--n 1000] [--seed 0] [--workers N]``: the shipped box times."""
+    parser = argparse.ArgumentParser(prog="python -m evaluate.references", description=main.__doc__)
+    parser.add_argument("--write-shipped", action="store_true", required=True, help="solve and write the tables")
+    parser.add_argument("--n", type=int, default=1000, help="box starts (the leaderboard's --box-n)")
+    parser.add_argument("--seed", type=int, default=0, help="the box starts' seed (the leaderboard's --seed)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="solver processes")
+    args = parser.parse_args(argv)
+    for name, value in (("--n", args.n), ("--workers", args.workers)):
+        if value < 1:
+            parser.error(f"{name} must be >= 1, got {value}")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0, got {args.seed}")
+    paths = write_shipped_box_times(args.n, args.seed, workers=args.workers)
+    for path in paths:
+        print(path)
+    return paths
+
+
+if __name__ == "__main__":
+    main()
