@@ -38,6 +38,11 @@ networks are trained in float32, so storing them as float loses nothing.
 The same model gives the same bytes on every export (no dates or absolute paths
 in the output; only the model's file name and weights sha256). Errors are
 ``FileNotFoundError``/``ValueError`` naming the model file and what is wrong.
+The command line checks every output before it writes any, and refuses (exit
+code 2, naming the option, nothing written) an output that is one of the model's
+own files (paths resolved: symlinks, ``..``), a ``--c`` that is a file, an
+``--onnx`` that is a directory or one of the files ``--c`` writes, and an output
+whose parent is a file.
 :class:`CPolicy` compiles an export on this machine and runs it through ctypes,
 for the parity tests and the benchmark. The C is written by :mod:`policies.export_c`
 and the network read by :mod:`policies.export_network`; this module, the ONNX graph
@@ -56,6 +61,7 @@ import numpy as np
 
 from .export_c import C_ACTIVATIONS, C_FLAGS, FAST_SOFTPLUS, CPolicy, c_sources, compile_c, write_c
 from .export_network import INPUT_MEANINGS, OUTPUT_DIM, REALS, Network, c_name, load_network
+from .model_files import model_files
 
 __all__ = [
     "ONNX_OPSET",
@@ -253,13 +259,62 @@ def write_onnx(network: Network, path: str | Path, real: str = "float") -> Path:
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
+def _first_existing(path: Path) -> Path:
+    """``path`` or its nearest ancestor that exists (what a mkdir of ``path`` would have to create under)."""
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            return candidate
+    return Path(".")  # a relative path's chain ends at the working directory
+
+
+def _output_problem(path: Path, want: str, model: tuple[Path, Path]) -> str | None:
+    """Why ``path`` cannot be written as a ``want`` ("file" or "directory"), or None if it can.
+
+    Checked before anything is written, so that a refused command changes nothing on disk. Paths are
+    resolved (symlinks, ``..``): an output that is one of the model's own files would leave no model.
+    """
+    resolved = path.resolve()
+    own = [p for p in model if p.resolve() == resolved]
+    if own:
+        return f"is the model's own file {own[0].name}; writing it would leave a model that no longer loads"
+    if want == "directory" and path.exists() and not path.is_dir():
+        return "is a file; it takes the directory to write the .h and .c in"
+    if want == "file" and path.is_dir():
+        return "is a directory; it takes the file to write"
+    base = _first_existing(path.parent if want == "file" else path)
+    if not base.is_dir():
+        return f"cannot be made: {base} is a file, not a directory"
+    return None
+
+
+def _output_errors(args: argparse.Namespace, network: Network) -> list[str]:
+    """The refusals of ``--c`` and ``--onnx`` (each naming its option), empty when every output can be written."""
+    model = model_files(network.source)
+    errors, c_files = [], []
+    if args.c is not None:
+        name = args.name or c_name(network.source)
+        c_files = [args.c / f"{name}.h", args.c / f"{name}.c"]
+        for path, want in ((args.c, "directory"), *((p, "file") for p in c_files)):
+            why = _output_problem(path, want, model)
+            if why:
+                errors.append(f"--c {path}: {why}")
+                break  # the directory's problem is its files' too
+    if args.onnx is not None:
+        why = _output_problem(args.onnx, "file", model)
+        if why is None and args.onnx.resolve() in {p.resolve() for p in c_files}:
+            why = "is also a file --c writes"
+        if why:
+            errors.append(f"--onnx {args.onnx}: {why}")
+    return errors
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m policies.export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("model", help="model prefix (NAME.json + NAME.safetensors)")
-    parser.add_argument("--c", metavar="OUT_DIR", type=Path, help="write NAME.h and NAME.c there")
-    parser.add_argument("--onnx", metavar="OUT.onnx", type=Path, help="write the ONNX model there")
+    parser.add_argument("--c", metavar="OUT_DIR", type=Path, help="write NAME.h and NAME.c there (a directory)")
+    parser.add_argument("--onnx", metavar="OUT.onnx", type=Path, help="write the ONNX model there (a file)")
     parser.add_argument("--name", help="the C prefix (default: the model's file name as an identifier)")
     parser.add_argument(
         "--real",
@@ -268,6 +323,12 @@ def main(argv: list[str] | None = None) -> int:
         help="arithmetic: float (default; single-precision FPUs) or double (the NumPy path's "
         "numbers within 1e-5); the C can also be switched with -DNAME_DOUBLE=0/1",
     )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (see the module's doc); every refusal exits 2 with a message and writes nothing."""
+    parser = _parser()
     args = parser.parse_args(argv)
     if args.c is None and args.onnx is None:
         parser.error("say what to write: --c OUT_DIR and/or --onnx OUT.onnx")
@@ -275,12 +336,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--name {args.name!r} is not a C identifier")
     try:
         network = load_network(args.model)
-        written: list[Path] = []
+        if args.onnx is not None:
+            _onnx()  # before anything is written: without the onnx package, the whole command is refused
+    except (FileNotFoundError, ValueError, ImportError) as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    errors = _output_errors(args, network)
+    if errors:
+        parser.error("; ".join(errors))
+    written: list[Path] = []
+    try:
         if args.c is not None:
             written += write_c(network, args.c, args.name, args.real)
         if args.onnx is not None:
             written.append(write_onnx(network, args.onnx, args.real))
-    except (FileNotFoundError, ValueError, ImportError) as exc:
+    except OSError as exc:  # what the checks cannot see ahead: permissions, a full disk
         parser.exit(2, f"{parser.prog}: error: {exc}\n")
     for path in written:
         print(path)
