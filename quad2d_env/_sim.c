@@ -13,8 +13,13 @@
  *   m_i' = (a_i - m_i) / tau_motor         (only with motor lag; else m_i = a_i)
  *
  * a_i is the command issued `delay` physics steps earlier (a ring buffer per
- * drone).  Arrays are structure-of-arrays so the loop over drones vectorises.
- * Python owns every array; this file only reads and writes them.
+ * drone). The motor lag is linear and a_i is constant over a physics step, so
+ * it is not part of the RK4: m_i(t) = a_i + (m_i(0) - a_i) exp(-t / tau_motor)
+ * exactly, and the rigid-body RK4 reads that closed form (see rk4). RK4 on the
+ * lag itself diverged once h > 2.79 tau_motor; the closed form is stable and
+ * exact for any tau_motor > 0. Arrays are structure-of-arrays so the loop
+ * over drones vectorises. Python owns every array; this file only reads and
+ * writes them.
  *
  * The kernel also owns the episode bookkeeping, so that every view of the
  * task (single env, vector envs, batch rollouts) reads the same outcome:
@@ -65,10 +70,16 @@ enum { S_X, S_Z, S_VX, S_VZ, S_TH, S_Q, S_M1, S_M2, NS };   /* state rows */
 enum { C_THR, C_BASE, C_ROT, C_DRAG, C_G, NC };             /* coefficient rows */
 enum { F_ARRIVED = 1, F_FAILED = 2, F_HELD = 4, F_TERMINATED = 8, F_TRUNCATED = 16 };
 
+/* Motor lag over one physics step: RK4 stage weights of the decaying part and its decay (see rk4). */
+typedef struct {
+    double w0, wh, w1, e1;
+} LagWeights;
+
 typedef struct {
     double dt, h;
     int nsub, delay, lag;
-    double inv_tau, umin, umax;
+    LagWeights lagw; /* motor lag: the stage weights and the decay over a physics step (see rk4) */
+    double umin, umax;
     double w_time, w_power, fail_penalty, shaping, shaping_speed, shaping_near, shaping_discount, arrive_r;
     double obs_bias[6];  /* sensor bias: added to what the policy sees, never to the state */
     double arrive_r2, arrive_v2, box_x, box_z, max_pitch;
@@ -106,33 +117,36 @@ static inline void accel(double th, double vx, double vz, double m1, double m2,
     *qd = rot * (m2 - m1);
 }
 
-/* One RK4 step of one drone, in place; `lag` is a compile-time constant at each call site. */
+/* One RK4 step of one drone, in place; `lag` is a compile-time constant at each call site.
+ * Without lag every stage reads the command a. With lag the motor state is m(t) = a + (m(0) - a) e(t),
+ * e(t) = exp(-t / tau), exactly (see the header); the stages read a + (m(0) - a) w with weights
+ * L->w0, L->wh (both middle stages), L->w1 (Task, set by Python) that make the step integrate
+ * e(t) and (h - t) e(t) over [0, h] exactly, and the step ends at the exact m(h) (L->e1 = e(h)).
+ * The pitch rate is linear in the motors, so q and theta come out exact (to rounding), and so does
+ * the thrust's impulse at frozen attitude. Plain stage values e(0), e(h/2), e(h) would be off by
+ * up to h/6 of a command change when tau << h (stage 1 would read the old motor state). */
 static inline void rk4(double *px, double *pz, double *pvx, double *pvz, double *pth, double *pq,
                        double *pm1, double *pm2, double a1, double a2, double thr, double base, double rot,
-                       double drag, double g, double h, double inv_tau, int lag)
+                       double drag, double g, double h, LagWeights L, int lag)
 {
     const double x = *px, z = *pz, vx = *pvx, vz = *pvz, th = *pth, q = *pq;
     const double m1 = lag ? *pm1 : a1, m2 = lag ? *pm2 : a2;
     const double hh = 0.5 * h;
     double ax1, az1, qd1, ax2, az2, qd2, ax3, az3, qd3, ax4, az4, qd4;
 
-    /* stage 1 */
-    double km1 = lag ? (a1 - m1) * inv_tau : 0.0, km2 = lag ? (a2 - m2) * inv_tau : 0.0;
-    accel(th, vx, vz, m1, m2, thr, base, rot, drag, g, &ax1, &az1, &qd1);
-    /* stage 2 */
+    /* stage 1 (t = 0) */
+    double m11 = lag ? a1 + (m1 - a1) * L.w0 : m1, m21 = lag ? a2 + (m2 - a2) * L.w0 : m2;
+    accel(th, vx, vz, m11, m21, thr, base, rot, drag, g, &ax1, &az1, &qd1);
+    /* stage 2 (t = h/2) */
     double vx2 = vx + hh * ax1, vz2 = vz + hh * az1, th2 = th + hh * q, q2 = q + hh * qd1;
-    double m12 = m1 + hh * km1, m22 = m2 + hh * km2;
-    double km12 = lag ? (a1 - m12) * inv_tau : 0.0, km22 = lag ? (a2 - m22) * inv_tau : 0.0;
+    double m12 = lag ? a1 + (m1 - a1) * L.wh : m1, m22 = lag ? a2 + (m2 - a2) * L.wh : m2;
     accel(th2, vx2, vz2, m12, m22, thr, base, rot, drag, g, &ax2, &az2, &qd2);
-    /* stage 3 */
+    /* stage 3 (t = h/2) */
     double vx3 = vx + hh * ax2, vz3 = vz + hh * az2, th3 = th + hh * q2, q3 = q + hh * qd2;
-    double m13 = m1 + hh * km12, m23 = m2 + hh * km22;
-    double km13 = lag ? (a1 - m13) * inv_tau : 0.0, km23 = lag ? (a2 - m23) * inv_tau : 0.0;
-    accel(th3, vx3, vz3, m13, m23, thr, base, rot, drag, g, &ax3, &az3, &qd3);
-    /* stage 4 */
+    accel(th3, vx3, vz3, m12, m22, thr, base, rot, drag, g, &ax3, &az3, &qd3);
+    /* stage 4 (t = h) */
     double vx4 = vx + h * ax3, vz4 = vz + h * az3, th4 = th + h * q3, q4 = q + h * qd3;
-    double m14 = m1 + h * km13, m24 = m2 + h * km23;
-    double km14 = lag ? (a1 - m14) * inv_tau : 0.0, km24 = lag ? (a2 - m24) * inv_tau : 0.0;
+    double m14 = lag ? a1 + (m1 - a1) * L.w1 : m1, m24 = lag ? a2 + (m2 - a2) * L.w1 : m2;
     accel(th4, vx4, vz4, m14, m24, thr, base, rot, drag, g, &ax4, &az4, &qd4);
 
     const double h6 = h / 6.0;
@@ -142,13 +156,13 @@ static inline void rk4(double *px, double *pz, double *pvx, double *pvz, double 
     *pvz = vz + h6 * (az1 + 2.0 * az2 + 2.0 * az3 + az4);
     *pth = th + h6 * (q + 2.0 * q2 + 2.0 * q3 + q4);
     *pq = q + h6 * (qd1 + 2.0 * qd2 + 2.0 * qd3 + qd4);
-    *pm1 = lag ? m1 + h6 * (km1 + 2.0 * km12 + 2.0 * km13 + km14) : a1;
-    *pm2 = lag ? m2 + h6 * (km2 + 2.0 * km22 + 2.0 * km23 + km24) : a2;
+    *pm1 = lag ? a1 + (m1 - a1) * L.e1 : a1;
+    *pm2 = lag ? a2 + (m2 - a2) * L.e1 : a2;
 }
 
 /* RK4 over drones [i0, i0 + m) of the structure-of-arrays state S (rows of length n). */
 static inline void rk4_rows(double *restrict S, const double *restrict C, Py_ssize_t n, Py_ssize_t i0, int m,
-                            const double *restrict a1, const double *restrict a2, double h, double inv_tau, int lag)
+                            const double *restrict a1, const double *restrict a2, double h, LagWeights L, int lag)
 {
     /* Row pointers keep every access unit-stride so the loop vectorises (glibc libmvec sin/cos). */
     double *restrict x = S + S_X * n + i0, *restrict z = S + S_Z * n + i0;
@@ -162,7 +176,7 @@ static inline void rk4_rows(double *restrict S, const double *restrict C, Py_ssi
     for (int j = 0; j < m; ++j) {
         double sx = x[j], sz = z[j], svx = vx[j], svz = vz[j], sth = th[j], sq = q[j], sm1 = m1[j], sm2 = m2[j];
         rk4(&sx, &sz, &svx, &svz, &sth, &sq, &sm1, &sm2, a1[j], a2[j], thr[j], base[j], rot[j], drag[j], g[j],
-            h, inv_tau, lag);
+            h, L, lag);
         x[j] = sx; z[j] = sz; vx[j] = svx; vz[j] = svz; th[j] = sth; q[j] = sq; m1[j] = sm1; m2[j] = sm2;
     }
 }
@@ -204,7 +218,8 @@ static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
     double *restrict S = k->state;
     const double *restrict C = k->coef;
     const double *tg = k->target;
-    const double h = T->h, inv_tau = T->inv_tau;
+    const double h = T->h;
+    const LagWeights lagw = T->lagw, none = {0.0, 0.0, 0.0, 0.0};
     const int lag = T->lag;
     double a1[BLOCK], a2[BLOCK], energy[BLOCK], dist0[BLOCK];
     Py_ssize_t ndone = 0;
@@ -235,9 +250,9 @@ static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
             memcpy(a2, k->cmd + n + i0, m * sizeof(double));
         }
         if (lag)
-            rk4_rows(S, C, n, i0, (int)m, a1, a2, h, inv_tau, 1);
+            rk4_rows(S, C, n, i0, (int)m, a1, a2, h, lagw, 1);
         else
-            rk4_rows(S, C, n, i0, (int)m, a1, a2, h, 0.0, 0);
+            rk4_rows(S, C, n, i0, (int)m, a1, a2, h, none, 0);
         for (Py_ssize_t j = 0; j < m; ++j)
             energy[j] += (a1[j] * a1[j] + a2[j] * a2[j]) * h;
     }
@@ -495,7 +510,8 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     } while (0)
     double n_d, nsub_d, delay_d, lag_d;
     GETF("n", n_d); GETF("substeps", nsub_d); GETF("delay_steps", delay_d); GETF("lag", lag_d);
-    GETF("dt", T->dt); GETF("inv_tau", T->inv_tau); GETF("umin", T->umin); GETF("umax", T->umax);
+    GETF("dt", T->dt); GETF("lag_w0", T->lagw.w0); GETF("lag_wh", T->lagw.wh); GETF("lag_w1", T->lagw.w1);
+    GETF("lag_e1", T->lagw.e1); GETF("umin", T->umin); GETF("umax", T->umax);
     GETF("w_time", T->w_time); GETF("w_power", T->w_power); GETF("fail_penalty", T->fail_penalty);
     GETF("shaping", T->shaping); GETF("arrive_r2", T->arrive_r2); GETF("arrive_v2", T->arrive_v2);
     GETF("box_x", T->box_x); GETF("box_z", T->box_z); GETF("max_pitch", T->max_pitch);

@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["QuadParams", "Quad2DConfig", "PAPER_INITIAL_BOX", "make_config"]
+__all__ = ["QuadParams", "Quad2DConfig", "PAPER_INITIAL_BOX", "make_config", "RK4_STABILITY"]
+
+RK4_STABILITY = 2.785293563405289
+"""Where classical RK4 stops damping y' = -beta y: beta h at the real root of |R(-beta h)| = 1, with
+RK4's growth factor R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 (the root of z^3 + 4 z^2 + 12 z + 24).
+With ``drag * physics_dt`` at or above it the integrated velocity grows without bound instead of
+decaying, so such a drag is refused."""
 
 
 def _check_finite(owner: str, name: str, value: Any) -> None:
@@ -113,12 +119,14 @@ class Quad2DConfig:
     dt: float = 0.01
     """Control period, s: one ``env.step`` advances the simulation by ``dt``."""
     substeps: int = 5
-    """Classical RK4 steps per control period; the physics step is ``dt / substeps``."""
+    """Classical RK4 steps per control period; the physics step is ``dt / substeps``. RK4 damps the
+    drag only while ``drag * dt / substeps < 2.785`` (:data:`RK4_STABILITY`): a stiffer drag is refused."""
     delay: float = 0.0
     """Actuation delay tau, s: a command acts ``delay`` after it is issued.
     Must be a whole number of physics steps (the paper's 18 and 36 ms are, at the default 2 ms)."""
     motor_time_constant: float = 0.0
-    """First-order motor lag, s; 0 means the throttle acts instantly."""
+    """First-order motor lag, s; 0 means the throttle acts instantly. The simulator integrates the lag
+    in closed form (the command is constant over a physics step), so any value > 0 is stable."""
     throttle_limits: tuple[float, float] = (0.0, 1.0)
     """Commands are clipped to this sub-range of [0, 1] before they enter the delay line."""
     initial_throttle: float | None = None
@@ -264,6 +272,7 @@ class Quad2DConfig:
             _check_finite(owner, f"param_noise[{key!r}]", width)
             if not 0.0 <= width < 1.0:
                 raise ValueError(f"{owner}.param_noise[{key!r}] must lie in [0, 1), got {width!r}")
+        self._check_drag()
         # Store immutable copies so a frozen config cannot change under the simulator.
         object.__setattr__(self, "throttle_limits", (float(lo), float(hi)))
         object.__setattr__(self, "target", tuple(float(v) for v in self.target))
@@ -271,6 +280,22 @@ class Quad2DConfig:
         object.__setattr__(self, "flight_box", tuple(float(v) for v in self.flight_box))
         object.__setattr__(self, "observation_bias", tuple(float(v) for v in self.observation_bias))
         object.__setattr__(self, "param_noise", dict(self.param_noise))
+
+    def _check_drag(self) -> None:
+        """Refuse a drag the RK4 step cannot damp (see :data:`RK4_STABILITY`), randomised drag included."""
+        widest = self.params.drag * (1.0 + dict(self.param_noise).get("drag", 0.0))
+        if widest >= self.max_drag:
+            noise = f" with param_noise['drag'] (up to {widest:.6g} 1/s)" if "drag" in self.param_noise else ""
+            raise ValueError(
+                f"QuadParams.drag={self.params.drag!r} 1/s{noise} is too stiff for RK4 at "
+                f"physics_dt={self.physics_dt!r} s: drag * physics_dt must be < {RK4_STABILITY:.4f}, i.e. drag < "
+                f"{self.max_drag:.6g} 1/s; raise substeps or lower drag"
+            )
+
+    @property
+    def max_drag(self) -> float:
+        """The drag, 1/s, at which the RK4 step stops damping the velocity: ``RK4_STABILITY / physics_dt``."""
+        return RK4_STABILITY / self.physics_dt
 
     @property
     def physics_dt(self) -> float:

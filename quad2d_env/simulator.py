@@ -9,12 +9,13 @@ use the same object with more drones, so both run exactly the same code.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 
 import numpy as np
 
 from . import _sim
-from .config import Quad2DConfig, QuadParams
+from .config import RK4_STABILITY, Quad2DConfig, QuadParams
 from .dynamics import STATE_NAMES
 
 __all__ = ["Simulator", "ARRIVED", "FAILED", "HELD", "TERMINATED", "TRUNCATED", "carry_forward", "default_threads"]
@@ -54,6 +55,42 @@ def default_threads() -> int:
     if value < 0:
         raise ValueError(f"{THREADS_ENV} must be a non-negative integer, got {raw!r}")
     return value
+
+
+def _series(r: float, offset: int) -> float:
+    """``sum_k (-r)^k / (k + offset)!`` for 0 <= r < 1, without the cancellation of its closed form."""
+    term, total, k = 1.0 / math.factorial(offset), 0.0, 0
+    while abs(term) > 1e-18 * abs(total) or k < 2:
+        total += term
+        k += 1
+        term *= -r / (k + offset)
+    return total
+
+
+def lag_weights(config: Quad2DConfig) -> dict[str, float]:
+    """The kernel's motor-lag constants for one physics step h: RK4 stage weights and the decay.
+
+    Over a step the motor state is ``a + (m0 - a) e(t)``, ``e(t) = exp(-t / tau)``, exactly. The
+    stages read ``a + (m0 - a) w`` (``w0`` at t = 0, ``wh`` at both midpoints, ``w1`` at h), with
+    ``wh = e(h/2)`` and ``w0``, ``w1`` chosen so that RK4's quadrature is exact for ``e`` and for
+    ``(h - t) e``: ``(w0 + 4 wh + w1) / 6 = I0`` and ``(w0 + 2 wh) / 6 = I1``, the means of ``e`` and
+    ``(h - t) e / h`` over the step. ``e1 = e(h)`` ends the step. As tau grows the weights tend to the
+    point values e(0), e(h/2), e(h) (they differ by ``(h/tau)^3 / 120``). Computed here with IEEE
+    ``math``: the kernel is built with -ffast-math, which assumes no infinities, and a tiny tau
+    makes ``h / tau`` infinite.
+    """
+    tau = config.motor_time_constant
+    if tau <= 0:
+        return {"lag_w0": 0.0, "lag_wh": 0.0, "lag_w1": 0.0, "lag_e1": 0.0}
+    r = config.physics_dt / tau  # inf for a subnormal tau: every weight is then 0 (the motor follows at once)
+    if r < 1.0:
+        i0, i1 = _series(r, 1), _series(r, 2)
+    else:
+        inv = 1.0 / r
+        i0, i1 = -math.expm1(-r) * inv, (1.0 + math.expm1(-r) * inv) * inv
+    wh = math.exp(-0.5 * r)
+    w0 = 6.0 * i1 - 2.0 * wh
+    return {"lag_w0": w0, "lag_wh": wh, "lag_w1": 6.0 * i0 - 4.0 * wh - w0, "lag_e1": math.exp(-r)}
 
 
 def coefficients(params: QuadParams) -> tuple[float, float, float, float, float]:
@@ -122,7 +159,7 @@ class Simulator:
             "delay_steps": config.delay_steps,
             "lag": float(config.motor_time_constant > 0),
             "dt": config.dt,
-            "inv_tau": 1.0 / config.motor_time_constant if config.motor_time_constant > 0 else 0.0,
+            **lag_weights(config),
             "umin": lo,
             "umax": hi,
             "w_time": 1.0 - eps,
@@ -234,8 +271,17 @@ class Simulator:
             idx = np.atleast_1d(np.arange(self.num_envs)[index])
         states = np.asarray(states, dtype=float).reshape(len(idx), 6)
         targets = np.asarray(targets, dtype=float).reshape(len(idx), 2)
-        if params is not None and len(params) != len(idx):
-            raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")
+        if params is not None:
+            if len(params) != len(idx):
+                raise ValueError(f"got {len(params)} QuadParams for {len(idx)} drones")
+            # The config refuses its own drag (and its randomisation) when RK4 cannot damp it; the same
+            # rule for parameters given here, before anything changes.
+            stiff = [p.drag for p in params if p.drag >= self.config.max_drag]
+            if stiff:
+                raise ValueError(
+                    f"QuadParams.drag={max(stiff)!r} 1/s is too stiff for RK4 at physics_dt={self.config.physics_dt!r} s:"
+                    f" drag must be < {self.config.max_drag:.6g} 1/s (drag * physics_dt < {RK4_STABILITY:.4f})"
+                )
         idx = np.ascontiguousarray(idx, dtype=np.int64)
         # States, targets, motors and delay line written, clocks, flags and outcome cleared and obs
         # recomputed, in one call; non-finite states or targets change nothing (ValueError).
