@@ -64,42 +64,65 @@ def test_candidate_robustness_is_its_worst_leaderboard_robustness_case_on_the_ch
     assert row["robustness worst case"] == per_case.idxmin()
 
 
-def test_the_choice_ships_per_eps_the_candidate_closest_to_every_target_and_names_each_miss(compare_gcnets):
-    def candidate(name, eps, held36, margin, p95, worst=99.0):
-        return {
-            "candidate": name,
-            "eps": eps,
-            "held % @0 ms (seed 7)": 100.0,
-            "held % @18 ms (seed 7)": 100.0,
-            "held % @36 ms (seed 7)": held36,
-            "delay margin [ms]": margin,
-            "median gap % (seed 7)": 0.1,
-            "p95 gap % (seed 7)": p95,
-            "robustness worst % (seed 7)": worst,
-        }
+def _candidate(name, eps=0.2, **changes):
+    """A made-up candidate that meets every target of the flagship issue, but for ``changes``."""
+    row = {
+        "candidate": name,
+        "eps": eps,
+        "held % @0 ms (seed 7)": 100.0,
+        "held % @18 ms (seed 7)": 100.0,
+        "held % @36 ms (seed 7)": 100.0,
+        "sweep held % (<= 48 ms) (seed 7)": 99.0,
+        "delay margin [ms]": 70.0,
+        "robustness worst % (seed 7)": 97.0,
+        "median gap % (seed 7)": 0.15,
+        "p95 gap % (seed 7)": 1.5,
+        "max gap % (seed 7)": 6.0,
+        "min sigma %": 2.0,
+        "flight-test faster than DiffG&C": 3,
+    }
+    row.update(changes)
+    return row
 
+
+def test_a_candidate_missing_the_max_gap_by_far_loses_to_one_missing_several_targets_by_a_little(compare_gcnets):
     table = pd.DataFrame(
         [
-            candidate("fast but shaky", 0.2, 40.0, 6.3, 0.9),
-            candidate("holds", 0.2, 99.0, 80.0, 2.5),
-            candidate("holds, slower", 0.2, 99.0, 90.0, 2.9),
-            candidate("meets more, misses one by a mile", 0.2, 99.0, 80.0, 2.5, worst=0.0),
-            candidate("close on three", 0.2, 97.0, 62.0, 3.1),
-            candidate("eps 0.5, gap not a target", 0.5, 99.0, 70.0, 9.0, worst=90.0),
+            _candidate("all but the max gap", **{"max gap % (seed 7)": 34.0}),
+            _candidate(
+                "three small misses",
+                **{"median gap % (seed 7)": 0.33, "p95 gap % (seed 7)": 2.2, "held % @36 ms (seed 7)": 98.5},
+            ),
         ]
     )
-    out = compare_gcnets.choose(table, seeds=[0, 7])
-    assert list(out["targets met"]) == [5, 7, 7, 6, 4, 4]  # eps 0.5: five targets apply, robustness missed
-    ship = out.set_index("candidate").ship
-    assert ship[ship].index.tolist() == ["holds", "eps 0.5, gap not a target"]  # one per eps
-    short = out.set_index("candidate").shortfall
-    assert short["close on three"] < short["meets more, misses one by a mile"]  # 0.01 + 0.03 + 0.03 < 1
-    misses = out.set_index("candidate").misses
-    assert (
-        "held % @36 ms 40 (target >= 98)" in misses["fast but shaky"]
-        and "delay margin [ms] 6.3" in misses["fast but shaky"]
+    out = compare_gcnets.choose(table, seeds=[0, 7]).set_index("candidate")
+    assert out.loc["all but the max gap", "targets met"] > out.loc["three small misses", "targets met"]
+    assert out.ship[out.ship].index.tolist() == ["three small misses"]
+    assert out.loc["all but the max gap", "worst miss"] == pytest.approx(2.4)  # (34 - 10) / 10
+    assert "max gap % 34 (target <= 10)" in out.loc["all but the max gap", "misses"]
+
+
+def test_the_choice_ships_one_candidate_per_eps_and_names_each_miss(compare_gcnets):
+    table = pd.DataFrame(
+        [
+            _candidate("meets every target"),
+            _candidate("slower than DiffG&C on one grid point", **{"min sigma %": -2.07}),
+            _candidate("shaky", **{"held % @36 ms (seed 7)": 40.0, "delay margin [ms]": 6.3}),
+            _candidate("eps 0.5", eps=0.5, **{"max gap % (seed 7)": 50.0, "min sigma %": -5.0}),
+        ]
     )
-    assert misses["holds"] == "none" and misses["eps 0.5, gap not a target"].startswith("robustness worst % 90")
+    out = compare_gcnets.choose(table, seeds=[0, 7]).set_index("candidate")
+    assert out.ship[out.ship].index.tolist() == ["meets every target", "eps 0.5"]
+    assert out.misses["meets every target"] == "none" and out.misses["eps 0.5"] == "none"  # its targets only
+    assert "min sigma % -2.07 (target > 0)" in out.misses["slower than DiffG&C on one grid point"]
+    assert "held % @36 ms 40 (target >= 99)" in out.misses["shaky"] and "delay margin [ms] 6.3" in out.misses["shaky"]
+
+
+def test_a_measure_that_is_missing_counts_as_a_whole_miss(compare_gcnets):
+    row = _candidate("no sigma")
+    del row["min sigma %"]
+    out = compare_gcnets.choose(pd.DataFrame([row]), seeds=[0, 7])
+    assert out["worst miss"].iloc[0] == 1.0 and "min sigma % nan" in out["misses"].iloc[0]
 
 
 def test_negative_robust_n_is_a_usage_error(compare_gcnets, capsys):
