@@ -519,6 +519,16 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds)
     GETF("shaping_discount", T->shaping_discount);
     double max_steps_d, hold_steps_d, term_d;
     GETF("max_steps", max_steps_d); GETF("hold_steps", hold_steps_d); GETF("terminate_on_arrival", term_d);
+    /* The clocks are int32: a limit beyond them would wrap (and the cast of such a double is undefined). */
+    if (!(max_steps_d >= 1.0 && max_steps_d <= (double)INT32_MAX) ||
+        !(hold_steps_d >= 0.0 && hold_steps_d < (double)INT32_MAX)) {
+        char msg[200]; /* PyErr_Format has no %g */
+        snprintf(msg, sizeof msg, "Kernel: max_steps must lie in [1, %d] and hold_steps in [0, %d] (int32 step "
+                 "clocks), got max_steps=%.17g, hold_steps=%.17g", (int)INT32_MAX, (int)INT32_MAX - 1,
+                 max_steps_d, hold_steps_d);
+        PyErr_SetString(PyExc_ValueError, msg);
+        return -1;
+    }
     T->max_steps = (int32_t)max_steps_d;
     T->hold_steps = (int32_t)hold_steps_d;
     T->term_arrival = term_d != 0.0;

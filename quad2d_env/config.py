@@ -17,13 +17,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["QuadParams", "Quad2DConfig", "PAPER_INITIAL_BOX", "make_config", "RK4_STABILITY"]
+__all__ = ["QuadParams", "Quad2DConfig", "PAPER_INITIAL_BOX", "make_config", "RK4_STABILITY", "MAX_CLOCK_STEPS"]
 
 RK4_STABILITY = 2.785293563405289
 """Where classical RK4 stops damping y' = -beta y: beta h at the real root of |R(-beta h)| = 1, with
 RK4's growth factor R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 (the root of z^3 + 4 z^2 + 12 z + 24).
 With ``drag * physics_dt`` at or above it the integrated velocity grows without bound instead of
 decaying, so such a drag is refused."""
+
+MAX_CLOCK_STEPS = 2**31 - 2
+"""The most control periods an episode limit or hold may last: the native kernel counts steps in int32,
+and 2**31 - 1 stands for "no limit" (the single environments under gymnasium's TimeLimit)."""
 
 
 def _check_finite(owner: str, name: str, value: Any) -> None:
@@ -249,6 +253,7 @@ class Quad2DConfig:
             )
         for name in ("arrival_radius", "arrival_speed", "max_pitch", "max_episode_time"):
             _check_positive(owner, name, getattr(self, name))
+        self._check_clocks()
         if len(self.flight_box) != 2 or min(self.flight_box) <= 0:
             raise ValueError(f"{owner}.flight_box must be two positive half-widths, got {self.flight_box!r}")
         if np.any(np.abs(box[:2]).max(axis=1) > np.asarray(self.flight_box)):
@@ -280,6 +285,16 @@ class Quad2DConfig:
         object.__setattr__(self, "flight_box", tuple(float(v) for v in self.flight_box))
         object.__setattr__(self, "observation_bias", tuple(float(v) for v in self.observation_bias))
         object.__setattr__(self, "param_noise", dict(self.param_noise))
+
+    def _check_clocks(self) -> None:
+        """Refuse a limit or hold the kernel's int32 step clocks cannot count (it would wrap)."""
+        for name, steps in (("max_episode_time", self.max_episode_steps), ("hold_time", self.hold_steps)):
+            if steps > MAX_CLOCK_STEPS:
+                raise ValueError(
+                    f"Quad2DConfig.{name}={getattr(self, name)!r} s is {steps} control periods of dt={self.dt!r} s; "
+                    f"the simulator counts them in int32, so it must be at most {MAX_CLOCK_STEPS * self.dt:.6g} s "
+                    f"({MAX_CLOCK_STEPS} periods)"
+                )
 
     def _check_drag(self) -> None:
         """Refuse a drag the RK4 step cannot damp (see :data:`RK4_STABILITY`), randomised drag included."""
