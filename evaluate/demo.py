@@ -24,14 +24,27 @@ from quad2d_env.quad2d_target import Quad2DTargetEnv
 from quad2d_env.rendering import plot_trajectory
 
 
+def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse, naming the option, what would otherwise fail in the middle of the flights."""
+    if args.episodes < 0:
+        parser.error(f"--episodes must be >= 0, got {args.episodes}")
+    if args.seed < 0:  # the environment's reset seeds numpy, which takes non-negative seeds only
+        parser.error(f"--seed must be >= 0, got {args.seed}")
+    # A file at --out or above it would make mkdir fail with a traceback.
+    on_disk = next((p for p in (args.out, *args.out.parents) if p.exists()), None)
+    if on_disk is not None and not on_disk.is_dir():
+        parser.error(f"--out {args.out}: {on_disk} is a file; give a folder for the CSV and PNG files")
+
+
 def main(argv: list[str] | None = None) -> pd.DataFrame:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m evaluate.demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="folder for CSV and PNG files")
     parser.add_argument("--episodes", type=int, default=5, help="random starts from the paper's box")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    if args.episodes < 0:
-        parser.error("--episodes must be >= 0")
+    _check(parser, args)
     args.out.mkdir(parents=True, exist_ok=True)
 
     env = gym.make("Quad2DTarget-v0")

@@ -34,6 +34,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 import pandas as pd
@@ -42,7 +43,7 @@ from quad2d_env.config import Quad2DConfig
 
 from . import suites as S
 from .machine import machine_line
-from .registry import MODELS, course_factories, make_factories
+from .registry import MODELS, available_policies, course_factories, make_factories
 from .stability import policy_delay_margin
 from .workspace import require_repository
 
@@ -483,17 +484,19 @@ def course_section(results: pd.DataFrame, command: str, seed: int, out: Path, se
 
 
 def run_course_suite(
-    out: Path, n_random: int, seed: int, models: Path, workers: int = 1
+    out: Path, factories: Mapping[str, Callable], n_random: int, seed: int, workers: int = 1, hold: float = S.HOLD
 ) -> tuple[pd.DataFrame, pd.DataFrame, float]:
-    """The course suite (:mod:`evaluate.course_suite`) for every course-flying controller; prints and
+    """The course suite (:mod:`evaluate.course_suite`) for the course-flying controllers ``factories``
+    (:func:`~evaluate.registry.course_factories`), each course held ``hold`` s at its final stop; prints and
     writes ``course.csv`` (one row per policy, delay and course) and ``course_summary.csv``.
     Returns the per-course table, the summary and the seconds it took."""
     from .course_suite import course_suite, course_summary
 
-    factories = course_factories(models)
-    print(f"course suite: {list(factories)} on the named courses and {n_random} random ones")
+    print(f"course suite: {list(factories)} on the named courses and {n_random} random ones, hold {hold:g} s")
     start = time.perf_counter()
-    results = course_suite(factories, Quad2DConfig(), n_random=n_random, seed=seed, progress=True, workers=workers)
+    results = course_suite(
+        factories, Quad2DConfig(), n_random=n_random, seed=seed, hold=hold, progress=True, workers=workers
+    )
     seconds = time.perf_counter() - start
     print(f"  course suite in {seconds:.1f} s with {workers} worker{'s' if workers != 1 else ''}")
     summary = course_summary(results)
@@ -508,9 +511,13 @@ def run_course_suite(
     return results, summary, seconds
 
 
-def main(argv: list[str] | None = None) -> pd.DataFrame:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--policies", nargs="+", default=None, help="default: every shipped controller")
+def _parser(kind: type[argparse.ArgumentParser] = argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser = kind(
+        prog="python -m evaluate.leaderboard", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--policies", nargs="+", default=None, help="default: every shipped controller (with --suites course: by name)"
+    )
     parser.add_argument(
         "--suites",
         nargs="+",
@@ -531,7 +538,8 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         "--hold",
         type=float,
         default=S.HOLD,
-        help="hold window [s]: success is arriving and staying this long (default %(default)s)",
+        help="hold window [s]: success is arriving and staying this long, at the final stop of a course too"
+        " (default %(default)s)",
     )
     parser.add_argument(
         "--write",
@@ -545,41 +553,125 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         default=S.default_workers(),
         help="processes flying the suites (default: every core, %(default)s); the tables do not depend on it",
     )
-    args = parser.parse_args(argv)
-    if args.box_n < 1 or args.delay_n < 1 or args.robust_n < 1 or min(args.grid) < 1 or args.workers < 1:
-        parser.error("--box-n, --delay-n, --robust-n, --grid and --workers must be positive")
+    return parser
+
+
+def out_folder_problem(out: Path) -> str | None:
+    """Why ``out`` cannot be made a folder (it or the nearest existing folder above it is a file), or None."""
+    on_disk = next((p for p in (out, *out.parents) if p.exists()), None)
+    if on_disk is None or on_disk.is_dir():
+        return None
+    return f"{out} is a file" if on_disk == out else f"{on_disk} (above {out}) is a file"
+
+
+def _check_values(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Sizes, seed, hold and folders, each refusal naming its option (``parser.error``)."""
+    sizes = {"--box-n": args.box_n, "--delay-n": args.delay_n, "--robust-n": args.robust_n, "--workers": args.workers}
+    for option, value in sizes.items():
+        if value < 1:
+            parser.error(f"{option} must be >= 1, got {value}")
+    if min(args.grid) < 1:
+        parser.error(f"--grid must be two sizes >= 1, got {args.grid[0]} {args.grid[1]}")
     if args.course_n < 0:
         parser.error(f"--course-n must be >= 0, got {args.course_n}")
+    if args.seed < 0:  # numpy's SeedSequence takes non-negative seeds only
+        parser.error(f"--seed must be >= 0, got {args.seed}")
     if not (np.isfinite(args.hold) and args.hold >= 0):
         parser.error(f"--hold must be a finite number of seconds >= 0, got {args.hold}")
+    problem = out_folder_problem(args.out)
+    if problem:
+        parser.error(f"--out {args.out}: {problem}; give a folder for the tables and plots")
     if args.models is not None and not args.models.is_dir():
         parser.error(f"--models {args.models}: no such folder")
+
+
+def _check_write(parser: argparse.ArgumentParser, args: argparse.Namespace, board: list[str]) -> None:
+    """``--write`` only for the default full run, or the default course suite alone (``parser.error``)."""
+    defaults = parser.parse_args([])
+    options = ("policies", "box_n", "delay_n", "robust_n", "grid", "seed", "models", "no_expert", "hold")
+    course = ("course_n", "seed", "models", "policies", "hold")
+    changed = [] if not board or sorted(board) == sorted(SUITES) else ["--suites"]
+    changed += [
+        f"--{k.replace('_', '-')}"
+        for k in (options if board else ()) + (course if COURSE in args.suites else ())
+        if getattr(args, k) != getattr(defaults, k) and not (k == "grid" and list(args.grid) == list(defaults.grid))
+    ]
+    if changed:
+        parser.error(
+            f"--write replaces LEADERBOARD.md, which holds the default full run only (and --suites {COURSE}"
+            f" its Courses section, with the default courses); drop {sorted(set(changed))} "
+            "(or leave out --write and read the tables in --out)"
+        )
+    try:
+        require_repository("--write")
+    except RuntimeError as err:
+        parser.error(str(err))
+
+
+def _chosen_policies(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, board: list[str]
+) -> tuple[dict[str, Callable], dict[str, Callable]]:
+    """The board's and the course suite's factories that ``--policies`` names (``parser.error`` otherwise): the
+    course controllers are others than the board's, so a name picks from the suites that know it, and must be
+    known to one; each suite asked for must keep a controller."""
+    models = args.models or MODELS
+    known = available_policies(models) if board else {}
+    flying = course_factories(models) if COURSE in args.suites else {}
+    names = args.policies
+    if names is None:
+        if args.models is not None and board and not any(n.startswith("G&CNet") for n in known):
+            parser.error(f"--models {args.models}: no G&CNet files (gcnet_eps0.2 / gcnet_eps0.5 .safetensors) in it")
+        return known, flying
+    unknown = [n for n in names if n not in known and n not in flying]
+    if unknown:
+        where = [f"the suites {board}: {sorted(known)}"] if board else []
+        where += [f"the course suite: {sorted(flying)}"] if flying else []
+        parser.error(f"--policies: unknown {unknown}; available for " + "; for ".join(where))
+    policies = {n: known[n] for n in names if n in known}
+    courses = {n: flying[n] for n in names if n in flying}
+    if board and not policies:
+        parser.error(f"--policies {names}: none of them flies the suites {board}; those do: {sorted(known)}")
+    if flying and not courses:
+        parser.error(f"--policies {names}: none of them flies courses; the course controllers: {sorted(flying)}")
+    return policies, courses
+
+
+def _checked(
+    parser: argparse.ArgumentParser, argv: list[str] | None
+) -> tuple[argparse.Namespace, dict[str, Callable], dict[str, Callable]]:
+    """The parsed ``argv``, the board's and the course suite's factories; every refusal before any work."""
+    args = parser.parse_args(argv)
+    _check_values(parser, args)
     board = [s for s in args.suites if s != COURSE]
     if args.write:
-        defaults = parser.parse_args([])
-        options = ("policies", "box_n", "delay_n", "robust_n", "grid", "seed", "models", "no_expert", "hold")
-        changed = [] if not board or sorted(board) == sorted(SUITES) else ["--suites"]
-        changed += [
-            f"--{k.replace('_', '-')}"
-            for k in (options if board else ()) + (("course_n", "seed", "models") if COURSE in args.suites else ())
-            if getattr(args, k) != getattr(defaults, k) and not (k == "grid" and list(args.grid) == list(defaults.grid))
-        ]
-        if changed:
-            parser.error(
-                f"--write replaces LEADERBOARD.md, which holds the default full run only (and --suites {COURSE}"
-                f" its Courses section, with the default courses); drop {sorted(set(changed))} "
-                "(or leave out --write and read the tables in --out)"
-            )
-        try:
-            require_repository("--write")
-        except RuntimeError as err:
-            parser.error(str(err))
+        _check_write(parser, args, board)
+    policies, courses = _chosen_policies(parser, args, board)
+    return args, policies, courses
+
+
+class _Refusal(Exception):
+    """What :func:`main` would refuse, raised by :class:`_Refusing` instead of exiting."""
+
+
+class _Refusing(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise _Refusal(message)
+
+
+def argv_problem(argv: list[str]) -> str | None:
+    """The refusal ``main(argv)`` would print, naming the option, or None; nothing is run or written
+    (``evaluate.main`` asks before its own work, so that a bad option of its last step stops it at once)."""
     try:
-        policies = make_factories(args.policies) if args.models is None else make_factories(args.policies, args.models)
-    except ValueError as err:
-        parser.error(str(err))
-    if args.models is not None and not any(n.startswith("G&CNet") for n in policies) and args.policies is None:
-        parser.error(f"--models {args.models}: no G&CNet files (gcnet_eps0.2 / gcnet_eps0.5 .safetensors) in it")
+        _checked(_parser(_Refusing), argv)
+    except _Refusal as refusal:
+        return str(refusal)
+    return None
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    parser = _parser()
+    args, policies, courses = _checked(parser, argv)
+    board = [s for s in args.suites if s != COURSE]
     reference = optimal_tf = None
     if not args.no_expert:
         from .references import optimal_tf_for_box, reference_trajectory
@@ -594,7 +686,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     course_block = None
     if COURSE in args.suites:
         course_results, summary, seconds = run_course_suite(
-            args.out, args.course_n, args.seed, args.models or MODELS, args.workers
+            args.out, courses, args.course_n, args.seed, args.workers, args.hold
         )
         if args.write:
             body = course_section(course_results, command, args.seed, args.out, seconds, args.workers)
