@@ -13,7 +13,9 @@ The flights run in ``--workers`` processes (default: every core); the tables are
 same for any number.
 
 The course suite (:mod:`evaluate.course_suite`) runs on request only, ``--suites course``
-(``--course-n`` random courses). ``python -m evaluate.leaderboard --suites course --write``
+(``--course-n`` random courses), flown by the course controllers that ``--policies`` names
+(:func:`evaluate.registry.course_factories`; default: every one) and held ``--hold`` s at the final
+stop. ``python -m evaluate.leaderboard --suites course --write``
 replaces LEADERBOARD.md's Courses section, between :data:`COURSE_BEGIN` and
 :data:`COURSE_END`, and nothing else in the file; the default full ``--write`` keeps that
 section as it is.
