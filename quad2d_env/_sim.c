@@ -27,7 +27,9 @@
  * consecutive steps inside the arrival region (the hold clock), and from them
  * the flags HELD (inside for hold_steps periods after entering), TERMINATED
  * (failed, or held when arrival ends the episode) and TRUNCATED (the step
- * limit, unless terminated). It unpacks that outcome per drone into the
+ * limit reached, also in a step that terminated: gymnasium's TimeLimit, which
+ * limits the single environment made by gymnasium.make, sets it so, and every
+ * view must read the same flags). It unpacks that outcome per drone into the
  * bool/float64 arrays the Python views return (copied there), and chooses the
  * thread count per call: the calling thread alone below PAR_MIN drones, else
  * the workers of a small pool of its own (see "Thread pool"), by default only
@@ -277,7 +279,7 @@ static Py_ssize_t step_block(Kernel *k, Py_ssize_t i0, Py_ssize_t i1)
         }
         const int held = k->inside[i] > T->hold_steps;
         const int terminated = failed || (T->term_arrival && held);
-        const int truncated = !terminated && step >= T->max_steps;
+        const int truncated = step >= T->max_steps;
         k->flags[i] = (uint8_t)((arrived ? F_ARRIVED : 0) | (failed ? F_FAILED : 0) | (held ? F_HELD : 0) |
                                 (terminated ? F_TERMINATED : 0) | (truncated ? F_TRUNCATED : 0));
         k->o_term[i] = (uint8_t)terminated;

@@ -292,7 +292,7 @@ class CourseEpisodes:
         reward += self.gate_bonus * (passed + completing)
         self._pos = p1
         terminated = failed | (held & self.config.terminate_on_arrival)
-        truncated = ~terminated & (sim.steps >= self.max_steps)
+        truncated = sim.truncated.copy()  # the kernel's step limit: the flag every view reports
         obs = self.observe()
         info = {
             "t": sim.t.copy(),

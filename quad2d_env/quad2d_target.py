@@ -131,9 +131,12 @@ class Quad2DTargetEnv(_Drawing, gym.Env):
     | failure     | terminated  | abs(x - x_t) > flight_box[0], abs(z - z_t) > flight_box[1], abs(theta) > max_pitch, or a non-finite state |
     | time limit  | truncated   | ``max_episode_time`` of simulated time has passed (``gymnasium.make(..., max_episode_steps=k)`` sets it to ``k * dt``: one limit) |
 
-    Leaving the arrival region restarts the hold clock. The episode clocks and
-    flags are kept by the native kernel (:mod:`quad2d_env.episode`), the same for
-    the single, vector and SB3 views.
+    Leaving the arrival region restarts the hold clock. The time limit truncates the
+    step that reaches it whatever else happens, as gymnasium's ``TimeLimit`` does: a
+    hold that completes in that very step is terminated and truncated, one still
+    running is truncated only. The episode clocks and flags are kept by the native
+    kernel (:mod:`quad2d_env.episode`), the same for the single, vector and SB3 views
+    (SB3's ``TimeLimit.truncated`` is truncated and not terminated: bootstrap or not).
 
     ## Info
 

@@ -100,6 +100,10 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
     | failure     | terminated  | abs(x - x_k) > flight_box[0], abs(z - z_k) > flight_box[1] from the waypoint in force, abs(theta) > max_pitch, or a non-finite state |
     | time limit  | truncated   | ``max_episode_time`` of simulated time has passed (``gymnasium.make(..., max_episode_steps=k)`` sets it: one limit) |
 
+    As in ``Quad2DTarget-v0`` the time limit truncates the step that reaches it, also when that
+    step completes or fails the course (terminated and truncated, as gymnasium's ``TimeLimit``
+    reports it); every view (single, vector, SB3) reads the same flags.
+
     ## Info
 
     ``state`` (absolute, float64), ``target`` (the waypoint in force), ``gate`` (its

@@ -76,7 +76,10 @@ class Quad2DTargetSB3VecEnv(VecEnv):
         for i in np.flatnonzero(done):
             infos[i] = {
                 "terminal_observation": info["final_obs"][i],
-                "TimeLimit.truncated": bool(truncated[i]),
+                # SB3 bootstraps from the terminal observation when this is set: not past a terminal
+                # state, so False when the step that hit the limit also terminated (as SB3's own
+                # DummyVecEnv sets it).
+                "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
                 "arrived": bool(info["arrived"][i]),
                 "failed": bool(info["failed"][i]),
                 "held": bool(info["held"][i]),

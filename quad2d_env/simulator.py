@@ -29,7 +29,8 @@ HELD = 4
 TERMINATED = 8
 """Bit of :attr:`Simulator.flags`: the episode ended (failed, or held with ``terminate_on_arrival``)."""
 TRUNCATED = 16
-"""Bit of :attr:`Simulator.flags`: the step limit was reached without termination."""
+"""Bit of :attr:`Simulator.flags`: the step limit was reached (also when the same step terminated, as
+gymnasium's ``TimeLimit`` reports it)."""
 
 _COEF_ROWS = 5  # thrust per throttle / m, base thrust / m, L dF / Ixx, drag, g
 

@@ -289,7 +289,7 @@ def test_sb3_vec_env_gives_the_single_env_trajectories_from_the_same_seed():
             assert (np.float32(r), term or trunc) == (vr[i], vdone[i])
             if vdone[i]:
                 np.testing.assert_array_equal(vinfos[i]["terminal_observation"], last)
-                assert vinfos[i]["TimeLimit.truncated"] == trunc
+                assert vinfos[i]["TimeLimit.truncated"] == (trunc and not term)
 
 
 def test_make_vec_builds_the_native_batch():
