@@ -246,18 +246,10 @@ class Quad2DConfig:
                 raise ValueError(f"{owner}.initial_throttle must lie in [0, 1], got {self.initial_throttle!r}")
         if len(self.target) != 2:
             raise ValueError(f"{owner}.target must be (x_t, z_t), got {self.target!r}")
-        box = np.asarray(self.initial_box, dtype=float)
-        if box.shape != (6, 2) or np.any(box[:, 0] > box[:, 1]):
-            raise ValueError(
-                f"{owner}.initial_box must be 6 (low, high) pairs with low <= high, got {self.initial_box!r}"
-            )
         for name in ("arrival_radius", "arrival_speed", "max_pitch", "max_episode_time"):
             _check_positive(owner, name, getattr(self, name))
         self._check_clocks()
-        if len(self.flight_box) != 2 or min(self.flight_box) <= 0:
-            raise ValueError(f"{owner}.flight_box must be two positive half-widths, got {self.flight_box!r}")
-        if np.any(np.abs(box[:2]).max(axis=1) > np.asarray(self.flight_box)):
-            raise ValueError(f"{owner}.initial_box reaches outside flight_box={self.flight_box!r}")
+        box = self._checked_boxes()
         if self.hold_time < 0:
             raise ValueError(f"{owner}.hold_time must be >= 0 s, got {self.hold_time!r}")
         if not 0.0 <= self.power_weight <= 1.0:
@@ -270,13 +262,7 @@ class Quad2DConfig:
             raise ValueError(
                 f"{owner}.observation_bias must hold 6 values [x, z, vx, vz, theta, q], got {self.observation_bias!r}"
             )
-        names = {f.name for f in dataclasses.fields(QuadParams)}
-        for key, width in dict(self.param_noise).items():
-            if key not in names:
-                raise ValueError(f"{owner}.param_noise has unknown QuadParams field {key!r}; known: {sorted(names)}")
-            _check_finite(owner, f"param_noise[{key!r}]", width)
-            if not 0.0 <= width < 1.0:
-                raise ValueError(f"{owner}.param_noise[{key!r}] must lie in [0, 1), got {width!r}")
+        self._check_param_noise()
         self._check_drag()
         # Store immutable copies so a frozen config cannot change under the simulator.
         object.__setattr__(self, "throttle_limits", (float(lo), float(hi)))
@@ -285,6 +271,39 @@ class Quad2DConfig:
         object.__setattr__(self, "flight_box", tuple(float(v) for v in self.flight_box))
         object.__setattr__(self, "observation_bias", tuple(float(v) for v in self.observation_bias))
         object.__setattr__(self, "param_noise", dict(self.param_noise))
+
+    def _checked_boxes(self) -> np.ndarray:
+        """``initial_box`` as a ``(6, 2)`` array, checked: low <= high, positions inside ``flight_box``
+        (a positive pair), rates within :attr:`max_start_rates`."""
+        owner = "Quad2DConfig"
+        box = np.asarray(self.initial_box, dtype=float)
+        if box.shape != (6, 2) or np.any(box[:, 0] > box[:, 1]):
+            raise ValueError(
+                f"{owner}.initial_box must be 6 (low, high) pairs with low <= high, got {self.initial_box!r}"
+            )
+        if len(self.flight_box) != 2 or min(self.flight_box) <= 0:
+            raise ValueError(f"{owner}.flight_box must be two positive half-widths, got {self.flight_box!r}")
+        if np.any(np.abs(box[:2]).max(axis=1) > np.asarray(self.flight_box)):
+            raise ValueError(f"{owner}.initial_box reaches outside flight_box={self.flight_box!r}")
+        fast = np.abs(box[[2, 3, 5]]).max(axis=1) > np.asarray(self.max_start_rates)
+        if np.any(fast):
+            name = ("vx", "vz", "q")[int(np.argmax(fast))]
+            raise ValueError(
+                f"{owner}.initial_box draws |{name}| beyond {self.start_rate_rule(name)} (not a physical start)"
+            )
+        return box
+
+    def _check_param_noise(self) -> None:
+        """Each randomised field a QuadParams field, each relative half-width in [0, 1) (a positive draw)."""
+        names = {f.name for f in dataclasses.fields(QuadParams)}
+        for key, width in dict(self.param_noise).items():
+            if key not in names:
+                raise ValueError(
+                    f"Quad2DConfig.param_noise has unknown QuadParams field {key!r}; known: {sorted(names)}"
+                )
+            _check_finite("Quad2DConfig", f"param_noise[{key!r}]", width)
+            if not 0.0 <= width < 1.0:
+                raise ValueError(f"Quad2DConfig.param_noise[{key!r}] must lie in [0, 1), got {width!r}")
 
     def _check_clocks(self) -> None:
         """Refuse a limit or hold the kernel's int32 step clocks cannot count (it would wrap)."""
@@ -306,6 +325,19 @@ class Quad2DConfig:
                 f"physics_dt={self.physics_dt!r} s: drag * physics_dt must be < {RK4_STABILITY:.4f}, i.e. drag < "
                 f"{self.max_drag:.6g} 1/s; raise substeps or lower drag"
             )
+
+    @property
+    def max_start_rates(self) -> tuple[float, float, float]:
+        """The largest |vx|, |vz| (m/s) and |q| (rad/s) a start may have: ``2 * flight_box / dt`` and
+        ``2 * max_pitch / dt``, rates that cross the whole flight box or pitch range within one control
+        step. Nothing faster is a physical start; unchecked, 1e200 m/s made an infinite observation."""
+        return (2 * self.flight_box[0] / self.dt, 2 * self.flight_box[1] / self.dt, 2 * self.max_pitch / self.dt)
+
+    def start_rate_rule(self, name: str) -> str:
+        """The bound of :attr:`max_start_rates` on state ``name`` (``vx``, ``vz`` or ``q``), in words."""
+        k = ("vx", "vz", "q").index(name)
+        unit, limit = ("rad/s", "2 * max_pitch / dt") if name == "q" else ("m/s", f"2 * flight_box[{k}] / dt")
+        return f"{limit} = {self.max_start_rates[k]:g} {unit}"
 
     @property
     def max_drag(self) -> float:

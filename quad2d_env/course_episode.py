@@ -27,7 +27,7 @@ from gymnasium import spaces
 
 from .config import Quad2DConfig
 from .courses import Course, named_course, random_course
-from .episode import Episodes, check_actions, parse_reset_options
+from .episode import Episodes, check_actions, parse_reset_options, too_fast
 
 __all__ = [
     "CourseEpisodes",
@@ -72,7 +72,8 @@ def check_course(course: Course, config: Quad2DConfig) -> Course:
 
     The kernel fails a drone further than ``flight_box`` from its next waypoint, so the
     start must lie within it of the first waypoint and each waypoint within it of the one
-    before; the start's pitch must be within ``max_pitch``.
+    before; the start's pitch must be within ``max_pitch`` and its rates within
+    ``config.max_start_rates``.
     """
     if not isinstance(course, Course):
         raise ValueError(f"a course must be a quad2d_env.courses.Course, got {type(course).__name__}")
@@ -91,6 +92,9 @@ def check_course(course: Course, config: Quad2DConfig) -> Course:
         raise ValueError(
             f"course {course.name!r}: start pitch {course.start[4]:g} rad exceeds max_pitch={config.max_pitch:g} rad"
         )
+    fast = too_fast(course.start[None], config)
+    if fast is not None:  # 1e200 m/s made an infinite observation
+        raise ValueError(f"course {course.name!r}: start is not physical: {fast}")
     return course
 
 

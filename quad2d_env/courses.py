@@ -20,6 +20,7 @@ from types import MappingProxyType
 from typing import TypeVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .config import Quad2DConfig
 from .dynamics import hover_state
@@ -50,16 +51,17 @@ class Course:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Course.name must be a non-empty string, got {self.name!r}")
-        gates = np.array(self.gates, dtype=float)
+        gates = _real_array(self.name, "gates", self.gates)
         if gates.ndim != 2 or gates.shape[1] != 2 or len(gates) < 1 or not np.all(np.isfinite(gates)):
             raise ValueError(
                 f"course {self.name!r}: gates must be a finite (M, 2) array of (x, z) "
                 f"with M >= 1, got shape {gates.shape}"
             )
-        radius = float(self.radius)
+        radius_value = _real_array(self.name, "radius", self.radius)
+        radius = float(radius_value) if radius_value.ndim == 0 else math.nan  # one number, not a list of one
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f"course {self.name!r}: radius must be a finite number > 0 m, got {self.radius!r}")
-        start = np.array(self.start, dtype=float)
+        start = _real_array(self.name, "start", self.start)
         if start.shape != (6,) or not np.all(np.isfinite(start)):
             raise ValueError(
                 f"course {self.name!r}: start must be 6 finite numbers [x, z, vx, vz, theta, q], got {self.start!r}"
@@ -95,6 +97,20 @@ class Course:
     # Mutable-looking arrays inside: compare, do not hash. mypy cannot express an unhashable class
     # (python/mypy#4266); typeshed declares list and dict the same way.
     __hash__ = None  # type: ignore[assignment]
+
+
+def _real_array(name: str, field: str, value: ArrayLike) -> np.ndarray:
+    """``value`` as a float64 array, or ``ValueError`` naming the course and the field.
+
+    numpy would drop the imaginary part of complex numbers (with a warning) or raise TypeError;
+    a waypoint, radius or start state is a real quantity.
+    """
+    if np.iscomplexobj(value):
+        raise ValueError(f"course {name!r}: {field} must be real, got complex {value!r}")
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"course {name!r}: {field} must be real numbers, got {value!r}") from None
 
 
 def _named(name: str, start_xz: tuple[float, float], gates: list[tuple[float, float]], radius: float = 0.5) -> Course:
@@ -172,7 +188,10 @@ def random_course(
 
     ``rng_or_seed``: a ``numpy.random.Generator`` (advanced by the draw) or a non-negative
     int seed (``numpy.random.default_rng(seed)``; the course is then named ``random-<seed>``).
+    ``max_tries``: draws of each leg before giving up (an integer >= 1).
     """
+    if isinstance(max_tries, bool) or not isinstance(max_tries, (int, np.integer)) or max_tries < 1:
+        raise ValueError(f"random_course: max_tries must be an integer >= 1 (draws per waypoint), got {max_tries!r}")
     if isinstance(rng_or_seed, np.random.Generator):
         rng, name = rng_or_seed, "random"
     elif isinstance(rng_or_seed, (int, np.integer)) and not isinstance(rng_or_seed, bool) and rng_or_seed >= 0:

@@ -35,6 +35,7 @@ __all__ = [
     "parse_reset_options",
     "seed_list",
     "check_actions",
+    "too_fast",
 ]
 
 
@@ -73,6 +74,18 @@ def _rows(value: Any, name: str, width: int, n: int, what: str) -> np.ndarray:
     return np.broadcast_to(arr, (n, width)).copy()
 
 
+def too_fast(states: np.ndarray, config: Quad2DConfig) -> str | None:
+    """What is wrong with the fastest of ``states`` (``(k, 6)``) beyond :attr:`Quad2DConfig.max_start_rates`
+    (e.g. ``"|vx| = 1e+200 m/s exceeds 2 * flight_box[0] / dt = 6000 m/s"``), or None when none is."""
+    rates = np.abs(states[:, [2, 3, 5]]).max(axis=0)
+    over = rates > np.asarray(config.max_start_rates)
+    if not over.any():
+        return None
+    k = int(np.argmax(over))
+    name, unit = ("vx", "vz", "q")[k], "rad/s" if k == 2 else "m/s"
+    return f"|{name}| = {rates[k]:g} {unit} exceeds {config.start_rate_rule(name)}"
+
+
 def parse_reset_options(
     options: Mapping | None, config: Quad2DConfig, n: int
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -80,7 +93,7 @@ def parse_reset_options(
 
     ``target`` alone draws the relative state from the box around it. A state
     that would fail at once (outside ``flight_box`` around its target, or pitch
-    beyond ``max_pitch``) is refused. Returns (states, targets), each None when absent.
+    beyond ``max_pitch``) is refused, and so is one faster than ``config.max_start_rates``. Returns (states, targets), each None when absent.
     """
     options = {} if options is None else dict(options)
     unknown = set(options) - {"state", "target"}
@@ -101,6 +114,9 @@ def parse_reset_options(
                 f"reset option 'state' has |theta| > max_pitch={config.max_pitch:g} rad "
                 f"(got {np.abs(states[:, 4]).max():g}); wrap theta into [-pi, pi]"
             )
+        fast = too_fast(states, config)
+        if fast is not None:  # the observation would overflow float32, or the drone cross the box in a step
+            raise ValueError(f"reset option 'state' is not a physical start: {fast}")
     return states, targets
 
 

@@ -5,12 +5,16 @@ Each row: an input, the error it raises, and a phrase of the message that names 
 
 from collections.abc import Callable
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
-from quad2d_env import Quad2DConfig, QuadParams, Simulator, make_config, make_vec
+from quad2d_env import Quad2DConfig, QuadParams, Simulator, hover_state, make_config, make_vec
+from quad2d_env.courses import Course, random_course
 
 DEFAULT = Quad2DConfig()
+FAST_START = np.array([0.0, 0.0, 1e200, 0.0, 0.0, 0.0])  # gave an infinite observation
+FAST_COURSE = Course("fast", np.array([[3.0, 0.0]]), 0.5, FAST_START)
 
 
 def _simulator_reset_with(params: QuadParams) -> None:
@@ -68,6 +72,75 @@ REFUSALS: list[tuple[str, Callable[[], object], type[Exception], str]] = [
         lambda: Simulator(DEFAULT, 1, max_steps=2**31),
         ValueError,
         r"max_steps must lie in \[1, 2147483647\]",
+    ),
+    # Starts no drone can have: beyond 2 * flight_box / dt (m/s) or 2 * max_pitch / dt (rad/s).
+    (
+        "a course starting at 1e200 m/s",
+        lambda: gym.make("Quad2DWaypoints-v0", course=FAST_COURSE),
+        ValueError,
+        r"course 'fast': start is not physical: \|vx\| = 1e\+200 m/s exceeds 2 \* flight_box\[0\] / dt = 6000 m/s",
+    ),
+    (
+        "a reset option course starting at 1e200 m/s",
+        lambda: gym.make("Quad2DWaypoints-v0").reset(options={"course": FAST_COURSE}),
+        ValueError,
+        r"course 'fast': start is not physical: \|vx\|",
+    ),
+    (
+        "a reset option state at 1e200 m/s",
+        lambda: gym.make("Quad2DTarget-v0").reset(options={"state": FAST_START}),
+        ValueError,
+        r"reset option 'state' is not a physical start: \|vx\| = 1e\+200 m/s",
+    ),
+    (
+        "a reset option state spinning past 2 * max_pitch / dt",
+        lambda: make_vec(2).reset(options={"state": [0, 0, 0, 0, 0, 1e5]}),
+        ValueError,
+        r"\|q\| = 100000 rad/s exceeds 2 \* max_pitch / dt = 1256.64 rad/s",
+    ),
+    (
+        "an initial box drawing 1e200 m/s",
+        lambda: make_config(initial_box=((-1, 1), (-1, 1), (-1, 1), (-1e200, 1), (-1, 1), (-1, 1))),
+        ValueError,
+        r"Quad2DConfig.initial_box draws \|vz\| beyond 2 \* flight_box\[1\] / dt = 6000 m/s",
+    ),
+    # Courses are real numbers.
+    (
+        "complex gates",
+        lambda: Course("c", np.array([[1 + 2j, 0.0]]), 0.5, hover_state()),
+        ValueError,
+        r"course 'c': gates must be real, got complex",
+    ),
+    (
+        "a complex radius",
+        lambda: Course("c", np.array([[1.0, 0.0]]), 0.5 + 1j, hover_state()),  # type: ignore[arg-type]
+        ValueError,
+        r"course 'c': radius must be real, got complex",
+    ),
+    (
+        "a complex start with no imaginary part",
+        lambda: Course("c", np.array([[1.0, 0.0]]), 0.5, hover_state() + 0j),
+        ValueError,
+        r"course 'c': start must be real, got complex",
+    ),
+    (
+        "text gates",
+        lambda: Course("c", np.array([["a", "b"]]), 0.5, hover_state()),
+        ValueError,
+        r"course 'c': gates must be real numbers",
+    ),
+    # Random courses need at least one draw per waypoint.
+    (
+        "random_course with max_tries 0",
+        lambda: random_course(0, max_tries=0),
+        ValueError,
+        r"random_course: max_tries must be an integer >= 1",
+    ),
+    (
+        "random_options with max_tries 0",
+        lambda: gym.make("Quad2DWaypoints-v0", random_options={"max_tries": 0}),
+        ValueError,
+        r"max_tries must be an integer >= 1 \(draws per waypoint\), got 0",
     ),
 ]
 
