@@ -17,15 +17,22 @@ imitation policy in a clip to the action space. The export reproduces all of it.
   with ``#define NAME_INPUTS N`` and the inputs named in order in a comment,
   weights as ``static const float`` arrays, the input features and normalisation
   included. A network of the 6 state inputs keeps the interface it always had,
-  ``void NAME_forward(const float state[6], float u[2])`` and ``NAME_STATE_DIM``,
-  so its files are byte for byte what they were. It allocates nothing (two stack
-  buffers of the widest layer), has no global state and needs only ``<math.h>``
-  and ``<string.h>``.
+  ``void NAME_forward(const float state[6], float u[2])`` and ``NAME_STATE_DIM``.
+  It allocates nothing (two stack buffers of the widest layer), has no global
+  state and needs only ``<math.h>`` and ``<string.h>``.
 * ``--onnx`` writes one ONNX graph (opset :data:`ONNX_OPSET`): input ``input``
   float ``(batch, N)`` (``state`` for the 6 state inputs), output ``u`` float
   ``(batch, 2)``; the doc string names the inputs in order, and so does the
   metadata property ``inputs`` (comma-separated) but for the 6 state inputs,
-  whose file is unchanged. Needs the ``export`` extra (``onnx``).
+  which keep the graph interface they always had. Needs the ``export`` extra (``onnx``).
+
+Both give finite throttles in [0, 1] for any input (a state estimator can emit
+any float), as the C header says: an input past +-:attr:`Network.input_limit`
+(a power of two, 2^79 to 2^85 for the shipped networks; inf too) is read as that
+limit, which no float sum of the network can overflow at (an input of 1e37 used
+to overflow a layer's float sum, and inf - inf gave NaN throttles); a NaN input
+(a broken estimate) gives u = (0, 0), motors off; and the throttles are clamped
+to [0, 1] last. Inputs within the limit are computed as before.
 
 The arithmetic (``--real``) is float by default, what a single-precision FPU
 (the Crazyflie's Cortex-M4F) runs; it rounds the network's sums as its float32
@@ -105,8 +112,9 @@ class _Graph:
         self.inits: list = []
         self.nodes: list = []
 
-    def const(self, name: str, value) -> str:
-        self.inits.append(self._numpy_helper.from_array(np.asarray(value, dtype=self.dtype), name))
+    def const(self, name: str, value, dtype: type | None = None) -> str:
+        """An initializer of the graph's arithmetic (or ``dtype``) holding ``value``; returns its name."""
+        self.inits.append(self._numpy_helper.from_array(np.asarray(value, dtype=dtype or self.dtype), name))
         return name
 
     def node(self, op: str, inputs: Sequence[str], out: str, **attrs) -> str:
@@ -159,10 +167,16 @@ def _onnx_activation(g: _Graph, act: str, x: str, out: str, double: bool) -> str
 
 
 def _onnx_network(g: _Graph, network: Network, arg: str, double: bool) -> str:
-    """The nodes from the input ``arg`` (float) to the throttles ``u`` (float); returns "u"."""
+    """The nodes from the input ``arg`` (float) to the throttles ``u`` (float); returns "u".
+
+    As the C: every input clamped to +-``network.input_limit`` first (inf too; no float sum can then
+    overflow), the throttles clamped to [0, 1] last, and a row with a NaN input gives u = (0, 0).
+    """
     from onnx import TensorProto
 
     x = g.node("Cast", [arg], f"{arg}_double", to=TensorProto.DOUBLE) if double else arg
+    limit = network.input_limit
+    x = g.node("Clip", [x, g.const("input_low", -limit), g.const("input_high", limit)], "clamped")
     if network.asinh_scales:
         scaled = g.node("Div", [x, g.const("asinh_scale", network.asinh_scales)], "asinh_arg")
         x = g.node("Concat", [x, _onnx_asinh(g, scaled, "asinh_features", double)], "features", axis=1)
@@ -173,18 +187,24 @@ def _onnx_network(g: _Graph, network: Network, arg: str, double: bool) -> str:
         x = g.node("Gemm", [x, g.const(f"w{k}", w), g.const(f"b{k}", b)], f"z{k}", transB=1)
         if k < last:
             x = _onnx_activation(g, network.activation, x, f"h{k}", double)
-    u = "u_double" if double else "u"
-    if network.output == "sigmoid":
-        g.node("Sigmoid", [x], u)
+    if network.output == "sigmoid":  # [0, 1] whatever the runtime's sigmoid rounds to
+        sigmoid = g.node("Sigmoid", [x], "sigmoid")
+        u = g.node("Clip", [sigmoid, g.const("u_low", 0.0), g.const("u_high", 1.0)], "throttles")
     else:
         low, high = np.asarray(network.low), np.asarray(network.high)
         if np.all(low == low[0]) and np.all(high == high[0]):  # Clip's bounds are scalars
-            g.node("Clip", [x, g.const("low", low[0]), g.const("high", high[0])], u)
+            u = g.node("Clip", [x, g.const("low", low[0]), g.const("high", high[0])], "throttles")
         else:
-            g.node("Min", [g.node("Max", [x, g.const("low", low)], "above_low"), g.const("high", high)], u)
+            u = g.node(
+                "Min", [g.node("Max", [x, g.const("low", low)], "above_low"), g.const("high", high)], "throttles"
+            )
     if double:
-        g.node("Cast", [u], "u", to=TensorProto.FLOAT)
-    return "u"
+        u = g.node("Cast", [u], "throttles_float", to=TensorProto.FLOAT)
+    # a row with a NaN input: u = (0, 0), motors off (its NaN never reaches the other rows: Gemm is row by row)
+    nan = g.node("Cast", [g.node("IsNaN", [arg], "input_nan")], "input_nan_float", to=TensorProto.FLOAT)
+    row_nan = g.node("ReduceMax", [nan], "row_nan_float", axes=[1], keepdims=1)
+    row_nan = g.node("Cast", [row_nan], "row_nan", to=TensorProto.BOOL)
+    return g.node("Where", [row_nan, g.const("u_nan", 0.0, np.float32), u], "u")
 
 
 def _onnx_doc(network: Network, real: str) -> str:
@@ -196,7 +216,11 @@ def _onnx_doc(network: Network, real: str) -> str:
         + ", ".join(f"{v} ({INPUT_MEANINGS.get(v, v)})" for v in network.input_names)
         + " (t: the target, of a goal-conditioned network the waypoint)"
     )
-    return inputs + f"; u: the throttles (u1, u2) in [0, 1]; computed in {real}"
+    return inputs + (
+        f"; u: the throttles (u1, u2) in [0, 1], finite for any input: an input past +-{network.input_limit:.6g}"
+        f" (2^{int(np.log2(network.input_limit))}; inf too) is read as that limit, a row with a NaN input"
+        f" gives u = (0, 0); computed in {real}"
+    )
 
 
 def onnx_model(network: Network, real: str = "float"):
@@ -243,6 +267,7 @@ def onnx_model(network: Network, real: str = "float"):
             "weights_sha256": network.weights_sha256,
             "kind": network.kind,
             "arithmetic": real,
+            "input_limit": repr(network.input_limit),
             **({} if network.reads_state else {"inputs": ",".join(network.input_names)}),
         },
     )

@@ -27,6 +27,9 @@ REALS = ("float", "double")
 """The arithmetic an export computes in (``--real``)."""
 ACTIVATIONS = ("softplus", "relu", "tanh", "elu", "silu")
 """The hidden activations both exports write."""
+MIN_INPUT_LIMIT = 2.0**20
+"""The smallest :attr:`Network.input_limit` the export accepts (about 1e6, far past any state): below it the
+clamp would change the throttles of real states, so such a network (weights near 1e30) is refused."""
 # What each input the network format names is, for the generated comments (SI units; t: the target, or the
 # waypoint of a goal-conditioned network). A name missing here is written as it is.
 INPUT_MEANINGS = {
@@ -109,6 +112,39 @@ class Network:
         hidden = 0 if self.activation == "relu" else sum(w.shape[0] for w, _ in self.layers[:-1])
         return len(self.asinh_scales) + hidden + (OUTPUT_DIM if self.output == "sigmoid" else 0)
 
+    def magnitude_bound(self, limit: float) -> float:
+        """An upper bound on |every number| the forward computes when no input is past ``limit`` in magnitude.
+
+        Interval arithmetic on magnitudes, in float64: a feature is at most ``limit`` (or its asinh
+        feature, asinh(limit / scale)); normalised, (|feature| + |mean|) / scale; every partial sum of
+        a layer at most sum |w| |input| + |b|; every hidden activation at most |z| + 1 (softplus: |z| +
+        log 2, elu and tanh: at least -1, relu and silu: at most |z|).
+        """
+        features = np.full(self.inputs, limit)
+        if self.asinh_scales:
+            features = np.concatenate([features, np.arcsinh(limit / np.abs(np.asarray(self.asinh_scales)))])
+        h = (features + np.abs(self.mean)) / np.abs(self.scale)
+        worst = float(h.max())
+        for w, b in self.layers:
+            z = np.abs(w) @ h + np.abs(b)
+            worst = max(worst, float(z.max()))
+            h = z + 1.0
+        return worst
+
+    @property
+    def input_limit(self) -> float:
+        """The magnitude past which the exports read an input as this limit (inf included), a power of two.
+
+        The largest one with :meth:`magnitude_bound` at most 2^100, so that no float sum of the
+        forward can overflow (FLT_MAX is near 2^128: a margin of 2^28 for the rounding of the sums):
+        a float input of 1e37 used to overflow a layer's sum to inf, then inf - inf gave NaN
+        throttles. For the shipped networks it is 2^79 to 2^85 (6e23 to 4e25), far past any state.
+        """
+        limit = 2.0**127  # the largest power of two below FLT_MAX
+        while limit >= MIN_INPUT_LIMIT and self.magnitude_bound(limit) > 2.0**100:
+            limit /= 2.0
+        return limit
+
 
 def _refuse(source: Path, what: str) -> ValueError:
     return ValueError(f"cannot export {source}: {what}")
@@ -160,6 +196,8 @@ def load_network(path: str | Path) -> Network:
     )
     if network.activation not in ACTIVATIONS:
         raise _refuse(meta, f"activation {network.activation!r} is none of {sorted(ACTIVATIONS)}")
+    if network.input_limit < MIN_INPUT_LIMIT:
+        raise _refuse(meta, "its weights are so large that float sums could overflow for inputs below 1e6")
     return network
 
 

@@ -180,6 +180,128 @@ def test_onnxruntime_equals_numpy_on_100k_states(cache, case):
         assert np.abs(u - ref).max() <= tol, real
 
 
+# What a broken or saturated state estimator can hand the on-board forward: huge finite floats up to
+# FLT_MAX (1e37 and, in theta, 8e35 used to give NaN throttles in the float C, 3e38 in onnxruntime) and inf.
+HUGE = np.array([1e20, 8e35, 1e37, 3e38, np.finfo(np.float32).max, np.inf], dtype=np.float32)
+HUGE = np.concatenate([HUGE, -HUGE])
+
+
+def _poisoned(names: tuple[str, ...], values: np.ndarray) -> np.ndarray:
+    """float32 rows of an ordinary input with each position in turn set to each of ``values``, then rows
+    with every position at once set to each value."""
+    base = _inputs(names, 1, 11)[0].astype(np.float32)
+    rows = np.tile(base, (len(names) * len(values), 1))
+    for pos in range(len(names)):
+        rows[pos * len(values) : (pos + 1) * len(values), pos] = values
+    return np.vstack([rows, np.repeat(values[:, None], len(names), axis=1)])
+
+
+def _onnx_forward(net, real: str, inputs: np.ndarray) -> np.ndarray:
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(onnx_model(net, real).SerializeToString(), providers=["CPUExecutionProvider"])
+    (u,) = session.run(["u"], {session.get_inputs()[0].name: inputs.astype(np.float32)})
+    return u
+
+
+def _assert_throttles(u: np.ndarray, rows: int) -> None:
+    assert u.shape == (rows, 2)
+    assert np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 1)), u[~np.all(np.isfinite(u) & (u >= 0) & (u <= 1), 1)]
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("real", export.REALS)
+def test_c_throttles_are_finite_in_0_1_for_huge_and_infinite_inputs_in_every_position(cache, case, real):
+    net, c, _, _ = cache(case)
+    inputs = _poisoned(net.input_names, HUGE)
+    _assert_throttles(c[real].forward(inputs), len(inputs))
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("real", export.REALS)
+def test_onnxruntime_throttles_are_finite_in_0_1_for_huge_and_infinite_inputs_in_every_position(cache, case, real):
+    net, _, _, _ = cache(case)
+    inputs = _poisoned(net.input_names, HUGE)
+    _assert_throttles(_onnx_forward(net, real, inputs), len(inputs))
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("real", export.REALS)
+def test_nan_in_any_input_gives_zero_throttles_in_c_and_onnxruntime(cache, case, real):
+    """The documented answer to a broken state estimate, motors off, from every input position (and all at once)."""
+    net, c, _, _ = cache(case)
+    inputs = _poisoned(net.input_names, np.array([np.nan, -np.nan], dtype=np.float32))
+    np.testing.assert_array_equal(c[real].forward(inputs), 0.0)
+    np.testing.assert_array_equal(_onnx_forward(net, real, inputs), 0.0)
+
+
+@pytest.mark.parametrize("real", export.REALS)
+def test_onnx_nan_row_leaves_the_other_rows_of_its_batch_alone(cache, real):
+    net, _, states, _ = cache("goal-8-inputs")
+    batch = states[:6].astype(np.float32)
+    alone = _onnx_forward(net, real, batch)
+    batch[2, 4] = np.nan
+    u = _onnx_forward(net, real, batch)
+    np.testing.assert_array_equal(u[2], 0.0)
+    np.testing.assert_array_equal(np.delete(u, 2, axis=0), np.delete(alone, 2, axis=0))
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_input_past_the_limit_gives_the_throttles_at_the_limit(cache, case):
+    """As the header says: inf and any finite input past +-input_limit are read as the limit, in C and ONNX."""
+    net, c, _, _ = cache(case)
+    limit = np.float32(net.input_limit)
+    past = np.array([np.inf, np.finfo(np.float32).max, 2 * limit], dtype=np.float32)
+    beyond = _poisoned(net.input_names, np.concatenate([past, -past]))
+    at = _poisoned(net.input_names, np.array([limit] * len(past) + [-limit] * len(past), dtype=np.float32))
+    for real in export.REALS:
+        np.testing.assert_array_equal(c[real].forward(beyond), c[real].forward(at))
+        np.testing.assert_array_equal(_onnx_forward(net, real, beyond), _onnx_forward(net, real, at))
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_input_limit_is_far_past_any_state(cache, case):
+    """The clamp never touches a real input: positions in m, speeds, pitch and goal speeds are far below 1e20."""
+    assert cache(case)[0].input_limit >= 1e20
+
+
+def _float32_numbers(net, inputs: np.ndarray) -> list[np.ndarray]:
+    """Every array the float forward computes for ``inputs``, in NumPy float32 (softplus hidden activations)."""
+    x = inputs.astype(np.float32)
+    if net.asinh_scales:
+        x = np.hstack([x, np.arcsinh(x / np.float32(net.asinh_scales))])
+    h = (x - net.mean.astype(np.float32)) / net.scale.astype(np.float32)
+    numbers = [h]
+    for k, (w, b) in enumerate(net.layers):
+        h = h @ w.T.astype(np.float32) + b.astype(np.float32)
+        numbers.append(h)
+        if k < len(net.layers) - 1:
+            h = np.logaddexp(np.float32(0), h)
+    return numbers
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_magnitude_bound_holds_for_the_float32_forward_at_the_input_limit(cache, case):
+    """At the corners of the clamped input box, every float32 number of the forward is within the bound the
+    limit is chosen by, and the bound leaves 2^28 to FLT_MAX: no sum can overflow."""
+    net = cache(case)[0]
+    signs = np.random.default_rng(0).choice([-1.0, 1.0], (2000, net.inputs))
+    with np.errstate(over="raise", invalid="raise"):
+        numbers = _float32_numbers(net, signs * net.input_limit)
+    worst = max(float(np.abs(n).max()) for n in numbers)
+    assert worst <= net.magnitude_bound(net.input_limit) <= 2.0**100
+
+
+def test_network_whose_float_sums_overflow_for_ordinary_inputs_is_refused(tmp_path):
+    """Weights near 1e30 would need a clamp below real states: refused rather than clamped silently."""
+    tensors = _tiny_tensors(6, 2, (16, 8), False)
+    tensors["layers.0.weight"] = tensors["layers.0.weight"] * np.float32(1e30)
+    config = mlp.MLPConfig(6, 2, (16, 8), "softplus", "sigmoid", (), (), ())
+    mlp.write_network(tmp_path / "huge", config, tensors)
+    with pytest.raises(ValueError, match=r"huge\.json: its weights are so large that float sums could overflow"):
+        load_network(tmp_path / "huge")
+
+
 @pytest.mark.parametrize("case", [p.name for p in SHIPPED] + ["goal-8-inputs"])
 def test_closed_loop_c_flies_as_numpy(cache, case, config):
     """The float C (what flies on board) and the NumPy path from the same starts: the same arrival times
@@ -288,11 +410,14 @@ def test_cli_writes_c_and_onnx_and_names_a_missing_file(asinh_net, tmp_path, cap
         export.main([str(asinh_net)])  # neither --c nor --onnx
 
 
-# sha256 of the export of _tiny_tensors(6, 2, (16, 8), asinh=True), written before goal inputs existed (commit b4d2070).
+# sha256 of the export of _tiny_tensors(6, 2, (16, 8), asinh=True). First recorded before goal inputs existed
+# (commit b4d2070), which left them unchanged; recorded again when the forward began to clamp its inputs to
+# +-input_limit, answer a NaN input with u = (0, 0) and clamp the throttles (issue 30): the header's comment,
+# the INPUT_LIMIT define, the input loop and the output loop changed, and no other line.
 SIX_INPUT_SHA256 = {
-    "tiny.h": "dc1ec8caa6c085138ddf0dbb2ae4a05dc2e18db3273fd7d93d217b1867459fdb",
-    "float/tiny.c": "0812b2d14e8c19edab10e58e3ae963e1aafa69fea56f9e45fe51c378a1767b25",
-    "double/tiny.c": "accba14b1a34e8c4d8b959c4ba08c23354b3a1dc89fb9c61d6074279aaf8b475",
+    "tiny.h": "0b4b6fe02e845da47f1f4bc2b3adf9703ccb58f16d8df5f6c9f049db90a17308",
+    "float/tiny.c": "5f5368c50696b53425fe0837d6108fc83511df64210fe18904e21e7f48b506f3",
+    "double/tiny.c": "c67aebff4a4f89fafb59652e3832ddcb31580075d156c2417c1f15d9ca002fc9",
 }
 
 
@@ -304,8 +429,8 @@ def _write_tiny(path: Path, inputs: int, outputs: int = 2, output: str = "sigmoi
     return path
 
 
-def test_6_input_c_export_is_byte_identical_to_before_goal_inputs(tmp_path):
-    """A fixed 6-input network (asinh features) exports to the very bytes it did before N inputs."""
+def test_6_input_c_export_has_its_recorded_bytes(tmp_path):
+    """A fixed 6-input network (asinh features) exports to the recorded bytes: no change to the text goes unseen."""
     net = load_network(_write_tiny(tmp_path / "tiny", 6, asinh=True))
     got = {}
     for real in export.REALS:
