@@ -73,7 +73,7 @@ def test_training_command_runs_a_tiny_budget_end_to_end(tmp_path, algo, steps):
 def test_a_stopped_run_resumes_from_its_last_checkpoint(tmp_path, capsys):
     args = ["--algo", "ppo", "--envs", "4", "--eval-n", "2", "--checkpoint-every", "512", "--out", str(tmp_path)]
     first = main(["--steps", "1024", *args])
-    second = main(["--steps", "2048", *args])
+    second = main(["--steps", "2048", "--overwrite", *args])  # the first run finished: going on replaces it
     assert "resuming ppo from 1024 env steps" in capsys.readouterr().err
     assert first["env_steps"] == 1024 and second["env_steps"] == 2048
     assert second["wall_time_s"] > first["wall_time_s"]

@@ -84,7 +84,8 @@ def test_training_courses_are_not_the_course_suites_first_courses():
 def test_a_stopped_course_run_resumes_from_its_last_checkpoint(tmp_path, capsys):
     # 4 drones x 256 steps: PPO's rollouts are 1024 steps; --last skips the (here irrelevant) selection
     first = main([*TINY, "--steps", "1024", "--last", "--out", str(tmp_path)])
-    second = main([*TINY, "--steps", "2048", "--last", "--out", str(tmp_path)])
+    # the first run finished (its summary is written): going on replaces it, so it takes --overwrite
+    second = main([*TINY, "--steps", "2048", "--last", "--overwrite", "--out", str(tmp_path)])
     assert "resuming ppo from 1024 env steps" in capsys.readouterr().err
     assert first["env_steps"] == 1024 and second["env_steps"] == 2048
     assert second["env"] == "Quad2DWaypoints-v0"
@@ -94,7 +95,7 @@ def test_a_stopped_course_run_resumes_from_its_last_checkpoint(tmp_path, capsys)
 def test_rerunning_with_fewer_steps_selects_among_the_checkpoints_without_training(tiny_run, capsys):
     out, before = tiny_run
     saved = sorted(p.name for p in (out / "checkpoints").iterdir())
-    again = main([*TINY, "--steps", "512", "--out", str(out)])
+    again = main([*TINY, "--steps", "512", "--overwrite", "--out", str(out)])
     assert "resuming ppo from 1024 env steps" in capsys.readouterr().err
     assert again["env_steps"] == 1024 and again["wall_time_s"] == before["wall_time_s"]
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == saved

@@ -6,7 +6,12 @@
 
 A killed run resumes from its last checkpoint when the same command is run again.
 Rerun with a smaller ``--steps`` than the checkpoints reached to stop there: no more
-training, the checkpoints are compared and the best is shipped.
+training, the checkpoints are compared and the best is shipped. The run records its
+settings (every option its checkpoints depend on) in ``OUT/settings.json`` before it
+trains: a rerun with other settings is refused, naming them (``--restart`` deletes the
+checkpoints and starts afresh). A finished run (``summary.json`` written, or a
+``model.zip`` with no checkpoints to resume) is refused unless ``--overwrite``; with it, the
+same settings resume from the run's checkpoints (to a larger ``--steps``, say).
 
 Environment: ``Quad2DTargetSB3VecEnv`` (all drones in one native batch) with
 actions in [-1, 1] (mapped to throttles by (a + 1) / 2). Reward: the
@@ -74,6 +79,8 @@ from policies.rl_runs import load_rl_policy
 from quad2d_env.config import Quad2DConfig, make_config
 from quad2d_env.sb3_vec_env import Quad2DTargetSB3VecEnv
 from quad2d_env.waypoints_sb3_vec_env import Quad2DWaypointsSB3VecEnv
+from train.rl_rerun import prepare_out, rl_settings
+from train.run_settings import RerunRefused
 
 __all__ = ["train_rl", "load_rl_policy", "HYPERPARAMETERS", "ENVS", "select_checkpoint", "evaluate_courses"]
 
@@ -385,6 +392,8 @@ def train_rl(
     threads: int = 1,
     select: bool = True,
     env: str = "target",
+    overwrite: bool = False,
+    restart: bool = False,
 ) -> dict:
     """Train ``algo`` ('ppo' or 'sac') for ``steps`` env steps; returns the summary written to ``out``.
 
@@ -393,6 +402,7 @@ def train_rl(
     has its own OpenMP threads). ``select``: ship the checkpoint that flies best from
     validation starts (:func:`select_checkpoint`) rather than the last one. ``env``: one of
     :data:`ENVS`; the shaping arguments default to :data:`SHAPING_DEFAULTS` of it.
+    ``overwrite``, ``restart``: see :func:`train.rl_rerun.check_rerun`, which refuses before anything is written.
     """
     import torch
 
@@ -408,7 +418,11 @@ def train_rl(
     if steps < 1 or envs < 1 or checkpoint_every < 1:
         raise ValueError("steps, envs and checkpoint_every must be >= 1")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    shaped = (shaping, shaping_speed, shaping_near)
+    settings = rl_settings(
+        algo, env, envs, seed, shaped, normalize, device, threads, checkpoint_every, HYPERPARAMETERS[algo]
+    )
+    prepare_out(out, settings, overwrite, restart)
     params = dict(HYPERPARAMETERS[algo])
     config = training_config(env, shaping, shaping_speed, shaping_near)
     venv: VecEnv = VecMonitor(training_vec_env(env, envs, seed, config))
@@ -540,7 +554,9 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m train.rl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--algo", choices=sorted(HYPERPARAMETERS), required=True)
     parser.add_argument("--steps", type=int, required=True, help="environment steps (all drones together)")
     parser.add_argument("--envs", type=int, default=64)
@@ -561,27 +577,38 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--last", action="store_true", help="keep the last update instead of the best checkpoint")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--overwrite", action="store_true", help="replace a finished run at --out")
+    parser.add_argument(
+        "--restart",
+        action="store_true",
+        help="delete OUT/checkpoints and start afresh (checkpoints of other settings are refused otherwise)",
+    )
     args = parser.parse_args(argv)
     _check_args(parser, args)
     command = "python -m train.rl " + " ".join(argv if argv is not None else sys.argv[1:])
-    summary = train_rl(
-        args.algo,
-        args.steps,
-        args.out,
-        args.envs,
-        args.seed,
-        args.shaping,
-        args.shaping_speed,
-        args.shaping_near,
-        not args.no_normalize,
-        args.device,
-        args.eval_n,
-        checkpoint_every=args.checkpoint_every,
-        command=command,
-        threads=args.threads,
-        select=not args.last,
-        env=args.env,
-    )
+    try:
+        summary = train_rl(
+            args.algo,
+            args.steps,
+            args.out,
+            args.envs,
+            args.seed,
+            args.shaping,
+            args.shaping_speed,
+            args.shaping_near,
+            not args.no_normalize,
+            args.device,
+            args.eval_n,
+            checkpoint_every=args.checkpoint_every,
+            command=command,
+            threads=args.threads,
+            select=not args.last,
+            env=args.env,
+            overwrite=args.overwrite,
+            restart=args.restart,
+        )
+    except RerunRefused as exc:  # raised before anything is written
+        parser.error(str(exc))
     print(json.dumps({k: v for k, v in summary.items() if k != "obs_norm"}, indent=2, default=str))
     return summary
 
