@@ -22,14 +22,20 @@ here:
    ``train.bc --data``.
 
 A killed run, started again with the same command, keeps the flights and starts
-already written and solves only the chunks not yet written.
+already written and solves only the chunks not yet written. The run records its settings
+(every option but ``--workers``, the model by the sha256 of its files) in
+``OUT/settings.json`` before it flies: a rerun with other settings is refused, naming
+them, since it would label the old flights under the new options (delete ``OUT`` to
+start afresh).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,11 +49,13 @@ from expert.course_data import CourseDataSpec, make_course_data
 from expert.course_policy import expert_planner
 from expert.dataset_files import _write_parquet
 from policies.gcnet import GCNetPolicy
+from policies.model_files import model_files, sha256_file
 from policies.waypoint_policy import WaypointPolicy
 from quad2d_env.config import Quad2DConfig
 from quad2d_env.course_episode import CourseEpisodes
 from quad2d_env.courses import Course, random_course
 from quad2d_env.dynamics import STATE_NAMES
+from train.run_settings import SETTINGS_FILE, RerunRefused, check_settings, read_settings, record_settings
 
 __all__ = ["visit_courses", "draw_starts", "main"]
 
@@ -95,6 +103,63 @@ def draw_starts(visits: pd.DataFrame, n: int, seed: int, per_course: bool = Fals
     return visits.iloc[np.sort(take)].reset_index(drop=True)
 
 
+def _checked(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[GCNetPolicy, list[Quad2DConfig]]:
+    """Every option checked before any work (each used to fail as a traceback, some after the flights):
+    the network to fly and the flight config of each delay."""
+    for name, value in (("--courses", args.courses), ("--states", args.states), ("--every", args.every)):
+        if value < 1:
+            parser.error(f"{name} must be >= 1, got {value}")
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0 (course i is random_course(seed + i)), got {args.seed}")
+    if not 0.0 <= args.eps <= 1.0:
+        parser.error(f"--eps must lie in [0, 1] (the cost's power weight), got {args.eps}")
+    if not (math.isfinite(args.plan_radius) and args.plan_radius > 0):
+        parser.error(f"--plan-radius must be a number > 0 m, got {args.plan_radius}")
+    if len(args.delays) > args.courses:  # the courses split evenly among the delays: each needs one
+        parser.error(f"--delays: {len(args.delays)} delays need at least as many --courses, got {args.courses}")
+    configs = []
+    for delay in args.delays:
+        if not math.isfinite(delay):
+            parser.error(f"--delays must be finite numbers of seconds, got {delay}")
+        try:
+            configs.append(dataclasses.replace(Quad2DConfig(), delay=delay, max_episode_time=90.0))
+        except ValueError as exc:
+            parser.error(f"--delays {delay}: {exc}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out} is a file; give a folder")
+    try:
+        network = GCNetPolicy.load(args.model, "goal")
+    except (OSError, ValueError) as exc:
+        parser.error(f"--model {args.model}: {exc}")
+    if network.config.inputs != len(STATE_NAMES) + 2:
+        parser.error(
+            f"--model {args.model} reads {network.config.inputs} inputs, not the state and the goal velocity"
+            " (8): fly a goal-conditioned network (python -m train.bc --goal)"
+        )
+    return network, configs
+
+
+def _digest(hashes: list[str]) -> str:
+    return hashlib.sha256(" ".join(hashes).encode()).hexdigest()[:16]
+
+
+def _settings(args: argparse.Namespace) -> dict:
+    """What the flights, the starts and their labels depend on, keyed by option (all but ``--workers``)."""
+    return {
+        "--model (a digest of its files)": _digest([sha256_file(f) for f in model_files(args.model)]),
+        "--courses": args.courses,
+        "--seed": args.seed,
+        "--states": args.states,
+        "--every": args.every,
+        "--per-course": args.per_course,
+        "--eps": args.eps,
+        "--plan-radius": args.plan_radius,
+        "--delays": list(args.delays),
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m train.course_dagger")
     parser.add_argument("--model", type=Path, required=True, help="the goal-conditioned G&CNet to fly")
@@ -111,20 +176,30 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    for name, value in (("--courses", args.courses), ("--states", args.states), ("--every", args.every)):
-        if value < 1:
-            parser.error(f"{name} must be >= 1, got {value}")
-    args.out.mkdir(parents=True, exist_ok=True)
+    network, configs = _checked(parser, args)
+    settings, settings_path = _settings(args), args.out / SETTINGS_FILE
     starts_path, flights_path = args.out / "starts.parquet", args.out / "flights.csv"
+    try:  # before anything is written: a rerun with other options would label the old flights
+        recorded = check_settings(
+            read_settings(settings_path),
+            settings,
+            f"--out {args.out}: its flights and starts",
+            f"Rerun with those, or delete {args.out} to start afresh",
+        )
+    except RerunRefused as exc:
+        parser.error(str(exc))
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not recorded and starts_path.exists():
+        print(f"{args.out} records no settings (a run from before they were recorded): resuming", file=sys.stderr)
+    elif not recorded:
+        record_settings(settings_path, settings)
     if not starts_path.exists():
-        network = GCNetPolicy.load(args.model, "goal")
         planner = expert_planner(args.eps, plan_radius=args.plan_radius)
         seeds = np.arange(args.seed, args.seed + args.courses)
         visits, outcomes = [], []
-        for k, delay in enumerate(tqdm(args.delays, desc="flying")):
-            part = seeds[k :: len(args.delays)]
+        for k, config in enumerate(tqdm(configs, desc="flying")):
+            part = seeds[k :: len(configs)]
             courses = [random_course(int(s)) for s in part]
-            config = dataclasses.replace(Quad2DConfig(), delay=delay, max_episode_time=90.0)
             policy = WaypointPolicy(network, planner, dt=config.dt)
             v, o = visit_courses(policy, config, courses, part.tolist(), args.every)
             visits.append(v)
