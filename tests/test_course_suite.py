@@ -41,7 +41,7 @@ def test_course_suite_tiny_budget(tmp_path):
         ("untrained", 0.018): 0.0,
     }
     # The expert's times were cached, one file per course, and are read back as they were.
-    assert len(list((tmp_path / "course_optimum").glob("*.csv"))) == 2
+    assert len(list((tmp_path / "course_optimum").glob("*.json"))) == 2
     again = course_optimum(suite_courses(2, 5, named=False), 0.2, 21, cache=tmp_path)
     np.testing.assert_array_equal(again["optimal_time"], diffgc["optimal_time"].iloc[:2])
 
