@@ -136,9 +136,20 @@ class Twin:
     def _tensor(self, value: np.ndarray | Tensor) -> Tensor:
         return torch.as_tensor(value, dtype=self.dtype, device=self.device)
 
-    def reset(self, states: np.ndarray | Tensor, targets: np.ndarray | Tensor) -> TwinState:
-        """Drones at absolute ``states`` ``(n, 6)`` with ``targets`` ``(n, 2)``; the motors and every
-        pending command at the config's reset throttle, as the kernel's ``place`` fills them."""
+    def reset(
+        self,
+        states: np.ndarray | Tensor,
+        targets: np.ndarray | Tensor,
+        motors: np.ndarray | Tensor | None = None,
+        pending: np.ndarray | Tensor | None = None,
+    ) -> TwinState:
+        """Drones at absolute ``states`` ``(n, 6)`` with ``targets`` ``(n, 2)``.
+
+        The motors and every pending command are at the config's reset throttle, as the kernel's
+        ``place`` fills them, unless given: ``motors`` ``(n, 2)``, the throttle reaching the rotors;
+        ``pending`` ``(n, L, 2)``, the commands of the last :attr:`periods` control periods, newest
+        first (to start a flight where another one stands).
+        """
         states, targets = self._tensor(states), self._tensor(targets)
         if states.shape != (self.n, 6) or targets.shape != (self.n, 2):
             raise ValueError(
@@ -146,9 +157,13 @@ class Twin:
                 f"{tuple(states.shape)} and {tuple(targets.shape)}"
             )
         thr = float(self.config.reset_throttle)
-        motors = torch.full((2, self.n), thr, dtype=self.dtype, device=self.device)
-        pending = torch.full((self.periods, 2, self.n), thr, dtype=self.dtype, device=self.device)
-        return TwinState(torch.cat([states.T, motors]).contiguous(), pending, targets.T.contiguous())
+        rows = torch.full((2, self.n), thr, dtype=self.dtype, device=self.device)
+        queue = torch.full((self.periods, 2, self.n), thr, dtype=self.dtype, device=self.device)
+        if motors is not None:
+            rows = self._tensor(motors).reshape(self.n, 2).T
+        if pending is not None:
+            queue = self._tensor(pending).reshape(self.n, self.periods, 2).permute(1, 2, 0)
+        return TwinState(torch.cat([states.T, rows]).contiguous(), queue.contiguous(), targets.T.contiguous())
 
     def observe(self, s: TwinState) -> Tensor:
         """What the policy sees, ``(n, 6)``: the state relative to the target, plus the observation bias."""
@@ -172,89 +187,97 @@ class Twin:
         return TwinState(state, history[:-1], s.target), energy
 
 
-def _accel(th: Tensor, vx: Tensor, vz: Tensor, m1: Tensor, m2: Tensor, coef: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
-    """The kernel's ``accel``, and what its reverse pass needs: (ax, az, qd, sin, cos, thrust)."""
-    thr, base, rot, drag, g = coef
-    T = (m1 + m2) * thr + base
-    sin, cos = torch.sin(th), torch.cos(th)
-    return -T * sin - drag * vx, T * cos - g - drag * vz, rot * (m2 - m1), sin, cos, T
+class _Physics(NamedTuple):
+    """Per-drone rows the physics steps read: the kernel's coefficients, and two derived from them."""
+
+    thr: Tensor
+    base: Tensor
+    rot: Tensor
+    drag: Tensor
+    gravity: Tensor
+    """(2, n): (0, g), what the accelerations lose to gravity."""
+    minus_drag: Tensor
+
+    @classmethod
+    def of(cls, coef: Tensor) -> _Physics:
+        thr, base, rot, drag, g = coef.unbind(0)
+        return cls(thr, base, rot, drag, torch.stack([torch.zeros_like(g), g]), -drag)
 
 
-def _rk4(y: tuple[Tensor, ...], a1: Tensor, a2: Tensor, coef: tuple[Tensor, ...], lagw, h: float, lag: bool):  # noqa: ANN001, ANN202
-    """One physics step, written as the kernel's ``rk4`` is (same terms, same order).
+def _derivative(y: Tensor, m: Tensor, c: _Physics) -> tuple[Tensor, Tensor, Tensor]:
+    """The kernel's ``accel`` on rows: ``y = (vx, vz, theta, q)`` and motors ``m`` (2, n) -> ``dy/dt``
+    ``(ax, az, q, qd)``, and what the reverse pass reads: ``(-sin, cos)`` of the pitch, the thrust."""
+    T = torch.addcmul(c.base, m.sum(0), c.thr)  # (m1 + m2) dF/m + 2 F_min/m
+    th = y[2]
+    sc = torch.stack([torch.sin(th).neg_(), torch.cos(th)])
+    a = torch.addcmul(sc * T - c.gravity, c.drag, y[0:2], value=-1.0)  # -T sin - beta vx, T cos - g - beta vz
+    qd = c.rot * (m[1] - m[0])
+    return torch.cat([a, y[3:4], qd[None]]), sc, T
 
-    Returns the new 8 rows and the stage values the reverse pass reads: sin, cos and thrust of each stage.
-    """
-    x, z, vx, vz, th, q, m1, m2 = y
-    hh, h6 = 0.5 * h, h / 6.0
+
+def _derivative_vjp(gk: Tensor, sc: Tensor, T: Tensor, c: _Physics) -> tuple[Tensor, Tensor]:
+    """Adjoints of :func:`_derivative`'s inputs ``y`` (4, n) and ``m`` (2, n) from those of its output."""
+    ga = gk[0:2]
+    gT = (sc * ga).sum(0)
+    gth = T * (sc[0] * ga[1] - sc[1] * ga[0])  # d(-sin, cos)/dtheta = (-cos, -sin)
+    gy = torch.cat([ga * c.minus_drag, gth[None], gk[2:3]])
+    tg, rg = c.thr * gT, c.rot * gk[3]
+    return gy, torch.stack([tg - rg, tg + rg])
+
+
+def _rk4(
+    state: Tensor, a: Tensor, c: _Physics, lagw: tuple[Tensor, ...], h: float, lag: bool
+) -> tuple[Tensor, list[Tensor]]:
+    """One physics step of the rows ``state`` (8, n) under the applied commands ``a`` (2, n), as the
+    kernel's ``rk4`` (the same stages and weights; rows at a time). Returns the new rows and the
+    stage values the reverse pass reads."""
+    p, y, m = state[0:2], state[2:6], state[6:8]
     if lag:  # m(t) = a + (m0 - a) exp(-t / tau): the stages read it with the kernel's weights
         w0, wh, w1, e1 = lagw
-        d1, d2 = m1 - a1, m2 - a2
-        mk = ((a1 + d1 * w0, a2 + d2 * w0), (a1 + d1 * wh, a2 + d2 * wh), (a1 + d1 * w1, a2 + d2 * w1))
-        end = (a1 + d1 * e1, a2 + d2 * e1)
-    else:
-        mk = ((a1, a2),) * 3
-        end = (a1, a2)
-    ax1, az1, qd1, s1, c1, T1 = _accel(th, vx, vz, *mk[0], coef)
-    vx2, vz2, th2, q2 = vx + hh * ax1, vz + hh * az1, th + hh * q, q + hh * qd1
-    ax2, az2, qd2, s2, c2, T2 = _accel(th2, vx2, vz2, *mk[1], coef)
-    vx3, vz3, th3, q3 = vx + hh * ax2, vz + hh * az2, th + hh * q2, q + hh * qd2
-    ax3, az3, qd3, s3, c3, T3 = _accel(th3, vx3, vz3, *mk[1], coef)
-    vx4, vz4, th4, q4 = vx + h * ax3, vz + h * az3, th + h * q3, q + h * qd3
-    ax4, az4, qd4, s4, c4, T4 = _accel(th4, vx4, vz4, *mk[2], coef)
-    out = (
-        x + h6 * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4),
-        z + h6 * (vz + 2.0 * vz2 + 2.0 * vz3 + vz4),
-        vx + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4),
-        vz + h6 * (az1 + 2.0 * az2 + 2.0 * az3 + az4),
-        th + h6 * (q + 2.0 * q2 + 2.0 * q3 + q4),
-        q + h6 * (qd1 + 2.0 * qd2 + 2.0 * qd3 + qd4),
-        *end,
-    )
-    return out, (s1, c1, T1, s2, c2, T2, s3, c3, T3, s4, c4, T4)
-
-
-def _accel_vjp(gax: Tensor, gaz: Tensor, gqd: Tensor, sin: Tensor, cos: Tensor, T: Tensor, coef: tuple[Tensor, ...]):  # noqa: ANN202
-    """Adjoints of accel's inputs (theta, vx, vz, m1, m2) from those of its outputs (ax, az, qd)."""
-    thr, _, rot, drag, _ = coef
-    gT = cos * gaz - sin * gax
-    gth = -T * (cos * gax + sin * gaz)
-    tg, rg = thr * gT, rot * gqd
-    return gth, -drag * gax, -drag * gaz, tg - rg, tg + rg
+        d = m - a
+        m0, mh, m1, end = (torch.addcmul(a, d, w) for w in (w0, wh, w1, e1))
+    else:  # the stages and the end read the command itself
+        m0 = mh = m1 = end = a
+    k1, sc1, T1 = _derivative(y, m0, c)
+    y2 = torch.add(y, k1, alpha=0.5 * h)
+    k2, sc2, T2 = _derivative(y2, mh, c)
+    y3 = torch.add(y, k2, alpha=0.5 * h)
+    k3, sc3, T3 = _derivative(y3, mh, c)
+    y4 = torch.add(y, k3, alpha=h)
+    k4, sc4, T4 = _derivative(y4, m1, c)
+    h6 = h / 6.0
+    dy = torch.add(k1, k2, alpha=2.0).add_(k3, alpha=2.0).add_(k4)
+    dp = torch.add(y[0:2], y2[0:2], alpha=2.0).add_(y3[0:2], alpha=2.0).add_(y4[0:2])
+    out = torch.cat([torch.add(p, dp, alpha=h6), torch.add(y, dy, alpha=h6), end])
+    return out, [sc1, T1, sc2, T2, sc3, T3, sc4, T4]
 
 
 def _rk4_vjp(
-    g: list[Tensor], saved: Tensor, a1: Tensor, a2: Tensor, coef: tuple[Tensor, ...], lagw, h: float, lag: bool
-):  # noqa: ANN001, ANN202
-    """The reverse pass of :func:`_rk4`: adjoints of the 8 input rows and of (a1, a2) from the outputs'."""
-    gx, gz, gvx, gvz, gth, gq, gm1, gm2 = g
-    s1, c1, T1, s2, c2, T2, s3, c3, T3, s4, c4, T4 = saved.unbind(0)
-    hh, k1 = 0.5 * h, h / 6.0
+    g: Tensor, keep: Sequence[Tensor], c: _Physics, lagw: tuple[Tensor, ...], h: float, lag: bool
+) -> tuple[Tensor, Tensor]:
+    """The reverse pass of :func:`_rk4`: adjoints of the input rows (8, n) and of ``a`` (2, n) from the outputs'."""
+    gp, gy, gm = g[0:2], g[2:6], g[6:8]
+    sc1, T1, sc2, T2, sc3, T3, sc4, T4 = keep
+    k1, hh = h / 6.0, 0.5 * h
     k2 = 2.0 * k1
-    # Stage 4 (t = h): the last stage's values enter the sums once.
-    th4, vx4, vz4, m14, m24 = _accel_vjp(k1 * gvx, k1 * gvz, k1 * gq, s4, c4, T4, coef)
-    vx4, vz4, q4 = vx4 + k1 * gx, vz4 + k1 * gz, k1 * gth
-    # Stage 3 (t = h/2), read by stage 4 through vx4 = vx + h ax3, th4 = th + h q3, q4 = q + h qd3.
-    th3, vx3, vz3, m13, m23 = _accel_vjp(k2 * gvx + h * vx4, k2 * gvz + h * vz4, k2 * gq + h * q4, s3, c3, T3, coef)
-    vx3, vz3, q3 = vx3 + k2 * gx, vz3 + k2 * gz, k2 * gth + h * th4
-    # Stage 2 (t = h/2), read by stage 3 with hh.
-    th2, vx2, vz2, m12, m22 = _accel_vjp(k2 * gvx + hh * vx3, k2 * gvz + hh * vz3, k2 * gq + hh * q3, s2, c2, T2, coef)
-    vx2, vz2, q2 = vx2 + k2 * gx, vz2 + k2 * gz, k2 * gth + hh * th3
-    # Stage 1 (t = 0), at the input state.
-    th1, vx1, vz1, m11, m21 = _accel_vjp(k1 * gvx + hh * vx2, k1 * gvz + hh * vz2, k1 * gq + hh * q2, s1, c1, T1, coef)
-    g_vx = gvx + k1 * gx + vx1 + vx2 + vx3 + vx4
-    g_vz = gvz + k1 * gz + vz1 + vz2 + vz3 + vz4
-    g_th = gth + th1 + th2 + th3 + th4
-    g_q = gq + k1 * gth + hh * th2 + q2 + q3 + q4
-    sum1, sum2 = m11 + m12 + m13 + m14 + gm1, m21 + m22 + m23 + m24 + gm2
+    k1gy, k2gy, k1gp, k2gp = gy * k1, gy * k2, gp * k1, gp * k2
+    # Stage k's derivative enters the sums with weight k1 or k2 and the next stage's state with hh or h;
+    # its state's velocity enters the position sum.
+    gy4, gm4 = _derivative_vjp(k1gy, sc4, T4, c)
+    gy4[0:2] += k1gp
+    gy3, gm3 = _derivative_vjp(torch.add(k2gy, gy4, alpha=h), sc3, T3, c)
+    gy3[0:2] += k2gp
+    gy2, gm2 = _derivative_vjp(torch.add(k2gy, gy3, alpha=hh), sc2, T2, c)
+    gy2[0:2] += k2gp
+    gy1, gm1 = _derivative_vjp(torch.add(k1gy, gy2, alpha=hh), sc1, T1, c)
+    gy1[0:2] += k1gp
+    gy_in = gy + gy1 + gy2 + gy3 + gy4
+    total = gm1 + gm2 + gm3 + gm4 + gm
     if lag:  # stage k reads a + (m - a) w_k, the end a + (m - a) e1
         w0, wh, w1, e1 = lagw
-        g_m1 = w0 * m11 + wh * (m12 + m13) + w1 * m14 + e1 * gm1
-        g_m2 = w0 * m21 + wh * (m22 + m23) + w1 * m24 + e1 * gm2
-        ga1, ga2 = sum1 - g_m1, sum2 - g_m2
-    else:  # the stages and the end read the command itself
-        g_m1, g_m2, ga1, ga2 = torch.zeros_like(gm1), torch.zeros_like(gm2), sum1, sum2
-    return [gx, gz, g_vx, g_vz, g_th, g_q, g_m1, g_m2], ga1, ga2
+        gm_in = torch.addcmul(torch.addcmul(torch.addcmul(e1 * gm, w0, gm1), wh, gm2 + gm3), w1, gm4)
+        return torch.cat([gp, gy_in, gm_in]), total - gm_in
+    return torch.cat([gp, gy_in, torch.zeros_like(gm)]), total
 
 
 class _Substeps(torch.autograd.Function):
@@ -263,29 +286,23 @@ class _Substeps(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx: Any, state: Tensor, applied: Tensor, coef: Tensor, lagw: Tensor, h: float, lag: bool):  # noqa: ANN205
-        c = tuple(coef.unbind(0))
-        w = tuple(lagw.unbind(0))
-        y = tuple(state.unbind(0))
-        energy = torch.zeros_like(y[0])
-        saved = []
-        for a1, a2 in applied.unbind(0):
-            y, keep = _rk4(y, a1, a2, c, w, h, lag)
-            saved.append(torch.stack(keep))
-            energy = energy + (a1 * a1 + a2 * a2) * h
-        ctx.save_for_backward(torch.stack(saved), applied, coef, lagw)
+        c, w = _Physics.of(coef), tuple(lagw.unbind(0))
+        keep: list[Tensor] = []
+        for a in applied.unbind(0):
+            state, stages = _rk4(state, a, c, w, h, lag)
+            keep += stages
+        energy = (applied * applied).sum((0, 1)) * h  # the kernel's sum over the steps of (a1^2 + a2^2) h
+        ctx.save_for_backward(applied, coef, lagw, *keep)
         ctx.h, ctx.lag = h, lag
-        return torch.stack(y), energy
+        return state, energy
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx: Any, g_state: Tensor, g_energy: Tensor):  # noqa: ANN205
-        saved, applied, coef, lagw = ctx.saved_tensors
-        c, w, h = tuple(coef.unbind(0)), tuple(lagw.unbind(0)), ctx.h
-        g = list(g_state.unbind(0))
-        g_applied = torch.empty_like(applied)
+        applied, coef, lagw, *keep = ctx.saved_tensors
+        c, w, h = _Physics.of(coef), tuple(lagw.unbind(0)), ctx.h
+        g, g_applied = g_state, torch.empty_like(applied)
         for sub in range(applied.shape[0] - 1, -1, -1):
-            a1, a2 = applied[sub].unbind(0)
-            g, ga1, ga2 = _rk4_vjp(g, saved[sub], a1, a2, c, w, h, ctx.lag)
-            g_applied[sub, 0] = ga1 + (2.0 * h) * a1 * g_energy
-            g_applied[sub, 1] = ga2 + (2.0 * h) * a2 * g_energy
-        return torch.stack(g), g_applied, None, None, None, None
+            g, g_applied[sub] = _rk4_vjp(g, keep[8 * sub : 8 * sub + 8], c, w, h, ctx.lag)
+        g_applied += (2.0 * h) * applied * g_energy
+        return g, g_applied, None, None, None, None
