@@ -15,6 +15,7 @@ __all__ = [
     "MODELS",
     "IMITATION_MODELS",
     "GOAL_GCNET",
+    "BATCHED_PPO",
     "PLAN_RADIUS",
     "shipped_gcnet",
     "available_policies",
@@ -36,6 +37,8 @@ IMITATION_MODELS = (
 )
 """The imitation baselines, (file prefix in :data:`MODELS`, leaderboard name); docs/imitation_runs.md."""
 
+BATCHED_PPO = "ppo_batched"
+"""File prefix in :data:`MODELS` of the batched PPO actor (``python -m train.ppo_batched``, a network file)."""
 GOAL_GCNET = "gcnet_goal_eps0.2"
 """File prefix in :data:`MODELS` of the goal-conditioned G&CNet (the state and the velocity to arrive with)."""
 PLAN_RADIUS = 0.3
@@ -63,6 +66,8 @@ def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfi
         run = models / algo
         if (run / "model.zip").is_file():
             out[algo.upper()] = _ignoring_config(_rl, run, algo.upper())
+    if (models / f"{BATCHED_PPO}.json").is_file():  # python -m train.ppo_batched's actor, when shipped
+        out["PPO-batched"] = _ignoring_config(_batched_ppo, models / BATCHED_PPO, "PPO-batched")
     out["DiffG&C"] = lambda cfg: DiffGC(cfg)
     out["cascaded-PD"] = lambda cfg: CascadedPD(cfg.params)
     out["expert(eps=0.2)"] = _ExpertFactory(0.2)
@@ -82,6 +87,12 @@ def _imitation(path: Path, label: str):
     from policies.imitation_policy import ImitationPolicy
 
     return ImitationPolicy.load(path, label)
+
+
+def _batched_ppo(path: Path, label: str):
+    from policies.ppo_batched import load_batched_policy
+
+    return load_batched_policy(path, label)
 
 
 def _rl(run: Path, label: str):

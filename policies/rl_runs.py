@@ -16,7 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from .base import SB3Policy, check_observation
+from .base import Policy, SB3Policy, check_observation
+from .ppo_batched import ALGO as BATCHED_ALGO
+from .ppo_batched import load_batched_policy
 
 __all__ = ["ALGOS", "COURSE_ENV", "SB3CoursePolicy", "load_rl_policy"]
 
@@ -79,15 +81,19 @@ def algo_class(algo: str) -> Any:
     return _algos()[algo]
 
 
-def load_rl_policy(out: str | Path, name: str | None = None) -> SB3Policy:
+def load_rl_policy(out: str | Path, name: str | None = None) -> Policy:
     """The deterministic policy saved by ``python -m train.rl --out out``: an :class:`SB3CoursePolicy`
-    for a run on the course environment (``--env waypoints``), else an :class:`~policies.base.SB3Policy`.
+    for a run on the course environment (``--env waypoints``), else an :class:`~policies.base.SB3Policy`;
+    a ``python -m train.ppo_batched`` run (summary ``algo`` ``ppo_batched``) loads as a
+    :class:`~policies.ppo_batched.BatchedPPOPolicy`.
 
     Raises ``FileNotFoundError`` for a folder without a finished run and ``ValueError``
     for a summary that names an unknown algorithm.
     """
     out = Path(out)
     summary_file = out / "summary.json"
+    if summary_file.is_file() and json.loads(summary_file.read_text()).get("algo") == BATCHED_ALGO:
+        return load_batched_policy(out, name or "PPO-batched")
     if not summary_file.is_file() or not (out / "model.zip").is_file():
         raise FileNotFoundError(f"no finished RL run at {out} (expected summary.json and model.zip)")
     summary = json.loads(summary_file.read_text())
