@@ -11,8 +11,9 @@ paper's closing remark): ``x(tf) = [0, 0, vx_f, vz_f, 0, 0]``, and with
 ``free_attitude`` the final pitch and rate are left free (the next manoeuvre
 starts at once, from whatever attitude this one ends in). The default, at rest
 with zero attitude, takes exactly today's code path (``final=None``).
-:func:`solve_one` is the public entry point: it solves one problem through
-the retry ladder of :mod:`expert.retry` and returns an :class:`ExpertResult`.
+:func:`solve_one` is the public entry point: it solves one problem from several
+starts (:mod:`expert.multistart`), each through the retry ladder of :mod:`expert.retry`,
+and returns the cheapest verified solution as an :class:`ExpertResult`.
 
 A solution counts only if IPOPT reports success **and** :func:`verify`
 passes: the transcription's piecewise-linear controls, sampled at the middle
@@ -42,6 +43,7 @@ from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.dynamics import casadi_dynamics
 from quad2d_env.simulator import Simulator
 
+from .multistart import DEFAULT_AGREE, resolve_starts, solve_starts
 from .transcription import OCP, Guess, HermiteSimpson, HSSolution
 
 __all__ = [
@@ -60,10 +62,12 @@ __all__ = [
     "solver_inputs",
 ]
 
-OCP_VERSION = 1
+OCP_VERSION = 2
 """The version of the expert's problem and solve: bump it whenever a change can move an answer
 (the problem, the transcription, the starts tried, the verification), so that every cache and
-shipped table keyed on it (:mod:`evaluate.expert_cache`) is solved again instead of read."""
+shipped table keyed on it (:mod:`evaluate.expert_cache`) is solved again instead of read.
+1: the first start of the retry ladder that verified; 2 (issue 31): several starts, the cheapest
+verified kept (:mod:`expert.multistart`), here and in the course OCP."""
 
 DEFAULT_TF_BOUNDS = (0.01, 30.0)
 """Final-time bounds, s: the paper's box needs ~1.4 to ~12 s."""
@@ -442,6 +446,12 @@ class ExpertResult:
     solution: HSSolution | None = field(default=None, repr=False)
     final: FinalCondition = REST
     """The final condition solved for (relative to the target)."""
+    start: str = ""
+    """The start whose solution won (:data:`expert.multistart.START_NAMES`, ``fallback``; '' if none)."""
+    cost_spread: float = math.nan
+    """(max J - min J) / min J over the verified starts (0: one start or all agreed; NaN: none verified)."""
+    starts_tried: tuple = ()
+    """Every :class:`~expert.multistart.StartOutcome` run, in order (failed ones too, never used)."""
 
     @property
     def t_mid(self) -> np.ndarray:
@@ -498,6 +508,8 @@ def solve_one(
     rungs: Sequence[str] | None = None,
     final_velocity: ArrayLike | None = None,
     free_attitude: bool = False,
+    starts: str | Sequence[str] | None = None,
+    agree: float | None = DEFAULT_AGREE,
 ) -> ExpertResult:
     """Solve the paper's problem from relative state ``x0`` with weight ``eps``.
 
@@ -516,6 +528,13 @@ def solve_one(
         rungs: try only these retry-ladder rungs (see :data:`expert.retry.RUNGS`).
         final_velocity: ``(vx_f, vz_f)`` to arrive with, m/s (default: at rest).
         free_attitude: leave the final pitch and pitch rate free.
+        starts: the starts to try, in order, keeping the cheapest verified solution: names from
+            :data:`expert.multistart.START_NAMES`, a preset (``"single"``: the nearest neighbour
+            alone) or ``"a,b"``. Default: ``nearest, mirror, neighbour2, neighbour3, cold``
+            (:data:`~expert.multistart.DEFAULT_STARTS`; without a library only ``cold`` applies),
+            or ``given`` alone when a ``guess`` is given. Ignored with ``rungs`` (one ladder).
+        agree: stop once the two cheapest verified starts agree within this relative J
+            (None: try every start).
 
     Raises:
         ValueError: ``K`` < 3, ``x0`` not 6 finite numbers (or outside ``box``), ``eps``
@@ -543,21 +562,17 @@ def solve_one(
     # final=None for the paper's end: the ladder and verify run exactly as before final conditions existed.
     fin = _final(final)
     extra: dict[str, Any] = {} if fin is None else {"final": fin}
-    outcome = solve_with_ladder(
-        ocp,
-        x0,
-        eps,
-        guess=guess,
-        library=library,
-        tf_bounds=tf_bounds,
-        retry=retry,
-        rungs=rungs,
-        verifier=lambda s: verify(s, config, tolerance, **extra),
-        **extra,
-    )
+    ladder: dict[str, Any] = dict(guess=guess, library=library, tf_bounds=tf_bounds, retry=retry, **extra)
+    verifier = lambda s: verify(s, config, tolerance, **extra)  # noqa: E731
+    if rungs is not None:  # one ladder, as before multi-start
+        outcome: Any = solve_with_ladder(ocp, x0, eps, rungs=rungs, verifier=verifier, **ladder)
+    else:
+        chosen = resolve_starts(starts, guess)
+        outcome = solve_starts(ocp, x0, eps, starts=chosen, agree=agree, verifier=verifier, **ladder)
     sol, ver = outcome.solution, outcome.verification
     attempts = tuple(outcome.attempts)
     last = attempts[-1] if attempts else None
+    tried = tuple(getattr(outcome, "starts", ()))
     common: dict[str, Any] = dict(
         x0=x0,
         eps=eps,
@@ -565,6 +580,8 @@ def solve_one(
         attempts=attempts,
         cause=outcome.cause,
         final=final,
+        starts_tried=tried,
+        cost_spread=outcome.cost_spread if tried else (0.0 if sol is not None else math.nan),
         total_iterations=sum(a.iterations for a in attempts),
         solve_time=sum(a.solve_time for a in attempts),
         wall_time=time.perf_counter() - start,
@@ -597,6 +614,7 @@ def solve_one(
         success=True,
         status=sol.status,
         rung=outcome.rung,
+        start=getattr(outcome, "start", ""),
         iterations=sol.iterations,
         verification=ver,
         solution=sol,

@@ -69,6 +69,8 @@ class Attempt:
     solver_ok: bool
     verified: bool
     detail: str = ""
+    start: str = ""
+    """The multi-start start it belongs to (:mod:`expert.multistart`; '' for a bare ladder)."""
 
 
 @dataclass

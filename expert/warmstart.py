@@ -56,7 +56,14 @@ class Trajectory:
 
 
 def _interp(t_new: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.stack([np.interp(t_new, t, y[:, c]) for c in range(y.shape[1])], axis=1)
+    """Every column of ``y (len(t), c)`` interpolated linearly at ``t_new`` (clamped to ``t``'s ends).
+
+    One bracket search for all columns: a guess resamples 16 columns, and ``np.interp``
+    column by column was ~1 ms of every warm start.
+    """
+    j = np.clip(np.searchsorted(t, t_new, side="right") - 1, 0, len(t) - 2)
+    w = np.clip((t_new - t[j]) / (t[j + 1] - t[j]), 0.0, 1.0)[:, None]
+    return y[j] * (1.0 - w) + y[j + 1] * w
 
 
 def tail_guess(

@@ -169,7 +169,7 @@ def test_library_warm_start_converges_in_fewer_iterations_than_a_cold_start():
     cold, warm = [], []
     for x0 in _box_sample(10, seed=12):
         cold.append(solve_one(x0, 0.2, K=K, retry=False).iterations)
-        r = solve_one(x0, 0.2, K=K, library=lib)
+        r = solve_one(x0, 0.2, K=K, library=lib, starts="single")
         assert r.success and r.rung == "neighbour"
         warm.append(r.iterations)
     assert np.median(warm) < np.median(cold)
