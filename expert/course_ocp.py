@@ -56,6 +56,8 @@ from numpy.typing import ArrayLike
 from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.simulator import Simulator
 
+from .course_starts import course_solver, parse_course_starts, run_starts
+from .multistart import DEFAULT_AGREE, StartOutcome
 from .quadrotor_ocp import (
     COLD_OPTIONS,
     DEFAULT_TF_BOUNDS,
@@ -164,7 +166,7 @@ class CourseSolution:
     """IPOPT succeeded and the re-simulation verified."""
     status: str
     guess: str
-    """The warm start that gave the accepted solution ('' if none)."""
+    """The start whose solution won (:data:`~expert.course_starts.COURSE_START_NAMES`; '' if none)."""
     cause: str | None
     total_time: float
     """The optimal course time, s."""
@@ -191,6 +193,10 @@ class CourseSolution:
     trajectory: CourseTrajectory | None = field(default=None, repr=False)
     legs: tuple[ExpertResult, ...] = field(default=(), repr=False)
     """The stop-to-stop legs (relative to each waypoint, as :func:`solve_one` returns them)."""
+    starts_tried: tuple[StartOutcome, ...] = ()
+    """Every start run, in order (:mod:`expert.course_starts`); failed ones are never used."""
+    cost_spread: float = math.nan
+    """(max J - min J) / min J over the starts that did not fail (NaN if none verified)."""
 
 
 # ---------------------------------------------------------------------------
@@ -332,38 +338,20 @@ def _rest_at(point: np.ndarray) -> np.ndarray:
 
 
 def _solve_legs(
-    start: np.ndarray, wp: np.ndarray, eps: float, K: int, config: Quad2DConfig, tolerance: Tolerance | None
+    start: np.ndarray,
+    wp: np.ndarray,
+    eps: float,
+    K: int,
+    config: Quad2DConfig,
+    tolerance: Tolerance | None,
+    library: Any = None,
 ) -> list[ExpertResult]:
     """Every leg flown stop-to-stop by the single-target expert (relative to the leg's waypoint)."""
     legs = []
     for i in range(len(wp)):
         origin = start if i == 0 else _rest_at(wp[i - 1])
-        legs.append(solve_one(origin - _rest_at(wp[i]), eps, K, config=config, tolerance=tolerance))
+        legs.append(solve_one(origin - _rest_at(wp[i]), eps, K, config=config, tolerance=tolerance, library=library))
     return legs
-
-
-def _legs_guess(nlp: _CourseNLP, legs: Sequence[ExpertResult], wp: np.ndarray) -> tuple:
-    S = nlp.K - 1
-    X = np.empty((nlp.M, nlp.nx))
-    for i, leg in enumerate(legs):
-        X[i * S : (i + 1) * S + 1] = leg.x + _rest_at(wp[i]) * [1, 1, 0, 0, 0, 0]
-    return np.array([leg.tf for leg in legs]), X, np.stack([leg.u for leg in legs])
-
-
-def _straight_guess(nlp: _CourseNLP, start: np.ndarray, wp: np.ndarray) -> tuple:
-    points = np.vstack([start[:2], wp])
-    S = nlp.K - 1
-    T = np.empty(nlp.n)
-    X = np.zeros((nlp.M, nlp.nx))
-    X[0] = start
-    s = np.linspace(0.0, 1.0, nlp.K)[1:, None]
-    for i in range(nlp.n):
-        d = points[i + 1] - points[i]
-        T[i] = 1.35 + 0.19 * float(np.hypot(*d))  # the single problem's fit, at rest
-        X[i * S + 1 : (i + 1) * S + 1, :2] = points[i] + s * d
-        X[i * S + 1 : (i + 1) * S + 1, 2:4] = d / T[i]
-    X[-1] = _rest_at(wp[-1])
-    return T, X, np.full((nlp.n, nlp.K, nlp.nu), nlp.hover)
 
 
 # ---------------------------------------------------------------------------
@@ -470,8 +458,15 @@ def solve_course(
     config: Quad2DConfig | None = None,
     tolerance: Tolerance | None = None,
     legs: bool = True,
+    starts: str | Sequence[str] | None = None,
+    agree: float | None = DEFAULT_AGREE,
+    library: Any = None,
 ) -> CourseSolution:
     """The optimal flight from ``start`` through ``waypoints``, stopping at rest at the last.
+
+    Solved from several starts (:mod:`expert.course_starts`); the cheapest verified solution is
+    returned, with the winner in ``guess``, the relative spread of J in ``cost_spread`` and every
+    start in ``starts_tried``.
 
     Args:
         start: absolute start state ``[x, z, vx, vz, theta, q]``.
@@ -481,11 +476,16 @@ def solve_course(
         gate_radius: pass each waypoint but the last within this distance, m (None: exactly).
         config: physics (``config.params``), flight box and verification (default ``Quad2DConfig()``).
         tolerance: how close the re-simulation must land (default: the config's arrival criterion).
-        legs: solve the stop-to-stop legs first (the first warm start, and ``stop_to_stop_time``).
+        legs: solve the stop-to-stop legs first (the ``stop_to_stop`` start, and ``stop_to_stop_time``).
+        starts: the starts, in order: names from :data:`~expert.course_starts.COURSE_START_NAMES`
+            (default :data:`~expert.course_starts.DEFAULT_COURSE_STARTS`); those that do not
+            apply are left out (``stop_to_stop`` without legs, ``mirror`` without a library).
+        agree: stop once the two cheapest starts agree within this relative J (None: every start).
+        library: a :class:`~expert.warmstart.SolutionLibrary` the legs are solved with.
 
     Raises:
         ValueError: bad ``start`` or ``waypoints`` (shape, NaN, outside the flight box), ``eps``
-            outside [0, 1], ``K`` < 3, ``gate_radius`` not positive.
+            outside [0, 1], ``K`` < 3, ``gate_radius`` not positive, an unknown start.
     """
     t_start = time.perf_counter()
     if isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 3:
@@ -495,58 +495,68 @@ def solve_course(
     start, wp = check_waypoints(start, waypoints, config)
     eps = _check_eps(eps)
     radius = _check_radius(gate_radius)
-    n = len(wp)
-    nlp = _get_nlp(config.params, n, K, radius > 0)
-    lbw, ubw, lbg, ubg = nlp.bounds(start, wp, radius, np.asarray(config.flight_box))
-    p = np.concatenate([[eps], wp.ravel()])
+    names = parse_course_starts(starts)
+    nlp = _get_nlp(config.params, len(wp), K, radius > 0)
 
-    leg_results = _solve_legs(start, wp, eps, K, config, tolerance) if legs else []
+    leg_results = _solve_legs(start, wp, eps, K, config, tolerance, library) if legs else []
     legs_ok = bool(leg_results) and all(r.success for r in leg_results)
-    stop_to_stop = float(sum(r.tf for r in leg_results)) if legs_ok else math.nan
-    guesses = ([("stop_to_stop", lambda: _legs_guess(nlp, leg_results, wp))] if legs_ok else []) + [
-        ("straight_line", lambda: _straight_guess(nlp, start, wp))
-    ]
+    names = tuple(s for s in names if (s != "stop_to_stop" or legs_ok) and (s != "mirror" or library is not None))
 
-    attempts: list[Attempt] = []
-    iters, secs = 0, 0.0
-    accepted, last_ver = None, None
-    for name, make in guesses:
-        w0 = np.clip(nlp.pack(*make()), lbw, ubw)
-        t0 = time.perf_counter()
-        out = nlp.solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
-        elapsed = time.perf_counter() - t0
-        stats = nlp.solver.stats()
-        status, it = str(stats.get("return_status", "unknown")), int(stats.get("iter_count", -1))
-        iters, secs = iters + max(it, 0), secs + elapsed
-        w = np.asarray(out["x"]).ravel()
-        if not (
-            bool(stats.get("success", False)) and status != "Solved_To_Acceptable_Level" and np.all(np.isfinite(w))
-        ):
-            attempts.append(Attempt(name, status, it, elapsed, False, False))
-            continue
-        T, X, U = nlp.unpack(w)
-        U = np.clip(U, *nlp.u_bounds)  # IPOPT may relax bounds by ~1e-8
-        defect = float(np.max(np.abs(np.asarray(out["g"]).ravel()[: nlp.n_defect])))
-        traj = _phases(nlp, w, p, U, status, it, elapsed, defect)
+    def legs_of(s: np.ndarray, w: np.ndarray) -> list[ExpertResult]:
+        return leg_results if s is start else _solve_legs(s, w, eps, K, config, tolerance, library)
+
+    solve = course_solver(nlp, start, wp, eps, radius, np.asarray(config.flight_box), legs_of)
+    p = np.concatenate([[eps], wp.ravel()])
+    checked: dict[int, tuple] = {}
+
+    def check(cand: tuple) -> tuple[bool, str]:
+        T, X, U, w, status, it, secs, defect = cand
+        traj = _phases(nlp, w, p, U, status, it, secs, defect)
         ver = verify_course(traj, wp, radius, config, tolerance)
-        attempts.append(Attempt(name, status, it, elapsed, True, ver.ok, "" if ver.ok else ver.describe()))
-        if ver.ok:
-            accepted = (name, status, float(out["f"]), T, X, traj, ver)
-            break
-        last_ver = ver
+        checked[id(cand)] = (traj, ver)
+        return ver.ok, "" if ver.ok else ver.describe()
+
+    best, name, outcomes, attempts = run_starts(names, solve, check, agree)
+    last_ver = list(checked.values())[-1][1] if checked else None
+    return _course_result(
+        nlp, best, name, outcomes, attempts, checked, last_ver, leg_results, legs_ok, start, wp, eps, radius, t_start
+    )
+
+
+def _course_result(
+    nlp: _CourseNLP,
+    best: Any,
+    name: str,
+    outcomes: list,
+    attempts: list[Attempt],
+    checked: dict[int, tuple],
+    last_ver: CourseVerification | None,
+    leg_results: list[ExpertResult],
+    legs_ok: bool,
+    start: np.ndarray,
+    wp: np.ndarray,
+    eps: float,
+    radius: float,
+    t_start: float,
+) -> CourseSolution:
+    """The :class:`CourseSolution` of the winning candidate (or of the failure)."""
+    n, K = len(wp), nlp.K
+    kept = [s.cost for s in outcomes if s.verified is not False]
     common: dict[str, Any] = dict(
         start=start,
         waypoints=wp,
         eps=eps,
         K=K,
         gate_radius=radius,
-        stop_to_stop_time=stop_to_stop,
-        iterations=iters,
-        solve_time=secs,
+        stop_to_stop_time=float(sum(r.tf for r in leg_results)) if legs_ok else math.nan,
+        iterations=sum(max(a.iterations, 0) for a in attempts),
+        solve_time=sum(a.solve_time for a in attempts),
         attempts=tuple(attempts),
         legs=tuple(leg_results),
+        starts_tried=tuple(outcomes),
+        cost_spread=(max(kept) - min(kept)) / abs(min(kept)) if kept and best is not None else math.nan,
     )
-    if accepted is None:
+    if best is None:
         bad = [a for a in attempts if a.solver_ok]
         cause = f"verification: {bad[-1].detail}" if bad else f"solver: {attempts[-1].status}"
         nan = np.full(n, math.nan)
@@ -565,16 +575,16 @@ def solve_course(
             wall_time=time.perf_counter() - t_start,
             **common,
         )
-    name, status, cost, T, X, traj, ver = accepted
-    S = K - 1
-    passes = X[S::S]
+    T, X = best[0], best[1]
+    traj, ver = checked[id(best)]
+    passes = X[K - 1 :: K - 1]
     return CourseSolution(
         success=True,
-        status=status,
+        status=best[4],
         guess=name,
         cause=None,
         total_time=float(np.sum(T)),
-        cost=cost,
+        cost=next(s.cost for s in outcomes if s.name == name),
         phase_times=np.array(T),
         pass_times=np.cumsum(T),
         pass_states=passes,

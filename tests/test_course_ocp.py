@@ -98,3 +98,42 @@ def test_bad_course_inputs_are_refused_with_errors_naming_what_is_wrong(start, w
     kw = {"eps": EPS, "K": K, **kw}
     with pytest.raises(ValueError, match=match):
         solve_course(start, waypoints, kw.pop("eps"), kw.pop("K"), **kw)
+
+
+# --- multi-start (issue 31) -----------------------------------------------------------
+def test_every_course_start_runs_without_the_early_stop_and_the_cheapest_verified_wins():
+    c = solve_course(START, WAYPOINTS, EPS, K, agree=None)
+    names = [s.name for s in c.starts_tried]
+    assert names == ["stop_to_stop", "straight_line", "straight_short", "straight_long"]  # mirror: no library
+    kept = [s.cost for s in c.starts_tried if s.verified is not False]
+    assert c.success and c.cost == pytest.approx(min(kept), rel=1e-6)  # ties within TIE_RTOL keep the earlier
+    assert c.guess == next(s.name for s in c.starts_tried if s.verified)
+    assert c.cost_spread == pytest.approx((max(kept) - min(kept)) / min(kept))
+
+
+def test_the_course_starts_stop_once_two_agree(course):
+    assert [s.name for s in course.starts_tried] == ["stop_to_stop", "straight_line"]
+    assert course.cost_spread <= 1e-4
+
+
+def test_the_mirrored_course_from_a_library_is_a_solution_of_the_course_with_the_same_cost(course):
+    from expert.warmstart import SolutionLibrary, Trajectory
+
+    rng = np.random.default_rng(5)
+    starts = rng.uniform([-8, -8, -2, -2, -0.3, 0], [8, 8, 2, 2, 0.3, 0], size=(6, 6))
+    library = SolutionLibrary([Trajectory.from_solution(solve_one(x, EPS, K).solution) for x in starts], EPS)
+    c = solve_course(START, WAYPOINTS, EPS, K, starts="mirror", library=library)
+    assert c.success and c.guess == "mirror" and c.verification.ok
+    np.testing.assert_allclose(c.trajectory.x[0], START)
+    assert c.cost == pytest.approx(course.cost, rel=1e-5)
+
+
+def test_a_course_start_that_fails_is_recorded_and_never_used():
+    c = solve_course(START, WAYPOINTS, EPS, K, tolerance=Tolerance(position=1e-9), legs=False, agree=None)
+    assert not c.success and c.guess == "" and len(c.starts_tried) == 3
+    assert all(s.verified is False and s.cause for s in c.starts_tried)
+
+
+def test_an_unknown_course_start_is_a_clear_error():
+    with pytest.raises(ValueError, match="course starts"):
+        solve_course(START, WAYPOINTS, EPS, K, starts="stop_to_stop,magic")
