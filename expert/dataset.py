@@ -22,6 +22,15 @@ than ``(2 F_max / m - g) / beta`` (4.55 m/s), so such problems are recorded fail
 Without the options the spec, the manifest and the shards are what they were before
 the options existed.
 
+Multi-start (issue 31): every problem is solved from several starts and the cheapest
+verified solution is kept (:mod:`expert.multistart`); ``--starts`` names them (a preset
+such as ``default`` or ``single``, or ``nearest,mirror,cold``), ``--agree RTOL`` stops a
+problem's starts once two agree (``none``: every start). Both, and the expert's
+``OCP_VERSION``, are in the spec: a folder of other starts (or of an older expert) is
+another dataset and is refused. Each row records the winning ``start``, the relative
+``cost_spread`` of J over the starts, ``starts_run`` and ``starts_failed``; the manifest
+counts the winners.
+
 Trajectory ``i``'s initial state is drawn from ``SeedSequence(seed, spawn_key=(0, i))``,
 so it does not depend on which worker solves it or when. Shard ``j`` holds the
 ids ``[S j, S (j + 1))``; it is written to a temporary file, flushed and
@@ -76,6 +85,7 @@ from .dataset_read import dataset_status, load_dataset, load_failures, split_ids
 from .dataset_run import check_out, generate
 from .dataset_spec import FORMAT, DatasetSpec, data_columns, final_velocity, initial_state
 from .dataset_worker import solve_trajectories
+from .multistart import DEFAULT_AGREE, START_NAMES, STARTS_PRESETS
 from .quadrotor_ocp import DEFAULT_TF_BOUNDS
 
 __all__ = [
@@ -115,6 +125,30 @@ def _parse_box(text: str | None) -> tuple:
     return tuple(tuple(float(v) for v in pair) for pair in values)
 
 
+def _add_start_options(p: argparse.ArgumentParser) -> None:
+    presets = "; ".join(f"{k}: {','.join(v)}" for k, v in STARTS_PRESETS.items())
+    p.add_argument(
+        "--starts",
+        default="default",
+        help=f"starts each problem is solved from, the cheapest verified kept: a preset ({presets}) or "
+        f"names joined by commas from {','.join(START_NAMES)} (default: default)",
+    )
+    p.add_argument(
+        "--agree",
+        default=str(DEFAULT_AGREE),
+        metavar="RTOL",
+        help="stop once two verified starts agree within this relative cost; 'none' tries every start "
+        f"(default: {DEFAULT_AGREE:g})",
+    )
+
+
+def _number(text: str, option: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{option} must be a number or 'none', got {text!r}") from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m expert.dataset", description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, required=True, help="number of trajectories")
@@ -138,6 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "m/s (default: at rest)",
     )
     p.add_argument("--free-attitude", action="store_true", help="leave the final pitch and pitch rate free")
+    _add_start_options(p)
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--ray-address", default=None, help="existing Ray cluster (default: start a local one)")
@@ -159,6 +194,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             library_size=a.library_size,
             final_speed=None if a.final_speed is None else tuple(a.final_speed),
             free_attitude=a.free_attitude,
+            starts=a.starts,
+            agree=None if a.agree.strip().lower() == "none" else _number(a.agree, "--agree"),
         )
     except (ValueError, TypeError) as exc:
         p.error(str(exc))

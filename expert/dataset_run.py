@@ -26,7 +26,7 @@ from .dataset_interrupt import Interrupted, _deferred_sigint
 from .dataset_read import _count
 from .dataset_spec import FINAL_VELOCITY_COLUMNS, FORMAT, DatasetSpec
 from .dataset_worker import _run_library_block, _run_shard
-from .quadrotor_ocp import COLD_OPTIONS, WARM_OPTIONS
+from .quadrotor_ocp import COLD_OPTIONS, OCP_VERSION, WARM_OPTIONS
 from .warmstart import SolutionLibrary, Trajectory
 
 __all__ = ["generate", "check_out", "LIBRARY_STAGES"]
@@ -129,6 +129,9 @@ def _new_manifest(spec: DatasetSpec) -> dict:
             "cold_options": COLD_OPTIONS,
             "warm_options": WARM_OPTIONS,
             "transcription": "Hermite-Simpson (compressed), piecewise-linear controls",
+            "ocp_version": OCP_VERSION,
+            "starts": list(spec.starts),
+            "agree": spec.agree,
         },
         "complete": False,
     }
@@ -153,7 +156,32 @@ def _finish_manifest(manifest: dict, out: Path, spec: DatasetSpec, run: dict) ->
                 "stages": [b for _, b in _library_stages(spec.library_n)],
             }
     manifest["complete"] = manifest["counts"]["shards_done"] == spec.n_shards
+    manifest["starts"] = _start_summary(out, spec)
     manifest["last_run"] = run
+
+
+def _start_summary(out: Path, spec: DatasetSpec) -> dict:
+    """Over the solved trajectories on disk: which start won how often, the spread of J, how many starts ran
+    (fewer than named: the early stop, or a start that does not apply, e.g. no library yet)."""
+    import pandas as pd
+
+    from .dataset_read import load_dataset
+
+    cols = ["start", "cost_spread", "starts_run", "starts_failed"]
+    first = load_dataset(out, columns=cols).query("node == 0")
+    if first.empty:
+        return {"trajectories": 0}
+    spread = pd.to_numeric(first["cost_spread"])
+    return {
+        "trajectories": len(first),
+        "won_by": {str(k): int(v) for k, v in first["start"].value_counts().items()},
+        "cost_spread_median": float(spread.median()),
+        "cost_spread_max": float(spread.max()),
+        "spread_over_0.1%": int((spread > 1e-3).sum()),
+        "starts_run_mean": float(first["starts_run"].mean()),
+        "fewer_starts_than_named": int((first["starts_run"] < len(spec.starts)).sum()),
+        "failed_starts": int(first["starts_failed"].sum()),
+    }
 
 
 def generate(

@@ -22,7 +22,8 @@ import pandas as pd
 from quad2d_env.config import PAPER_INITIAL_BOX, Quad2DConfig, QuadParams
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .quadrotor_ocp import DEFAULT_TF_BOUNDS, Tolerance
+from .multistart import DEFAULT_AGREE, DEFAULT_STARTS, parse_starts
+from .quadrotor_ocp import DEFAULT_TF_BOUNDS, OCP_VERSION, Tolerance
 
 __all__ = [
     "FORMAT",
@@ -33,6 +34,7 @@ __all__ = [
     "DATA_COLUMNS",
     "FAILURE_COLUMNS",
     "FINAL_VELOCITY_COLUMNS",
+    "START_COLUMNS",
 ]
 
 FORMAT = "quad2d-expert-dataset/1"
@@ -59,6 +61,10 @@ class DatasetSpec:
     """Final speed range ``(min, max)``, m/s (a single number is ``(0, max)``); None: at rest."""
     free_attitude: bool = False
     """Leave the final pitch and rate free."""
+    starts: tuple[str, ...] = DEFAULT_STARTS
+    """The starts every problem is solved from, the cheapest verified kept (:mod:`expert.multistart`)."""
+    agree: float | None = DEFAULT_AGREE
+    """Stop once two verified starts agree within this relative J (None: try every start)."""
 
     def __post_init__(self) -> None:
         for name in ("n", "seed", "K", "shard_size", "library_size"):
@@ -85,6 +91,8 @@ class DatasetSpec:
         if not isinstance(self.free_attitude, (bool, np.bool_)):
             raise ValueError(f"free_attitude must be True or False, got {self.free_attitude!r}")
         object.__setattr__(self, "free_attitude", bool(self.free_attitude))
+        object.__setattr__(self, "starts", parse_starts(self.starts))
+        object.__setattr__(self, "agree", _check_agree(self.agree))
         object.__setattr__(self, "eps", eps)
         object.__setattr__(self, "box", cfg.initial_box)
         object.__setattr__(self, "tf_bounds", (lo, hi))
@@ -117,6 +125,10 @@ class DatasetSpec:
             "library_size": self.library_size,
             "params": dataclasses.asdict(self.params),
             "tolerance": dataclasses.asdict(self.tolerance),
+            # What solves each problem: a dataset of another expert version or other starts is another dataset.
+            "ocp_version": OCP_VERSION,
+            "starts": list(self.starts),
+            "agree": self.agree,
         }
         # Only when set: a dataset at rest keeps the spec (and content key) it had before these options.
         if self.final_speed is not None:
@@ -141,6 +153,9 @@ class DatasetSpec:
             tolerance=Tolerance(**d["tolerance"]),
             final_speed=None if fs is None else tuple(fs),
             free_attitude=bool(d.get("free_attitude", False)),
+            # A manifest from before multi-start (OCP version 1) was solved from the nearest neighbour alone.
+            starts=tuple(d.get("starts", _LEGACY_STARTS)),
+            agree=d.get("agree") if "starts" in d else None,
         )
 
     @property
@@ -152,6 +167,21 @@ class DatasetSpec:
         """A hash of the whole spec: a directory holds exactly one dataset."""
         d = self.to_json()
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+_LEGACY_STARTS = ("nearest",)
+
+
+def _check_agree(value: Any) -> float | None:
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0) or isinstance(value, bool):
+        raise ValueError(f"agree must be None (try every start) or a finite relative J >= 0, got {value!r}")
+    return v
 
 
 def _check_final_speed(value: Any) -> tuple[float, float] | None:
@@ -211,13 +241,16 @@ DATA_COLUMNS = [
     "rung",
     "iterations",
 ]
+START_COLUMNS = ["start", "cost_spread", "starts_run", "starts_failed"]
+"""After :data:`DATA_COLUMNS`: the winning start, the relative spread of J over the verified starts,
+how many starts were run (fewer than apply: the early stop) and how many of them failed."""
 FAILURE_COLUMNS = ["traj_id", *(f"{n}0" for n in STATE_NAMES), "eps", "cause", "status", "attempts", "rungs"]
 FINAL_VELOCITY_COLUMNS = ["vx_f", "vz_f"]
 
 
 def data_columns(spec: DatasetSpec) -> list[str]:
-    """The columns of ``spec``'s data shards: :data:`DATA_COLUMNS`, then ``vx_f, vz_f`` if it has them."""
-    return DATA_COLUMNS + FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else DATA_COLUMNS
+    """The columns of ``spec``'s data shards: :data:`DATA_COLUMNS`, ``vx_f, vz_f`` if it has them, :data:`START_COLUMNS`."""
+    return DATA_COLUMNS + (FINAL_VELOCITY_COLUMNS if spec.has_final_velocity else []) + START_COLUMNS
 
 
 def _failure_columns(spec: DatasetSpec) -> list[str]:
@@ -230,5 +263,6 @@ def _empty_data(columns: list[str] = DATA_COLUMNS) -> pd.DataFrame:
 
 def _dtypes(cols: list[str]) -> dict[str, str]:
     ints = {"traj_id": "int64", "node": "int32", "iterations": "int32", "attempts": "int32"}
-    strs = {"status", "rung", "cause", "rungs"}
+    ints.update(starts_run="int32", starts_failed="int32")
+    strs = {"status", "rung", "cause", "rungs", "start"}
     return {c: ints.get(c, "object" if c in strs else "float64") for c in cols}

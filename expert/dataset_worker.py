@@ -81,6 +81,13 @@ def _solution_block(r: Any, tid: int, vf: np.ndarray | None, spec: DatasetSpec) 
     )
     if vf is not None:
         block.update(vx_f=np.full(spec.K, vf[0]), vz_f=np.full(spec.K, vf[1]))
+    failed = sum(not t.verified for t in r.starts_tried)
+    block.update(
+        start=[r.start] * spec.K,
+        cost_spread=np.full(spec.K, r.cost_spread),
+        starts_run=np.full(spec.K, len(r.starts_tried), np.int32),
+        starts_failed=np.full(spec.K, failed, np.int32),
+    )
     return pd.DataFrame(block)
 
 
@@ -98,6 +105,8 @@ def _solve(
         tolerance=spec.tolerance,
         final_velocity=vf,
         free_attitude=spec.free_attitude,
+        starts=spec.starts,
+        agree=spec.agree,
     )
 
 
@@ -118,7 +127,7 @@ def _solve_one_trajectory(
         return None, dict(cause=f"invalid_input: {exc}", status="not_run", attempts=0, rungs="")
     try:
         r = _solve(x0, vf, spec, config, library)
-        rungs = ",".join(a.rung for a in r.attempts)
+        rungs = ",".join(f"{a.start}:{a.rung}" if a.start else a.rung for a in r.attempts)
         if not r.success:
             return None, dict(cause=r.cause, status=r.status, attempts=len(r.attempts), rungs=rungs)
         if not (np.all(np.isfinite(r.x)) and np.all(np.isfinite(r.u)) and np.isfinite(r.tf)):

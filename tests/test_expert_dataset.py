@@ -374,3 +374,43 @@ def test_a_truncated_shard_is_named_on_load_and_solved_again_on_resume(reference
     pd.testing.assert_frame_equal(load_dataset(out), load_dataset(reference))
     pd.testing.assert_frame_equal(load_failures(out), load_failures(reference))
     assert load_manifest(out)["complete"]
+
+
+# --- multi-start (issue 31) -----------------------------------------------------------
+def test_rows_and_manifest_record_the_winning_start_and_the_spread(reference):
+    first = load_dataset(reference).query("node == 0")
+    assert set(first["start"]) <= {"nearest", "mirror", "neighbour2", "neighbour3", "cold", "fallback"}
+    assert (first["cost_spread"] >= 0).all() and (first["starts_run"] >= 1).all()
+    m = load_manifest(reference)
+    assert m["spec"]["starts"] == list(DatasetSpec(n=1, eps=0.2).starts) and m["spec"]["ocp_version"] >= 2
+    s = m["starts"]
+    assert s["trajectories"] == len(first) and sum(s["won_by"].values()) == len(first)
+    assert s["won_by"] == first["start"].value_counts().to_dict()
+
+
+def test_resuming_with_other_starts_or_another_early_stop_is_refused(reference):
+    for kw in (dict(starts="single"), dict(starts="nearest,cold"), dict(agree=None)):
+        with pytest.raises(ValueError, match="different dataset"):
+            generate(_spec(**kw), reference, workers=1, progress=False)
+
+
+def test_the_cli_takes_the_starts_and_the_early_stop_into_the_spec(tmp_path, capsys):
+    base = ["--n", "24", "--eps", "0.2", "--seed", "7", "--K", "21", "--out", str(tmp_path / "d")]
+    with pytest.raises(SystemExit) as exc:
+        main([*base, "--starts", "nearest,magic"])
+    assert exc.value.code == 2 and "starts" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([*base, "--agree", "often"])
+    assert exc.value.code == 2 and "--agree" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+    spec = _spec(starts="nearest,cold", agree=None)
+    assert spec.starts == ("nearest", "cold") and spec.agree is None
+    assert DatasetSpec.from_json(spec.to_json()) == spec
+
+
+def test_a_manifest_from_before_multi_start_reads_as_the_single_start():
+    old = _spec().to_json()
+    for key in ("starts", "agree", "ocp_version"):
+        del old[key]
+    spec = DatasetSpec.from_json(old)
+    assert spec.starts == ("nearest",) and spec.agree is None
