@@ -4,11 +4,12 @@ Parity: random drones (mass, drag, thrust per drone) under random configurations
 physics-step resolution, motor lag) fly a closed loop in both, each controller reading its own
 simulator's state, so the loop's stability keeps rounding differences from growing; the twin
 flies every drone in one batch (per-drone delay and lag), the kernel one Simulator per
-configuration.
+configuration. All share throttle limits inside [0, 1], which the flights reach, and a sensor bias.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -21,17 +22,20 @@ from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.simulator import Simulator
 from quad2d_env.twin import Twin
 
+BASE = Quad2DConfig(throttle_limits=(0.05, 0.95), observation_bias=(0.01, -0.02, 0.03, 0.0, 0.02, -0.01))
+"""What every drone of the parity flights shares: throttle limits the flights reach, a sensor bias."""
+
 
 def _random_drones(n_configs: int, per_config: int, seed: int):
     """(configs, params, starts, targets): delays 0-48 ms in physics steps, motor lag 0-50 ms (a
     third of the configurations without), mass, drag and thrust per drone."""
     rng = np.random.default_rng(seed)
-    base = Quad2DConfig()
+    base = BASE
     configs = []
     for k in range(n_configs):
         delay = int(rng.integers(0, 25)) * base.physics_dt
         lag = 0.0 if k % 3 == 0 else float(rng.uniform(0.001, 0.05))
-        configs.append(Quad2DConfig(delay=delay, motor_time_constant=lag))
+        configs.append(dataclasses.replace(base, delay=delay, motor_time_constant=lag))
     n = n_configs * per_config
     p = base.params
     params = [
@@ -53,7 +57,7 @@ def _fly_both(n_configs: int, per_config: int, steps: int, seed: int = 0, dtype=
         sim.reset(slice(None), starts[grp], targets[grp], params[grp])
         sims.append(sim)
     twin = Twin(
-        Quad2DConfig(),
+        BASE,
         params=params,
         delays=np.repeat([c.delay for c in configs], per_config),
         motor_time_constants=np.repeat([c.motor_time_constant for c in configs], per_config),
@@ -62,11 +66,14 @@ def _fly_both(n_configs: int, per_config: int, steps: int, seed: int = 0, dtype=
     s = twin.reset(starts, targets)
     pd = CascadedPD(Quad2DConfig().params, k_theta=30.0, k_q=10.0)  # gentle: stable at 48 ms and 50 ms lag
     noise = np.random.default_rng(seed + 1)
-    worst = {"state": 0.0, "motors": 0.0, "obs": 0.0, "largest state": 0.0}
+    worst = {"state": 0.0, "motors": 0.0, "obs": 0.0, "largest state": 0.0, "clipped": 0.0}
+    lo, hi = BASE.throttle_limits
     for _ in range(steps):
         kick = noise.normal(0.0, 0.05, (len(starts), 2))  # excitation, and throttles now and then clipped
-        rel = twin.observe(s).detach().numpy().astype(float)
-        s, _ = twin.step(s, torch.from_numpy(pd.act(rel) + kick))
+        rel = (s.state[:6] - torch.cat([s.target, torch.zeros(4, len(starts), dtype=dtype)])).T.numpy().astype(float)
+        u = pd.act(rel) + kick
+        worst["clipped"] = max(worst["clipped"], float(np.mean((u < lo) | (u > hi))))
+        s, _ = twin.step(s, torch.from_numpy(u))
         for sim, grp in zip(sims, groups):
             own = sim.states
             own[:, :2] -= sim.targets
@@ -86,7 +93,7 @@ def test_twin_matches_kernel_within_1e9_with_delay_lag_and_random_drones() -> No
     worst = _fly_both(n_configs=9, per_config=12, steps=300)
     assert worst["state"] < 1e-9 and worst["motors"] < 1e-9, worst
     assert worst["obs"] < 1e-6, worst  # the kernel rounds observations to float32
-    assert worst["largest state"] > 1.0  # the drones flew
+    assert worst["largest state"] > 1.0 and worst["clipped"] > 0.01  # the drones flew, into the limits
 
 
 @pytest.mark.slow
@@ -143,7 +150,7 @@ def test_twin_gradients_with_delay_and_motor_lag_match_finite_differences() -> N
     params = [p, p.scaled(mass=1.05, drag=2.0), p.scaled(thrust_min=0.97, thrust_max=0.97), p.scaled(drag=0.0)]
     dt = Quad2DConfig().physics_dt
     twin = Twin(
-        Quad2DConfig(),
+        BASE,
         params=params,
         delays=[0.0, 2 * dt, 7 * dt, 24 * dt],
         motor_time_constants=[0.0, 0.02, 0.001, 0.05],
