@@ -169,3 +169,14 @@ def test_the_throughput_benchmark_smoke_run_measures_both_learners(tmp_path):
     assert (table["env_steps_per_s"] > 0).all()
     assert pd.read_csv(tmp_path / "rl_throughput_smoke.csv").shape[0] == 2
     assert (tmp_path / "rl_throughput_smoke.md").read_text().startswith("| learner")
+
+
+def test_the_recipe_states_every_setting_of_its_run_and_they_train():
+    from train.ppo_batched import _parser, parse_settings
+    from train.recipe import load_recipe
+
+    stage = load_recipe(ROOT / "recipes" / "ppo_batched.toml")["stage"][0]
+    assert stage["kind"] == "ppo_batched"
+    stated = {a for a in stage["args"] if a.startswith("--")}
+    assert {"--" + f.replace("_", "-") for f in PPOSettings.__dataclass_fields__} <= stated
+    assert parse_settings(_parser().parse_args(stage["args"])).check() == []

@@ -255,7 +255,7 @@ def update(
     xn_all = agent.normalise(obs)  # the statistics are frozen over the update: normalise once
     size = len(obs)
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
-    steps = 0
+    steps, kl = 0, 0.0
     for _ in range(settings.epochs):
         order = torch.randperm(size, generator=gen)
         for idx in order.chunk(settings.minibatches):
@@ -279,14 +279,16 @@ def update(
                 stats["approx_kl"] += kl
                 stats["clip_fraction"] += float(((ratio - 1).abs() > settings.clip_range).float().mean())
             steps += 1
-            if settings.kl_target > 0:
-                _adapt(opt, kl, settings.kl_target)
+    if settings.kl_target > 0:  # kl: how far the last minibatch's policy had moved from the rollout's
+        _adapt(opt, kl, settings.kl_target)
     return {k: v / steps for k, v in stats.items()} | {"learning_rate": opt.param_groups[0]["lr"]}
 
 
 def _adapt(opt: torch.optim.Optimizer, kl: float, target: float) -> None:
-    """The adaptive step of large-batch PPO (rl-games, legged_gym): a step that moved the policy more than
-    twice ``target`` shrinks the next one by 1.5, one that moved it less than half grows it by 1.5."""
+    """The adaptive step of large-batch PPO (as in rl-games), once per update: an update that moved the
+    policy more than twice ``target`` from the rollout's shrinks the next one's step by 1.5, one that moved
+    it less than half grows it by 1.5. Per minibatch (rl-games' choice) the KL accumulated within an
+    update drove the step to its floor at every update of 5 x 32 minibatches."""
     for group in opt.param_groups:
         if kl > 2.0 * target:
             group["lr"] = max(group["lr"] / 1.5, 1e-5)

@@ -29,7 +29,7 @@ from policies.ppo_batched import ALGO, POLICY_NAME, BatchedPPOPolicy, save_batch
 from train.run_settings import SETTINGS_FILE, RerunRefused, check_settings, read_settings, record_settings
 
 from .learner import ActorCritic, RunningNorm, TrainingBatch, collect, update
-from .select import SELECTION_DELAYS, VALIDATION_N, VALIDATION_SEED, best, gap, score
+from .select import HELD_TARGET, SELECTION_DELAYS, VALIDATION_N, VALIDATION_SEED, best, gap, score
 from .settings import PPOSettings, env_configs, settings_record
 
 __all__ = ["Trainer", "train", "check_rerun", "policy_of"]
@@ -197,6 +197,16 @@ def save_policy(agent: ActorCritic, settings: PPOSettings, path: Path, metadata:
     return policy
 
 
+def first_held(table: pd.DataFrame) -> dict[str, float] | None:
+    """The first checkpoint that held >= 99 % of the validation flights at every delay: its env steps and
+    training wall time (the time to 99 % held from a fresh start, to the checkpoint interval); None if none."""
+    held = table[[c for c in table.columns if c.startswith("held_")]].min(axis=1)
+    hit = table[held >= HELD_TARGET]
+    if hit.empty:
+        return None
+    return {"env_steps": int(hit["env_steps"].iloc[0]), "wall_s": float(hit["wall_s"].iloc[0])}
+
+
 def train(
     settings: PPOSettings,
     steps: int,
@@ -230,6 +240,8 @@ def train(
     pd.DataFrame(trainer.rows).to_csv(out / "learning_curve.csv", index=False)
     metadata = {"command": command, "seed": settings.seed}
     agent, chosen, table = _select(out, settings, val_n, metadata)
+    wall_at = {int(r["env_steps"]): float(r["wall_s"]) for r in trainer.rows}
+    table.insert(1, "wall_s", [wall_at.get(int(k), float("nan")) for k in table["env_steps"]])
     table.to_csv(out / "checkpoint_selection.csv", index=False)
     policy = save_policy(agent, settings, out / POLICY_NAME, {**metadata, "env_steps": chosen})
     summary = {
@@ -243,6 +255,7 @@ def train(
         "selection": f"checkpoints flown from {val_n} validation box starts (seed {VALIDATION_SEED}) at "
         f"{[round(d * 1000) for d in SELECTION_DELAYS]} ms, 2 s hold: held >= 99 % at every delay, then median arrival",
         "validation": table.iloc[best(table)].to_dict(),
+        "first_held_99": first_held(table),
         "settings": asdict(settings),
         "command": command,
         **({"report": gap(policy, report_n)} if report_n else {}),

@@ -34,19 +34,19 @@ class PPOSettings:
     """A batched PPO run's settings; :meth:`check` says what is wrong with one, naming the option."""
 
     envs: int = 4096
-    rollout: int = 32
-    action_repeat: int = 2
+    rollout: int = 16
+    action_repeat: int = 4
     gamma: float = 0.999
     gae_lambda: float = 0.95
-    epochs: int = 3
-    minibatches: int = 4
-    learning_rate: float = 3e-4
-    kl_target: float = 0.01
+    epochs: int = 5
+    minibatches: int = 16
+    learning_rate: float = 1e-3
+    kl_target: float = 0.02
     clip_range: float = 0.2
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
     hidden: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
+    activation: str = "relu"
     log_std_init: float = -0.5
     power_weight: float = 0.2
     failure_penalty: float = 20.0
@@ -58,7 +58,7 @@ class PPOSettings:
     delays: tuple[float, ...] = (0.0, 0.018)
     seed: int = 0
     threads: int = 1
-    checkpoint_every: int = 2_000_000
+    checkpoint_every: int = 10_000_000
 
     def check(self) -> list[tuple[str, str]]:
         """(option, what is wrong) for each bad field; empty when the settings can train."""
@@ -158,7 +158,7 @@ SETTING_HELP: dict[str, str] = {
     "epochs": "passes over each rollout",
     "minibatches": "minibatches per pass",
     "learning_rate": "Adam step size (the first one when --kl-target adapts it)",
-    "kl_target": "adapt the step size to keep each minibatch's KL near this (0: fixed)",
+    "kl_target": "adapt the step size once per update to keep its KL from the rollout's policy near this (0: fixed)",
     "clip_range": "PPO ratio clip",
     "ent_coef": "entropy bonus",
     "max_grad_norm": "gradient norm clip, per network",
