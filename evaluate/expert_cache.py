@@ -119,6 +119,8 @@ class ExpertTable:
     """The columns compared (relative and absolute 1e-6, nan equal to nan) by the spot checks."""
     desc: str = "expert"
     """The progress bar's label."""
+    prepare: Callable[[], Any] | None = None
+    """Run once in this process before any solve (e.g. build what every solve shares, before the workers fork)."""
 
 
 def _row_hash(row: Mapping[str, Any]) -> str:
@@ -236,6 +238,8 @@ def _from_shipped(
             # Which rows are checked follows from the content: an edit that re-hashes the file moves the checks.
             rng = np.random.default_rng(int(digest[:16], 16))
             picks = sorted(rng.choice(hits, min(SPOT_CHECKS, len(hits)), replace=False).tolist())
+            if table.prepare is not None:
+                table.prepare()
             fresh = table.solve([items[i] for i in picks])
             _checked[name, digest] = all(_rows_match(table, f, rows[i]) for f, i in zip(fresh, picks))
             if not _checked[name, digest]:
@@ -304,6 +308,8 @@ def lookup(
         new.update({missing[j]: hit for j, hit in hits.items()})
     unsolved = [i for i in missing if i not in new]
     if unsolved:
+        if table.prepare is not None:
+            table.prepare()  # here, before the workers fork: they inherit what it built
         solved = _solve_all(table, [items[i] for i in unsolved], workers, progress)
         new.update({i: (row, "solved") for i, row in zip(unsolved, solved)})
     if folder is not None:

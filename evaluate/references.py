@@ -16,8 +16,10 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -35,6 +37,8 @@ __all__ = [
     "expert_tf",
     "relative_start",
     "start_keys",
+    "reference_solve",
+    "reference_library",
     "write_shipped_box_times",
 ]
 
@@ -56,9 +60,7 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
     eps = getattr(policy, "eps", None)
     if eps is None:
         return None
-    from expert.quadrotor_ocp import solve_one
-
-    result = solve_one(relative_start(start, target), float(eps))
+    result = reference_solve(relative_start(start, target), float(eps), policy.config)
     if not result.success:
         return None
     return result.t, result.x[:, :2] + target
@@ -80,23 +82,82 @@ BOX_TABLE_PREFIX = "expert_tf_"
 leaderboard's box starts (seed 0), both eps, written by ``python -m evaluate.references --write-shipped``."""
 
 
-def _solve_rows(starts: Sequence[np.ndarray], eps: float, config: Quad2DConfig) -> list[dict]:
+REFERENCE_STARTS = ("nearest", "mirror", "neighbour2", "neighbour3", "cold")
+"""The starts of every reference solve (:mod:`expert.multistart`), all tried (no early stop): the best we can find."""
+REFERENCE_LIBRARY_SIZE = 256
+"""Box problems, solved cold, in the warm-start library of the reference solves."""
+REFERENCE_LIBRARY_SEED = 90_001
+"""The seed of the library's box starts: none of the suites' or the choice's seeds."""
+_libraries: dict[str, Any] = {}
+"""Reference libraries built or loaded in this process, by key."""
+
+
+def _library_key(eps: float, config: Quad2DConfig) -> str:
+    settings = {"eps": float(eps), "K": 81, "size": REFERENCE_LIBRARY_SIZE, "seed": REFERENCE_LIBRARY_SEED}
+    return item_key("reference_library", config, settings, {})
+
+
+def reference_library(eps: float, config: Quad2DConfig = Quad2DConfig(), cache: Path | None = None):
+    """The warm-start library of the reference solves: :data:`REFERENCE_LIBRARY_SIZE` box starts of
+    :data:`REFERENCE_LIBRARY_SEED`, solved cold (deterministic), kept in this process and, with ``cache``,
+    in ``cache/reference_library/<key>.npz`` (keyed as the expert's answers, :mod:`evaluate.expert_cache`)."""
+    from tqdm.auto import tqdm
+
+    from expert.quadrotor_ocp import solve_one
+    from expert.warmstart import SolutionLibrary, Trajectory
+
+    key = _library_key(eps, config)
+    if key in _libraries:
+        return _libraries[key]
+    path = None if cache is None else Path(cache) / "reference_library" / f"{key}.npz"
+    library = None
+    if path is not None and path.is_file():
+        try:
+            library = SolutionLibrary.load(path)
+        except (OSError, ValueError, KeyError) as exc:
+            warnings.warn(f"the reference library {path} cannot be read ({exc}): building it again", stacklevel=2)
+    if library is None:
+        trajectories = []
+        starts = box_starts(config, REFERENCE_LIBRARY_SIZE, REFERENCE_LIBRARY_SEED)
+        for x0 in tqdm(starts, desc=f"reference library (eps={eps:g})", unit="solve", leave=False):
+            r = solve_one(x0, eps, config=config, starts="cold")
+            if r.success and r.solution is not None:
+                trajectories.append(Trajectory.from_solution(r.solution))
+        library = SolutionLibrary(trajectories, eps)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            library.save(path)
+    _libraries[key] = library
+    return library
+
+
+def reference_solve(x0: np.ndarray, eps: float, config: Quad2DConfig = Quad2DConfig(), cache: Path | None = None):
+    """The expert's best optimum from relative state ``x0``: every start of :data:`REFERENCE_STARTS` from the
+    :func:`reference_library`, the cheapest verified solution (an :class:`~expert.quadrotor_ocp.ExpertResult`)."""
     from expert.quadrotor_ocp import solve_one
 
+    library = reference_library(eps, config, cache)
+    return solve_one(x0, eps, config=config, library=library, starts=REFERENCE_STARTS, agree=None)
+
+
+def _solve_rows(
+    starts: Sequence[np.ndarray], eps: float, config: Quad2DConfig, cache: Path | None = None
+) -> list[dict]:
     rows = []
     for x0 in starts:
-        r = solve_one(x0, eps, config=config)
+        r = reference_solve(x0, eps, config, cache)
         rows.append(
             {"tf": r.tf if r.success else np.nan, "arrival": _optimal_arrival(r, config) if r.success else np.nan}
         )
     return rows
 
 
-def _box_table(eps: float, config: Quad2DConfig) -> ExpertTable:
+def _box_table(eps: float, config: Quad2DConfig, cache: Path | None) -> ExpertTable:
     return ExpertTable(
         kind="expert_tf",
         columns=("tf", "arrival"),
-        solve=functools.partial(_solve_rows, eps=eps, config=config),
+        solve=functools.partial(_solve_rows, eps=eps, config=config, cache=cache),
+        prepare=functools.partial(reference_library, eps, config, cache),
         numbers=("tf", "arrival"),
         desc=f"expert t_f (eps={eps:g})",
     )
@@ -106,7 +167,13 @@ def start_keys(starts: np.ndarray, eps: float, config: Quad2DConfig) -> list[str
     """The cache key of each relative start's expert solve (:func:`evaluate.expert_cache.item_key`)."""
     from expert.quadrotor_ocp import DEFAULT_TF_BOUNDS
 
-    settings = {"eps": float(eps), "K": 81, "tf_bounds": DEFAULT_TF_BOUNDS}
+    settings = {
+        "eps": float(eps),
+        "K": 81,
+        "tf_bounds": DEFAULT_TF_BOUNDS,
+        "starts": REFERENCE_STARTS,
+        "library": _library_key(eps, config),
+    }
     return [item_key("expert_tf", config, settings, {"start": np.asarray(x0, float)}) for x0 in starts]
 
 
@@ -132,20 +199,21 @@ def expert_tf(
     folder = cache_dir() if cache == "default" else (None if cache is None else Path(cache))
     names = shipped_names(BOX_TABLE_PREFIX) if shipped else []
     keys = start_keys(starts, eps, config)
-    return lookup(_box_table(float(eps), config), list(starts), keys, folder, names, workers, progress)
+    table = _box_table(float(eps), config, folder)
+    return lookup(table, list(starts), keys, folder, names, workers, progress)
 
 
 def write_shipped_box_times(
     n: int = 1000, seed: int = 0, eps_values: Sequence[float] = (0.2, 0.5), workers: int = 1
 ) -> list[Path]:
-    """Solve the box suite's ``n`` starts of ``seed`` afresh (no cache, no shipped table) for each eps and write
-    them as the shipped tables; returns their paths."""
+    """Solve the box suite's ``n`` starts of ``seed`` for each eps (never from a shipped table; through the cache,
+    whose keys hold the code's version, so a killed run resumes) and write them as the shipped tables."""
     config = Quad2DConfig()
     starts = box_starts(config, n, seed)
     folder = require_repository("python -m evaluate.references --write-shipped") / "evaluate" / SHIPPED_FOLDER
     paths = []
     for eps in eps_values:
-        table = expert_tf(starts, eps, cache=None, config=config, workers=workers, shipped=False)
+        table = expert_tf(starts, eps, config=config, workers=workers, shipped=False)
         if not table["tf"].notna().all():
             failed = np.flatnonzero(table["tf"].isna().to_numpy()).tolist()
             raise RuntimeError(f"the expert failed at box starts {failed} (eps {eps:g}): nothing written")

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import evaluate.course_suite as cs
-from evaluate import expert_cache
+from evaluate import expert_cache, references
 from evaluate.references import BOX_TABLE_PREFIX, expert_tf, start_keys
 from evaluate.suites import box_starts
 from expert.quadrotor_ocp import solve_one, solver_inputs
@@ -25,12 +25,18 @@ CONFIG = Quad2DConfig()
 SHIPPED_BOX = f"{BOX_TABLE_PREFIX}eps0.2_box1000_seed0.csv"
 
 
+@pytest.fixture
+def small_library(monkeypatch):
+    """Reference solves warm-started from a 16-problem library (part of every key, so never the shipped rows)."""
+    monkeypatch.setattr(references, "REFERENCE_LIBRARY_SIZE", 16)
+
+
 def _fresh(starts, eps=0.2, config=CONFIG):
     return expert_tf(starts, eps, cache=None, progress=False, config=config, shipped=False)
 
 
-def test_another_drone_gets_its_own_times_not_the_default_drones(tmp_path):
-    starts = box_starts(CONFIG, 3, 0)  # in the shipped table
+def test_another_drone_gets_its_own_times_not_the_default_drones(tmp_path, small_library):
+    starts = box_starts(CONFIG, 3, 0)
     default = expert_tf(starts, 0.2, cache=tmp_path, progress=False)
     heavy = make_config(mass=0.45, drag=1.5)
     other = expert_tf(starts, 0.2, cache=tmp_path, progress=False, config=heavy)
@@ -39,14 +45,14 @@ def test_another_drone_gets_its_own_times_not_the_default_drones(tmp_path):
     assert list(other.source) == ["solved"] * 3
 
 
-def test_reversed_starts_get_their_own_times_in_reversed_order(tmp_path):
+def test_reversed_starts_get_their_own_times_in_reversed_order(tmp_path, small_library):
     starts = box_starts(CONFIG, 3, 41)
     forward = expert_tf(starts, 0.2, cache=tmp_path, progress=False)
     backward = expert_tf(starts[::-1], 0.2, cache=tmp_path, progress=False)
     np.testing.assert_array_equal(backward["tf"].to_numpy(), forward["tf"].to_numpy()[::-1])
 
 
-def test_a_start_with_two_numbers_swapped_is_another_problem(tmp_path):
+def test_a_start_with_two_numbers_swapped_is_another_problem(tmp_path, small_library):
     a = np.array([[-4.0, 5.0, 0, 0, 0, 0]])
     b = np.array([[5.0, -4.0, 0, 0, 0, 0]])
     first = expert_tf(a, 0.2, cache=tmp_path, progress=False)
@@ -138,7 +144,7 @@ def test_a_cached_row_from_a_shipped_table_that_changed_since_is_not_kept(tmp_pa
     ],
     ids=["empty", "truncated", "edited", "another key"],
 )
-def test_a_damaged_cache_file_is_named_and_solved_again(tmp_path, damage):
+def test_a_damaged_cache_file_is_named_and_solved_again(tmp_path, small_library, damage):
     starts = box_starts(CONFIG, 1, 77)
     first = expert_tf(starts, 0.2, cache=tmp_path, progress=False)
     (path,) = (tmp_path / "expert_tf").glob("*.json")
@@ -149,7 +155,7 @@ def test_a_damaged_cache_file_is_named_and_solved_again(tmp_path, damage):
     assert json.loads(path.read_text())["row"]["tf"] == first["tf"].iloc[0]  # and written back whole
 
 
-def test_cache_writes_leave_no_temporary_files(tmp_path):
+def test_cache_writes_leave_no_temporary_files(tmp_path, small_library):
     expert_tf(box_starts(CONFIG, 3, 78), 0.2, cache=tmp_path, progress=False)
     assert sorted(p.suffix for p in (tmp_path / "expert_tf").iterdir()) == [".json"] * 3
 
