@@ -25,7 +25,8 @@ the options existed.
 Multi-start (issue 31): every problem is solved from several starts and the cheapest
 verified solution is kept (:mod:`expert.multistart`); ``--starts`` names them (a preset
 such as ``default`` or ``single``, or ``nearest,mirror,cold``), ``--agree RTOL`` stops a
-problem's starts once two agree (``none``: every start). Both, and the expert's
+problem's starts once two agree (``none``: every start), after the first ``--min-starts N``
+(3: nearest, mirror, cold). These, and the expert's
 ``OCP_VERSION``, are in the spec: a folder of other starts (or of an older expert) is
 another dataset and is refused. Each row records the winning ``start``, the relative
 ``cost_spread`` of J over the starts, ``starts_run`` and ``starts_failed``; the manifest
@@ -85,7 +86,7 @@ from .dataset_read import dataset_status, load_dataset, load_failures, split_ids
 from .dataset_run import check_out, generate
 from .dataset_spec import FORMAT, DatasetSpec, data_columns, final_velocity, initial_state
 from .dataset_worker import solve_trajectories
-from .multistart import DEFAULT_AGREE, START_NAMES, STARTS_PRESETS
+from .multistart import DEFAULT_AGREE, DEFAULT_MIN_STARTS, START_NAMES, STARTS_PRESETS
 from .quadrotor_ocp import DEFAULT_TF_BOUNDS
 
 __all__ = [
@@ -139,6 +140,13 @@ def _add_start_options(p: argparse.ArgumentParser) -> None:
         metavar="RTOL",
         help="stop once two verified starts agree within this relative cost; 'none' tries every start "
         f"(default: {DEFAULT_AGREE:g})",
+    )
+    p.add_argument(
+        "--min-starts",
+        type=int,
+        default=DEFAULT_MIN_STARTS,
+        metavar="N",
+        help=f"starts always run before the early stop (default: {DEFAULT_MIN_STARTS})",
     )
 
 
@@ -196,6 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             free_attitude=a.free_attitude,
             starts=a.starts,
             agree=None if a.agree.strip().lower() == "none" else _number(a.agree, "--agree"),
+            min_starts=a.min_starts,
         )
     except (ValueError, TypeError) as exc:
         p.error(str(exc))

@@ -22,7 +22,7 @@ import pandas as pd
 from quad2d_env.config import PAPER_INITIAL_BOX, Quad2DConfig, QuadParams
 from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
-from .multistart import DEFAULT_AGREE, DEFAULT_STARTS, parse_starts
+from .multistart import DEFAULT_AGREE, DEFAULT_MIN_STARTS, DEFAULT_STARTS, parse_starts
 from .quadrotor_ocp import DEFAULT_TF_BOUNDS, OCP_VERSION, Tolerance
 
 __all__ = [
@@ -65,9 +65,11 @@ class DatasetSpec:
     """The starts every problem is solved from, the cheapest verified kept (:mod:`expert.multistart`)."""
     agree: float | None = DEFAULT_AGREE
     """Stop once two verified starts agree within this relative J (None: try every start)."""
+    min_starts: int = DEFAULT_MIN_STARTS
+    """Starts always run before the early stop."""
 
     def __post_init__(self) -> None:
-        for name in ("n", "seed", "K", "shard_size", "library_size"):
+        for name in ("n", "seed", "K", "shard_size", "library_size", "min_starts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise ValueError(f"{name} must be an integer, got {v!r}")
@@ -79,6 +81,8 @@ class DatasetSpec:
             raise ValueError(f"K must be >= 3, got {self.K}")
         if self.shard_size < 1 or self.library_size < 0:
             raise ValueError("shard_size must be >= 1 and library_size >= 0")
+        if self.min_starts < 1:
+            raise ValueError(f"min_starts must be >= 1, got {self.min_starts}")
         eps = float(self.eps)
         if not (0.0 <= eps <= 1.0):
             raise ValueError(f"eps must lie in [0, 1], got {self.eps!r}")
@@ -129,6 +133,7 @@ class DatasetSpec:
             "ocp_version": OCP_VERSION,
             "starts": list(self.starts),
             "agree": self.agree,
+            "min_starts": self.min_starts,
         }
         # Only when set: a dataset at rest keeps the spec (and content key) it had before these options.
         if self.final_speed is not None:
@@ -156,6 +161,7 @@ class DatasetSpec:
             # A manifest from before multi-start (OCP version 1) was solved from the nearest neighbour alone.
             starts=tuple(d.get("starts", _LEGACY_STARTS)),
             agree=d.get("agree") if "starts" in d else None,
+            min_starts=d.get("min_starts", DEFAULT_MIN_STARTS if "starts" in d else 1),
         )
 
     @property

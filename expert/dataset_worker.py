@@ -20,6 +20,7 @@ from quad2d_env.dynamics import CONTROL_NAMES, STATE_NAMES
 
 from .dataset_interrupt import _check_interrupt
 from .dataset_spec import (
+    _DATA_STREAM,
     _LIBRARY_STREAM,
     DatasetSpec,
     _dtypes,
@@ -30,7 +31,8 @@ from .dataset_spec import (
     final_velocity,
     initial_state,
 )
-from .quadrotor_ocp import check_initial_state, solve_one
+from .pd_rollouts import prefetch_pd_rollouts
+from .quadrotor_ocp import check_initial_state, get_ocp, solve_one
 from .warmstart import SolutionLibrary, Trajectory
 
 __all__ = ["solve_trajectories"]
@@ -107,6 +109,7 @@ def _solve(
         free_attitude=spec.free_attitude,
         starts=spec.starts,
         agree=spec.agree,
+        min_starts=spec.min_starts,
     )
 
 
@@ -192,12 +195,30 @@ def solve_trajectories(
     return rows[columns].astype(_dtypes(columns)), fails
 
 
+_ROLLOUT_GROUP = 64
+"""PD flights are computed for fixed groups of 64 consecutive ids, whoever solves them: the batched
+simulator's last bit depends on the batch (a batch of one, or a drone past the last multiple of the
+vector width, takes the scalar path), so a trajectory's cold start must not depend on how the ids
+were split among workers; within batches of whole groups it does not (checked)."""
+
+
+def _prefetch_cold_guesses(spec: DatasetSpec, ids: Sequence[int] | np.ndarray, stream: int) -> None:
+    """Fly the PD controller for the groups of ``ids`` in one batch, for their cold starts (:mod:`expert.pd_rollouts`)."""
+    if "cold" not in spec.starts or len(ids) == 0:
+        return
+    groups = sorted({int(i) // _ROLLOUT_GROUP for i in ids})
+    every = [j for g in groups for j in range(g * _ROLLOUT_GROUP, (g + 1) * _ROLLOUT_GROUP)]
+    states = np.stack([initial_state(spec.seed, j, spec.box, stream=stream) for j in every])
+    prefetch_pd_rollouts(get_ocp(spec.params, spec.K), states)
+
+
 def _run_shard(spec_json: dict, shard: int, lib_key: str | None, lib_source: Any) -> tuple:
     """Solve shard ``shard``: ``("shard", shard, rows, failures, trajectories, seconds)``."""
     spec = DatasetSpec.from_json(spec_json)
     ids = spec.shard_ids(shard)
     states = np.stack([initial_state(spec.seed, i, spec.box) for i in ids])
     start = time.perf_counter()
+    _prefetch_cold_guesses(spec, ids, _DATA_STREAM)
     rows, fails = solve_trajectories(ids, states, spec, _library(lib_key, lib_source))
     return "shard", shard, rows, fails, len(ids), time.perf_counter() - start
 
@@ -211,6 +232,7 @@ def _run_library_block(spec_json: dict, ids: list[int], lib_key: str | None, lib
     library = _library(lib_key, lib_source)
     config = spec.config()
     out = []
+    _prefetch_cold_guesses(spec, ids, _LIBRARY_STREAM)
     for j in ids:
         _check_interrupt()
         x0 = initial_state(spec.seed, j, spec.box, stream=_LIBRARY_STREAM)

@@ -27,9 +27,9 @@ A start that does not apply (no guess; no library, or fewer trajectories than it
 mirror-symmetric) is left out. Every start run is recorded (:class:`StartOutcome`); one
 whose solve fails or whose re-simulation misses is recorded and never used.
 
-Early stop: once the two cheapest verified starts agree within ``agree`` (relative J),
-the rest are skipped: a second, independent start that lands on the same cost confirms
-it. ``agree=None`` tries every start. If no start gives a verified solution, the retry
+Early stop: after the first ``min_starts`` starts that apply, once the cheapest verified
+start is matched within ``agree`` (relative J) by another, the rest are skipped: a second
+start that lands on the same cost confirms it. ``agree=None`` tries every start. If no start gives a verified solution, the retry
 ladder's remaining rungs are tried (``retry=True``), so multi-start never converges less
 often than the single ladder.
 """
@@ -53,6 +53,7 @@ __all__ = [
     "DEFAULT_STARTS",
     "STARTS_PRESETS",
     "DEFAULT_AGREE",
+    "DEFAULT_MIN_STARTS",
     "TIE_RTOL",
     "StartOutcome",
     "MultiStartOutcome",
@@ -64,16 +65,23 @@ __all__ = [
 ]
 
 START_NAMES = ("given", "nearest", "neighbour2", "neighbour3", "mirror", "cold")
-DEFAULT_STARTS = ("nearest", "mirror", "neighbour2", "neighbour3", "cold")
+DEFAULT_STARTS = ("nearest", "mirror", "cold", "neighbour2", "neighbour3")
 """The starts tried by default (in this order) when no guess is given."""
 STARTS_PRESETS: dict[str, tuple[str, ...]] = {
     "default": DEFAULT_STARTS,
     "single": ("nearest",),
-    "all": ("nearest", "mirror", "neighbour2", "neighbour3", "cold"),
+    "library": ("nearest", "mirror", "neighbour2", "neighbour3"),
 }
-"""Named sets of starts (``--starts default`` etc.); ``single`` is the expert before issue 31."""
+"""Named sets of starts (``--starts default`` etc.); ``single`` is the expert before issue 31,
+``library`` the warm starts alone (no cold solve)."""
 DEFAULT_AGREE = 1e-4
 """Relative J within which two verified starts agree (the early stop)."""
+DEFAULT_MIN_STARTS = 3
+"""Starts always run before the early stop may end a problem: the library's nearest neighbour, the
+mirror and the cold start. Library starts agree on the same worse optimum too often to stop at two:
+measured on 300 box starts (seed 1, eps 0.2, a 4096-trajectory multi-start library), stopping once
+the first two agree left 6 labels above 0.1 % of the best of five starts, always running these three
+left 1 (0.36 %)."""
 TIE_RTOL = 1e-6
 """A later start wins only if cheaper than the winner by more than this relative J: starts on the
 same optimum differ by IPOPT's tolerance, and the earlier start (the nearer neighbour) keeps it."""
@@ -249,6 +257,7 @@ def solve_starts(
     *,
     starts: Sequence[str],
     agree: float | None = DEFAULT_AGREE,
+    min_starts: int = DEFAULT_MIN_STARTS,
     guess: Guess | None = None,
     library: Any = None,
     tf_bounds: tuple[float, float] | None = None,
@@ -256,7 +265,7 @@ def solve_starts(
     verifier: Callable[[HSSolution], Any],
     final: Any = None,
 ) -> MultiStartOutcome:
-    """Solve from every start that applies (in order, stopping early once two agree); keep the cheapest verified.
+    """Solve from every start that applies (in order, stopping early as the module says); keep the cheapest verified.
 
     ``ocp``, ``verifier``, ``final`` and ``tf_bounds`` are those of
     :func:`~expert.retry.solve_with_ladder`; ``starts`` are names from :data:`START_NAMES`.
@@ -264,6 +273,8 @@ def solve_starts(
     best verified one so far is not re-simulated (it cannot win). With ``retry`` and no verified start, the
     ladder's remaining rungs are tried (start ``fallback``).
     """
+    if isinstance(min_starts, bool) or not isinstance(min_starts, (int, np.integer)) or min_starts < 1:
+        raise ValueError(f"min_starts must be an integer >= 1, got {min_starts!r}")
     result = MultiStartOutcome(None, None, "", "", None)
 
     def checked(sol: HSSolution) -> Any:
@@ -280,7 +291,7 @@ def solve_starts(
         _record(result, name, sol, out, time.perf_counter() - t0)
         if name != "mirror":
             tried.update(a.rung for a in out.attempts)
-        if agree is not None and _agree(result.starts, agree):
+        if agree is not None and len(result.starts) >= min_starts and _agree(result.starts, agree):
             break
     if result.solution is None and retry:
         remaining = [r for r in RUNGS if r not in tried]

@@ -43,7 +43,7 @@ from quad2d_env.config import Quad2DConfig, QuadParams
 from quad2d_env.dynamics import casadi_dynamics
 from quad2d_env.simulator import Simulator
 
-from .multistart import DEFAULT_AGREE, resolve_starts, solve_starts
+from .multistart import DEFAULT_AGREE, DEFAULT_MIN_STARTS, resolve_starts, solve_starts
 from .transcription import OCP, Guess, HermiteSimpson, HSSolution
 
 __all__ = [
@@ -318,6 +318,8 @@ class QuadrotorOCP:
         self.cold = HermiteSimpson(ocp, K=K, control="linear", options={**COLD_OPTIONS, **extra})
         self.warm = HermiteSimpson(ocp, K=K, control="linear", options={**WARM_OPTIONS, **extra})
         self.tf_bounds = self.cold.tf_bounds
+        self.rollouts: dict[tuple[bytes, float], Guess] = {}
+        """PD flights computed beforehand, by (initial state bytes, max_time): see :mod:`expert.pd_rollouts`."""
 
     @property
     def hover(self) -> float:
@@ -351,6 +353,10 @@ class QuadrotorOCP:
         return guess
 
     def _pd_rollout(self, x0: ArrayLike, max_time: float) -> Guess:
+        # A flight computed beforehand with others (expert.pd_rollouts, batched: the same numbers) is used once.
+        cached = self.rollouts.pop((np.asarray(x0, float).tobytes(), float(max_time)), None)
+        if cached is not None:
+            return cached
         from policies.cascaded_pd import CascadedPD
 
         cfg = _rollout_config(self.params)
@@ -366,11 +372,7 @@ class QuadrotorOCP:
             xs.append(s)
             if not np.all(np.isfinite(s)) or (np.hypot(s[0], s[1]) < 0.05 and np.hypot(s[2], s[3]) < 0.05):
                 break
-        x, u = np.array(xs), np.array(us + us[-1:])
-        T = max((len(x) - 1) * cfg.dt, cfg.dt)
-        t, tn = np.linspace(0.0, T, len(x)), np.linspace(0.0, T, self.K)
-        interp = lambda y: np.stack([np.interp(tn, t, y[:, c]) for c in range(y.shape[1])], axis=1)  # noqa: E731
-        return Guess(tf=T, x=interp(x), u=interp(u))
+        return rollout_guess(np.array(xs), np.array(us), cfg.dt, self.K)
 
     def solve(
         self,
@@ -387,6 +389,15 @@ class QuadrotorOCP:
         if final is None:
             return tr.solve(x0, np.zeros(6), [eps], guess=guess, tf_bounds=tf_bounds)
         return tr.solve(x0, final.xf, [eps], guess=guess, tf_bounds=tf_bounds, free_final=final.free_indices)
+
+
+def rollout_guess(xs: np.ndarray, us: np.ndarray, dt: float, K: int) -> Guess:
+    """A flight's states ``(n + 1, 6)`` and controls ``(n, 2)`` every ``dt`` resampled onto ``K`` nodes."""
+    u = np.concatenate([us, us[-1:]])
+    T = max((len(xs) - 1) * dt, dt)
+    t, tn = np.linspace(0.0, T, len(xs)), np.linspace(0.0, T, K)
+    interp = lambda y: np.stack([np.interp(tn, t, y[:, c]) for c in range(y.shape[1])], axis=1)  # noqa: E731
+    return Guess(tf=T, x=interp(xs), u=interp(u))
 
 
 def _rollout_config(params: QuadParams) -> Quad2DConfig:
@@ -510,6 +521,7 @@ def solve_one(
     free_attitude: bool = False,
     starts: str | Sequence[str] | None = None,
     agree: float | None = DEFAULT_AGREE,
+    min_starts: int = DEFAULT_MIN_STARTS,
 ) -> ExpertResult:
     """Solve the paper's problem from relative state ``x0`` with weight ``eps``.
 
@@ -530,11 +542,12 @@ def solve_one(
         free_attitude: leave the final pitch and pitch rate free.
         starts: the starts to try, in order, keeping the cheapest verified solution: names from
             :data:`expert.multistart.START_NAMES`, a preset (``"single"``: the nearest neighbour
-            alone) or ``"a,b"``. Default: ``nearest, mirror, neighbour2, neighbour3, cold``
+            alone) or ``"a,b"``. Default: ``nearest, mirror, cold, neighbour2, neighbour3``
             (:data:`~expert.multistart.DEFAULT_STARTS`; without a library only ``cold`` applies),
             or ``given`` alone when a ``guess`` is given. Ignored with ``rungs`` (one ladder).
-        agree: stop once the two cheapest verified starts agree within this relative J
-            (None: try every start).
+        agree: after ``min_starts`` starts, stop once the cheapest verified start is matched
+            within this relative J by another (None: try every start).
+        min_starts: starts always run before the early stop (the first three by default).
 
     Raises:
         ValueError: ``K`` < 3, ``x0`` not 6 finite numbers (or outside ``box``), ``eps``
@@ -568,7 +581,9 @@ def solve_one(
         outcome: Any = solve_with_ladder(ocp, x0, eps, rungs=rungs, verifier=verifier, **ladder)
     else:
         chosen = resolve_starts(starts, guess)
-        outcome = solve_starts(ocp, x0, eps, starts=chosen, agree=agree, verifier=verifier, **ladder)
+        outcome = solve_starts(
+            ocp, x0, eps, starts=chosen, agree=agree, min_starts=min_starts, verifier=verifier, **ladder
+        )
     sol, ver = outcome.solution, outcome.verification
     attempts = tuple(outcome.attempts)
     last = attempts[-1] if attempts else None

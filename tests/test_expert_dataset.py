@@ -389,7 +389,7 @@ def test_rows_and_manifest_record_the_winning_start_and_the_spread(reference):
 
 
 def test_resuming_with_other_starts_or_another_early_stop_is_refused(reference):
-    for kw in (dict(starts="single"), dict(starts="nearest,cold"), dict(agree=None)):
+    for kw in (dict(starts="single"), dict(starts="nearest,cold"), dict(agree=None), dict(min_starts=2)):
         with pytest.raises(ValueError, match="different dataset"):
             generate(_spec(**kw), reference, workers=1, progress=False)
 
@@ -403,14 +403,14 @@ def test_the_cli_takes_the_starts_and_the_early_stop_into_the_spec(tmp_path, cap
         main([*base, "--agree", "often"])
     assert exc.value.code == 2 and "--agree" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
-    spec = _spec(starts="nearest,cold", agree=None)
-    assert spec.starts == ("nearest", "cold") and spec.agree is None
+    spec = _spec(starts="nearest,cold", agree=None, min_starts=2)
+    assert spec.starts == ("nearest", "cold") and spec.agree is None and spec.min_starts == 2
     assert DatasetSpec.from_json(spec.to_json()) == spec
 
 
 def test_a_manifest_from_before_multi_start_reads_as_the_single_start():
     old = _spec().to_json()
-    for key in ("starts", "agree", "ocp_version"):
+    for key in ("starts", "agree", "min_starts", "ocp_version"):
         del old[key]
     spec = DatasetSpec.from_json(old)
-    assert spec.starts == ("nearest",) and spec.agree is None
+    assert spec.starts == ("nearest",) and spec.agree is None and spec.min_starts == 1
