@@ -7,6 +7,8 @@ and validates on a few kernel flights at one delay, without the expert (``val_ex
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -193,3 +195,19 @@ def test_a_refined_network_exports_to_c_and_onnx_and_flies_as_numpy(tmp_path: Pa
     (u_onnx,) = session.run(None, {session.get_inputs()[0].name: states.astype(np.float32)})
     assert np.abs(c_policy.act(states) - reference).max() < 1e-4
     assert np.abs(u_onnx - reference).max() < 1e-4
+
+
+@pytest.mark.slow
+def test_a_recipe_refine_stage_runs_train_refine_then_is_skipped_as_done(tmp_path: Path) -> None:
+    from policies.gcnet import model_files
+    from train.recipe import run_recipe
+
+    (tmp_path / "init").mkdir()
+    for path in model_files(FLAGSHIP):
+        shutil.copyfile(path, tmp_path / "init" / path.name)
+    args = ["--init", "init/gcnet_eps0.2", "--out", "out/refined", *TINY_ARGS]
+    recipe = tmp_path / "refine.toml"
+    recipe.write_text(f'name = "refined"\n[[stage]]\nkind = "refine"\nargs = {json.dumps(args)}\n')
+    assert run_recipe(recipe, tmp_path, log=lambda *_: None) == ["stage 1 (refine): ran"]
+    assert (tmp_path / "out" / "refined.safetensors").is_file()
+    assert run_recipe(recipe, tmp_path, log=lambda *_: None) == ["stage 1 (refine): done already, skipped"]

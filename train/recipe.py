@@ -39,6 +39,8 @@ to = "policies/models/ppo_course"
 
 ``kind = "ppo_batched"`` runs ``python -m train.ppo_batched ARGS`` (a run folder, done when its
 ``summary.json`` is written); its actor ships with a copy of the model prefix ``OUT/policy``.
+``kind = "refine"`` runs ``python -m train.refine ARGS`` (closed-loop refinement of a G&CNet: a
+model prefix, done when its JSON is written, as a bc stage).
 
 Resuming: each stage is skipped when its output is already there and complete
 (a dataset's manifest says ``complete``, a model's JSON exists, an RL run's
@@ -76,7 +78,7 @@ from train.run_settings import differences, read_settings, record_settings
 __all__ = ["load_recipe", "run_recipe", "stage_done", "stage_status", "stage_record"]
 
 ROOT = Path(__file__).resolve().parents[1]
-KINDS = {"git", "dataset", "course_data", "bc", "course_dagger", "rl", "ppo_batched", "copy"}
+KINDS = {"git", "dataset", "course_data", "bc", "course_dagger", "rl", "ppo_batched", "refine", "copy"}
 _MODEL_SUFFIXES = (".json", ".safetensors")
 RL_RUN_FILES = ("model.zip", "summary.json", "learning_curve.csv", "learning_curve.png", "checkpoint_selection.csv")
 """What a copy stage ships from an RL run folder (``python -m train.rl --out``): the checkpoints stay behind."""
@@ -87,6 +89,7 @@ _MODULES = {
     "course_dagger": "train.course_dagger",
     "rl": "train.rl",
     "ppo_batched": "train.ppo_batched",
+    "refine": "train.refine",
 }
 _FIELDS = {"git": ("commit", "path", "out"), **{kind: ("args",) for kind in _MODULES}, "copy": ("from", "to")}
 """The fields each kind needs (besides ``kind``); no other field is known."""
@@ -95,9 +98,10 @@ _NO_EFFECT = {
     "course_data": {"--workers"},
     "course_dagger": {"--workers"},
     "ppo_batched": {"--quiet"},
+    "refine": {"--workers", "--no-progress"},
 }
 """Options that change how a stage runs but not its output: editing them does not make it a changed stage."""
-_REPLACE_FLAGS = {kind: ("--overwrite", "--restart") for kind in ("bc", "rl", "ppo_batched")}
+_REPLACE_FLAGS = {kind: ("--overwrite", "--restart") for kind in ("bc", "rl", "ppo_batched", "refine")}
 """What a rerun of a changed stage adds to the command so that it replaces its old output."""
 _FOLDER_KINDS = ("dataset", "course_data", "course_dagger")
 """Kinds whose output folder refuses other settings: a rerun of a changed stage deletes it first."""
@@ -200,7 +204,7 @@ def stage_done(stage: dict, root: Path) -> bool:
     if kind in ("dataset", "course_data", "course_dagger"):  # each writes complete into its manifest last
         manifest = root / _out(stage) / "manifest.json"
         return manifest.is_file() and bool(_read_json(manifest).get("complete"))
-    if kind == "bc":
+    if kind in ("bc", "refine"):  # each writes the model's JSON last, after its weights
         return (root / (_out(stage) + ".json")).is_file()
     if kind in ("rl", "ppo_batched"):  # both write summary.json last, after the model
         return (root / _out(stage) / "summary.json").is_file()
