@@ -26,7 +26,8 @@ Gradients: with respect to the states, the pending commands and the actions (not
 parameters). The physics steps of a control period are one autograd node with a hand-written
 reverse pass (:class:`_Substeps`, checked against finite differences by ``torch.autograd.gradcheck``
 in the tests): the RK4 stages are some hundred small tensor operations per period, and recording
-each for autograd cost four times as long as the forward and reverse passes written out.
+each for autograd took 21-30 ms per period of 1024 drones, forward and backward, against 8.5 ms
+with the reverse pass written out (one thread of a busy 2-core machine).
 
 torch is imported by this module only: ``import quad2d_env`` does not import it.
 """
