@@ -20,6 +20,8 @@ start           how it is solved (rungs of :mod:`expert.retry`)
                 from another part of the library
 ``cold``        no library: the PD flight, then straight lines and the continuation in eps (the
                 ladder's rungs without a library, the first that verifies)
+``straight``    no library: the straight line to the target at hover throttle, in the fitted time,
+                then 0.6 and 1.7 x that time (the first that verifies)
 ==============  ==================================================================================
 
 A start that does not apply (no guess; no library, or fewer trajectories than its rank;
@@ -64,8 +66,8 @@ __all__ = [
     "solve_starts",
 ]
 
-START_NAMES = ("given", "nearest", "neighbour2", "neighbour3", "mirror", "cold")
-DEFAULT_STARTS = ("nearest", "mirror", "cold", "neighbour2", "neighbour3")
+START_NAMES = ("given", "nearest", "neighbour2", "neighbour3", "mirror", "cold", "straight")
+DEFAULT_STARTS = ("nearest", "mirror", "cold", "straight", "neighbour2", "neighbour3")
 """The starts tried by default (in this order) when no guess is given."""
 STARTS_PRESETS: dict[str, tuple[str, ...]] = {
     "default": DEFAULT_STARTS,
@@ -88,6 +90,7 @@ same optimum differ by IPOPT's tolerance, and the earlier start (the nearer neig
 
 _RANK_RUNG = {"nearest": "neighbour", "neighbour2": "neighbour_2", "neighbour3": "neighbour_3"}
 _COLD_RUNGS = ("pd_rollout", "straight_line", "straight_line_short", "straight_line_long", "eps_continuation")
+_STRAIGHT_RUNGS = ("straight_line", "straight_line_short", "straight_line_long")
 _MIRROR = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, -1.0])
 """The mirror x -> -x on the state [x, z, vx, vz, theta, q] (the controls swap)."""
 
@@ -225,7 +228,7 @@ def _mirror_final(final: Any) -> Any:
 def _applies(name: str, guess: Guess | None, library: Any) -> bool:
     if name == "given":
         return guess is not None
-    if name == "cold":
+    if name in ("cold", "straight"):
         return True
     if library is None:
         return False
@@ -331,8 +334,9 @@ def _run_start(
         return (None if out.solution is None else mirror_solution(out.solution)), out
     if name == "given":
         out = solve_with_ladder(ocp, x0, eps, guess=guess, rungs=["given"], **common)
-    elif name == "cold":
-        rungs = list(_COLD_RUNGS) + (["velocity_continuation"] if common["final"] is not None else [])
+    elif name in ("cold", "straight"):
+        rungs = list(_COLD_RUNGS if name == "cold" else _STRAIGHT_RUNGS)
+        rungs += ["velocity_continuation"] if name == "cold" and common["final"] is not None else []
         out = solve_with_ladder(ocp, x0, eps, rungs=rungs if retry else rungs[:1], **common)
     else:
         out = solve_with_ladder(ocp, x0, eps, library=library, rungs=[_RANK_RUNG[name]], **common)

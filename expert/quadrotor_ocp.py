@@ -542,8 +542,8 @@ def solve_one(
         free_attitude: leave the final pitch and pitch rate free.
         starts: the starts to try, in order, keeping the cheapest verified solution: names from
             :data:`expert.multistart.START_NAMES`, a preset (``"single"``: the nearest neighbour
-            alone) or ``"a,b"``. Default: ``nearest, mirror, cold, neighbour2, neighbour3``
-            (:data:`~expert.multistart.DEFAULT_STARTS`; without a library only ``cold`` applies),
+            alone) or ``"a,b"``. Default: ``nearest, mirror, cold, straight, neighbour2, neighbour3``
+            (:data:`~expert.multistart.DEFAULT_STARTS`; without a library ``cold`` and ``straight``),
             or ``given`` alone when a ``guess`` is given. Ignored with ``rungs`` (one ladder).
         agree: after ``min_starts`` starts, stop once the cheapest verified start is matched
             within this relative J by another (None: try every start).

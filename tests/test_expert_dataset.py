@@ -379,7 +379,9 @@ def test_a_truncated_shard_is_named_on_load_and_solved_again_on_resume(reference
 # --- multi-start (issue 31) -----------------------------------------------------------
 def test_rows_and_manifest_record_the_winning_start_and_the_spread(reference):
     first = load_dataset(reference).query("node == 0")
-    assert set(first["start"]) <= {"nearest", "mirror", "neighbour2", "neighbour3", "cold", "fallback"}
+    from expert.multistart import START_NAMES
+
+    assert set(first["start"]) <= {*START_NAMES, "fallback"}
     assert (first["cost_spread"] >= 0).all() and (first["starts_run"] >= 1).all()
     m = load_manifest(reference)
     assert m["spec"]["starts"] == list(DatasetSpec(n=1, eps=0.2).starts) and m["spec"]["ocp_version"] >= 2

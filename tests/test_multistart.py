@@ -97,6 +97,7 @@ def test_every_start_runs_without_the_early_stop_and_the_cheapest_wins(library):
     x0 = np.array([6.0, -4.0, -2.0, 3.0, 0.4, 0.0])
     r = solve_one(x0, 0.2, K, library=library, agree=None)
     assert [s.name for s in r.starts_tried] == list(DEFAULT_STARTS)
+    assert r.starts_tried[0].verified  # the first start is always re-simulated
     costs = [s.cost for s in r.starts_tried if s.verified is not False]
     assert r.cost == pytest.approx(min(costs), rel=1e-6)
     assert r.cost_spread == pytest.approx((max(costs) - min(costs)) / min(costs))
@@ -142,9 +143,10 @@ def test_the_same_start_and_library_give_the_same_result(library):
     assert [s.cost for s in a.starts_tried] == [s.cost for s in b.starts_tried]
 
 
-def test_without_a_library_only_the_cold_start_applies():
+def test_without_a_library_the_cold_and_the_straight_line_starts_apply():
     r = solve_one([6.0, -4.0, -2.0, 3.0, 0.4, 0.0], 0.2, K)
-    assert [s.name for s in r.starts_tried] == ["cold"] and r.start == "cold" and r.cost_spread == 0.0
+    assert [s.name for s in r.starts_tried] == ["cold", "straight"] and r.start == "cold"
+    assert r.cost_spread <= 1e-4
 
 
 def test_a_guess_alone_is_tried_by_default_then_the_ladder():
