@@ -14,8 +14,9 @@ flown again after each checkpoint; each iteration picks its own moments): every 
 then holds the arrival and the hold, whatever the horizon. ``--starts box`` starts at the box starts.
 
 Every ``--val-every`` iterations (and before the first) the network is flown by the native
-kernel (:func:`evaluate.rollout.fly_batch`, the leaderboard's NumPy evaluator) from ``--val-n`` box starts of ``--val-seed`` (not the
-leaderboard's seed 0) at each of ``--val-delays``, with the suites' 2 s hold: held %, the median
+kernel (:func:`evaluate.rollout.fly_batch`, with the leaderboard's NumPy evaluator) from
+``--val-n`` box starts of ``--val-seed`` (not the leaderboard's seed 0) at each of
+``--val-delays``, nominal drone, with the suites' 2 s hold: held %, the median
 arrival time, and the median and p95 gap to the expert's arrival (``evaluate.references.expert_tf``,
 solved once and cached; ``--no-val-expert`` leaves it out). The checkpoint kept is the one with the
 highest held % at the worst validation delay, ties to the lowest mean median gap (or arrival time).
@@ -29,6 +30,11 @@ difference (``--restart`` starts afresh), as ``train.bc`` does.
 
     python -m train.refine --init policies/models/gcnet_eps0.2 --out data/models/refined \\
         --iterations 100 --batch 1024 --horizon 4 --lr 1e-5 --delay-range 0 0.048
+
+Cost: an iteration of 1024 flights of 4 s takes about 13 s on one torch thread of a busy 2-core
+machine, the kernel flights that pick the starts about 4-5 s per checkpoint, a validation of 100
+starts at 4 delays about a minute (``python benchmarks/bench_refine.py`` says where the time goes).
+The target task only: a goal-conditioned (8-input) network is refused.
 """
 
 from __future__ import annotations
