@@ -143,7 +143,7 @@ def test_a_rerun_with_other_settings_is_refused_naming_what_differs(tiny_run, tm
     with pytest.raises(SystemExit) as exc:
         _run(out, "--gamma", "0.99", "--hold-time", "0.5")
     err = capsys.readouterr().err
-    assert exc.value.code == 2 and "--gamma was 0.999, is 0.99" in err and "--hold-time was 1.0, is 0.5" in err
+    assert exc.value.code == 2 and "--gamma was 0.999, is 0.99" in err and "--hold-time was 2.0, is 0.5" in err
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == before
 
 

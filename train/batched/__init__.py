@@ -4,4 +4,23 @@
 * :mod:`train.batched.learner`: the networks, the ``(T, N)`` rollout, GAE and the PPO update;
 * :mod:`train.batched.select`: validation flights, checkpoint selection, the gap to the optimum;
 * :mod:`train.batched.run`: the loop, checkpoints and resuming, the shipped policy and summary.
+
+What the choices rest on (short runs on 2 shared cores, 1 torch thread, load 4-9; the
+recipe ``recipes/ppo_batched.toml`` states each):
+
+* Throughput. The update, not the env, is the cost: at 4096 drones a 16-decision rollout takes
+  0.1-0.3 s and its 5 x 16 minibatch epochs 1.3-4 s. So each decision is held 4 control periods
+  (40 ms: four env steps per network evaluation and per gradient sample), the hidden layers are
+  ReLU (forward and backward of a 64x64 MLP pair about 1.8x faster than tanh here; torch.compile
+  gained 4-35 % after 12-37 s of compiling, not worth it), and the batch is large. 110-250k env steps/s
+  end to end, against 2-7k for SB3's PPO on the same env (benchmarks/bench_rl_throughput.py).
+* Step size. Adam from 1e-3, adapted once per update to a KL of 0.02 from the rollout's policy.
+  A fixed 3e-4 with 12 steps per update moved nothing in 20 M steps (KL 5e-4); adapting per
+  minibatch (rl-games) drove the step to its floor within every update of 160 minibatches.
+* Reward. The env's (eps 0.2 time and power cost, failure 20) plus the progress term
+  (potential shaping, undiscounted). gamma 0.999 per period. A 1 s training hold reached 100 %
+  held at 0 and 18 ms (2 s hold, validation starts) after 51 M env steps (620 s of training), median
+  arrival 9.0 s, 8.0 s at 61 M; past 70 M steps it arrived in 5.7 s but held 2 s in 1-2 % of flights,
+  since nothing after the first second of a hold was ever trained: hence the suites' 2 s hold.
+  An entropy bonus of 0.005 tumbled 58 % of the drones at 10 M steps; there is none.
 """

@@ -108,7 +108,8 @@ class RunningNorm:
 
 @dataclass
 class EpisodeTally:
-    """Episodes that ended since the last read: how many, held, failed, their summed length (s)."""
+    """Episodes that ended since the last read (held, failed or timed out; not those cut by a segment's
+    restart, so early on, when no drone arrives, few end): how many, held, failed, their summed length (s)."""
 
     episodes: int = 0
     held: int = 0
@@ -119,8 +120,8 @@ class EpisodeTally:
         n = max(self.episodes, 1)
         out = {
             "episodes": self.episodes,
-            "held_rate": self.held / n,
-            "failed_rate": self.failed / n,
+            "ended_held_rate": self.held / n,
+            "ended_failed_rate": self.failed / n,
             "mean_length_s": self.seconds / n,
         }
         self.episodes, self.held, self.failed, self.seconds = 0, 0, 0, 0.0

@@ -109,7 +109,7 @@ class Trainer:
             if progress and (self.updates % 10 == 0 or self.updates == last_update):
                 print(
                     f"update {self.updates}: {self.env_steps} env steps, {row['env_steps_per_s']:.0f}/s, "
-                    f"held {row['held_rate']:.1%}, length {row['mean_length_s']:.2f} s",
+                    f"{row['episodes']} episodes ended, {row['ended_held_rate']:.1%} held, mean {row['mean_length_s']:.2f} s",
                     file=sys.stderr,
                     flush=True,
                 )

@@ -54,7 +54,7 @@ class PPOSettings:
     shaping_near: float = 1.0
     shaping_speed: float = 0.0
     shaping_discount: float = 1.0
-    hold_time: float = 1.0
+    hold_time: float = 2.0
     delays: tuple[float, ...] = (0.0, 0.018)
     seed: int = 0
     threads: int = 1
