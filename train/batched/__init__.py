@@ -12,8 +12,9 @@ recipe ``recipes/ppo_batched.toml`` states each):
   0.1-0.3 s and its 5 x 16 minibatch epochs 1.3-4 s. So each decision is held 4 control periods
   (40 ms: four env steps per network evaluation and per gradient sample), the hidden layers are
   ReLU (forward and backward of a 64x64 MLP pair about 1.8x faster than tanh here; torch.compile
-  gained 4-35 % after 12-37 s of compiling, not worth it), and the batch is large. 110-250k env steps/s
-  end to end, against 2-7k for SB3's PPO on the same env (benchmarks/bench_rl_throughput.py).
+  gained 4-35 % after 12-37 s of compiling, not worth it), and the batch is large. 161k env steps/s
+  end to end against SB3's PPO's 7.4k on the same env, 21.8x (benchmarks/bench_rl_throughput.py,
+  25 s x 2 interleaved rounds, load 5.2; 40-250k in training runs as the load went from 9 to 3).
 * Step size. Adam from 1e-3, adapted once per update to a KL of 0.02 from the rollout's policy.
   A fixed 3e-4 with 12 steps per update moved nothing in 20 M steps (KL 5e-4); adapting per
   minibatch (rl-games) drove the step to its floor within every update of 160 minibatches.
@@ -22,5 +23,13 @@ recipe ``recipes/ppo_batched.toml`` states each):
   held at 0 and 18 ms (2 s hold, validation starts) after 51 M env steps (620 s of training), median
   arrival 9.0 s, 8.0 s at 61 M; past 70 M steps it arrived in 5.7 s but held 2 s in 1-2 % of flights,
   since nothing after the first second of a hold was ever trained: hence the suites' 2 s hold.
+* Short budget, side by side (the recipe but 72 M steps, beside SB3's ``train.rl --algo ppo``, load 5-9):
+  validation held 96.5 % at 30.7 M steps (657 s), 99.5 % at 0 and 18 ms at 51.1 M (1095 s, median
+  arrival 8.7 s), 99 % at 61.3 M (8.3 s, chosen); SB3 in 1139 s: 2.0 M steps, no arrival yet. The chosen
+  checkpoint on the leaderboard's 1000 box starts: held 98.2 / 98.0 % at 0 / 18 ms, median arrival
+  8.4 s, median gap to the eps 0.2 optimum 172 / 170 % (the shipped SB3 PPO: 157 %). The targets
+  (gap <= 10 %, held >= 99 %) are not reached on this budget; arrival times were still falling
+  (11.3, 9.3, 8.7, 8.3 s per 10 M steps) when the budget ended. Late checkpoints can lose the hold at
+  one delay (71.6 M: 0 % at 0 ms, 99 % at 18 ms), which is why every checkpoint is kept and compared.
   An entropy bonus of 0.005 tumbled 58 % of the drones at 10 M steps; there is none.
 """
