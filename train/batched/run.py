@@ -227,6 +227,8 @@ def train(
     torch.set_num_threads(settings.threads)
     if restart:
         shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    # Written last: gone until this run ends, so a rerun after a kill resumes instead of finding it finished.
+    (out / "summary.json").unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if not (out / "checkpoints" / "state.json").is_file():
         record_settings(out / SETTINGS_FILE, settings_record(settings))
