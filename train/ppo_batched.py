@@ -33,6 +33,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from policies.model_files import json_safe
 from train.batched.run import train
 from train.batched.select import VALIDATION_N
 from train.batched.settings import SETTING_HELP, PPOSettings
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> dict:
         )
     except RerunRefused as exc:  # raised before anything is written
         parser.error(str(exc))
-    print(json.dumps({k: v for k, v in summary.items() if k != "settings"}, indent=2, default=str))
+    print(json.dumps(json_safe({k: v for k, v in summary.items() if k != "settings"}), indent=2, default=str))
     return summary
 
 

@@ -31,5 +31,7 @@ recipe ``recipes/ppo_batched.toml`` states each):
   (gap <= 10 %, held >= 99 %) are not reached on this budget; arrival times were still falling
   (11.3, 9.3, 8.7, 8.3 s per 10 M steps) when the budget ended. Late checkpoints can lose the hold at
   one delay (71.6 M: 0 % at 0 ms, 99 % at 18 ms), which is why every checkpoint is kept and compared.
-  An entropy bonus of 0.005 tumbled 58 % of the drones at 10 M steps; there is none.
+  An entropy bonus of 0.005 tumbled 58 % of the drones at 10 M steps; there is none. A quarter of the
+  progress term (``--shaping 0.25 --shaping-near 0.25``, to let the time cost weigh more) found no
+  arrival at all in 60 M steps (486 s); the full term found its first at about 30 M.
 """
