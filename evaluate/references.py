@@ -60,7 +60,7 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
     eps = getattr(policy, "eps", None)
     if eps is None:
         return None
-    result = reference_solve(relative_start(start, target), float(eps), policy.config)
+    result = reference_solve(relative_start(start, target), float(eps), policy.config, cache_dir())
     if not result.success:
         return None
     return result.t, result.x[:, :2] + target
