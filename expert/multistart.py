@@ -29,11 +29,13 @@ A start that does not apply (no guess; no library, or fewer trajectories than it
 mirror-symmetric) is left out. Every start run is recorded (:class:`StartOutcome`); one
 whose solve fails or whose re-simulation misses is recorded and never used.
 
-Early stop: after the first ``min_starts`` starts that apply, once the cheapest verified
-start is matched within ``agree`` (relative J) by another, the rest are skipped: a second
-start that lands on the same cost confirms it. ``agree=None`` tries every start. If no start gives a verified solution, the retry
-ladder's remaining rungs are tried (``retry=True``), so multi-start never converges less
-often than the single ladder.
+Early stop: after the first ``min_starts`` starts that apply (:data:`DEFAULT_MIN_STARTS`:
+nearest, mirror, cold), once the cheapest verified start is matched within ``agree``
+(relative J) by another, the rest are skipped. Two library starts alone are not enough: they
+often agree on the same worse optimum (see :data:`DEFAULT_MIN_STARTS`). ``agree=None``
+tries every start. If no start gives a verified solution, the retry ladder's remaining
+rungs are tried (``retry=True``), so multi-start never converges less often than the
+single ladder.
 """
 
 from __future__ import annotations
@@ -273,8 +275,8 @@ def solve_starts(
     ``ocp``, ``verifier``, ``final`` and ``tf_bounds`` are those of
     :func:`~expert.retry.solve_with_ladder`; ``starts`` are names from :data:`START_NAMES`.
     Ties (within :data:`TIE_RTOL`) go to the earlier start; a solution no cheaper than the
-    best verified one so far is not re-simulated (it cannot win). With ``retry`` and no verified start, the
-    ladder's remaining rungs are tried (start ``fallback``).
+    best verified one so far is not re-simulated (it cannot win). With ``retry`` and no
+    verified start, the ladder's remaining rungs are tried (start ``fallback``).
     """
     if isinstance(min_starts, bool) or not isinstance(min_starts, (int, np.integer)) or min_starts < 1:
         raise ValueError(f"min_starts must be an integer >= 1, got {min_starts!r}")

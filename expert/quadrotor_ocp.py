@@ -585,6 +585,13 @@ def solve_one(
         outcome = solve_starts(
             ocp, x0, eps, starts=chosen, agree=agree, min_starts=min_starts, verifier=verifier, **ladder
         )
+    return _expert_result(outcome, x0, eps, int(K), final, start)
+
+
+def _expert_result(
+    outcome: Any, x0: np.ndarray, eps: float, K: int, final: FinalCondition, start: float
+) -> ExpertResult:
+    """The :class:`ExpertResult` of a ladder's or a multi-start's outcome (``start``: when the call began)."""
     sol, ver = outcome.solution, outcome.verification
     attempts = tuple(outcome.attempts)
     last = attempts[-1] if attempts else None
@@ -592,7 +599,7 @@ def solve_one(
     common: dict[str, Any] = dict(
         x0=x0,
         eps=eps,
-        K=int(K),
+        K=K,
         attempts=attempts,
         cause=outcome.cause,
         final=final,
