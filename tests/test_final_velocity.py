@@ -100,9 +100,17 @@ def test_bad_final_velocity_is_a_clear_error(vf, match):
 
 # --- the dataset ------------------------------------------------------------
 def test_a_dataset_without_final_speed_keeps_todays_spec_and_content_key():
+    import hashlib
+    import json
+
     spec = DatasetSpec(n=12, eps=0.2, K=11, shard_size=5, library_size=6)
-    assert "final_speed" not in spec.to_json() and "free_attitude" not in spec.to_json()
-    assert spec.content_key() == "f232f54f4167ae1f"  # the key at commit 5eafd2c
+    d = spec.to_json()
+    assert "final_speed" not in d and "free_attitude" not in d
+    # Issue 31 keyed every dataset on the expert's version and starts (an older folder is refused);
+    # without those keys the spec is the one of commit 5eafd2c.
+    for key in ("ocp_version", "starts", "agree", "min_starts"):
+        del d[key]
+    assert hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16] == "f232f54f4167ae1f"
 
 
 def test_final_velocities_are_drawn_from_the_stated_speed_range_in_every_direction():
