@@ -60,7 +60,8 @@ def reference_trajectory(name: str, policy, start: np.ndarray, target: np.ndarra
     eps = getattr(policy, "eps", None)
     if eps is None:
         return None
-    result = reference_solve(relative_start(start, target), float(eps), policy.config, cache_dir())
+    # The expert flies the paper's drone: a policy's own config, where it has one, is a network's, not a drone's.
+    result = reference_solve(relative_start(start, target), float(eps), Quad2DConfig(), cache_dir())
     if not result.success:
         return None
     return result.t, result.x[:, :2] + target
