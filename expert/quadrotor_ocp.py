@@ -62,14 +62,13 @@ __all__ = [
     "solver_inputs",
 ]
 
-OCP_VERSION = 4
+OCP_VERSION = 3
 """The version of the expert's problem and solve: bump it whenever a change can move an answer
 (the problem, the transcription, the starts tried, the verification), so that every cache and
 shipped table keyed on it (:mod:`evaluate.expert_cache`) is solved again instead of read.
 1: the first start of the retry ladder that verified; 2 (issue 31): several starts, the cheapest
 verified kept (:mod:`expert.multistart`), here and in the course OCP; 3: the straight start
-among the defaults (a course's legs, solved without a library, are multi-start too); 4: a course's
-legs without a library from the cold start alone again (they only warm-start the course)."""
+among the defaults (a course's legs, solved without a library, are multi-start too)."""
 
 DEFAULT_TF_BOUNDS = (0.01, 30.0)
 """Final-time bounds, s: the paper's box needs ~1.4 to ~12 s."""
