@@ -346,18 +346,11 @@ def _solve_legs(
     tolerance: Tolerance | None,
     library: Any = None,
 ) -> list[ExpertResult]:
-    """Every leg flown stop-to-stop by the single-target expert (relative to the leg's waypoint).
-
-    Without a library a leg is solved from the cold start alone: the legs are only a warm start
-    of the course, which has starts of its own, and on random courses 0-9 (eps 0.2, K 81) every
-    course start reached the same J (spread <= 2.5e-6).
-    """
-    starts = None if library is not None else ("cold",)
+    """Every leg flown stop-to-stop by the single-target expert (relative to the leg's waypoint)."""
     legs = []
     for i in range(len(wp)):
         origin = start if i == 0 else _rest_at(wp[i - 1])
-        x0 = origin - _rest_at(wp[i])
-        legs.append(solve_one(x0, eps, K, config=config, tolerance=tolerance, library=library, starts=starts))
+        legs.append(solve_one(origin - _rest_at(wp[i]), eps, K, config=config, tolerance=tolerance, library=library))
     return legs
 
 
