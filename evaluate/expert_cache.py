@@ -62,6 +62,10 @@ SHIPPED_FOLDER = "reference_times"
 """The package folder (in ``evaluate``) of the shipped tables."""
 SPOT_CHECKS = 3
 """Rows of a shipped table solved again on its first use in a process."""
+SPOT_RTOL = 1e-5
+"""How close a spot check must come (relative and absolute): IPOPT stops at tol 1e-7 on the optimality
+conditions, and a warm start from a library rebuilt on another machine (the kernel is built for its CPU)
+lands within ~1e-5 of the same optimum; a changed expert moves an answer by far more."""
 _HEADER = "# sha256 "
 _checked: dict[tuple[str, str], bool] = {}
 """(shipped file, its sha256) spot-checked in this process: True where it matched the expert."""
@@ -116,7 +120,7 @@ class ExpertTable:
     solve: Callable[[Sequence[Any]], list[dict]]
     """Rows for items, solved afresh."""
     numbers: tuple[str, ...]
-    """The columns compared (relative and absolute 1e-6, nan equal to nan) by the spot checks."""
+    """The columns compared (within :data:`SPOT_RTOL`, nan equal to nan) by the spot checks."""
     desc: str = "expert"
     """The progress bar's label."""
     prepare: Callable[[], Any] | None = None
@@ -221,7 +225,7 @@ def _source(name: str, digest: str) -> str:
 def _rows_match(table: ExpertTable, a: Mapping, b: Mapping) -> bool:
     x = np.array([a[c] for c in table.numbers], float)
     y = np.array([b[c] for c in table.numbers], float)
-    return bool(np.allclose(x, y, rtol=1e-6, atol=1e-6, equal_nan=True))
+    return bool(np.allclose(x, y, rtol=SPOT_RTOL, atol=SPOT_RTOL, equal_nan=True))
 
 
 def _from_shipped(

@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from evaluate import expert_cache
+from evaluate.expert_cache import SPOT_RTOL
 from evaluate.references import BOX_TABLE_PREFIX, _solve_rows, expert_tf, start_keys
 from evaluate.suites import box_starts
 from quad2d_env import Quad2DConfig
@@ -22,7 +23,8 @@ def test_the_shipped_times_are_the_experts_on_the_leaderboards_box(eps):
     assert shipped["source"].str.startswith(f"shipped {BOX_TABLE_PREFIX}eps{eps:g}_box{BOX_N}_seed0.csv").all()
     picks = np.random.default_rng(7).choice(BOX_N, 6, replace=False)
     fresh = pd.DataFrame(_solve_rows(starts[picks], eps, config))
-    np.testing.assert_allclose(fresh.to_numpy(float), shipped.iloc[picks][["tf", "arrival"]].to_numpy(float), 1e-6)
+    shipped_rows = shipped.iloc[picks][["tf", "arrival"]].to_numpy(float)
+    np.testing.assert_allclose(fresh.to_numpy(float), shipped_rows, rtol=SPOT_RTOL, atol=SPOT_RTOL)
 
 
 @pytest.mark.parametrize("eps", [0.2, 0.5])
