@@ -1,4 +1,4 @@
-"""The warm starts of the multi-phase course problem, and the choice among them (issue 31).
+"""The warm starts of the multi-phase course problem, and the choice among them.
 
 As the single-target expert (:mod:`expert.multistart`), :func:`~expert.course_ocp.solve_course`
 solves the course from several starts and keeps the cheapest verified solution:

@@ -22,7 +22,7 @@ than ``(2 F_max / m - g) / beta`` (4.55 m/s), so such problems are recorded fail
 Without the options the spec, the manifest and the shards are what they were before
 the options existed.
 
-Multi-start (issue 31): every problem is solved from several starts and the cheapest
+Multi-start: every problem is solved from several starts and the cheapest
 verified solution is kept (:mod:`expert.multistart`); ``--starts`` names them (a preset
 such as ``default`` or ``single``, or ``nearest,mirror,cold``), ``--agree RTOL`` stops a
 problem's starts once two agree (``none``: every start), after the first ``--min-starts N``

@@ -1,4 +1,4 @@
-"""Multi-start: one problem solved from several starts, the cheapest verified solution kept (issue 31).
+"""Multi-start: one problem solved from several starts, the cheapest verified solution kept.
 
 The paper's problem has local optima: the nearest library neighbour's tail, a good
 guess nearly always, sometimes leads IPOPT into a worse one (a manoeuvre turned the
@@ -76,7 +76,7 @@ STARTS_PRESETS: dict[str, tuple[str, ...]] = {
     "single": ("nearest",),
     "library": ("nearest", "mirror", "neighbour2", "neighbour3"),
 }
-"""Named sets of starts (``--starts default`` etc.); ``single`` is the expert before issue 31,
+"""Named sets of starts (``--starts default`` etc.); ``single`` is the single-start expert,
 ``library`` the warm starts alone (no cold solve)."""
 DEFAULT_AGREE = 1e-4
 """Relative J within which two verified starts agree (the early stop)."""

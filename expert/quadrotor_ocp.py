@@ -66,7 +66,7 @@ OCP_VERSION = 3
 """The version of the expert's problem and solve: bump it whenever a change can move an answer
 (the problem, the transcription, the starts tried, the verification), so that every cache and
 shipped table keyed on it (:mod:`evaluate.expert_cache`) is solved again instead of read.
-1: the first start of the retry ladder that verified; 2 (issue 31): several starts, the cheapest
+1: the first start of the retry ladder that verified; 2: several starts, the cheapest
 verified kept (:mod:`expert.multistart`), here and in the course OCP; 3: the straight start
 among the defaults (a course's legs, solved without a library, are multi-start too)."""
 
