@@ -1,6 +1,6 @@
 """Are the dataset's labels the best optimum? Single-start against multi-start labels (issue 31).
 
-    python benchmarks/bench_label_optimality.py --n 1000 --eps 0.2 0.5 --seed 31031
+    python benchmarks/bench_label_optimality.py --n 1000 --eps 0.2 0.5 --seed 31031 --write
     python benchmarks/bench_label_optimality.py --n 200 --eps 0.2 --out /tmp/lab.csv     # a quick look
 
 For each eps it builds two warm-start libraries as the dataset command does (``--library-size``
@@ -22,7 +22,8 @@ share of optimal labels, the worst case, which start won how often, solves per s
 projected cost of 250,000 trajectories on 2 cores: (CPU seconds of the library build + 250,000 x
 CPU seconds per trajectory of the dataset run) / 2 cores. CPU time (of the run's worker
 processes) so that other jobs on a shared machine do not inflate it. Writes one CSV row per
-(eps, problem) (``--out``) and prints a markdown table.
+(eps, problem) (``--out``) and the summary beside it (``OUT.summary.json``), and prints a
+markdown table; ``--write`` puts it in BENCHMARKS.md (the "expert" section's label optimality).
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ import pandas as pd  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.sections import publish, utc_stamp  # noqa: E402
+from evaluate.machine import machine_line  # noqa: E402
 from expert.dataset import generate, load_dataset  # noqa: E402
 from expert.dataset_executor import _Executor  # noqa: E402
 from expert.dataset_run import _build_library  # noqa: E402
@@ -59,6 +62,7 @@ from expert.quadrotor_ocp import get_ocp, solve_one  # noqa: E402
 from expert.warmstart import SolutionLibrary  # noqa: E402
 from quad2d_env.dynamics import STATE_NAMES  # noqa: E402
 
+BEGIN, END = "<!-- bench_labels:begin -->", "<!-- bench_labels:end -->"
 OPTIMAL_RTOL = 1e-3
 """A label within 0.1 % of the best J found is optimal (the issue's target: >= 99.5 % of labels)."""
 PAPER_N, CORES = 250_000, 2
@@ -217,22 +221,41 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--work-dir", default=None, help="where the libraries and runs go (libraries reused if there)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "label_optimality.csv"))
+    p.add_argument("--write", action="store_true", help="put the table in BENCHMARKS.md")
     args = p.parse_args(argv)
     if args.n < 1 or args.workers < 1 or args.library_size < 1:
         p.error("--n, --workers and --library-size must be >= 1")
     work = Path(args.work_dir or tempfile.mkdtemp(prefix="label_optimality_"))
     frames, summaries = [], {}
-    started = time.perf_counter()
+    started, load0 = time.perf_counter(), os.getloadavg()[0]
     for eps in args.eps:
         df, summaries[eps] = one_eps(eps, args, work)
         frames.append(df)
     table = pd.concat(frames, ignore_index=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     table.to_csv(args.out, index=False)
-    print(markdown(summaries))
-    load = os.getloadavg()[0]
-    print(f"\n{len(table)} problems in {time.perf_counter() - started:.0f} s (load {load:.1f}); rows in {args.out}")
+    Path(args.out).with_suffix(".summary.json").write_text(json.dumps({f"{e:g}": s for e, s in summaries.items()}))
+    loads = f"{load0:.1f} / {os.getloadavg()[0]:.1f}"
+    publish(section(summaries, argv, loads, time.perf_counter() - started), BEGIN, END, args.write)
+    print(f"\n{len(table)} problems in {time.perf_counter() - started:.0f} s; rows in {args.out}")
     return table
+
+
+def section(summaries: dict[float, dict], argv: list[str] | None, loads: str, seconds: float) -> str:
+    """The BENCHMARKS section: the command, when and where, the table, how to read it."""
+    command = " ".join(["python benchmarks/bench_label_optimality.py", *(sys.argv[1:] if argv is None else argv)])
+    return "\n".join([
+        "### Are the labels the best optimum?", "",
+        f"Command: `{command}`  ",
+        f"Date: {utc_stamp()}, {seconds / 60:.0f} min; machine: {machine_line()}; load average at start / end: {loads}",
+        "(CPU times, so a shared machine inflates them less than wall time).", "",
+        markdown(summaries), "",
+        f"A label is optimal when its J is within {100 * OPTIMAL_RTOL:g} % of the best J of every start tried on",
+        "its problem (the dataset runs' and every default start without early stop). *single*: the nearest",
+        "neighbour of a single-start library (the expert before multi-start); *dataset*: the dataset",
+        "command's default starts and early stop; *min2*: the same, stopping once the nearest and the",
+        "mirror agree. Projection: (library build + 250,000 trajectories) CPU seconds over 2 cores.",
+    ])  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -177,6 +177,17 @@ def test_arrival_term_sums_to_about_the_time_spent_away_from_the_target() -> Non
     assert time[0] == pytest.approx(env.dt, rel=2e-3) and time[1] == 0.0
 
 
+def test_a_sharper_arrival_term_is_nearer_the_first_arrival_indicator() -> None:
+    env = Quad2DConfig()
+    twin = Twin(env, 3)
+    # Half the arrival radius inside, on the edge, twice the radius outside (at rest).
+    r = env.arrival_radius
+    s = twin.reset(np.array([[0.5 * r, 0, 0, 0, 0, 0], [r, 0, 0, 0, 0, 0], [2 * r, 0, 0, 0, 0, 0]]), np.zeros((3, 2)))
+    soft, sharp = (Cost.of(env, 0.0, 1.0, 0.5, 0.0, 1.0, p).terms(s, torch.zeros(3), 0)[0] / env.dt for p in (2, 8))
+    assert sharp[0] < 0.01 < soft[0] and sharp[1] == pytest.approx(soft[1]) == pytest.approx(0.5)
+    assert sharp[2] > 0.99 > soft[2]
+
+
 def test_a_refined_network_exports_to_c_and_onnx_and_flies_as_numpy(tmp_path: Path) -> None:
     import onnxruntime
 

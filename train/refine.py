@@ -85,6 +85,8 @@ class RefineConfig:
     """The hold term covers the last this many seconds of each flight."""
     arrive_scale: float = 1.0
     """Softness of the arrival term, in units of the arrival radius and speed (see Cost)."""
+    arrive_power: float = 2.0
+    """Sharpness p of the arrival term r^p / (1 + r^p) (see Cost)."""
     delay_range: tuple[float, float] = (0.0, 0.048)
     lag_range: tuple[float, float] = (0.0, 0.0)
     mass_range: tuple[float, float] = (1.0, 1.0)
@@ -238,7 +240,9 @@ def refine(
     torch.set_num_threads(config.threads)
     torch.set_flush_denormal(True)  # saturated softplus units make denormals, many times slower on x86
     rng = np.random.default_rng(config.seed)
-    cost = Cost.of(env, config.eps, config.horizon, config.hold_time, config.hold_weight, config.arrive_scale)
+    cost = Cost.of(
+        env, config.eps, config.horizon, config.hold_time, config.hold_weight, config.arrive_scale, config.arrive_power
+    )
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     validation = Validation(env, config, workers, progress)
     if checkpoint is not None and checkpoint.is_file():
@@ -312,6 +316,7 @@ def _parser() -> argparse.ArgumentParser:
     add("--hold-weight", type=float, default=d.hold_weight, help="weight of the hold term")
     add("--hold-time", type=float, default=d.hold_time, help="the hold term covers the last this many seconds")
     add("--arrive-scale", type=float, default=d.arrive_scale, help="softness of the arrival term (arrival radii)")
+    add("--arrive-power", type=float, default=d.arrive_power, help="sharpness p of the arrival term r^p / (1 + r^p)")
     for name, default, what in (
         ("delay", d.delay_range, "actuation delay, s (whole physics steps)"),
         ("lag", d.lag_range, "motor time constant, s"),
@@ -360,6 +365,7 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace, env: 
         ("--hold-time", args.hold_time, 0 < args.hold_time <= args.horizon, "in (0, --horizon]"),
         ("--hold-weight", args.hold_weight, math.isfinite(args.hold_weight) and args.hold_weight >= 0, ">= 0"),
         ("--arrive-scale", args.arrive_scale, math.isfinite(args.arrive_scale) and args.arrive_scale > 0, "> 0"),
+        ("--arrive-power", args.arrive_power, math.isfinite(args.arrive_power) and args.arrive_power >= 1, ">= 1"),
         ("--box-scale", args.box_scale, 0 < args.box_scale <= 1, "in (0, 1]"),
         ("--tbptt", args.tbptt, args.tbptt >= 0, ">= 0"),
         ("--grad-clip", args.grad_clip, math.isfinite(args.grad_clip) and args.grad_clip >= 0, ">= 0"),

@@ -32,11 +32,14 @@ class Cost:
     """The objective of a flight of ``steps`` control periods (per drone, averaged over the batch).
 
     ``(1 - eps) * sum_k dt * a_k + eps * int (u1^2 + u2^2) dt + hold_weight * mean over the last
-    ``hold_steps`` periods of rho_k^2``. ``a = r^2 / (1 + r^2)`` is a smooth "not arrived yet",
+    ``hold_steps`` periods of rho_k^2``. ``a = r^p / (1 + r^p)`` is a smooth "not arrived yet",
     ``r^2 = (d / (s R))^2 + (v / (s V))^2`` with the config's arrival radius R and speed V and the
     softness ``s`` (``arrive_scale``): near 1 until the drone nears the arrival region, 1/2 on its
     edge (s = 1), so its sum is a smooth arrival time and arriving sooner lowers it (the paper's
-    (1 - eps) t_f on a fixed horizon). ``rho^2 = (d / R)^2 + (v / V)^2``: the hold term keeps the
+    (1 - eps) t_f on a fixed horizon). The sharpness ``p`` (``arrive_power``, 2 by default): a larger
+    one makes ``a`` nearer the first-arrival indicator, so that once inside the region a drone gains
+    little by going deeper (with p = 2, a is still 0.2 at half the radius, which rewards slowing
+    into the region as much as arriving early). ``rho^2 = (d / R)^2 + (v / V)^2``: the hold term keeps the
     drone in the region over the last seconds. The power term is the kernel's energy of the
     commands that reached the rotors.
     """
@@ -49,22 +52,32 @@ class Cost:
     arrive_radius: float
     arrive_speed: float
     arrive_scale: float = 1.0
+    arrive_power: float = 2.0
 
     @classmethod
     def of(
-        cls, config: Quad2DConfig, eps: float, horizon: float, hold_time: float, hold_weight: float, scale: float
+        cls,
+        config: Quad2DConfig,
+        eps: float,
+        horizon: float,
+        hold_time: float,
+        hold_weight: float,
+        scale: float,
+        power: float = 2.0,
     ) -> Cost:
         """The cost of flights of ``horizon`` s under ``config`` (its dt, arrival radius and speed)."""
         steps = int(round(horizon / config.dt))
         hold = min(steps, int(round(hold_time / config.dt)))
-        return cls(eps, config.dt, steps, hold, hold_weight, config.arrival_radius, config.arrival_speed, scale)
+        r, v = config.arrival_radius, config.arrival_speed
+        return cls(eps, config.dt, steps, hold, hold_weight, r, v, scale, power)
 
     def terms(self, s: TwinState, energy: torch.Tensor, k: int) -> tuple[torch.Tensor, ...]:
         """The three terms (per drone) of control period ``k`` (0-based), after it."""
         ex, ez = s.state[0] - s.target[0], s.state[1] - s.target[1]
         d2, v2 = ex * ex + ez * ez, s.state[2] * s.state[2] + s.state[3] * s.state[3]
         r2 = d2 / (self.arrive_scale * self.arrive_radius) ** 2 + v2 / (self.arrive_scale * self.arrive_speed) ** 2
-        time = ((1.0 - self.eps) * self.dt) * r2 / (1.0 + r2)
+        rp = r2 if self.arrive_power == 2.0 else r2 ** (0.5 * self.arrive_power)
+        time = ((1.0 - self.eps) * self.dt) * rp / (1.0 + rp)
         power = self.eps * energy
         if k < self.steps - self.hold_steps:
             return time, power, torch.zeros_like(time)
