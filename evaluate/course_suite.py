@@ -232,31 +232,41 @@ def course_optimum(
     *,
     shipped: bool = True,
     workers: int = 1,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> pd.DataFrame:
     """The multi-phase expert per course: ``course``, ``optimal_time`` (first arrival), ``optimal_total`` (at rest),
     ``stop_to_stop_time`` (nan where it failed), ``solved`` and the row's ``source``.
 
     Read from the cache (one file per course), else from the shipped optimum (``shipped=False``:
-    never), else solved (in ``workers`` processes) and cached; see the module docstring.
+    never), else solved (in ``workers`` processes, or on Ray: ``backend``, ``ray_address``, as
+    :class:`expert.executor.Executor`) and cached; see the module docstring.
     """
     courses = list(courses)
     folder = None if cache is None else (cache_dir() if cache == "default" else Path(cache))
     names = [SHIPPED_OPTIMUM] if shipped else []
     keys = course_keys(courses, eps, K, config)
-    table = lookup(_optimum_table(float(eps), int(K), config), courses, keys, folder, names, workers, progress)
+    optimum = _optimum_table(float(eps), int(K), config)
+    table = lookup(optimum, courses, keys, folder, names, workers, progress, backend=backend, ray_address=ray_address)
     table["solved"] = table["solved"].astype(bool)
     table["course"] = [c.name for c in courses]  # the key ignores the name: a stored row keeps the one it was made with
     return table
 
 
 def write_optimum(
-    n_random: int = SHIPPED_N, seed: int = 0, eps: float = COURSE_EPS, K: int = 81, workers: int = 1
+    n_random: int = SHIPPED_N,
+    seed: int = 0,
+    eps: float = COURSE_EPS,
+    K: int = 81,
+    workers: int = 1,
+    **where: Any,
 ) -> Path:
     """Solve the named courses and ``random_course(seed + i)``, ``i < n_random``, afresh (no cache, no shipped
-    file) and write them as the shipped optimum (:data:`SHIPPED_OPTIMUM` for the defaults); returns its path."""
+    file) and write them as the shipped optimum (:data:`SHIPPED_OPTIMUM` for the defaults); returns its path.
+    ``where``: :func:`course_optimum`'s ``backend`` and ``ray_address``."""
     config = Quad2DConfig()
     courses = suite_courses(n_random, seed, config)
-    table = course_optimum(courses, eps, K, config, cache=None, progress=True, shipped=False, workers=workers)
+    table = course_optimum(courses, eps, K, config, cache=None, progress=True, shipped=False, workers=workers, **where)
     table = table.drop(columns="source")
     table.insert(1, "key", course_keys(courses, eps, K, config))
     table.insert(2, "eps", eps)
@@ -287,14 +297,16 @@ def course_suite(
     progress: bool = False,
     named: bool = True,
     workers: int = 1,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> pd.DataFrame:
     """One row per (policy, delay, course); columns in the module docstring, plus ``policy``, ``delay``,
     ``kind`` (``named`` or ``random``) and ``eps`` (the expert's weight used for the gap).
 
     ``K``: the expert's nodes per phase; ``cache``: the expert cache folder ("default":
     :func:`~evaluate.workspace.cache_dir`, None: no cache); ``named=False`` flies the random
-    courses only; ``workers``: processes flying the cells and solving the expert's misses (the
-    tables do not depend on it). A policy named ``"DiffG&C"`` in ``policies`` is the comparison
+    courses only; ``workers``: processes flying the cells and solving the expert's misses, or with
+    ``backend="ray"`` Ray's CPUs (``ray_address``: a cluster's; the tables depend on neither). A policy named ``"DiffG&C"`` in ``policies`` is the comparison
     (give it a course-flying factory such as ``DiffGCCourse``); otherwise :class:`DiffGCCourse` is.
     """
     from threadpoolctl import threadpool_limits
@@ -319,7 +331,7 @@ def course_suite(
         for chunk in chunks
     ]
     with threadpool_limits(1):  # small matrices, one batch per process: one BLAS thread (see the module docstring)
-        out = S.run_cells(cells, flown_by, workers, progress=progress)
+        out = S.run_cells(cells, flown_by, workers, progress=progress, backend=backend, ray_address=ray_address)
     named_names = set(NAMED_COURSES)
     optimum: dict[float, pd.DataFrame] = {}
     tables = []
@@ -337,7 +349,17 @@ def course_suite(
             flown = flights[name]
             weight = weights[name]
             if weight not in optimum:
-                optimum[weight] = course_optimum(courses, weight, K, config, cache, progress, workers=workers)
+                optimum[weight] = course_optimum(
+                    courses,
+                    weight,
+                    K,
+                    config,
+                    cache,
+                    progress,
+                    workers=workers,
+                    backend=backend,
+                    ray_address=ray_address,
+                )
             opt = optimum[weight]
             flown.insert(0, "policy", name)
             flown.insert(1, "delay", delay)
@@ -371,9 +393,12 @@ def course_summary(results: pd.DataFrame) -> pd.DataFrame:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    """``python -m evaluate.course_suite --write-optimum [--n-random 200] [--workers N]``: the shipped optimum."""
+    """``python -m evaluate.course_suite --write-optimum [--n-random 200] [--workers N] [--backend ray]``:
+    the shipped optimum."""
     import argparse
     import time
+
+    from expert.executor import add_backend_arguments
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument(
@@ -384,11 +409,12 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("--n-random", type=int, default=SHIPPED_N, help="random courses, seeds 0 .. (%(default)s)")
     parser.add_argument("--workers", type=int, default=S.default_workers(), help="solving processes (%(default)s)")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
     if args.n_random < 0 or args.workers < 1:
         parser.error("--n-random must be >= 0 and --workers >= 1")
     start = time.perf_counter()
-    path = write_optimum(args.n_random, workers=args.workers)
+    path = write_optimum(args.n_random, workers=args.workers, backend=args.backend, ray_address=args.ray_address)
     print(f"wrote {path} ({len(NAMED_COURSES) + args.n_random} courses) in {time.perf_counter() - start:.0f} s")
     return path
 

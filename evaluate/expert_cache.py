@@ -124,7 +124,10 @@ class ExpertTable:
     desc: str = "expert"
     """The progress bar's label."""
     prepare: Callable[[], Any] | None = None
-    """Run once in this process before any solve (e.g. build what every solve shares, before the workers fork)."""
+    """Run once in this process before any solve: builds what every solve shares (and returns it)."""
+    install: Callable[[Any], None] | None = None
+    """Puts what ``prepare`` returned into a worker process (a spawned one, or on Ray), before its first solve:
+    such a worker starts empty, and building it there again (a library of cold solves) would cost far more."""
 
 
 def _row_hash(row: Mapping[str, Any]) -> str:
@@ -257,29 +260,32 @@ def _from_shipped(
     return found
 
 
-def _solve_all(table: ExpertTable, items: Sequence[Any], workers: int, progress: bool) -> list[dict]:
-    """Solve every item, in ``workers`` forked processes (chunks of items; each solve is independent)."""
+def _solve_all(
+    table: ExpertTable,
+    items: Sequence[Any],
+    workers: int,
+    progress: bool,
+    prepared: Any = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+) -> list[dict]:
+    """Solve every item, in chunks on an :class:`expert.executor.Executor` (each solve is independent);
+    ``prepared`` (what ``table.prepare`` returned) goes to each worker through ``table.install``."""
     from tqdm.auto import tqdm
+
+    from expert.executor import Executor
 
     items = list(items)
     bar = tqdm(total=len(items), desc=table.desc, disable=not progress, unit="solve")
     size = max(1, min(10, -(-len(items) // (4 * max(workers, 1)))))  # several chunks per worker
     chunks = [items[i : i + size] for i in range(0, len(items), size)]
-    rows: list[dict] = []
-    if workers <= 1 or len(chunks) <= 1:
-        for chunk in chunks:
-            rows += table.solve(chunk)
-            bar.update(len(chunk))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
-            for part in pool.map(table.solve, chunks):
-                rows += part
-                bar.update(len(part))
+    local = backend == "local" and (workers <= 1 or len(chunks) <= 1)
+    install = None if local else table.install  # here, ``prepare`` already made it
+    processes = 1 if local else min(workers, len(chunks))
+    with Executor(backend, processes, ray_address, install, () if install is None else (prepared,)) as ex:
+        parts = ex.map(table.solve, [(chunk,) for chunk in chunks], lambda part: bar.update(len(part)))
     bar.close()
-    return rows
+    return [row for part in parts for row in part]
 
 
 def lookup(
@@ -290,10 +296,14 @@ def lookup(
     shipped: Sequence[str] = (),
     workers: int = 1,
     progress: bool = False,
+    *,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> pd.DataFrame:
     """The rows of ``items`` (keys ``keys``), in order, with a ``source`` column: from the cache folder
-    ``cache`` (None: no cache), else the shipped tables ``shipped``, else solved; all but the cached are
-    written to the cache. See the module docstring."""
+    ``cache`` (None: no cache), else the shipped tables ``shipped``, else solved (``workers``, ``backend``,
+    ``ray_address``: :class:`expert.executor.Executor`); all but the cached are written to the cache.
+    See the module docstring."""
     if len(items) != len(keys):
         raise ValueError(f"lookup: {len(items)} items but {len(keys)} keys")
     folder = None if cache is None else Path(cache) / table.kind
@@ -312,9 +322,8 @@ def lookup(
         new.update({missing[j]: hit for j, hit in hits.items()})
     unsolved = [i for i in missing if i not in new]
     if unsolved:
-        if table.prepare is not None:
-            table.prepare()  # here, before the workers fork: they inherit what it built
-        solved = _solve_all(table, [items[i] for i in unsolved], workers, progress)
+        prepared = None if table.prepare is None else table.prepare()  # here once; the workers get it
+        solved = _solve_all(table, [items[i] for i in unsolved], workers, progress, prepared, backend, ray_address)
         new.update({i: (row, "solved") for i, row in zip(unsolved, solved)})
     if folder is not None:
         for i, (row, source) in new.items():

@@ -4,13 +4,15 @@
                                    [--suites flight-test sigma-grid box delay delay-sweep robustness course]
                                    [--box-n 1000] [--delay-n 100] [--robust-n 100] [--grid 10 6] [--seed 0]
                                    [--course-n 200] [--hold 2.0] [--out outputs/leaderboard] [--workers N] [--write]
+                                   [--backend {local,ray}] [--ray-address HOST:PORT]
 
 Writes ``leaderboard.csv`` / ``leaderboard.md`` (the ranked table), one CSV per
 suite, and plots into ``--out``; ``--write`` also replaces LEADERBOARD.md at the
 top of the repository with the table, the command, the date and the machine
 (only the default full run may: every policy, every suite, the default sizes).
-The flights run in ``--workers`` processes (default: every core); the tables are the
-same for any number.
+The flights run in ``--workers`` processes (default: every core), or with ``--backend ray``
+as Ray tasks (``--ray-address``: a cluster's; default: a Ray started here); the tables are
+the same for any number and either backend.
 
 The course suite (:mod:`evaluate.course_suite`) runs on request only, ``--suites course``
 (``--course-n`` random courses), flown by the course controllers that ``--policies`` names
@@ -41,6 +43,7 @@ from typing import NoReturn
 import numpy as np
 import pandas as pd
 
+from expert.executor import add_backend_arguments
 from quad2d_env.config import Quad2DConfig
 
 from . import suites as S
@@ -144,12 +147,15 @@ def run_leaderboard(
     workers: int = 1,
     flight_paths: bool = False,
     progress: bool = False,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> tuple[pd.DataFrame, dict]:
     """Run the suites and return (ranked table, {suite: per-case table}); margins in ``table.attrs``.
 
     Every (suite, case, policy) flight is a cell (:class:`evaluate.suites.Cell`); all cells run
-    together in ``workers`` processes (1: in this one), each computed once, and the tables are
-    the same whatever ``workers`` is. ``flight_paths`` also flies the flight test without the
+    together in ``workers`` processes (1: in this one; ``backend="ray"``: on Ray, at ``ray_address``),
+    each computed once, and the tables are the same whatever ``workers`` and ``backend`` are.
+    ``flight_paths`` also flies the flight test without the
     hold window for its plot (``table.attrs["flight_paths"]``, see :func:`plot_results`).
     """
     unknown = set(suites) - set(SUITES)
@@ -186,7 +192,7 @@ def run_leaderboard(
     if "sigma-grid" in plans:
         everything.setdefault("DiffG&C", make_factories(["DiffG&C"])["DiffG&C"])
     cells = [c for plan in plans.values() for c in plan.cells]
-    results_all = S.run_cells(cells, everything, workers, progress=progress)
+    results_all = S.run_cells(cells, everything, workers, progress=progress, backend=backend, ray_address=ray_address)
     results: dict[str, pd.DataFrame] = {}
     at = 0
     extras: dict = {}
@@ -486,18 +492,34 @@ def course_section(results: pd.DataFrame, command: str, seed: int, out: Path, se
 
 
 def run_course_suite(
-    out: Path, factories: Mapping[str, Callable], n_random: int, seed: int, workers: int = 1, hold: float = S.HOLD
+    out: Path,
+    factories: Mapping[str, Callable],
+    n_random: int,
+    seed: int,
+    workers: int = 1,
+    hold: float = S.HOLD,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame, float]:
     """The course suite (:mod:`evaluate.course_suite`) for the course-flying controllers ``factories``
     (:func:`~evaluate.registry.course_factories`), each course held ``hold`` s at its final stop; prints and
-    writes ``course.csv`` (one row per policy, delay and course) and ``course_summary.csv``.
+    writes ``course.csv`` (one row per policy, delay and course) and ``course_summary.csv``; ``backend``
+    and ``ray_address``: where it runs, as :func:`~evaluate.course_suite.course_suite`'s.
     Returns the per-course table, the summary and the seconds it took."""
     from .course_suite import course_suite, course_summary
 
     print(f"course suite: {list(factories)} on the named courses and {n_random} random ones, hold {hold:g} s")
     start = time.perf_counter()
     results = course_suite(
-        factories, Quad2DConfig(), n_random=n_random, seed=seed, hold=hold, progress=True, workers=workers
+        factories,
+        Quad2DConfig(),
+        n_random=n_random,
+        seed=seed,
+        hold=hold,
+        progress=True,
+        workers=workers,
+        backend=backend,
+        ray_address=ray_address,
     )
     seconds = time.perf_counter() - start
     print(f"  course suite in {seconds:.1f} s with {workers} worker{'s' if workers != 1 else ''}")
@@ -555,6 +577,7 @@ def _parser(kind: type[argparse.ArgumentParser] = argparse.ArgumentParser) -> ar
         default=S.default_workers(),
         help="processes flying the suites (default: every core, %(default)s); the tables do not depend on it",
     )
+    add_backend_arguments(parser)
     return parser
 
 
@@ -675,20 +698,21 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     args, policies, courses = _checked(parser, argv)
     board = [s for s in args.suites if s != COURSE]
     reference = optimal_tf = None
+    where = {"backend": args.backend, "ray_address": args.ray_address}
     if not args.no_expert:
         from .references import optimal_tf_for_box, reference_trajectory
 
         reference = reference_trajectory
 
         def optimal_tf(n, seed):
-            return optimal_tf_for_box(policies, n, seed, workers=args.workers)
+            return optimal_tf_for_box(policies, n, seed, workers=args.workers, **where)
 
     args.out.mkdir(parents=True, exist_ok=True)
     command = ("python -m evaluate.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
     course_block = None
     if COURSE in args.suites:
         course_results, summary, seconds = run_course_suite(
-            args.out, courses, args.course_n, args.seed, args.workers, args.hold
+            args.out, courses, args.course_n, args.seed, args.workers, args.hold, args.backend, args.ray_address
         )
         if args.write:
             body = course_section(course_results, command, args.seed, args.out, seconds, args.workers)
@@ -716,6 +740,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         workers=args.workers,
         flight_paths=True,
         progress=True,
+        **where,
     )
     table.to_csv(args.out / "leaderboard.csv", index=False)
     (args.out / "leaderboard.md").write_text(_markdown(table) + "\n")

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from expert.executor import add_backend_arguments
 from policies.diffgc import DiffGC, plan_min_snap
 from quad2d_env.config import Quad2DConfig
 
@@ -153,12 +154,18 @@ def _solve_rows(
     return rows
 
 
+def _install_library(key: str, library: Any) -> None:
+    """In a worker process: the reference library built (or loaded) by the parent, under its key."""
+    _libraries[key] = library
+
+
 def _box_table(eps: float, config: Quad2DConfig, cache: Path | None) -> ExpertTable:
     return ExpertTable(
         kind="expert_tf",
         columns=("tf", "arrival"),
         solve=functools.partial(_solve_rows, eps=eps, config=config, cache=cache),
         prepare=functools.partial(reference_library, eps, config, cache),
+        install=functools.partial(_install_library, _library_key(eps, config)),
         numbers=("tf", "arrival"),
         desc=f"expert t_f (eps={eps:g})",
     )
@@ -186,13 +193,17 @@ def expert_tf(
     config: Quad2DConfig = Quad2DConfig(),
     workers: int = 1,
     shipped: bool = True,
+    *,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> pd.DataFrame:
     """The expert's optimal ``tf`` and ``arrival`` time from each relative start (nan where it failed),
     and each row's ``source`` (the cache file's, a shipped table, or ``solved``).
 
     Each start is keyed on itself, eps and everything the expert reads (:mod:`evaluate.expert_cache`):
     read from the cache, else from a shipped table holding its key (spot-checked; ``shipped=False``:
-    never), else solved in ``workers`` processes; all but cache hits are then cached.
+    never), else solved in ``workers`` processes (or on Ray: ``backend``, ``ray_address``, as
+    :class:`expert.executor.Executor`); all but cache hits are then cached.
     """
     starts = np.asarray(starts, dtype=float)
     if starts.ndim != 2 or starts.shape[1] != 6:
@@ -201,11 +212,17 @@ def expert_tf(
     names = shipped_names(BOX_TABLE_PREFIX) if shipped else []
     keys = start_keys(starts, eps, config)
     table = _box_table(float(eps), config, folder)
-    return lookup(table, list(starts), keys, folder, names, workers, progress)
+    return lookup(table, list(starts), keys, folder, names, workers, progress, backend=backend, ray_address=ray_address)
 
 
 def write_shipped_box_times(
-    n: int = 1000, seed: int = 0, eps_values: Sequence[float] = (0.2, 0.5), workers: int = 1
+    n: int = 1000,
+    seed: int = 0,
+    eps_values: Sequence[float] = (0.2, 0.5),
+    workers: int = 1,
+    *,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> list[Path]:
     """Solve the box suite's ``n`` starts of ``seed`` for each eps (never from a shipped table; through the cache,
     whose keys hold the code's version, so a killed run resumes) and write them as the shipped tables."""
@@ -214,7 +231,9 @@ def write_shipped_box_times(
     folder = require_repository("python -m evaluate.references --write-shipped") / "evaluate" / SHIPPED_FOLDER
     paths = []
     for eps in eps_values:
-        table = expert_tf(starts, eps, config=config, workers=workers, shipped=False)
+        table = expert_tf(
+            starts, eps, config=config, workers=workers, shipped=False, backend=backend, ray_address=ray_address
+        )
         if not table["tf"].notna().all():
             failed = np.flatnonzero(table["tf"].isna().to_numpy()).tolist()
             raise RuntimeError(f"the expert failed at box starts {failed} (eps {eps:g}): nothing written")
@@ -226,32 +245,42 @@ def write_shipped_box_times(
 
 
 def optimal_tf_for_box(
-    policies: Mapping[str, Callable], n: int, seed: int, config: Quad2DConfig = Quad2DConfig(), workers: int = 1
+    policies: Mapping[str, Callable],
+    n: int,
+    seed: int,
+    config: Quad2DConfig = Quad2DConfig(),
+    workers: int = 1,
+    **where: Any,
 ) -> dict[str, pd.DataFrame]:
-    """For each policy with an eps: the expert's t_f and arrival time over the box suite's starts."""
+    """For each policy with an eps: the expert's t_f and arrival time over the box suite's starts
+    (``where``: :func:`expert_tf`'s ``backend`` and ``ray_address``)."""
     starts = box_starts(config, n, seed)
     out = {}
     for name, make in policies.items():
         eps = getattr(make(config), "eps", None)
         if eps is not None:
-            out[name] = expert_tf(starts, float(eps), config=config, workers=workers)
+            out[name] = expert_tf(starts, float(eps), config=config, workers=workers, **where)
     return out
 
 
 def main(argv: list[str] | None = None) -> list[Path]:
-    """``python -m evaluate.references --write-shipped [--n 1000] [--seed 0] [--workers N]``: the shipped box times."""
+    """``python -m evaluate.references --write-shipped [--n 1000] [--seed 0] [--workers N] [--backend ray]``:
+    the shipped box times."""
     parser = argparse.ArgumentParser(prog="python -m evaluate.references", description=main.__doc__)
     parser.add_argument("--write-shipped", action="store_true", required=True, help="solve and write the tables")
     parser.add_argument("--n", type=int, default=1000, help="box starts (the leaderboard's --box-n)")
     parser.add_argument("--seed", type=int, default=0, help="the box starts' seed (the leaderboard's --seed)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="solver processes")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
     for name, value in (("--n", args.n), ("--workers", args.workers)):
         if value < 1:
             parser.error(f"{name} must be >= 1, got {value}")
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed}")
-    paths = write_shipped_box_times(args.n, args.seed, workers=args.workers)
+    paths = write_shipped_box_times(
+        args.n, args.seed, workers=args.workers, backend=args.backend, ray_address=args.ray_address
+    )
     for path in paths:
         print(path)
     return paths

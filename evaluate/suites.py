@@ -154,8 +154,9 @@ class Plan:
     cells: list[Cell]
     assemble: Callable[[list], pd.DataFrame]
 
-    def run(self, policies: Mapping[str, PolicyFactory], workers: int = 1) -> pd.DataFrame:
-        return self.assemble(run_cells(self.cells, policies, workers))
+    def run(self, policies: Mapping[str, PolicyFactory], workers: int = 1, **where) -> pd.DataFrame:
+        """The suite's table, its cells run by :func:`run_cells` (``where``: its ``backend``, ``ray_address``)."""
+        return self.assemble(run_cells(self.cells, policies, workers, **where))
 
 
 def _chain(plans: list[Plan], combine: Callable[[list[pd.DataFrame]], pd.DataFrame]) -> Plan:
@@ -173,17 +174,21 @@ def _chain(plans: list[Plan], combine: Callable[[list[pd.DataFrame]], pd.DataFra
 
 
 _POLICIES: Mapping[str, PolicyFactory] = {}
-"""The factories of the cells running in forked workers (set before the workers start)."""
+"""In a worker process: the factories of the cells (set by :func:`_worker_init`)."""
 
 
 def _run_cell(cell: Cell):
     return cell.fn(_POLICIES[cell.policy], *cell.args)
 
 
-def _worker_init() -> None:
+def _worker_init(policies: Mapping[str, PolicyFactory]) -> None:
+    """A worker's setup: the cells' factories, and one BLAS thread (small matrices: one thread per worker is
+    faster, and the workers fill the cores)."""
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1)  # small matrices: one BLAS thread per worker is faster, and workers fill the cores
+    global _POLICIES
+    _POLICIES = policies
+    threadpool_limits(1)
 
 
 def _picklable(cell: Cell) -> bool:
@@ -208,14 +213,21 @@ def run_cells(
     workers: int = 1,
     progress: bool = False,
     done: Callable[[int], None] | None = None,
+    *,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> list:
     """The results of ``cells``, in order, each computed once (equal :meth:`Cell.key`).
 
-    ``workers`` > 1 runs them in that many forked processes, largest ``cost`` first; a cell
-    that cannot be pickled runs here. Every cell is deterministic, so the results equal the
-    serial ones. ``done(i)`` is called as each distinct cell ``i`` finishes.
+    ``workers`` > 1 (or ``backend="ray"``) runs them on an :class:`expert.executor.Executor`,
+    largest ``cost`` first; a cell that cannot be pickled runs here. The local pool forks: its
+    workers inherit ``policies`` as they are (the registry's factories are closures, which do
+    not pickle), while Ray gets them through cloudpickle. Every cell is deterministic, so the
+    results equal the serial ones. ``done(i)`` is called as each distinct cell ``i`` finishes.
     """
     from tqdm.auto import tqdm
+
+    from expert.executor import Executor
 
     unique: dict[tuple, int] = {}
     index = [unique.setdefault(cell.key(), len(unique)) for cell in cells]
@@ -230,29 +242,17 @@ def run_cells(
         if done is not None:
             done(u)
 
-    global _POLICIES
-    remote = [u for u in range(len(todo)) if workers > 1 and _picklable(todo[u])]
+    parallel = workers > 1 or backend == "ray"
+    remote = sorted((u for u in range(len(todo)) if parallel and _picklable(todo[u])), key=lambda u: -todo[u].cost)
     local = sorted(set(range(len(todo))) - set(remote))
     if remote:
-        import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-        _POLICIES = policies
-        try:
-            with ProcessPoolExecutor(
-                min(workers, len(remote)), mp_context=mp.get_context("fork"), initializer=_worker_init
-            ) as pool:
-                order = sorted(remote, key=lambda u: -todo[u].cost)
-                futures = {pool.submit(_run_cell, todo[u]): u for u in order}
-                for u in local:
-                    finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))
-                pending = set(futures)
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        finish(futures[f], f.result())
-        finally:
-            _POLICIES = {}
+        size = min(workers, len(remote))
+        with Executor(backend, size, ray_address, _worker_init, (policies,), start_method="fork") as ex:
+            running = ex.map_indexed(_run_cell, [(todo[u],) for u in remote])  # submitted: they run meanwhile
+            for u in local:
+                finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))
+            for j, value in running:
+                finish(remote[j], value)
     else:
         for u in local:
             finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))

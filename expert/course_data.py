@@ -41,7 +41,6 @@ import json
 import math
 import sys
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -57,6 +56,7 @@ from .course_ocp import solve_course
 from .dataset_files import _write_parquet
 from .dataset_read import split_ids
 from .dataset_spec import DATA_COLUMNS, FINAL_VELOCITY_COLUMNS
+from .executor import Executor, add_backend_arguments
 
 __all__ = [
     "FORMAT",
@@ -153,6 +153,11 @@ def _read_starts(path: str) -> pd.DataFrame:
     return _STARTS_CACHE[path]
 
 
+def _install_starts(path: str, table: pd.DataFrame) -> None:
+    """In a worker process: the driver's starts table, so that no worker reads (or needs) its file."""
+    _STARTS_CACHE[path] = table
+
+
 def course_rows(index: int, spec: CourseDataSpec, config: Quad2DConfig) -> tuple[pd.DataFrame, str | None]:
     """Problem ``index``'s phases as dataset rows, or an empty frame and the cause of its failure."""
     start, gates, course_radius = spec.problem(index, config)
@@ -193,7 +198,8 @@ def _paths(out: Path, chunk: int) -> tuple[Path, Path]:
     return out / "chunks" / f"courses-{chunk:05d}.parquet", out / "chunks" / f"failures-{chunk:05d}.parquet"
 
 
-def _solve_chunk(spec: CourseDataSpec, chunk: int, out: Path) -> int:
+def _solve_chunk(spec: CourseDataSpec, chunk: int) -> tuple[int, pd.DataFrame, pd.DataFrame]:
+    """Chunk ``chunk``'s rows and failures; the driver writes them (a worker needs no shared disk)."""
     config = Quad2DConfig()
     frames, failures = [], []
     for i in spec.chunk_ids(chunk):
@@ -205,10 +211,8 @@ def _solve_chunk(spec: CourseDataSpec, chunk: int, out: Path) -> int:
             frames.append(rows)
         else:
             failures.append({"course": i, "seed": spec.course_seed(i), "cause": cause})
-    data_path, fail_path = _paths(out, chunk)
-    _write_parquet(fail_path, pd.DataFrame(failures, columns=["course", "seed", "cause"]))
-    _write_parquet(data_path, pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=_COLUMNS))
-    return len(failures)
+    data = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=_COLUMNS)
+    return chunk, data, pd.DataFrame(failures, columns=["course", "seed", "cause"])
 
 
 def _manifest(spec: CourseDataSpec, params: QuadParams) -> dict:
@@ -268,8 +272,19 @@ def check_out(out: str | Path, spec: CourseDataSpec) -> None:
         )
 
 
-def make_course_data(spec: CourseDataSpec, out: str | Path, workers: int = 1, progress: bool = True) -> dict:
-    """Solve every chunk of ``spec`` not yet in ``out`` (resumable); returns the manifest with its counts."""
+def make_course_data(
+    spec: CourseDataSpec,
+    out: str | Path,
+    workers: int = 1,
+    progress: bool = True,
+    backend: str = "local",
+    ray_address: str | None = None,
+) -> dict:
+    """Solve every chunk of ``spec`` not yet in ``out`` (resumable); returns the manifest with its counts.
+
+    The chunks are tasks of an :class:`~expert.executor.Executor` (``workers`` processes, or Ray at
+    ``ray_address``); this process writes each chunk's files as it completes, failures first (the
+    data file marks the chunk done)."""
     out = Path(out)
     check_out(out, spec)
     manifest = _manifest(spec, Quad2DConfig().params)
@@ -278,14 +293,15 @@ def make_course_data(spec: CourseDataSpec, out: str | Path, workers: int = 1, pr
     path.write_text(json.dumps({**manifest, "complete": False}, indent=2))
     todo = [c for c in range(spec.n_chunks) if not _paths(out, c)[0].exists()]
     bar = tqdm(total=spec.n_chunks, initial=spec.n_chunks - len(todo), desc="course chunks", disable=not progress)
-    if workers <= 1:
-        for c in todo:
-            _solve_chunk(spec, c, out)
+    # The starts table goes to each worker with the tasks, so that none reads (or needs) its file.
+    starts = () if spec.starts is None else (spec.starts, _read_starts(spec.starts))
+    install = None if spec.starts is None else _install_starts
+    with Executor(backend, workers, ray_address, install, starts) as ex:
+        for chunk, data, fails in ex.map_unordered(_solve_chunk, [(spec, c) for c in todo]):
+            data_path, fail_path = _paths(out, chunk)
+            _write_parquet(fail_path, fails)
+            _write_parquet(data_path, data)
             bar.update()
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            for _ in pool.map(_solve_chunk, [spec] * len(todo), todo, [out] * len(todo)):
-                bar.update()
     bar.close()
     failures = pd.concat([pd.read_parquet(_paths(out, c)[1]) for c in range(spec.n_chunks)], ignore_index=True)
     counts = {
@@ -366,6 +382,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "--starts", type=Path, default=None, help="a Parquet table of starts (seed, gate, state); --courses: its rows"
     )
     parser.add_argument("--workers", type=int, default=1)
+    add_backend_arguments(parser)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     _check_args(parser, args)
@@ -385,7 +402,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         check_out(args.out, spec)
     except ValueError as exc:
         parser.error(f"--out: {exc}")
-    manifest = make_course_data(spec, args.out, args.workers)
+    manifest = make_course_data(spec, args.out, args.workers, backend=args.backend, ray_address=args.ray_address)
     print(json.dumps(manifest["counts"]))
     return manifest
 

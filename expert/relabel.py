@@ -9,14 +9,15 @@ the expert cannot solve is recorded with its cause, never given a label.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
 from .dataset import DatasetSpec
+from .executor import Executor
 
 __all__ = ["solve_states", "RELABEL_COLUMNS"]
 
@@ -26,11 +27,17 @@ RELABEL_COLUMNS = ["solved", "cause", "fresh_u1", "fresh_u2", "fresh_tf", "fresh
 _WORKER: dict = {}
 
 
-def _init_worker(spec_json: dict, library_path: str | None) -> None:
+def _init_worker(spec_json: dict, library: str | dict[str, Any] | None) -> None:
+    """A process's setup: the spec and the library, from its file (``str``) or its arrays (Ray: no shared disk)."""
     from .warmstart import SolutionLibrary
 
     _WORKER["spec"] = DatasetSpec.from_json(spec_json)
-    _WORKER["library"] = SolutionLibrary.load(library_path) if library_path else None
+    if library is None:
+        _WORKER["library"] = None
+    else:
+        _WORKER["library"] = (
+            SolutionLibrary.load(library) if isinstance(library, str) else SolutionLibrary.from_arrays(library)
+        )
 
 
 def _solve(state: np.ndarray) -> dict:
@@ -65,10 +72,24 @@ def _solve(state: np.ndarray) -> dict:
     }
 
 
+def _solve_block(states: np.ndarray) -> list[dict]:
+    return [_solve(s) for s in states]
+
+
 def solve_states(
-    states: np.ndarray, spec: DatasetSpec, library: str | Path | None = None, workers: int = 1, progress: bool = True
+    states: np.ndarray,
+    spec: DatasetSpec,
+    library: str | Path | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> pd.DataFrame:
-    """The expert's solve from each relative state ``(n, 6)``: a row per state, in order (:data:`RELABEL_COLUMNS`)."""
+    """The expert's solve from each relative state ``(n, 6)``: a row per state, in order (:data:`RELABEL_COLUMNS`).
+
+    The states are solved in blocks on an :class:`~expert.executor.Executor`: here (``workers=1``, or
+    fewer than two states per worker), in ``workers`` spawned processes, or on Ray (``backend``,
+    ``ray_address``), which gets the library's arrays instead of its path."""
     states = np.atleast_2d(np.asarray(states, dtype=float))
     if states.ndim != 2 or states.shape[1] != 6:
         raise ValueError(f"states must be (n, 6) relative states, got shape {states.shape}")
@@ -83,12 +104,17 @@ def solve_states(
         )
     if library is not None and not Path(library).is_file():
         raise FileNotFoundError(f"no warm-start library at {library}")
-    args = (spec.to_json(), None if library is None else str(library))
-    bar = dict(total=len(states), desc="expert solves", unit="solve", disable=not progress)
-    if workers == 1 or len(states) < 2 * workers:
-        _init_worker(*args)
-        rows = [_solve(s) for s in tqdm(states, **bar)]
-    else:
-        with mp.get_context("spawn").Pool(workers, _init_worker, args) as pool:
-            rows = list(tqdm(pool.imap(_solve, states, chunksize=8), **bar))
+    here = backend == "local" and (workers == 1 or len(states) < 2 * workers)
+    source: str | dict[str, Any] | None = None if library is None else str(library)
+    if library is not None and backend == "ray":
+        from .warmstart import SolutionLibrary
+
+        source = SolutionLibrary.load(library).to_arrays()
+    size = 1 if here else 8  # here: a progress step per solve; else blocks of 8, as a pool's chunks
+    blocks = [states[i : i + size] for i in range(0, len(states), size)]
+    bar = tqdm(total=len(states), desc="expert solves", unit="solve", disable=not progress)
+    with Executor(backend, 1 if here else workers, ray_address, _init_worker, (spec.to_json(), source)) as ex:
+        parts = ex.map(_solve_block, [(block,) for block in blocks], lambda part: bar.update(len(part)))
+    bar.close()
+    rows = [row for part in parts for row in part]
     return pd.DataFrame(rows, columns=RELABEL_COLUMNS).astype({"solved": bool, "cause": str})
