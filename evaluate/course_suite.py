@@ -13,8 +13,8 @@ Per row (policy, delay, course):
 
 * ``completed``: every gate passed in order, then held at the final stop for ``hold``
   seconds (:data:`~evaluate.suites.HOLD`, 2 s, as every suite) without failing;
-* ``course_time``: the first arrival at the final stop (all gates passed; the
-  config's ``arrival_radius`` and ``arrival_speed``), completed courses only, s;
+* ``course_time``: the environment's ``course_time``, the first arrival at the final stop
+  (defined in :mod:`quad2d_env.course_episode`), completed courses only, s;
 * ``optimal_time``: the multi-phase expert's first arrival in the same region along
   its optimal trajectory (:func:`expert.course_ocp.solve_course_of`, gates within their
   radius, the policy's ``eps`` or the suite's ``eps``), and ``optimal_total`` its time
@@ -122,7 +122,8 @@ def fly_courses(
     """Fly ``policy`` once over every course in one batch; one row per course.
 
     Columns: ``course``, ``completed``, ``gates_passed``, ``failed``, ``course_time``
-    (first arrival at the final stop, nan unless completed) and ``end_time``.
+    (the episode's first arrival at the final stop, nan unless completed) and ``end_time``
+    (the episode's end: with ``terminate_on_arrival``, a completed course's ``completion_time``).
     A finished drone's later observations are its last one, frozen (the policy's rows
     stay finite; their actions are not used). ``on_step(step, episodes, live)``, if given,
     is called before each control step with the batch and the mask of drones still flying
@@ -138,7 +139,7 @@ def fly_courses(
         policy.set_courses(courses)
     obs = episodes.observe()
     live = np.ones(n, dtype=bool)
-    arrival = np.full(n, np.nan)
+    arrival = np.full(n, np.nan)  # the episodes' course_time, read when each drone finishes
     completed = np.zeros(n, dtype=bool)
     failed = np.zeros(n, dtype=bool)
     gates = np.zeros(n, dtype=np.int64)
@@ -148,9 +149,8 @@ def fly_courses(
             on_step(step, episodes, live.copy())
         action = np.asarray(policy.act(obs), dtype=np.float64).reshape(n, 2)
         new_obs, _, terminated, truncated, info = episodes.step(action)
-        first = live & info["arrived"] & np.isnan(arrival)
-        arrival[first] = info["t"][first]
         finished = live & (terminated | truncated)
+        arrival[finished] = info["course_time"][finished]
         completed[finished] = info["completed"][finished] & ~info["failed"][finished]
         failed[finished] = info["failed"][finished]
         gates[finished] = info["gates_passed"][finished]

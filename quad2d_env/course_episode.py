@@ -15,6 +15,21 @@ gate's radius (closest distance <= radius). A fast drone therefore cannot skip a
 between two steps; the true path between steps leaves that chord by at most
 ``|a| dt^2 / 8``, under 0.5 mm at the default 10 ms step (|a| < 30 m/s^2). One segment may pass several gates in order (its rest after the closest
 approach to one is checked against the next); the final stop is not a gate.
+
+The two times of a course, the one definition every view, suite and table uses:
+
+* ``course_time``: the first arrival at the final stop, s since reset: the end of the
+  first control step after which, every gate passed, the drone is inside the stop's
+  arrival region (distance <= ``arrival_radius``, speed <= ``arrival_speed``). What the
+  course suite and the leaderboard report, and what the multi-phase expert's optimum is
+  measured in.
+* ``completion_time``: when the course is complete, s since reset: the step in which the
+  hold at the final stop (``hold_time`` inside the region since entering it) is done and
+  ``completed`` turns True. With ``hold_time = 0`` the two are equal.
+
+Both are nan (None in the single environment's info) until they happen; a drone that
+arrives, then leaves the region and fails, keeps its ``course_time`` and never gets a
+``completion_time``.
 """
 
 from __future__ import annotations
@@ -177,7 +192,9 @@ class CourseEpisodes:
         self.gates_passed = np.zeros(n, dtype=np.int64)
         self.completed = np.zeros(n, dtype=bool)
         self.course_time = np.full(n, np.nan)
-        """Simulated time at which the drone completed its course (held at the stop), nan before."""
+        """First arrival at the final stop per drone, s (module docstring), nan before."""
+        self.completion_time = np.full(n, np.nan)
+        """When the drone completed its course (the hold at the stop done), s, nan before."""
         self._target = np.zeros((n, 2))
         self._radius = np.zeros(n)
         self._last = np.zeros(n, dtype=bool)
@@ -239,6 +256,7 @@ class CourseEpisodes:
         self.gates_passed[idx] = 0
         self.completed[idx] = False
         self.course_time[idx] = np.nan
+        self.completion_time[idx] = np.nan
         self._pos[idx] = starts[:, :2]
         self._set_gate(idx, np.zeros(len(idx), dtype=np.int64))
 
@@ -266,7 +284,8 @@ class CourseEpisodes:
         Returns (obs, reward, terminated, truncated, info); ``info`` holds per-drone arrays
         of the step just taken, before any autoreset: ``t``, ``gate`` (next waypoint after
         the step), ``passed`` (a gate was passed), ``gates_passed``, ``completed``,
-        ``course_time`` (nan before completion), ``arrived``, ``held`` and ``hold`` (the
+        ``course_time`` and ``completion_time`` (the module docstring's; nan before they
+        happen), ``arrived``, ``held`` and ``hold`` (the
         kernel's arrival and hold clock at the final stop; False / 0 before it) and
         ``failed``. With autoreset, ``final_obs`` and ``final_state`` hold the last
         observation and absolute state of the episodes that ended (zero rows elsewhere)
@@ -290,9 +309,11 @@ class CourseEpisodes:
         reward[sim.arrived & ~last] -= self._time_cost
         reward += self.progress_weight * (np.linalg.norm(p0 - target, axis=1) - np.linalg.norm(p1 - target, axis=1))
         passed = self._pass_gates(p0, p1, ~last & ~failed)
+        arriving = arrived & np.isnan(self.course_time)
+        self.course_time[arriving] = sim.t[arriving]
         completing = held & ~self.completed
         self.completed |= completing
-        self.course_time[completing] = sim.t[completing]
+        self.completion_time[completing] = sim.t[completing]
         reward += self.gate_bonus * (passed + completing)
         self._pos = p1
         terminated = failed | (held & self.config.terminate_on_arrival)
@@ -305,6 +326,7 @@ class CourseEpisodes:
             "gates_passed": self.gates_passed.copy(),
             "completed": self.completed.copy(),
             "course_time": self.course_time.copy(),
+            "completion_time": self.completion_time.copy(),
             "arrived": arrived,
             "held": held,
             "hold": np.where(last, sim.hold, 0.0),

@@ -108,7 +108,9 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
 
     ``state`` (absolute, float64), ``target`` (the waypoint in force), ``gate`` (its
     index), ``passed`` (a gate was passed this step), ``gates_passed``, ``completed``,
-    ``course_time`` (s, None before completion), ``t`` (s), ``arrived``, ``held``, ``hold``
+    ``course_time`` (the first arrival at the final stop) and ``completion_time`` (the hold
+    there done), s, None before they happen (defined in :mod:`quad2d_env.course_episode`),
+    ``t`` (s), ``arrived``, ``held``, ``hold``
     (the arrival region and hold clock of the final stop; False / 0 before it is in
     force) and ``failed``.
 
@@ -205,6 +207,7 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
                 gates_passed=0,
                 completed=False,
                 course_time=None,
+                completion_time=None,
                 t=0.0,
                 arrived=False,
                 held=False,
@@ -216,8 +219,9 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
             out[key] = bool(info[key][0])
         out["gate"], out["gates_passed"] = int(e.gate[0]), int(info["gates_passed"][0])
         out["t"], out["hold"] = float(info["t"][0]), float(info["hold"][0])
-        course_time = info["course_time"][0]
-        out["course_time"] = None if np.isnan(course_time) else float(course_time)
+        for key in ("course_time", "completion_time"):
+            value = info[key][0]
+            out[key] = None if np.isnan(value) else float(value)
         return out
 
     @property

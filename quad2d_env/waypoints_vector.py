@@ -17,7 +17,19 @@ from .vector import Quad2DTargetVectorEnv, batch_space
 
 __all__ = ["Quad2DWaypointsVectorEnv"]
 
-_INFO_KEYS = ("t", "gate", "passed", "gates_passed", "completed", "course_time", "arrived", "held", "hold", "failed")
+_INFO_KEYS = (
+    "t",
+    "gate",
+    "passed",
+    "gates_passed",
+    "completed",
+    "course_time",
+    "completion_time",
+    "arrived",
+    "held",
+    "hold",
+    "failed",
+)
 
 
 class Quad2DWaypointsVectorEnv(Quad2DTargetVectorEnv):

@@ -98,7 +98,8 @@ def test_diffgc_course_flies_the_zigzag_to_completion_on_its_plan():
     policy = DiffGCCourse(CFG, course)
     info, _ = _fly(course, policy)
     assert info["completed"] and not info["failed"] and info["gates_passed"] == 3
-    assert abs(info["course_time"] - 0.5 - policy.plans[0].tf) < 1.0  # the hold, then the plan's time
+    assert abs(info["completion_time"] - 0.5 - policy.plans[0].tf) < 1.0  # the plan's time, then the hold
+    assert info["course_time"] <= info["completion_time"] - 0.5
 
 
 def test_batch_with_set_courses_matches_row_by_row_and_follows_the_gate():
@@ -291,3 +292,4 @@ def test_planner_for_another_delay_reuses_the_plan_and_flies_the_course_time_of_
     assert fresh.plans[0] is not first.plans[0]
     assert np.array_equal(fresh.plans[0].coef, reusing.plans[0].coef)
     assert info["completed"] and info["course_time"] == fresh_info["course_time"]
+    assert info["completion_time"] == fresh_info["completion_time"]

@@ -152,7 +152,12 @@ def test_course_is_complete_only_after_the_last_waypoint_is_held():
     assert not any(r[2] for r in rows[:-1]) and rows[-1][2]
     assert infos[-1]["completed"] and infos[-1]["held"]
     assert infos[-1]["hold"] == pytest.approx(0.3)
-    assert infos[-1]["course_time"] == pytest.approx(infos[-1]["t"])
+    # The course time is the first arrival at the stop; the completion time the hold's end.
+    assert infos[-1]["completion_time"] == pytest.approx(infos[-1]["t"])
+    assert infos[-1]["course_time"] == infos[first_arrival]["t"]
+    assert infos[first_arrival]["course_time"] == infos[first_arrival]["t"]
+    assert all(i["course_time"] is None for i in infos[:first_arrival])
+    assert all(i["completion_time"] is None for i in infos[:-1])
     assert len(rows) - 1 - first_arrival >= env.unwrapped.config.hold_steps
 
 
@@ -171,7 +176,8 @@ def test_without_terminate_on_arrival_the_completed_course_hovers_on_to_the_time
     env = gym.make("Quad2DWaypoints-v0", course=SHORT, terminate_on_arrival=False, max_episode_steps=1500)
     rows = fly(env, 1500)
     assert rows[-1][3] and not rows[-1][2]
-    assert rows[-1][4]["completed"] and rows[-1][4]["course_time"] < rows[-1][4]["t"]
+    info = rows[-1][4]
+    assert info["completed"] and info["course_time"] <= info["completion_time"] < info["t"]
 
 
 def test_leaving_the_flight_box_around_the_waypoint_in_force_fails_with_the_penalty():
