@@ -5,8 +5,9 @@ default), every course is flown once, all courses of a (policy, delay) together 
 one :class:`~quad2d_env.course_episode.CourseEpisodes` batch: the named courses
 (:data:`~quad2d_env.courses.NAMED_COURSES`) and ``n_random`` random ones,
 ``random_course(seed + i)`` for ``i < n_random`` (deterministic per seed). A policy
-that flies whole courses has ``set_courses`` and is told each drone's course after
-``reset()`` (:mod:`policies.course_tracking`); any other policy just gets the
+that flies whole courses reads each drone's course and waypoint from the episodes' info
+(``reads_info``, :mod:`policies.course_tracking`); one that does not but has
+``set_courses`` is told the courses after ``reset()``; any other policy just gets the
 observations.
 
 Per row (policy, delay, course):
@@ -52,6 +53,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from policies.course_tracking import course_act
 from policies.diffgc_course import DiffGCCourse
 from quad2d_env.config import Quad2DConfig
 from quad2d_env.course_episode import CourseEpisodes
@@ -93,8 +95,9 @@ _OPTIMUM_COLUMNS = ["course", "solved", "optimal_time", "optimal_total", "stop_t
 
 
 CoursePolicyFactory = Callable[[Quad2DConfig], object]
-"""A config to a course-flying policy: ``act(obs)`` on ``Quad2DWaypoints-v0`` observations, with
-``set_courses(courses)`` and ``reset(index)`` where it has them (see :func:`fly_courses`)."""
+"""A config to a course-flying policy: ``act(obs)`` on ``Quad2DWaypoints-v0`` observations, or
+``act(obs, info)`` where it ``reads_info``, with ``set_courses(courses)`` and ``reset(index)`` where
+it has them (see :func:`fly_courses`)."""
 
 
 def suite_courses(n_random: int, seed: int, config: Quad2DConfig = Quad2DConfig(), named: bool = True) -> list[Course]:
@@ -125,7 +128,8 @@ def fly_courses(
     (the episode's first arrival at the final stop, nan unless completed) and ``end_time``
     (the episode's end: with ``terminate_on_arrival``, a completed course's ``completion_time``).
     A finished drone's later observations are its last one, frozen (the policy's rows
-    stay finite; their actions are not used). ``on_step(step, episodes, live)``, if given,
+    stay finite; their actions are not used), and so is its waypoint in the info a policy
+    that ``reads_info`` is given (:func:`policies.course_tracking.course_act`). ``on_step(step, episodes, live)``, if given,
     is called before each control step with the batch and the mask of drones still flying
     (DAgger reads the visited states there: ``train.course_dagger``).
     """
@@ -135,9 +139,11 @@ def fly_courses(
     episodes.reset(None, courses)
     if hasattr(policy, "reset"):
         policy.reset()
-    if hasattr(policy, "set_courses"):
+    if hasattr(policy, "set_courses") and not getattr(policy, "reads_info", False):
         policy.set_courses(courses)
     obs = episodes.observe()
+    seen = episodes.observation_info(np.ones(n, dtype=bool))  # what obs belongs to, frozen as obs is
+    flying = np.zeros(n, dtype=bool)  # episode_start after the first step: no drone restarts
     live = np.ones(n, dtype=bool)
     arrival = np.full(n, np.nan)  # the episodes' course_time, read when each drone finishes
     completed = np.zeros(n, dtype=bool)
@@ -147,7 +153,7 @@ def fly_courses(
     for step in range(episodes.max_steps):
         if on_step is not None:
             on_step(step, episodes, live.copy())
-        action = np.asarray(policy.act(obs), dtype=np.float64).reshape(n, 2)
+        action = np.asarray(course_act(policy, obs, seen), dtype=np.float64).reshape(n, 2)
         new_obs, _, terminated, truncated, info = episodes.step(action)
         finished = live & (terminated | truncated)
         arrival[finished] = info["course_time"][finished]
@@ -157,6 +163,7 @@ def fly_courses(
         end[finished] = info["t"][finished]
         live &= ~finished
         obs = np.where(live[:, None], new_obs, obs)
+        seen = {**seen, "waypoint": np.where(live, info["waypoint"], seen["waypoint"]), "episode_start": flying}
         if not live.any():
             break
     return pd.DataFrame(

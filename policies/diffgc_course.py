@@ -63,6 +63,7 @@ import functools
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -366,19 +367,24 @@ def course_plan(
 class DiffGCCourse(DiffGC):
     """DiffG&C through a course: plans at the first step of each episode, then tracks the plan in time.
 
-    Acts on ``Quad2DWaypoints-v0`` observations (any lookahead), one or a batch. The
-    course comes from the constructor (every row) or :meth:`set_courses` (one per row);
-    the waypoint in force, hence the absolute position, from the observation
-    (:class:`~policies.course_tracking.CourseRows`). Reset it at every episode start.
+    Acts on ``Quad2DWaypoints-v0`` observations (any lookahead), one or a batch. Given the
+    environment's info (``act(obs, info)``), the course and the waypoint in force, hence
+    the absolute position, come from it, and a row replans where ``episode_start`` is set;
+    nothing else is needed. Without it (``act(obs)``) the course comes from the constructor
+    (every row) or :meth:`set_courses` (one per row), the waypoint in force is followed from
+    the observation and the policy must be reset at every episode start
+    (:mod:`policies.course_tracking`).
 
     Args:
         config: the environment config (physics, ``dt``, throttle limits).
-        course: the course every row flies (None: :meth:`set_courses` first).
+        course: the course every row flies without the info (None: the info or :meth:`set_courses`).
         allocation, samples: as :func:`plan_course`.
         kp, kd, ki, k_theta, k_q, max_tilt: :class:`~policies.diffgc.DiffGC`'s tracking gains.
     """
 
     name = "DiffG&C"
+    reads_info = True
+    """``act`` takes the environment's info (:func:`policies.course_tracking.course_act`)."""
 
     def __init__(
         self,
@@ -408,12 +414,19 @@ class DiffGCCourse(DiffGC):
         super().reset(index)
         self.rows.reset(index)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray, info: Any = None) -> np.ndarray:
+        """Throttles for ``obs``; ``info``: the environment's info of ``obs`` (see the class docstring)."""
         batch, single = check_course_observation(obs)
         n = len(batch)
-        gate, position = self.rows.locate(batch)
+        if info is None:
+            gate, position = self.rows.locate(batch)
+            started = np.zeros(n, dtype=bool)
+        else:
+            gate, position, started = self.rows.follow(batch, info)
         if len(self.plans) != n:
             self.plans, self._t, self._integral = [None] * n, np.zeros(n), np.zeros((n, 2))
+        elif started.any():
+            DiffGC.reset(self, np.flatnonzero(started))  # replan these rows (not the tracker's reset)
         state = np.concatenate([position, batch[:, 2:6]], axis=1)
         new = [i for i, plan in enumerate(self.plans) if plan is None]
         for i in new:

@@ -30,7 +30,8 @@ class SB3CoursePolicy(SB3Policy):
     """An SB3 model trained on ``Quad2DWaypoints-v0``: acts on its observations, the state relative
     to the waypoint in force and ``lookahead`` waypoint offsets (``6 + 2 * lookahead`` numbers per row).
 
-    Stateless (the observation holds the course); it needs no ``set_courses``. The other
+    Stateless (the observation holds what it was trained on); it needs no ``set_courses``, and
+    ``act(obs, info)`` takes the environment's info as the other course policies do and ignores it. The other
     arguments are :class:`~policies.base.SB3Policy`'s, the statistics of length ``6 + 2 * lookahead``.
     """
 
@@ -56,6 +57,10 @@ class SB3CoursePolicy(SB3Policy):
         self.obs_std = (
             None if obs_var is None else np.sqrt(np.asarray(obs_var, dtype=np.float64).reshape(dim) + epsilon)
         )
+
+    def act(self, obs: np.ndarray, info: Any = None) -> np.ndarray:
+        """Throttles for ``obs`` (``info``, the environment's, is not needed: the observation suffices)."""
+        return super().act(obs)
 
     def _scale_obs(self, obs: np.ndarray) -> np.ndarray:
         obs = check_observation(obs, self.obs_dim)

@@ -19,7 +19,7 @@ is the stop: ``(0, 0)``). Planned once per course, not per step. Implementations
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -172,18 +172,23 @@ class WaypointPolicy(Policy):
     Maps a ``Quad2DWaypoints-v0`` observation (any lookahead; one or a batch) to the
     network's 8 inputs: entries 0-5 (the state relative to the point aimed at: the
     waypoint in force, or where the planner means it to be passed, see
-    :func:`planned_offsets`) and the planned velocity there (zero at the final stop). The waypoint in
-    force is followed from the observation (:class:`~policies.course_tracking.CourseRows`),
-    so reset the policy at every episode start.
+    :func:`planned_offsets`) and the planned velocity there (zero at the final stop). Given
+    the environment's info (``act(obs, info)``), the course and the waypoint in force come
+    from it (a planner factory plans each new course once); without it, from the constructor's
+    planner or :meth:`set_courses`, the waypoint in force followed from the observation, and
+    the policy must be reset at every episode start (:mod:`policies.course_tracking`).
 
     Args:
         network_policy: any policy taking ``(8,)`` or ``(n, 8)`` inputs (a
             :class:`~policies.gcnet.GCNetPolicy` of ``GCNetConfig(inputs=8)``).
         planner: a :class:`PassVelocityPlanner` (every row flies its course), or a factory
-            ``course -> planner`` called for each course given to :meth:`set_courses`.
+            ``course -> planner`` called for each course flown (from the info or :meth:`set_courses`).
         name: label (default: the network's name).
         dt: the environment's control period, s (the waypoint tracking predicts a step ahead).
     """
+
+    reads_info = True
+    """``act`` takes the environment's info (:func:`policies.course_tracking.course_act`)."""
 
     def __init__(
         self, network_policy, planner: PlannerSpec, name: str | None = None, dt: float = Quad2DConfig().dt
@@ -211,39 +216,58 @@ class WaypointPolicy(Policy):
                 f"course -> planner, got {type(planner).__name__}"
             )
         self._velocities = self._offsets = np.zeros((0, 0, 2))
+        self._version = -1  # the rows' courses the velocity tables were built for
 
     def set_courses(self, courses: Sequence[Course]) -> None:
         """Fly ``courses[i]`` in row i; with a factory, plans each new course once (all rows start afresh)."""
         courses = list(courses)
-        factory = self._factory
-        if factory is None:
+        if self._factory is None:
+            self._ensure_planned(courses)  # refuses another course than the planner's
             known = self.rows.course
             assert known is not None  # the planner's course, planned in the constructor
-            if any(c != known for c in courses):
-                raise ValueError(
-                    f"this policy's planner is for course {known.name!r}; give WaypointPolicy a "
-                    "planner factory to fly other courses"
-                )
             self.rows.set_courses([known] * len(courses))  # equal courses share the one plan
-            self._velocities = self._offsets = np.zeros((0, 0, 2))
             return
         self.rows.set_courses(courses)
+        self._ensure_planned(courses)
+
+    def _ensure_planned(self, courses: Sequence[Course]) -> None:
+        """Plan each course not planned yet (with a fixed planner: refuse another course than its own)."""
+        factory = self._factory
         for c in courses:
-            if id(c) not in self._table or self._table[id(c)][0] is not c:
+            if id(c) in self._table and self._table[id(c)][0] is c:
+                continue
+            if factory is None:
+                known = self.rows.course
+                assert known is not None  # the planner's course, planned in the constructor
+                if c != known:
+                    raise ValueError(
+                        f"this policy's planner is for course {known.name!r}, not {c.name!r}; give "
+                        "WaypointPolicy a planner factory to fly other courses"
+                    )
+                self._table[id(c)] = (c, *self._table[id(known)][1:])  # an equal course: the same plan
+            else:
                 self._table[id(c)] = (c, *_plan(factory(c)))
-        self._velocities = self._offsets = np.zeros((0, 0, 2))
 
     def reset(self, index=None) -> None:
         if hasattr(self.network, "reset"):
             self.network.reset(index)
         self.rows.reset(index)
 
-    def inputs(self, obs: np.ndarray) -> np.ndarray:
-        """The network's ``(n, 8)`` inputs for observation batch ``obs`` (advances the waypoint tracking)."""
+    def inputs(self, obs: np.ndarray, info: Any = None) -> np.ndarray:
+        """The network's ``(n, 8)`` inputs for observation batch ``obs`` (advances the waypoint tracking);
+        ``info``: the environment's info of ``obs`` (see the class docstring)."""
         batch, _ = check_course_observation(obs)
-        gate, _ = self.rows.locate(batch)
         n = len(batch)
-        if self._velocities.shape[0] != n:
+        if info is None:
+            gate, _ = self.rows.locate(batch)
+        else:
+            gate, _, started = self.rows.follow(batch, info)
+            if self.rows.version != self._version:
+                self._ensure_planned(self.rows.courses)
+            if started.any() and hasattr(self.network, "reset"):
+                self.network.reset(np.flatnonzero(started))
+        if self.rows.version != self._version:
+            self._version = self.rows.version
             m = max(c.num_waypoints for c in self.rows.courses)
             self._velocities, self._offsets = np.zeros((n, m, 2)), np.zeros((n, m, 2))
             for i, c in enumerate(self.rows.courses):
@@ -254,9 +278,10 @@ class WaypointPolicy(Policy):
         relative[:, :2] -= self._offsets[rows, gate]
         return np.concatenate([relative, self._velocities[rows, gate]], axis=1)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray, info: Any = None) -> np.ndarray:
+        """Throttles for ``obs``; ``info``: the environment's info of ``obs`` (see the class docstring)."""
         single = np.ndim(obs) == 1
-        x = self.inputs(obs)
+        x = self.inputs(obs, info)
         return np.asarray(self.network.act(x[0] if single else x), dtype=float)
 
 

@@ -30,6 +30,16 @@ The two times of a course, the one definition every view, suite and table uses:
 Both are nan (None in the single environment's info) until they happen; a drone that
 arrives, then leaves the region and fails, keeps its ``course_time`` and never gets a
 ``completion_time``.
+
+What the observation belongs to goes out in the info of every reset and step, in every
+view (:meth:`CourseEpisodes.observation_info`), so that a policy that flies whole
+courses reads it rather than guessing it from the observation: ``waypoint``, the index
+of the waypoint the returned observation is relative to; ``course``, the
+:class:`~quad2d_env.courses.Course` it belongs to; ``episode_start``, whether it is the
+first observation of an episode (True after a reset and in a drone's autoreset step, as
+SB3's ``episode_start``). They describe the observation returned, so after an autoreset
+they are the new episode's, while the step's keys (``gate``, ``passed``, ...) stay the
+finished one's.
 """
 
 from __future__ import annotations
@@ -195,6 +205,9 @@ class CourseEpisodes:
         """First arrival at the final stop per drone, s (module docstring), nan before."""
         self.completion_time = np.full(n, np.nan)
         """When the drone completed its course (the hold at the stop done), s, nan before."""
+        self._course_row = np.empty(n, dtype=object)  # self.courses as the info's object array
+        self.info: dict[str, np.ndarray] = {}
+        """The info of the last :meth:`step` (the SB3 view reads it)."""
         self._target = np.zeros((n, 2))
         self._radius = np.zeros(n)
         self._last = np.zeros(n, dtype=bool)
@@ -252,6 +265,7 @@ class CourseEpisodes:
         self.episodes.reset(idx, starts, firsts)
         for i, c in zip(idx.tolist(), drawn):
             self.courses[i] = c
+            self._course_row[i] = c
             self._radius[i] = c.radius
         self.gates_passed[idx] = 0
         self.completed[idx] = False
@@ -273,6 +287,11 @@ class CourseEpisodes:
             self._ahead[i] = 0.0
             self._ahead[i, : len(offsets)] = offsets
 
+    def observation_info(self, episode_start: np.ndarray) -> dict[str, np.ndarray]:
+        """What the current observations belong to, per drone (see the module docstring): ``waypoint``
+        (int), ``course`` (an object array of :class:`Course`) and ``episode_start`` (bool, given)."""
+        return {"waypoint": self.gate.copy(), "course": self._course_row.copy(), "episode_start": episode_start}
+
     # -- stepping --------------------------------------------------------------
     def observe(self) -> np.ndarray:
         """Observations of every drone, ``(n, 6 + 2 * lookahead)`` float32 (a fresh array)."""
@@ -287,7 +306,8 @@ class CourseEpisodes:
         ``course_time`` and ``completion_time`` (the module docstring's; nan before they
         happen), ``arrived``, ``held`` and ``hold`` (the
         kernel's arrival and hold clock at the final stop; False / 0 before it) and
-        ``failed``. With autoreset, ``final_obs`` and ``final_state`` hold the last
+        ``failed``; then :meth:`observation_info`'s keys, of the observations returned (after
+        any autoreset). With autoreset, ``final_obs`` and ``final_state`` hold the last
         observation and absolute state of the episodes that ended (zero rows elsewhere)
         and ``done`` their mask.
         """
@@ -344,6 +364,10 @@ class CourseEpisodes:
                 self.reset(idx)
                 obs[idx] = self.observe()[idx]
             info["done"] = done
+            info.update(self.observation_info(done.copy()))
+        else:
+            info.update(self.observation_info(np.zeros(self.num_envs, dtype=bool)))
+        self.info = info
         return obs, reward, terminated, truncated, info
 
     def _pass_gates(self, p0: np.ndarray, p1: np.ndarray, active: np.ndarray) -> np.ndarray:

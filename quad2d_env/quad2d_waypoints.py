@@ -112,7 +112,10 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
     there done), s, None before they happen (defined in :mod:`quad2d_env.course_episode`),
     ``t`` (s), ``arrived``, ``held``, ``hold``
     (the arrival region and hold clock of the final stop; False / 0 before it is in
-    force) and ``failed``.
+    force) and ``failed``; and what the returned observation belongs to: ``waypoint`` (the
+    index of the waypoint it is relative to), ``course`` (the :class:`Course`) and
+    ``episode_start`` (True after ``reset`` only). A course policy reads these
+    (``policy.act(obs, info)``), so it needs to be told neither the course nor the index.
 
     ## Arguments
 
@@ -213,11 +216,15 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
                 held=False,
                 hold=0.0,
                 failed=False,
+                waypoint=0,
+                course=e.courses[0],
+                episode_start=True,
             )
             return out
-        for key in ("passed", "completed", "arrived", "held", "failed"):
+        for key in ("passed", "completed", "arrived", "held", "failed", "episode_start"):
             out[key] = bool(info[key][0])
         out["gate"], out["gates_passed"] = int(e.gate[0]), int(info["gates_passed"][0])
+        out["waypoint"], out["course"] = int(info["waypoint"][0]), e.courses[0]
         out["t"], out["hold"] = float(info["t"][0]), float(info["hold"][0])
         for key in ("course_time", "completion_time"):
             value = info[key][0]

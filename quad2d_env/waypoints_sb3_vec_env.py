@@ -24,7 +24,12 @@ class Quad2DWaypointsSB3VecEnv(Quad2DTargetSB3VecEnv):
     seed ``s + i`` at the next reset, so drone i flies the episodes of a single
     environment reset with ``s + i``; ``set_options({"course": ..., "state": ...})`` (one
     dict) applies at the next reset. ``step_wait``, ``get_attr`` and ``env_method`` are the
-    target environment's (``terminal_observation``, ``TimeLimit.truncated``, per-drone views).
+    target environment's (``terminal_observation``, ``TimeLimit.truncated``, per-drone views),
+    and every drone's info holds what its returned observation belongs to (``waypoint``,
+    ``course``, ``episode_start``: :mod:`quad2d_env.course_episode`) and the step's ``gate``,
+    ``passed`` and ``gates_passed``; after ``reset()`` the first three are in ``reset_infos``
+    (SB3's place for them), and a drone's autoreset puts them there too, as SB3's
+    ``DummyVecEnv`` does. A course policy reads either (``policy.act(obs, infos)``).
     """
 
     # The course episodes replace the target episodes the base constructor made; the base's
@@ -65,4 +70,25 @@ class Quad2DWaypointsSB3VecEnv(Quad2DTargetSB3VecEnv):
             self.episodes.episodes.seed(self._pending_seeds)
         self._pending_seeds, self._pending_options = None, None
         self.episodes.reset(None, courses, states)
+        self.reset_infos = self._observation_infos(np.ones(self.num_envs, dtype=bool))
         return self.episodes.observe()
+
+    def step_wait(self):
+        obs, reward, done, infos = super().step_wait()
+        info = self.episodes.info
+        for key, kind in (("gate", int), ("passed", bool), ("gates_passed", int)):
+            for i, value in enumerate(info[key].tolist()):
+                infos[i][key] = kind(value)
+        for i, extra in enumerate(self._observation_infos(done)):
+            infos[i].update(extra)
+            if done[i]:
+                self.reset_infos[i] = extra
+        return obs, reward, done, infos
+
+    def _observation_infos(self, episode_start: np.ndarray) -> list[dict[str, Any]]:
+        """Per drone, what its current observation belongs to (waypoint, course, episode start)."""
+        e = self.episodes
+        return [
+            {"waypoint": k, "course": c, "episode_start": bool(s)}
+            for k, c, s in zip(e.gate.tolist(), e.courses, episode_start.tolist())
+        ]

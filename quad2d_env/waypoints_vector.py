@@ -29,7 +29,11 @@ _INFO_KEYS = (
     "held",
     "hold",
     "failed",
+    "waypoint",
+    "course",
+    "episode_start",
 )
+_RESET_KEYS = ("t", "waypoint", "course", "episode_start")
 
 
 class Quad2DWaypointsVectorEnv(Quad2DTargetVectorEnv):
@@ -43,6 +47,9 @@ class Quad2DWaypointsVectorEnv(Quad2DTargetVectorEnv):
     seed ``s + i``, so drone i flies the episodes of a single environment reset with ``s + i``.
     ``reset(options={"course": ...})`` takes one course for all drones or a list of N.
     ``step`` is :class:`~quad2d_env.vector.Quad2DTargetVectorEnv`'s, over the course episodes.
+    The info of ``reset`` and ``step`` holds, per drone, what the returned observation belongs
+    to (``waypoint``, ``course``, ``episode_start``: :mod:`quad2d_env.course_episode`), which a
+    course policy reads (``policy.act(obs, info)``).
     """
 
     # The course episodes replace the target episodes the base constructor made; the base's
@@ -81,4 +88,6 @@ class Quad2DWaypointsVectorEnv(Quad2DTargetVectorEnv):
             self.episodes.episodes.seed(seeds)
             self._np_random, _ = gym.utils.seeding.np_random(seeds[0])
         self.episodes.reset(None, courses, states)
-        return self.episodes.observe(), {"t": np.zeros(self.num_envs), "_t": self._ones}
+        info = {"t": np.zeros(self.num_envs), **self.episodes.observation_info(self._ones.copy())}
+        info.update({"_" + key: self._ones for key in _RESET_KEYS})
+        return self.episodes.observe(), info
