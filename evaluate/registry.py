@@ -1,4 +1,12 @@
-"""Named controllers for the leaderboard: name -> factory(config) -> policy."""
+"""Named controllers for the leaderboard, one registry keyed by task: name -> factory(config) -> policy.
+
+:func:`available_policies` ``(models, task=...)`` lists the controllers the project ships for
+a task of :data:`TASKS`: ``"target"`` (``Quad2DTarget-v0``: fly to a point and stop) or
+``"course"`` (``Quad2DWaypoints-v0``: through a course's gates to its stop; the policies
+take the env's info, :mod:`policies.course_tracking`). :func:`make_factories` picks names
+from it. :func:`course_factories` is ``available_policies(models, task="course")``, kept for
+its callers.
+"""
 
 from __future__ import annotations
 
@@ -18,10 +26,14 @@ __all__ = [
     "BATCHED_PPO",
     "PLAN_RADIUS",
     "shipped_gcnet",
+    "TASKS",
     "available_policies",
     "make_factories",
     "course_factories",
 ]
+
+TASKS = ("target", "course")
+"""The tasks the registry holds controllers for (see the module docstring)."""
 
 MODELS = Path(str(resources.files("policies").joinpath("models")))
 """Where the shipped models live: G&CNets (``gcnet_eps0.2``, ``gcnet_eps0.5``), the imitation
@@ -50,8 +62,16 @@ def shipped_gcnet(eps: float, models: Path = MODELS) -> Path:
     return models / f"gcnet_eps{eps:g}"
 
 
-def available_policies(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
-    """Every controller the project ships, by leaderboard name."""
+def available_policies(models: Path = MODELS, *, task: str = "target") -> dict[str, Callable[[Quad2DConfig], object]]:
+    """Every controller the project ships for ``task`` (one of :data:`TASKS`), by leaderboard name;
+    the models are read from ``models``."""
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    return _course_controllers(models) if task == "course" else _target_controllers(models)
+
+
+def _target_controllers(models: Path) -> dict[str, Callable[[Quad2DConfig], object]]:
+    """The ``"target"`` task's controllers (``Quad2DTarget-v0``)."""
     out: dict[str, Callable[[Quad2DConfig], object]] = {}
     for eps in (0.2, 0.5):
         path = shipped_gcnet(eps, models)
@@ -117,9 +137,11 @@ class _ExpertFactory:
         return BatchExpertPolicy(self.eps, config=cfg)
 
 
-def make_factories(names: list[str] | None, models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
-    """The factories for ``names`` (all available when None); unknown names raise ValueError."""
-    available = available_policies(models)
+def make_factories(
+    names: list[str] | None, models: Path = MODELS, *, task: str = "target"
+) -> dict[str, Callable[[Quad2DConfig], object]]:
+    """The factories of ``task`` for ``names`` (all available when None); unknown names raise ValueError."""
+    available = available_policies(models, task=task)
     if names is None:
         return available
     unknown = [n for n in names if n not in available]
@@ -129,7 +151,12 @@ def make_factories(names: list[str] | None, models: Path = MODELS) -> dict[str, 
 
 
 def course_factories(models: Path = MODELS) -> dict[str, Callable[[Quad2DConfig], object]]:
-    """The controllers that fly ``Quad2DWaypoints-v0`` courses, by name.
+    """``available_policies(models, task="course")``: the name its callers (the leaderboard) use."""
+    return available_policies(models, task="course")
+
+
+def _course_controllers(models: Path) -> dict[str, Callable[[Quad2DConfig], object]]:
+    """The ``"course"`` task's controllers (``Quad2DWaypoints-v0`` courses), by name.
 
     * ``G&CNet(eps=0.2), gate to gate``: the shipped network flown to each waypoint in turn,
       stopping at each (its goal inputs, added with zero weights, ignore the pass velocity);

@@ -20,11 +20,11 @@ def _closed_form(course: Course) -> ClosedFormPassVelocities:
 
 
 def test_a_shipped_course_controller_flies_two_episodes_in_a_row_from_the_info_alone():
-    from evaluate.registry import course_factories
+    from evaluate.registry import available_policies
 
     env = gym.make("Quad2DWaypoints-v0", course="zigzag", max_episode_steps=3000)
     config = env.unwrapped.config
-    policy = course_factories()["DiffG&C"](config)  # no course, no set_courses, no reset
+    policy = available_policies(task="course")["DiffG&C"](config)  # no course, no set_courses, no reset
     guess = CourseRows(named_course("zigzag"), config.dt)  # what a policy used to infer
     for seed in (0, 1):
         obs, info = env.reset(seed=seed)
