@@ -53,7 +53,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from policies.course_tracking import course_act
 from policies.diffgc_course import DiffGCCourse
 from quad2d_env.config import Quad2DConfig
 from quad2d_env.course_episode import CourseEpisodes
@@ -61,6 +60,7 @@ from quad2d_env.courses import NAMED_COURSES, Course, random_course
 
 from . import suites as S
 from .expert_cache import SHIPPED_FOLDER, ExpertTable, item_key, lookup, write_shipped
+from .rollout import CourseFlight, fly_loop
 from .suites import HOLD, with_hold
 from .workspace import cache_dir, require_repository
 
@@ -124,6 +124,8 @@ def fly_courses(
 ) -> pd.DataFrame:
     """Fly ``policy`` once over every course in one batch; one row per course.
 
+    The flight loop is the target task's (:func:`evaluate.rollout.fly_loop`), with the course
+    task's part (:class:`evaluate.rollout.CourseFlight`).
     Columns: ``course``, ``completed``, ``gates_passed``, ``failed``, ``course_time``
     (the episode's first arrival at the final stop, nan unless completed) and ``end_time``
     (the episode's end: with ``terminate_on_arrival``, a completed course's ``completion_time``).
@@ -133,47 +135,15 @@ def fly_courses(
     is called before each control step with the batch and the mask of drones still flying
     (DAgger reads the visited states there: ``train.course_dagger``).
     """
-    courses = list(courses)
-    n = len(courses)
-    episodes = CourseEpisodes(config, n, courses[0])
-    episodes.reset(None, courses)
-    if hasattr(policy, "reset"):
-        policy.reset()
-    if hasattr(policy, "set_courses") and not getattr(policy, "reads_info", False):
-        policy.set_courses(courses)
-    obs = episodes.observe()
-    seen = episodes.observation_info(np.ones(n, dtype=bool))  # what obs belongs to, frozen as obs is
-    flying = np.zeros(n, dtype=bool)  # episode_start after the first step: no drone restarts
-    live = np.ones(n, dtype=bool)
-    arrival = np.full(n, np.nan)  # the episodes' course_time, read when each drone finishes
-    completed = np.zeros(n, dtype=bool)
-    failed = np.zeros(n, dtype=bool)
-    gates = np.zeros(n, dtype=np.int64)
-    end = np.full(n, np.nan)
-    for step in range(episodes.max_steps):
-        if on_step is not None:
-            on_step(step, episodes, live.copy())
-        action = np.asarray(course_act(policy, obs, seen), dtype=np.float64).reshape(n, 2)
-        new_obs, _, terminated, truncated, info = episodes.step(action)
-        finished = live & (terminated | truncated)
-        arrival[finished] = info["course_time"][finished]
-        completed[finished] = info["completed"][finished] & ~info["failed"][finished]
-        failed[finished] = info["failed"][finished]
-        gates[finished] = info["gates_passed"][finished]
-        end[finished] = info["t"][finished]
-        live &= ~finished
-        obs = np.where(live[:, None], new_obs, obs)
-        seen = {**seen, "waypoint": np.where(live, info["waypoint"], seen["waypoint"]), "episode_start": flying}
-        if not live.any():
-            break
+    flight = fly_loop(CourseFlight(config, courses), policy, on_step)
     return pd.DataFrame(
         {
-            "course": [c.name for c in courses],
-            "completed": completed,
-            "gates_passed": gates,
-            "failed": failed,
-            "course_time": np.where(completed, arrival, np.nan),
-            "end_time": end,
+            "course": [c.name for c in flight.courses],
+            "completed": flight.completed,
+            "gates_passed": flight.gates,
+            "failed": flight.failed,
+            "course_time": np.where(flight.completed, flight.course_time, np.nan),
+            "end_time": flight.end,
         }
     )
 
