@@ -1,4 +1,4 @@
-"""The "course" suite (issue 24): policies flying ``Quad2DWaypoints-v0`` courses, against the optimum and DiffG&C.
+"""The "course" suite: policies flying ``Quad2DWaypoints-v0`` courses, against the optimum and DiffG&C.
 
 For each policy factory ``make(config) -> policy`` and each delay (0 and 18 ms by
 default), every course is flown once, all courses of a (policy, delay) together in
@@ -36,7 +36,7 @@ seeds 0-199, written by ``python -m evaluate.course_suite --write-optimum``), co
 and spot-checked against the expert on first use; a course it does not hold is solved and cached.
 
 The flights are cells of (policy, delay, :data:`CHUNK` courses) run in ``workers`` processes
-(:func:`evaluate.suites.run_cells`, BLAS on one thread: a batch of 200 drones on a
+(:func:`evaluate.cells.run_cells`, BLAS on one thread: a batch of 200 drones on a
 multi-threaded BLAS ran the G&CNet's forward 15 times slower on 2 busy cores); the
 courses are split the same way whatever ``workers`` is, so the tables do not depend on it.
 """
@@ -58,7 +58,7 @@ from quad2d_env.config import Quad2DConfig
 from quad2d_env.course_episode import CourseEpisodes
 from quad2d_env.courses import NAMED_COURSES, Course, random_course
 
-from . import suites as S
+from .cells import Cell, default_workers, run_cells
 from .expert_cache import SHIPPED_FOLDER, ExpertTable, item_key, lookup, write_shipped
 from .rollout import CourseFlight, fly_loop
 from .suites import HOLD, with_hold
@@ -302,28 +302,20 @@ def course_suite(
     flown_by: dict[str, Callable[[Quad2DConfig], Any]] = {**policies}  # run_cells types a factory loosely
     flown_by.setdefault(DIFFGC, lambda cfg: DiffGCCourse(cfg))  # the comparison, flown whether or not asked for
     cells = [
-        S.Cell(name, _fly_cell, (_flight_config(config, delay, hold, time_limit), chunk), len(chunk) * cost)
+        Cell(name, _fly_cell, (_flight_config(config, delay, hold, time_limit), chunk), len(chunk) * cost)
         for delay in delays
         for name, cost in ((name, 20 if name == DIFFGC else 1) for name in flown_by)  # DiffG&C plans for long
         for chunk in chunks
     ]
     with threadpool_limits(1):  # small matrices, one batch per process: one BLAS thread (see the module docstring)
-        out = S.run_cells(cells, flown_by, workers, progress=progress, backend=backend, ray_address=ray_address)
+        out = run_cells(cells, flown_by, workers, progress=progress, backend=backend, ray_address=ray_address)
     named_names = set(NAMED_COURSES)
     optimum: dict[float, pd.DataFrame] = {}
     tables = []
     parts = iter(out)
     for delay in delays:
-        flights: dict[str, pd.DataFrame] = {}
-        weights: dict[str, float] = {}
-        for name in flown_by:
-            cell = [next(parts) for _ in chunks]  # the cells' order: delay, policy, chunk
-            flights[name] = pd.concat([flown for flown, _ in cell], ignore_index=True)
-            own = cell[0][1]
-            weights[name] = float(eps if own is None else own)
-        diffgc = flights[DIFFGC]
+        flights, weights = _gathered(parts, flown_by, len(chunks), eps)
         for name in policies:
-            flown = flights[name]
             weight = weights[name]
             if weight not in optimum:
                 optimum[weight] = course_optimum(
@@ -337,19 +329,47 @@ def course_suite(
                     backend=backend,
                     ray_address=ray_address,
                 )
-            opt = optimum[weight]
-            flown.insert(0, "policy", name)
-            flown.insert(1, "delay", delay)
-            flown.insert(3, "kind", ["named" if c in named_names else "random" for c in flown["course"]])
-            flown["eps"] = weight
-            for col in ("optimal_time", "optimal_total", "stop_to_stop_time"):
-                flown[col] = opt[col].to_numpy()
-            flown["gap"] = flown["course_time"] / flown["optimal_time"] - 1.0
-            mine, theirs = flown["course_time"].to_numpy(), diffgc["course_time"].to_numpy()
-            flown["diffgc_time"] = theirs
-            flown["faster_than_diffgc"] = (~np.isnan(mine)) & (np.isnan(theirs) | (mine < theirs))
-            tables.append(flown)
+            tables.append(_compared(flights[name], name, delay, weight, optimum[weight], flights[DIFFGC], named_names))
     return pd.concat(tables, ignore_index=True)
+
+
+def _gathered(
+    parts, flown_by: Mapping[str, object], n_chunks: int, eps: float
+) -> tuple[dict[str, pd.DataFrame], dict[str, float]]:
+    """One delay's flights per policy, its chunks' tables joined, and the expert weight of each (its own
+    ``eps``, else the suite's), read from the cells' results ``parts`` in their order: policy, chunk."""
+    flights: dict[str, pd.DataFrame] = {}
+    weights: dict[str, float] = {}
+    for name in flown_by:
+        cell = [next(parts) for _ in range(n_chunks)]
+        flights[name] = pd.concat([flown for flown, _ in cell], ignore_index=True)
+        own = cell[0][1]
+        weights[name] = float(eps if own is None else own)
+    return flights, weights
+
+
+def _compared(
+    flown: pd.DataFrame,
+    name: str,
+    delay: float,
+    weight: float,
+    opt: pd.DataFrame,
+    diffgc: pd.DataFrame,
+    named_names: set[str],
+) -> pd.DataFrame:
+    """``flown`` (one policy at one delay) with the suite's columns: policy, delay, kind, eps, the optimum,
+    the gap and the comparison with DiffG&C (see the module docstring)."""
+    flown.insert(0, "policy", name)
+    flown.insert(1, "delay", delay)
+    flown.insert(3, "kind", ["named" if c in named_names else "random" for c in flown["course"]])
+    flown["eps"] = weight
+    for col in ("optimal_time", "optimal_total", "stop_to_stop_time"):
+        flown[col] = opt[col].to_numpy()
+    flown["gap"] = flown["course_time"] / flown["optimal_time"] - 1.0
+    mine, theirs = flown["course_time"].to_numpy(), diffgc["course_time"].to_numpy()
+    flown["diffgc_time"] = theirs
+    flown["faster_than_diffgc"] = (~np.isnan(mine)) & (np.isnan(theirs) | (mine < theirs))
+    return flown
 
 
 def course_summary(results: pd.DataFrame) -> pd.DataFrame:
@@ -385,7 +405,7 @@ def main(argv: list[str] | None = None) -> Path:
         help=f"solve the named and random courses afresh and write evaluate/reference_times/{SHIPPED_OPTIMUM}",
     )
     parser.add_argument("--n-random", type=int, default=SHIPPED_N, help="random courses, seeds 0 .. (%(default)s)")
-    parser.add_argument("--workers", type=int, default=S.default_workers(), help="solving processes (%(default)s)")
+    parser.add_argument("--workers", type=int, default=default_workers(), help="solving processes (%(default)s)")
     add_backend_arguments(parser)
     args = parser.parse_args(argv)
     if args.n_random < 0 or args.workers < 1:

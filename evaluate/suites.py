@@ -24,24 +24,25 @@ success means the drone stayed inside the arrival region for ``hold`` seconds
 ``Quad2DConfig.hold_time``). The time limit grows by ``hold`` so that a late
 arrival still gets its whole window. ``reached`` is the old measure: arrived
 at least once without failing. The arrival time is always the first arrival.
+
+Each suite is a :class:`~evaluate.cells.Plan` (``*_plan``) of cells run by
+:func:`~evaluate.cells.run_cells`; the suite function runs its plan. The framework lives in
+:mod:`evaluate.cells` (its names are re-exported here).
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import hashlib
-import os
-import pickle
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
 from quad2d_env.config import Quad2DConfig
 
+from .cells import Cell, Plan, PolicyFactory, chain, default_workers, run_cells
 from .metrics import control_effort, optimality_gap, sigma, tracking_error
+from .mismatch import ROBUSTNESS_CASES, perturbed
 from .rollout import Flights, fly_batch
 
 __all__ = [
@@ -77,7 +78,6 @@ __all__ = [
     "robustness_plan",
 ]
 
-PolicyFactory = Callable[[Quad2DConfig], Callable]
 ReferenceFn = Callable[[str, object, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
 """reference(name, policy, start, target) -> (t_ref, positions_ref) or None when the policy has none."""
 
@@ -115,155 +115,6 @@ def flight_metrics(flights: Flights, config: Quad2DConfig) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One independent piece of a suite: ``fn(policies[policy], *args)``, picklable (see :func:`run_cells`).
-
-    ``cost`` orders the work (largest first) when cells run in parallel.
-    """
-
-    policy: str
-    fn: Callable
-    args: tuple
-    cost: float = 1.0
-
-    def key(self) -> tuple:
-        """Equal for cells that compute the same thing (so it is computed once)."""
-        return (self.policy, self.fn.__module__, self.fn.__qualname__, _fingerprint(self.args))
-
-
-def _fingerprint(value) -> str:
-    if isinstance(value, np.ndarray):
-        digest = hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest()
-        return f"array{value.shape}{value.dtype}:{digest}"
-    if isinstance(value, (tuple, list)):
-        return "(" + ",".join(_fingerprint(v) for v in value) + ")"
-    if isinstance(value, pd.DataFrame):
-        return "frame:" + hashlib.sha1(pd.util.hash_pandas_object(value).to_numpy().tobytes()).hexdigest()
-    if callable(value) and hasattr(value, "__qualname__"):
-        return f"{getattr(value, '__module__', '')}.{value.__qualname__}"
-    return repr(value)
-
-
-@dataclass
-class Plan:
-    """A suite as cells and the function that builds its table from their results (in cell order)."""
-
-    cells: list[Cell]
-    assemble: Callable[[list], pd.DataFrame]
-
-    def run(self, policies: Mapping[str, PolicyFactory], workers: int = 1, **where) -> pd.DataFrame:
-        """The suite's table, its cells run by :func:`run_cells` (``where``: its ``backend``, ``ray_address``)."""
-        return self.assemble(run_cells(self.cells, policies, workers, **where))
-
-
-def _chain(plans: list[Plan], combine: Callable[[list[pd.DataFrame]], pd.DataFrame]) -> Plan:
-    """One plan of several: their cells in order, their tables handed to ``combine``."""
-    sizes = [len(p.cells) for p in plans]
-
-    def assemble(results):
-        tables, at = [], 0
-        for plan, size in zip(plans, sizes):
-            tables.append(plan.assemble(results[at : at + size]))
-            at += size
-        return combine(tables)
-
-    return Plan([c for p in plans for c in p.cells], assemble)
-
-
-_POLICIES: Mapping[str, PolicyFactory] = {}
-"""In a worker process: the factories of the cells (set by :func:`_worker_init`)."""
-
-
-def _run_cell(cell: Cell):
-    return cell.fn(_POLICIES[cell.policy], *cell.args)
-
-
-def _worker_init(policies: Mapping[str, PolicyFactory]) -> None:
-    """A worker's setup: the cells' factories, and one BLAS thread (small matrices: one thread per worker is
-    faster, and the workers fill the cores)."""
-    from threadpoolctl import threadpool_limits
-
-    global _POLICIES
-    _POLICIES = policies
-    threadpool_limits(1)
-
-
-def _picklable(cell: Cell) -> bool:
-    try:
-        pickle.dumps(cell)
-    except Exception:  # lambdas, closures, open handles: run in this process instead
-        return False
-    return True
-
-
-def default_workers() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
-def run_cells(
-    cells: list[Cell],
-    policies: Mapping[str, PolicyFactory],
-    workers: int = 1,
-    progress: bool = False,
-    done: Callable[[int], None] | None = None,
-    *,
-    backend: str = "local",
-    ray_address: str | None = None,
-) -> list:
-    """The results of ``cells``, in order, each computed once (equal :meth:`Cell.key`).
-
-    ``workers`` > 1 (or ``backend="ray"``) runs them on an :class:`expert.executor.Executor`,
-    largest ``cost`` first; a cell that cannot be pickled runs here. The local pool forks: its
-    workers inherit ``policies`` as they are (the registry's factories are closures, which do
-    not pickle), while Ray gets them through cloudpickle. Every cell is deterministic, so the
-    results equal the serial ones. ``done(i)`` is called as each distinct cell ``i`` finishes.
-    """
-    from tqdm.auto import tqdm
-
-    from expert.executor import Executor
-
-    unique: dict[tuple, int] = {}
-    index = [unique.setdefault(cell.key(), len(unique)) for cell in cells]
-    first = {u: i for i, u in reversed(list(enumerate(index)))}
-    todo = [cells[first[u]] for u in range(len(unique))]
-    out: list = [None] * len(todo)
-    bar = tqdm(total=len(todo), desc="flights", unit="cell", disable=not progress)
-
-    def finish(u, value):
-        out[u] = value
-        bar.update()
-        if done is not None:
-            done(u)
-
-    parallel = workers > 1 or backend == "ray"
-    remote = sorted((u for u in range(len(todo)) if parallel and _picklable(todo[u])), key=lambda u: -todo[u].cost)
-    local = sorted(set(range(len(todo))) - set(remote))
-    if remote:
-        size = min(workers, len(remote))
-        with Executor(backend, size, ray_address, _worker_init, (policies,), start_method="fork") as ex:
-            running = ex.map_indexed(_run_cell, [(todo[u],) for u in remote])  # submitted: they run meanwhile
-            for u in local:
-                finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))
-            for j, value in running:
-                finish(remote[j], value)
-    else:
-        for u in local:
-            finish(u, todo[u].fn(policies[todo[u].policy], *todo[u].args))
-    bar.close()
-    # A result used by several cells is copied, so that one table's edits do not reach another's.
-    seen: set[int] = set()
-    results = []
-    for u in index:
-        results.append(copy.deepcopy(out[u]) if u in seen else out[u])
-        seen.add(u)
-    return results
 
 
 def _flights(make: PolicyFactory, build: Quad2DConfig, flown: Quad2DConfig, starts, targets, hold: float):
@@ -517,7 +368,7 @@ def delays_plan(
                 frames.append(frame)
         return pd.concat(frames, ignore_index=True)
 
-    return _chain(plans, combine)
+    return chain(plans, combine)
 
 
 def delays(
@@ -559,7 +410,7 @@ def delay_sweep_plan(
             box.insert(1, "delay_ms", round(tau * 1000))
         return pd.concat([box.drop(columns=_NO_GAP) for box in tables], ignore_index=True)
 
-    return _chain(plans, combine)
+    return chain(plans, combine)
 
 
 def delay_sweep(
@@ -575,43 +426,6 @@ def delay_sweep(
     One row per (policy, delay, start): ``success`` (arrived and held), ``reached``, arrival time.
     """
     return delay_sweep_plan(policies, config, taus, n, seed, hold).run(policies)
-
-
-ROBUSTNESS_CASES: dict[str, dict] = {
-    # name: QuadParams factors under "scale", other keys are Quad2DConfig fields.
-    "nominal": {},
-    "mass +5%": {"scale": {"mass": 1.05}},
-    "mass -5%": {"scale": {"mass": 0.95}},
-    "mass +10%": {"scale": {"mass": 1.10}},
-    "thrust -5%": {"scale": {"thrust_min": 0.95, "thrust_max": 0.95}},
-    "thrust +5%": {"scale": {"thrust_min": 1.05, "thrust_max": 1.05}},
-    "motor lag 20 ms": {"motor_time_constant": 0.02},
-    "motor lag 50 ms": {"motor_time_constant": 0.05},
-    # The paper blames part of its reality gap on a biased on-board attitude estimate.
-    "pitch bias +3 deg": {"observation_bias": (0.0, 0.0, 0.0, 0.0, 0.0524, 0.0)},
-    "pitch bias -3 deg": {"observation_bias": (0.0, 0.0, 0.0, 0.0, -0.0524, 0.0)},
-    "delay 36 ms": {"delay": 0.036},
-    "all: mass +5%, thrust -5%, lag 20 ms, bias +3 deg, delay 18 ms": {
-        "scale": {"mass": 1.05, "thrust_min": 0.95, "thrust_max": 0.95},
-        "motor_time_constant": 0.02,
-        "observation_bias": (0.0, 0.0, 0.0, 0.0, 0.0524, 0.0),
-        "delay": 0.018,
-    },
-}
-"""The robustness suite's cases. The errors are small because the drone has little margin:
-the rotors' thrust range is a third of their minimum thrust, so the hover throttle is 0.25.
-A 10% lighter drone (or 10% more thrust) could not stop climbing even at zero throttle, and
-a uniform 10% thrust loss with a heavier drone would leave no throttle to manoeuvre with."""
-
-
-def perturbed(config: Quad2DConfig, case: Mapping) -> Quad2DConfig:
-    """``config`` with a robustness case applied (``{"scale": {...}, **config fields}``)."""
-    case = dict(case)
-    scale = case.pop("scale", {})
-    unknown = set(case) - {f.name for f in dataclasses.fields(Quad2DConfig)}
-    if unknown:
-        raise ValueError(f"robustness case names unknown Quad2DConfig fields {sorted(unknown)}")
-    return dataclasses.replace(config, params=config.params.scaled(**scale), **case)
 
 
 def robustness_plan(
@@ -635,7 +449,7 @@ def robustness_plan(
             box.insert(1, "case", label)
         return pd.concat([box.drop(columns=_NO_GAP) for box in tables], ignore_index=True)
 
-    return _chain(plans, combine)
+    return chain(plans, combine)
 
 
 def robustness(
