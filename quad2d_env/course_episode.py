@@ -59,7 +59,6 @@ __all__ = [
     "CourseSpec",
     "check_course",
     "resolve_course",
-    "retarget",
     "segment_passes",
     "waypoint_observation_space",
 ]
@@ -130,20 +129,6 @@ def resolve_course(spec: Any, config: Quad2DConfig) -> CourseSpec:
     if isinstance(spec, Course):
         return check_course(spec, config)
     raise ValueError(f"course must be a Course, a named course or 'random', got {spec!r}")
-
-
-def retarget(sim, index: np.ndarray, targets: np.ndarray) -> None:
-    """Move the kernel's target of drones ``index`` to ``targets`` (``(k, 2)``) in mid-flight.
-
-    State, delay line, parameters and step counter stay; the arrival and hold clocks
-    restart, so that they always belong to the waypoint in force; every observation is
-    recomputed. Written here on the :class:`~quad2d_env.simulator.Simulator`'s arrays
-    because it has no public method that moves a target without resetting the drone.
-    """
-    sim._target[:, index] = np.asarray(targets, dtype=float).T
-    sim.inside[index] = 0
-    sim.arrival_step[index] = -1
-    sim._kernel.observe()
 
 
 class CourseEpisodes:
@@ -275,8 +260,8 @@ class CourseEpisodes:
         self._set_gate(idx, np.zeros(len(idx), dtype=np.int64))
 
     def _set_gate(self, idx: np.ndarray, gate: np.ndarray) -> None:
-        """Make waypoint ``gate[j]`` the one in force for drone ``idx[j]`` (the kernel's target is set by
-        the caller), with its lookahead offsets: each later waypoint relative to the one before it,
+        """Make waypoint ``gate[j]`` the one in force for drone ``idx[j]`` (the caller moves the kernel's target
+        with Simulator.set_targets), with its lookahead offsets: each later waypoint relative to the one before it,
         zeros past the last."""
         self.gate[idx] = gate
         for i, k in zip(np.atleast_1d(idx).tolist(), np.atleast_1d(gate).tolist()):
@@ -391,5 +376,5 @@ class CourseEpisodes:
         if moved:
             changed = np.unique(np.concatenate(moved))
             self.gates_passed[changed] += count[changed]
-            retarget(self.sim, changed, self._target[changed])
+            self.sim.set_targets(changed, self._target[changed])
         return count

@@ -292,6 +292,37 @@ class Simulator:
                 self.params[i] = p
                 self._coef[:, i] = coefficients(p)
 
+    def set_targets(self, index, targets) -> None:
+        """Move the targets of drones ``index`` (int, slice, mask or index array) to ``targets`` in mid-flight.
+
+        ``targets`` is ``(k, 2)`` (x, z), one row per drone of ``index``, or one ``(2,)`` row for
+        all of them. State, delay line, parameters and step counter stay; the arrival and hold
+        clocks (:attr:`arrival_step`, :attr:`inside`) restart, so that they belong to the new
+        target; every observation is recomputed relative to its drone's target. What a course
+        does when its drone passes a gate. Refused with ``ValueError`` (nothing changed) for a
+        repeated drone, a wrong shape or a non-finite target; a drone out of range raises
+        ``IndexError``.
+        """
+        idx = np.atleast_1d(np.arange(self.num_envs)[index])
+        if len(np.unique(idx)) != len(idx):
+            raise ValueError(f"set_targets: index names a drone more than once: {idx.tolist()}")
+        rows = np.asarray(targets, dtype=float)
+        if rows.shape == (2,):
+            rows = np.broadcast_to(rows, (len(idx), 2))
+        if rows.shape != (len(idx), 2):
+            raise ValueError(
+                f"set_targets: targets must have shape ({len(idx)}, 2) (x, z per drone) or (2,), got {rows.shape}"
+            )
+        if not np.isfinite(rows).all():
+            bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+            raise ValueError(
+                f"set_targets: targets must be finite, got {rows[bad].tolist()} for drones {idx[bad].tolist()}"
+            )
+        self._target[:, idx] = rows.T
+        self.inside[idx] = 0
+        self.arrival_step[idx] = -1
+        self._kernel.observe()
+
     def step(self, action) -> tuple[float, int]:
         """Advance every drone by one control period ``dt``.
 
