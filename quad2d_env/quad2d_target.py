@@ -14,14 +14,15 @@ from .simulator import Simulator
 if TYPE_CHECKING:
     from .rendering import FrameRenderer
 
-__all__ = ["Quad2DTargetEnv", "make_registered"]
+__all__ = ["Quad2DTargetEnv", "SingleDroneView", "make_registered"]
 
 _NO_LIMIT = 2**31 - 1
 
 
-class _Drawing:
-    """The single environments' drawing (``Quad2DTarget-v0``, ``Quad2DWaypoints-v0``): the drone,
-    its trail and the target in force, from the attributes both environments keep."""
+class SingleDroneView:
+    """What both single environments (``Quad2DTarget-v0``, ``Quad2DWaypoints-v0``) read from their
+    one-drone :class:`~quad2d_env.simulator.Simulator`: the drone's parameters, state, target in force
+    and delay line, and the drawing of the drone, its trail and that target."""
 
     config: Quad2DConfig
     metadata: dict[str, Any]
@@ -29,6 +30,26 @@ class _Drawing:
     _sim: Simulator
     _trail: list[tuple[float, float]]
     _renderer: FrameRenderer | None
+
+    @property
+    def params(self) -> QuadParams:
+        """The physical parameters in force this episode."""
+        return self._sim.params[0]
+
+    @property
+    def state(self) -> np.ndarray:
+        """Absolute state [x, z, vx, vz, theta, q] (copy)."""
+        return self._sim.state0.copy()
+
+    @property
+    def target(self) -> np.ndarray:
+        """Absolute position of the target in force (on a course: the waypoint in force), copy."""
+        return self._sim.target0.copy()
+
+    def pending_commands(self) -> np.ndarray:
+        """Commands still in the delay line, in the order they reach the rotors: ``(delay_steps, 2)``,
+        one per physics step (see :func:`quad2d_env.simulator.carry_forward`)."""
+        return self._sim.pending_commands(0)[0]
 
     @property
     def t(self) -> float:
@@ -57,7 +78,7 @@ class _Drawing:
             self._renderer = None
 
 
-class Quad2DTargetEnv(_Drawing, gym.Env):
+class Quad2DTargetEnv(SingleDroneView, gym.Env):
     r"""
     ## Description
 
@@ -184,26 +205,6 @@ class Quad2DTargetEnv(_Drawing, gym.Env):
         self._trail: list[tuple[float, float]] = []
 
     # ------------------------------------------------------------------
-    @property
-    def params(self) -> QuadParams:
-        """The physical parameters in force this episode."""
-        return self._sim.params[0]
-
-    @property
-    def state(self) -> np.ndarray:
-        """Absolute state [x, z, vx, vz, theta, q] (copy)."""
-        return self._sim.state0.copy()
-
-    @property
-    def target(self) -> np.ndarray:
-        """Absolute target position (copy)."""
-        return self._sim.target0.copy()
-
-    def pending_commands(self) -> np.ndarray:
-        """Commands still in the delay line, in the order they reach the rotors: ``(delay_steps, 2)``,
-        one per physics step (see :func:`quad2d_env.simulator.carry_forward`)."""
-        return self._sim.pending_commands(0)[0]
-
     @property
     def t(self) -> float:
         """Simulated time since reset, s."""

@@ -12,7 +12,7 @@ from .config import Quad2DConfig, make_config
 from .course_episode import RANDOM, CourseEpisodes, CourseSpec, waypoint_observation_space
 from .courses import Course
 from .episode import action_space
-from .quad2d_target import Quad2DTargetEnv, _Drawing
+from .quad2d_target import SingleDroneView
 
 if TYPE_CHECKING:
     from .rendering import FrameRenderer
@@ -22,7 +22,7 @@ __all__ = ["Quad2DWaypointsEnv", "make_registered"]
 _NO_LIMIT = 2**31 - 1
 
 
-class Quad2DWaypointsEnv(_Drawing, gym.Env):
+class Quad2DWaypointsEnv(SingleDroneView, gym.Env):
     r"""
     ## Description
 
@@ -174,13 +174,6 @@ class Quad2DWaypointsEnv(_Drawing, gym.Env):
     def course(self) -> Course | None:
         """The course of this episode (None before the first reset)."""
         return self._episodes.courses[0]
-
-    # What the target environment reads from the same simulator: state, parameters, delay line;
-    # ``target`` is the waypoint in force.
-    state = Quad2DTargetEnv.state
-    target = Quad2DTargetEnv.target
-    params = Quad2DTargetEnv.params
-    pending_commands = Quad2DTargetEnv.pending_commands
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         courses, states = self._episodes.parse_options(options)
