@@ -157,7 +157,7 @@ class Episodes:
         self._target = np.asarray(config.target, dtype=float)
         self._target_rows = np.tile(self._target, (n, 1))  # contiguous (k, 2) slices for resets
         self._all = np.arange(n)
-        self._kernel_step = self.sim._kernel.advance
+        self._kernel_step = self.sim.advance
 
     # -- seeding and reset -------------------------------------------------
     def seed(self, seeds: Sequence[int | None]) -> None:
@@ -204,7 +204,7 @@ class Episodes:
         targets = self._target_rows[: len(idx)]
         states, params = self._draw(idx, targets)
         if params is None:
-            self.sim._kernel.place(idx, states, targets, self.sim._reset_throttle)
+            self.sim.place(idx, states, targets)
         else:
             self.sim.reset(idx, states, targets, params)
 
@@ -238,7 +238,7 @@ class Episodes:
                 final_obs = np.zeros((self.num_envs, 6), dtype=np.float32)
                 final_obs[idx] = sim.obs[idx]
                 final_state = np.zeros((self.num_envs, 6))
-                final_state[idx] = sim._state[:6, idx].T
+                final_state[idx] = sim.states_of(idx)
                 info["final_obs"], info["final_state"] = final_obs, final_state
                 self._autoreset(idx)  # the kernel's obs of these drones is now their next episode's
             info["done"] = done

@@ -197,7 +197,7 @@ class Quad2DTargetEnv(SingleDroneView, gym.Env):
         # Made by gymnasium.make, the TimeLimit wrapper (max_episode_steps) is the one limit.
         self._episodes = Episodes(self.config, 1, max_steps=_NO_LIMIT if outer_time_limit else None)
         self._sim = self._episodes.sim
-        self._kernel_step = self._sim._kernel.step_env
+        self._kernel_step = self._sim.step_env
         # Drone 0's step counter as a memoryview: indexing it gives a Python int, faster than numpy scalars.
         self._steps0 = self._sim.steps.data
         self._dt = self.config.dt

@@ -204,6 +204,13 @@ class Simulator:
         )
         self._kernel.max_threads = default_threads()
         self._reset_throttle = float(config.reset_throttle)  # the config is frozen
+        # The kernel's strict step entry points, bound once: the views call them every step.
+        self.advance = self._kernel.advance
+        """:meth:`step` for the batch views: a C-contiguous float32/float64 ``(n, 2)`` action (anything
+        else raises ``TypeError``: the caller converts and retries); the number of finished drones."""
+        self.step_env = self._kernel.step_env
+        """:meth:`step` for the single environment (strict as :attr:`advance`): drone 0's (reward,
+        terminated, truncated, arrived, failed, held, t, arrival_time or None, hold)."""
         # Views the single environment reads every step without indexing cost.
         self.state0 = self._state[:6, 0]
         self.target0 = self._target[:, 0]
@@ -291,6 +298,12 @@ class Simulator:
             for i, p in zip(idx, params):
                 self.params[i] = p
                 self._coef[:, i] = coefficients(p)
+
+    def place(self, index: np.ndarray, states: np.ndarray, targets: np.ndarray) -> None:
+        """:meth:`reset` without parameters, for arrays already the kernel's: ``index`` int64 drone
+        numbers, ``states`` ``(k, 6)`` and ``targets`` ``(k, 2)`` C-contiguous float64 (a view's autoreset).
+        Non-finite states or targets change nothing (``ValueError``)."""
+        self._kernel.place(index, states, targets, self._reset_throttle)
 
     def set_targets(self, index, targets) -> None:
         """Move the targets of drones ``index`` (int, slice, mask or index array) to ``targets`` in mid-flight.
