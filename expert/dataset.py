@@ -62,7 +62,8 @@ stops between trajectories (see :mod:`expert.dataset_interrupt`).
 The code is split by responsibility; this module is the command and re-exports
 the public names: :mod:`expert.dataset_spec` (the spec, the seeded draws, the
 columns), :mod:`expert.dataset_worker` (solving a shard or library block),
-:mod:`expert.dataset_executor` (in-process, process pool, Ray),
+:mod:`expert.dataset_executor` (:class:`expert.executor.Executor`, in process, a process
+pool or Ray, with the run's stop signal),
 :mod:`expert.dataset_run` (:func:`generate`: library, shards, manifest),
 :mod:`expert.dataset_files` (atomic writes, the manifest, damaged shards),
 :mod:`expert.dataset_read` (loading, the split, :func:`dataset_status`) and
