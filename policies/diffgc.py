@@ -40,7 +40,7 @@ DEGREE = 7
 _POWERS = np.arange(DEGREE + 1)
 
 
-def _basis(s: npt.ArrayLike, order: int) -> np.ndarray:
+def poly_basis(s: npt.ArrayLike, order: int) -> np.ndarray:
     """d^order/ds^order of [1, s, ..., s^7] at s, shape (..., 8)."""
     x = np.asarray(s, dtype=float)[..., None]
     k = _POWERS
@@ -49,7 +49,7 @@ def _basis(s: npt.ArrayLike, order: int) -> np.ndarray:
     return coef * x**exponent
 
 
-def _snap_gram() -> np.ndarray:
+def snap_gram() -> np.ndarray:
     """Q with c^T Q c = int_0^1 (d^4 p / ds^4)^2 ds for p(s) = sum c_k s^k."""
     Q = np.zeros((DEGREE + 1, DEGREE + 1))
     for i in range(4, DEGREE + 1):
@@ -67,9 +67,9 @@ def _min_snap_operator(start_orders: int) -> np.ndarray:
     solution of the KKT system of min c^T Q c s.t. A c = b, as a matrix acting on b.
     With all four orders fixed at the start this is the interpolating degree-7 polynomial.
     """
-    A = np.vstack([_basis(0.0, d) for d in range(start_orders)] + [_basis(1.0, d) for d in range(4)])
+    A = np.vstack([poly_basis(0.0, d) for d in range(start_orders)] + [poly_basis(1.0, d) for d in range(4)])
     m = len(A)
-    kkt = np.block([[2.0 * _snap_gram(), A.T], [A, np.zeros((m, m))]])
+    kkt = np.block([[2.0 * snap_gram(), A.T], [A, np.zeros((m, m))]])
     return np.linalg.inv(kkt)[: DEGREE + 1, DEGREE + 1 :]
 
 
@@ -93,7 +93,7 @@ class MinSnapPlan:
     def derivatives(self, t: np.ndarray, order: int) -> np.ndarray:
         """d^order/dt^order of (x, z) at times t (clamped to [0, tf]), shape (len(t), 2)."""
         s = np.clip(np.asarray(t, dtype=float) / self.tf, 0.0, 1.0)
-        return (_basis(s, order) @ self.coef.T) / self.tf**order
+        return (poly_basis(s, order) @ self.coef.T) / self.tf**order
 
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.derivatives(t, 0)
@@ -123,7 +123,7 @@ def initial_derivatives(obs: np.ndarray, config: Quad2DConfig) -> np.ndarray:
     return np.array([[ex, ez], [vx, vz], [ax, az], [jx, jz]])
 
 
-def _flatness(
+def flatness(
     d1: np.ndarray, d2: np.ndarray, d3: np.ndarray, d4: np.ndarray, config: Quad2DConfig
 ) -> dict[str, np.ndarray]:
     """Thrust, pitch, pitch rate and acceleration, throttles from the flat outputs' derivatives (..., 2)."""
@@ -153,7 +153,7 @@ def flat_controls(plan: MinSnapPlan, t: np.ndarray, config: Quad2DConfig) -> dic
     ``qdot``, ``u`` (unclipped throttles, (len(t), 2)) and ``f`` (specific force).
     """
     d1, d2, d3, d4 = (plan.derivatives(t, k) for k in (1, 2, 3, 4))
-    return _flatness(d1, d2, d3, d4, config)
+    return flatness(d1, d2, d3, d4, config)
 
 
 def _violation(start: np.ndarray, tf: float, config: Quad2DConfig, samples: int) -> float:
@@ -291,7 +291,7 @@ class DiffGC(Policy):
         coef = np.stack([plan.coef for plan in plans])  # (n, 2, 8)
         tf = np.array([plan.tf for plan in plans])
         s = np.clip(self._t / tf, 0.0, 1.0)
-        d = [np.einsum("nk,nak->na", _basis(s, k), coef) / tf[:, None] ** k for k in range(5)]
+        d = [np.einsum("nk,nak->na", poly_basis(s, k), coef) / tf[:, None] ** k for k in range(5)]
         u = self._track(d, batch, self._t >= tf)
         self._t += self.config.dt
         return u[0] if single else u
@@ -299,7 +299,7 @@ class DiffGC(Policy):
     def _track(self, d: list[np.ndarray], state: np.ndarray, after: np.ndarray) -> np.ndarray:
         """Throttles that track reference derivatives ``d[0..4]`` (``(n, 2)`` each, in the frame of
         ``state[:, :2]``), hovering at ``d[0]`` where ``after`` (the plan is over); updates the integral."""
-        ref = _flatness(d[1], d[2], d[3], d[4], self.config)
+        ref = flatness(d[1], d[2], d[3], d[4], self.config)
         vel_ref = np.where(after[:, None], 0.0, d[1])
         f_ref = np.where(after[:, None], [0.0, self.config.params.gravity], ref["f"])
         q_ref = np.where(after, 0.0, ref["q"])
@@ -311,3 +311,4 @@ class DiffGC(Policy):
         thrust, theta_des = force_to_attitude(f[:, 0], f[:, 1], self.max_tilt)
         qdot = qdot_ref + self.k_theta * (theta_des - state[:, 4]) + self.k_q * (q_ref - state[:, 5])
         return allocate_throttles(thrust, qdot, self.config.params)
+

@@ -71,14 +71,23 @@ from quad2d_env.config import Quad2DConfig
 from quad2d_env.courses import Course
 
 from .course_tracking import CourseRows, check_course_observation
-from .diffgc import DEGREE, DiffGC, _basis, _flatness, _snap_gram, fastest_feasible, initial_derivatives, plan_min_snap
+from .diffgc import (
+    DEGREE,
+    DiffGC,
+    fastest_feasible,
+    flatness,
+    initial_derivatives,
+    plan_min_snap,
+    poly_basis,
+    snap_gram,
+)
 
 __all__ = ["CoursePlan", "plan_course", "course_plan", "DiffGCCourse", "ALLOCATIONS", "PLAN_MEMO_SIZE"]
 
 ALLOCATIONS = ("common", "per_segment")
 _ORDERS = DEGREE + 1  # coefficients per segment and axis
 _CONTINUOUS = 6  # derivatives continuous at a gate (1 .. 6)
-_Q = _snap_gram()
+_Q = snap_gram()
 _BOX_MARGIN = 2.0  # m inside the flight box: room for the tracking error before the env fails the drone
 
 
@@ -113,7 +122,7 @@ class CoursePlan:
         i = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.durations) - 1)
         T = self.durations[i]
         s = np.clip((t - self.starts[i]) / T, 0.0, 1.0)
-        return np.einsum("nk,nak->na", _basis(s, order), self.coef[i]) / T[:, None] ** order
+        return np.einsum("nk,nak->na", poly_basis(s, order), self.coef[i]) / T[:, None] ** order
 
     def position(self, t: np.ndarray) -> np.ndarray:
         return self.derivatives(t, 0)
@@ -161,9 +170,9 @@ def spline_coefficients(start: np.ndarray, waypoints: np.ndarray, durations: np.
     return sol[:N].reshape(n, _ORDERS, 2).transpose(0, 2, 1)
 
 
-_AT_0 = np.array([_basis(0.0, d) for d in range(_CONTINUOUS + 1)])
-"""Row d: d^d/ds^d of [1, s, ..., s^7] at s = 0 (:func:`~policies.diffgc._basis`, computed once)."""
-_AT_1 = np.array([_basis(1.0, d) for d in range(_CONTINUOUS + 1)])
+_AT_0 = np.array([poly_basis(0.0, d) for d in range(_CONTINUOUS + 1)])
+"""Row d: d^d/ds^d of [1, s, ..., s^7] at s = 0 (:func:`~policies.diffgc.poly_basis`, computed once)."""
+_AT_1 = np.array([poly_basis(1.0, d) for d in range(_CONTINUOUS + 1)])
 """Row d: the same at s = 1."""
 _AT_0.flags.writeable = _AT_1.flags.writeable = False
 _ROWS_PER_GATE = 2 + _CONTINUOUS  # position at both neighbouring segments, then derivatives 1 .. 6
@@ -205,10 +214,10 @@ def _constraint_rows(n: int, k: int) -> tuple[np.ndarray, tuple[np.ndarray, ...]
 
 @functools.lru_cache(maxsize=64)
 def _sample_basis(samples: int) -> tuple[np.ndarray, ...]:
-    """``_basis(linspace(0, 1, samples), k)`` for k = 0 .. 4: the fixed sample points of every segment
+    """``poly_basis(linspace(0, 1, samples), k)`` for k = 0 .. 4: the fixed sample points of every segment
     in :func:`_violation`, computed once per sample count (read-only)."""
     s = np.linspace(0.0, 1.0, samples)
-    basis = tuple(_basis(s, k) for k in range(5))
+    basis = tuple(poly_basis(s, k) for k in range(5))
     for b in basis:
         b.flags.writeable = False
     return basis
@@ -222,7 +231,7 @@ def _violation(
     coef = spline_coefficients(start, waypoints, durations)
     basis = _sample_basis(samples)
     d = [np.einsum("sk,nak->nsa", basis[k], coef) / durations[:, None, None] ** k for k in range(5)]
-    u = _flatness(d[1], d[2], d[3], d[4], config)["u"]
+    u = flatness(d[1], d[2], d[3], d[4], config)["u"]
     lo, hi = config.throttle_limits
     box = np.asarray(config.flight_box) - _BOX_MARGIN
     outside = np.abs(d[0] - waypoints[:, None, :]) - box
@@ -470,4 +479,4 @@ class DiffGCCourse(DiffGC):
         T = durations[rows, seg]
         s = np.clip((t - starts[rows, seg]) / T, 0.0, 1.0)
         c = coef[rows, seg]
-        return [np.einsum("nk,nak->na", _basis(s, k), c) / T[:, None] ** k for k in range(5)]
+        return [np.einsum("nk,nak->na", poly_basis(s, k), c) / T[:, None] ** k for k in range(5)]

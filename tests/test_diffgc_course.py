@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from policies import diffgc_course
-from policies.diffgc import _basis, _coefficients, _flatness, _snap_gram, initial_derivatives
+from policies.diffgc import _coefficients, flatness, initial_derivatives, poly_basis, snap_gram
 from policies.diffgc_course import CoursePlan, DiffGCCourse, _violation, course_plan, plan_course, spline_coefficients
 from quad2d_env import Quad2DConfig
 from quad2d_env.courses import Course, named_course, random_course
@@ -22,7 +22,10 @@ START = np.array([0.0, 0.0, 0.5, -0.2, 0.1, 0.0])
 def _derivs_at_ends(coef, durations, order):
     """(value at s=0, value at s=1) of each segment's derivative, (n, 2) each."""
     T = durations[:, None] ** order
-    return (np.einsum("k,nak->na", _basis(0.0, order), coef) / T, np.einsum("k,nak->na", _basis(1.0, order), coef) / T)
+    return (
+        np.einsum("k,nak->na", poly_basis(0.0, order), coef) / T,
+        np.einsum("k,nak->na", poly_basis(1.0, order), coef) / T,
+    )
 
 
 @pytest.mark.parametrize("k", [2, 4])
@@ -52,7 +55,7 @@ def test_one_segment_is_diffgcs_polynomial():
     absolute[0] += target
     coef = spline_coefficients(absolute, target[None], np.array([2.5]))[0]
     s = np.linspace(0, 1, 30)
-    np.testing.assert_allclose(_basis(s, 0) @ coef.T, _basis(s, 0) @ single.T + target, atol=1e-9)
+    np.testing.assert_allclose(poly_basis(s, 0) @ coef.T, poly_basis(s, 0) @ single.T + target, atol=1e-9)
 
 
 def test_allocation_is_the_fastest_common_scale_within_the_throttle_limits():
@@ -60,9 +63,9 @@ def test_allocation_is_the_fastest_common_scale_within_the_throttle_limits():
     assert plan.feasible
     t = np.linspace(0.0, plan.tf, 20_000)
     d = [plan.derivatives(t, k) for k in (1, 2, 3, 4)]
-    from policies.diffgc import _flatness
+    from policies.diffgc import flatness
 
-    u = _flatness(*d, CFG)["u"]
+    u = flatness(*d, CFG)["u"]
     assert u.min() >= -1e-3 and u.max() <= 1 + 1e-3
     derivs = initial_derivatives(np.r_[0.0, 0.0, START[2:]], CFG)
     derivs[0] = START[:2]
@@ -157,7 +160,7 @@ def test_bad_input_is_refused():
 
 
 def _spline_row_by_row(start, waypoints, durations):
-    """spline_coefficients as first written: every row built from _basis, no cache."""
+    """spline_coefficients as first written: every row built from poly_basis, no cache."""
     n, k = len(waypoints), len(start)
     T = np.asarray(durations, dtype=float)
     rows, rhs = [], []
@@ -170,17 +173,17 @@ def _spline_row_by_row(start, waypoints, durations):
         rhs.append(np.broadcast_to(value, (2,)))
 
     for d in range(k):
-        row([(0, _basis(0.0, d))], start[d] * T[0] ** d)
+        row([(0, poly_basis(0.0, d))], start[d] * T[0] ** d)
     for i in range(n - 1):
-        row([(i, _basis(1.0, 0))], waypoints[i])
-        row([(i + 1, _basis(0.0, 0))], waypoints[i])
+        row([(i, poly_basis(1.0, 0))], waypoints[i])
+        row([(i + 1, poly_basis(0.0, 0))], waypoints[i])
         for d in range(1, 7):
-            row([(i, _basis(1.0, d)), (i + 1, -_basis(0.0, d) * (T[i] / T[i + 1]) ** d)], 0.0)
-    row([(n - 1, _basis(1.0, 0))], waypoints[-1])
+            row([(i, poly_basis(1.0, d)), (i + 1, -poly_basis(0.0, d) * (T[i] / T[i + 1]) ** d)], 0.0)
+    row([(n - 1, poly_basis(1.0, 0))], waypoints[-1])
     for d in range(1, 4):
-        row([(n - 1, _basis(1.0, d))], 0.0)
+        row([(n - 1, poly_basis(1.0, d))], 0.0)
     A, b = np.array(rows), np.array(rhs)
-    H = np.kron(np.diag((T.mean() / T) ** 7), _snap_gram())
+    H = np.kron(np.diag((T.mean() / T) ** 7), snap_gram())
     m = len(A)
     kkt = np.block([[2.0 * H, A.T], [A, np.zeros((m, m))]])
     sol = np.linalg.solve(kkt, np.vstack([np.zeros((n * 8, 2)), b]))
@@ -191,8 +194,8 @@ def _violation_uncached(start, waypoints, durations, config, samples):
     """_violation as first written: the sample basis computed at every call."""
     coef = _spline_row_by_row(start, waypoints, durations)
     s = np.linspace(0.0, 1.0, samples)
-    d = [np.einsum("sk,nak->nsa", _basis(s, k), coef) / durations[:, None, None] ** k for k in range(5)]
-    u = _flatness(d[1], d[2], d[3], d[4], config)["u"]
+    d = [np.einsum("sk,nak->nsa", poly_basis(s, k), coef) / durations[:, None, None] ** k for k in range(5)]
+    u = flatness(d[1], d[2], d[3], d[4], config)["u"]
     lo, hi = config.throttle_limits
     outside = np.abs(d[0] - waypoints[:, None, :]) - (np.asarray(config.flight_box) - 2.0)
     return float(max(0.0, lo - u.min(), u.max() - hi) + max(0.0, outside.max()))
