@@ -311,4 +311,3 @@ class DiffGC(Policy):
         thrust, theta_des = force_to_attitude(f[:, 0], f[:, 1], self.max_tilt)
         qdot = qdot_ref + self.k_theta * (theta_des - state[:, 4]) + self.k_q * (q_ref - state[:, 5])
         return allocate_throttles(thrust, qdot, self.config.params)
-
