@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from .multistart import TIE_RTOL, StartOutcome, _agree
+from .multistart import TIE_RTOL, StartOutcome, starts_agree
 from .retry import Attempt
 
 __all__ = [
@@ -139,7 +139,7 @@ def run_starts(
                 cause=None if verified is not False else (attempt.detail or f"solver: {attempt.status}"),
             )
         )
-        if agree is not None and _agree(outcomes, agree):
+        if agree is not None and starts_agree(outcomes, agree):
             break
     return best, best_name, outcomes, attempts
 

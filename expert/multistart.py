@@ -237,7 +237,7 @@ def _applies(name: str, guess: Guess | None, library: Any) -> bool:
     return name in ("nearest", "mirror") or len(library) > {"neighbour2": 1, "neighbour3": 2}[name]
 
 
-def _agree(outcomes: list[StartOutcome], rtol: float) -> bool:
+def starts_agree(outcomes: list[StartOutcome], rtol: float) -> bool:
     """Whether the cheapest verified start is matched within ``rtol`` by another start that did not fail."""
     verified = [s.cost for s in outcomes if s.verified]
     if not verified:
@@ -296,7 +296,7 @@ def solve_starts(
         _record(result, name, sol, out, time.perf_counter() - t0)
         if name != "mirror":
             tried.update(a.rung for a in out.attempts)
-        if agree is not None and len(result.starts) >= min_starts and _agree(result.starts, agree):
+        if agree is not None and len(result.starts) >= min_starts and starts_agree(result.starts, agree):
             break
     if result.solution is None and retry:
         remaining = [r for r in RUNGS if r not in tried]
