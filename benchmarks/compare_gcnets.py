@@ -20,7 +20,7 @@ The rule (:func:`choose`) measures each candidate against the flagship issue's t
 delay margin >= 64 ms, robustness worst >= 95 %; for eps = 0.2 median / p95 / max gap
 <= 0.3 / 2 / 10 %, sigma > 0 everywhere and faster than DiffG&C on the three flight-test
 targets; for eps = 0.5 median / p95 gap <= 0.2 / 2 %) and ships, per eps, the candidate
-whose worst miss is smallest, then the smallest total shortfall. The targets met, the
+whose worst miss is smallest (within 10 %: a tie), then the smallest total shortfall. The targets met, the
 worst miss, the shortfall and every miss with its value are in the table.
 
 The table goes to ``outputs/compare_gcnets.csv``; ``--write`` replaces the
@@ -61,6 +61,8 @@ from quad2d_env.config import Quad2DConfig  # noqa: E402
 
 BEGIN, END = "<!-- compare_gcnets:begin -->", "<!-- compare_gcnets:end -->"
 DIFFGC = "DiffG&C"
+WORST_MISS_TIE = 0.1
+"""Worst misses within this fraction of the smallest are tied (:func:`choose`): within the seeds' noise."""
 SWEEP_UP_TO_48_MS = tuple(round(0.006 * k, 3) for k in range(9))
 """The leaderboard's delay sweep (6 ms steps) up to the 48 ms the flagship must hold at."""
 
@@ -136,8 +138,9 @@ def choose(table: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
     A miss counts by how far it falls short, in units of its target (:meth:`Target.miss`: held 87 %
     against 98 % is 0.11; a max gap of 30 % against 10 % is 2; a measure that is missing is 1). The
     rule ships the candidate whose **worst** miss is smallest, so one that misses a target by a lot
-    cannot win by meeting many others; ties go to the smaller total shortfall, then more targets met,
-    then the lower p95 gap.
+    cannot win by meeting many others. Worst misses within :data:`WORST_MISS_TIE` of the smallest
+    are a tie (a max gap is one or two flights of a few hundred: 41 % on one seed is 30 % on the
+    next), and ties go to the smaller total shortfall, then more targets met, then the lower p95 gap.
     """
     choice = [s for s in seeds if s != 0] or seeds
     met, worst, short, misses, p95 = [], [], [], [], []
@@ -163,7 +166,9 @@ def choose(table: pd.DataFrame, seeds: list[int]) -> pd.DataFrame:
     eps_col = out["eps"] if "eps" in out else pd.Series(0.2, index=out.index)
     for _, group in out.groupby(eps_col, sort=False):
         at = [out.index.get_loc(i) for i in group.index]
-        best = min(at, key=lambda j: (worst[j], short[j], -met[j], np.nan_to_num(p95[j], nan=np.inf)))
+        floor = min(worst[j] for j in at) * (1.0 + WORST_MISS_TIE)
+        tied = [j for j in at if worst[j] <= floor + 1e-12]
+        best = min(tied, key=lambda j: (short[j], -met[j], np.nan_to_num(p95[j], nan=np.inf)))
         out.iloc[best, out.columns.get_loc("ship")] = True
     return out
 

@@ -102,6 +102,21 @@ def test_a_candidate_missing_the_max_gap_by_far_loses_to_one_missing_several_tar
     assert "max gap % 34 (target <= 10)" in out.loc["all but the max gap", "misses"]
 
 
+def test_of_two_candidates_missing_the_max_gap_alike_the_one_missing_nothing_else_ships(compare_gcnets):
+    table = pd.DataFrame(
+        [
+            _candidate("misses the max gap by 3.05 and four more", **{
+                "max gap % (seed 7)": 40.5, "median gap % (seed 7)": 0.69, "p95 gap % (seed 7)": 3.1,
+                "min sigma %": -2.07, "robustness worst % (seed 7)": 92.0,
+            }),
+            _candidate("misses the max gap by 3.14 only", **{"max gap % (seed 7)": 41.4}),
+            _candidate("misses the max gap by 4", **{"max gap % (seed 7)": 50.0}),
+        ]
+    )  # fmt: skip
+    out = compare_gcnets.choose(table, seeds=[0, 7]).set_index("candidate")
+    assert out.ship[out.ship].index.tolist() == ["misses the max gap by 3.14 only"]
+
+
 def test_the_choice_ships_one_candidate_per_eps_and_names_each_miss(compare_gcnets):
     table = pd.DataFrame(
         [

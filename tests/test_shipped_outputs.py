@@ -1,8 +1,9 @@
 """The shipped networks fly as they did before the shared format and evaluator (tests/reference/shipped_outputs.npz).
 
 The reference was recorded by ``tests/reference/record_shipped_outputs.py`` with the
-separate G&CNet and imitation evaluators of the commit it names; the shipped
-files themselves are unchanged (their recorded sha256 still holds).
+separate G&CNet and imitation evaluators of the commit it first named, and recorded again
+when a shipped network changed (the script's docstring says when); a network older than the
+shared format stays in its legacy layout, which the reader keeps.
 """
 
 import json
@@ -30,9 +31,9 @@ def test_shipped_network_acts_bit_identically_to_the_recorded_outputs(name):
 
 
 @pytest.mark.parametrize("name", GCNETS + IMITATION)
-def test_shipped_descriptions_are_the_legacy_layouts_the_reader_keeps(name):
+def test_shipped_descriptions_are_the_shared_format_or_a_legacy_layout_the_reader_keeps(name):
     header = json.loads((ROOT / "policies" / "models" / f"{name}.json").read_text())
-    assert header["format"] in mlp.LEGACY_FORMATS
+    assert header["format"] in (mlp.FORMAT, *mlp.LEGACY_FORMATS)
     assert mlp.parse_header(header).output == ("sigmoid" if name in GCNETS else "clip")
 
 

@@ -4,10 +4,12 @@
 
 writes ``tests/reference/shipped_outputs.npz``: the states, and for each shipped
 network its ``act`` of the whole batch and of each state alone (a policy may
-evaluate one state by another path). The stored file was recorded at commit
+evaluate one state by another path). It was first recorded at commit
 7f8138aa3874e58b7a2faff9ef250610cfc4dd6d, with the loaders and evaluators of that
 commit (``policies.gcnet.GCNetPolicy``, ``policies.imitation_policy.ImitationPolicy``),
 before they shared one evaluator; rerunning it records what the current code computes.
+Rerun when a shipped network changes (last: the G&CNet(eps=0.2) of the multi-start labels,
+2026-12-22; every other network's outputs were unchanged by the rerun, bit for bit).
 """
 
 from __future__ import annotations
