@@ -78,6 +78,12 @@ def test_refinement_lowers_the_objective_on_flights_it_did_not_train_on() -> Non
     config = dataclasses.replace(TINY, batch=16, horizon=0.5, lr=3e-4)
     env, rng = Quad2DConfig(), np.random.default_rng(0)
     model = load_gcnet(FLAGSHIP)
+    # The flagship a little off its fit (2 % noise on every weight, as a shorter fit would leave it):
+    # the shipped network is already near this tiny objective's optimum, so six steps show nothing there.
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.02 * p.abs().mean() * torch.randn(p.shape, generator=g, dtype=p.dtype))
     before = _objective_on_fixed_flights(model, config)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     cost = Cost.of(env, config.eps, config.horizon, config.hold_time, config.hold_weight, config.arrive_scale)
