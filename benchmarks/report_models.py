@@ -63,6 +63,20 @@ def _init_chain(meta: dict) -> list[str]:
     return chain
 
 
+def _start_options(spec: dict) -> str:
+    """The dataset command's options for the expert's starts where its manifest's spec differs from the defaults."""
+    from expert.multistart import DEFAULT_AGREE, DEFAULT_MIN_STARTS, DEFAULT_STARTS
+
+    out = ""
+    if spec.get("starts") is not None and tuple(spec["starts"]) != tuple(DEFAULT_STARTS):
+        out += f" --starts {','.join(spec['starts'])}"
+    if "agree" in spec and spec["agree"] != DEFAULT_AGREE:
+        out += f" --agree {spec['agree'] if spec['agree'] is not None else 'none'}"
+    if spec.get("min_starts") not in (None, DEFAULT_MIN_STARTS):
+        out += f" --min-starts {spec['min_starts']}"
+    return out
+
+
 def _extra_data(meta: dict) -> list[str]:
     """Dataset commands of the extra datasets used by a network or the ones it started from."""
     out, node = [], meta
@@ -104,11 +118,12 @@ def main(argv: list[str] | None = None) -> str:
             )
         seed = meta.get("dataset_seed")
         manifest = ROOT / str(meta.get("dataset")) / "manifest.json"
-        if seed is None and manifest.is_file():
-            seed = json.loads(manifest.read_text()).get("seed")
+        spec = json.loads(manifest.read_text()).get("spec", {}) if manifest.is_file() else {}
+        if seed is None:
+            seed = spec.get("seed")
         commands.append(
             f"- `{meta_path.stem}`: data `python -m expert.dataset --n {counts.get('trajectories_done', '?')} "
-            f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}` "
+            f"--eps {meta.get('eps')} --out {meta.get('dataset')} --seed {seed}{_start_options(spec)}` "
             f"({counts.get('trajectories_solved', '?')} solved)"
             + "".join(f" and {e}" for e in _extra_data(meta))
             + ", then "
