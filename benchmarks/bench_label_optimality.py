@@ -41,7 +41,6 @@ import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -57,6 +56,7 @@ from expert.dataset import generate, load_dataset  # noqa: E402
 from expert.dataset_executor import _Executor  # noqa: E402
 from expert.dataset_run import _build_library  # noqa: E402
 from expert.dataset_spec import DatasetSpec, initial_state  # noqa: E402
+from expert.executor import Executor  # noqa: E402
 from expert.multistart import DEFAULT_AGREE, DEFAULT_STARTS  # noqa: E402
 from expert.quadrotor_ocp import get_ocp, solve_one  # noqa: E402
 from expert.warmstart import SolutionLibrary  # noqa: E402
@@ -136,15 +136,9 @@ def _reference(args: tuple[int, int]) -> dict:
 
 
 def reference(eps: float, args, multi: Path) -> pd.DataFrame:
-    jobs = [(args.seed, i) for i in range(args.n)]
-    init = (eps, args.K, str(multi))
-    if args.workers <= 1:
-        _init(*init)
-        return pd.DataFrame([_reference(j) for j in jobs])
-    import multiprocessing as mp
-
-    with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), initializer=_init, initargs=init) as ex:
-        return pd.DataFrame(list(ex.map(_reference, jobs, chunksize=4)))
+    jobs = [((args.seed, i),) for i in range(args.n)]
+    with Executor("local", args.workers, initializer=_init, initargs=(eps, args.K, str(multi))) as ex:
+        return pd.DataFrame(ex.map(_reference, jobs))
 
 
 def summarise(df: pd.DataFrame, timing: dict[str, dict], library_cpu: dict[str, float]) -> dict:
